@@ -1,0 +1,228 @@
+"""The ``pushlab`` command line.
+
+Subcommands: ``push-test`` (one headless push), ``limits`` (capture limits of a
+model), ``envelope`` (largest recovered impulses per direction and strategy),
+``sweep`` (the small gain sweep behind the default gains), ``serve`` (the live
+server). Bad arguments print one clear line and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tomllib
+from pathlib import Path
+
+from controller.errors import PushlabError
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """An argument that parsed but does not make sense."""
+
+
+def _add_robot_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default=None, help="shipped robot name (default surena_mini)")
+    p.add_argument("--model", default=None, help="MJCF model file replacing the configuration's")
+    p.add_argument("--robot-config", default=None, help="robot configuration TOML file")
+
+
+def _robot(args: argparse.Namespace):  # noqa: ANN202
+    from robots import resolve_robot
+
+    if args.robot and args.robot_config:
+        raise UsageError("give --robot or --robot-config, not both")
+    return resolve_robot(args.robot, model=args.model, robot_config=args.robot_config)
+
+
+def _load_gains(config, path: str | None):  # noqa: ANN001, ANN202
+    from controller.gains import Gains
+
+    if path is None:
+        return None
+    p = Path(path)
+    if not p.is_file():
+        raise UsageError(f"--gains: no such file {path}")
+    text = p.read_text()
+    try:
+        data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise UsageError(f"--gains: {path} is not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {exc}") \
+            from exc
+    data = data.get("gains", data)
+    return Gains.from_dict(config, data)
+
+
+def _finite(name: str, lo: float, hi: float):  # noqa: ANN202
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(v) or not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name} must be in [{lo:g}, {hi:g}], got {text}")
+        return v
+
+    return parse
+
+
+def cmd_push_test(args: argparse.Namespace) -> int:
+    from app.pushtest import PushTestSpec, run_push_test
+    from backends.base import BallPush, PushRequest
+    from backends.mujoco_backend import Realism
+    from controller.balance import parse_strategies
+
+    config = _robot(args)
+    given = [x is not None for x in (args.impulse, args.force, args.ball)]
+    if sum(given) != 1:
+        raise UsageError("give exactly one of --impulse N*s, --force N or --ball MASS,LENGTH,ANGLE_DEG")
+    push = ball = None
+    if args.ball is not None:
+        try:
+            mass, length, angle = (float(x) for x in args.ball.split(","))
+        except ValueError:
+            raise UsageError(f"--ball expects MASS,LENGTH,ANGLE_DEG, got {args.ball!r}") from None
+        ball = BallPush(mass=mass, length=length, angle_deg=angle, direction_deg=args.direction_deg)
+    else:
+        push = PushRequest(impulse=args.impulse, force=args.force, duration=args.duration,
+                           direction_deg=args.direction_deg)
+    spec = PushTestSpec(push=push, ball=ball, controller=args.controller == "on",
+                        strategies=parse_strategies(args.strategies), gains=_load_gains(config, args.gains),
+                        seconds=args.seconds, realism=Realism.typical(args.seed) if args.realism else Realism())
+    result = run_push_test(config, spec, trace=args.trace)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        verdict = "RECOVERED" if result["recovered"] else (
+            f"FELL at {result['fell_at_s']:.2f} s" if result["fell_at_s"] is not None else "NOT RECOVERED")
+        imp = result["impulse_Ns"]
+        print(f"{config.name}: push {imp if imp is None else f'{imp:.3f}'} N*s at {result['direction_deg']:g} deg, "
+              f"controller {result['controller']} {','.join(result['strategies'])}: {verdict}")
+        print(f"  max CP error {result['max_cp_error_m']:.3f} m, max tilt {math.degrees(result['max_tilt_rad']):.1f} deg,"
+              f" settle {result['settle_time_s']} s")
+    return 0
+
+
+def cmd_limits(args: argparse.Namespace) -> int:
+    from controller.limits import capture_limits
+
+    config = _robot(args)
+    limits = capture_limits(config, step_length_m=args.step_length, step_time_s=args.step_time)
+    if args.json:
+        print(json.dumps(limits.to_dict(), indent=2))
+        return 0
+    print(f"{config.name}: m = {limits.mass_kg:.3f} kg, z_c = {limits.com_height_m:.4f} m, "
+          f"omega = {limits.omega:.3f} 1/s")
+    for name, fw in {**limits.hip, **limits.arm}.items():
+        print(f"  flywheel {name:<18} I {fw.inertia:.4f} kg*m^2, tau {fw.tau_max:.2f} N*m, theta {fw.theta_max:.2f} rad,"
+              f" speed {fw.omega_max:.2f} rad/s -> margin {1000 * fw.margin_m:.1f} mm")
+    print(f"  {'direction':>9} {'edge [m]':>9} {'ankle':>8} {'+hip':>8} {'+arms':>8} {'1 step':>8}   [N*s]")
+    for d in limits.directions:
+        print(f"  {d.direction_deg:>9g} {d.edge_distance_m:>9.3f} {d.ankle_Ns:>8.3f} {d.ankle_hip_Ns:>8.3f} "
+              f"{d.ankle_hip_arm_Ns:>8.3f} {d.one_step_Ns:>8.3f}")
+    return 0
+
+
+def cmd_envelope(args: argparse.Namespace) -> int:
+    from app.envelope import STRATEGY_SETS, compute_envelope, format_envelope, print_progress
+
+    config = _robot(args)
+    try:
+        directions = tuple(float(x) for x in args.directions.split(","))
+    except ValueError:
+        raise UsageError(f"--directions expects degrees separated by commas, got {args.directions!r}") from None
+    sets = tuple(s.strip() for s in args.strategy_sets.split(","))
+    unknown = [s for s in sets if s not in STRATEGY_SETS]
+    if unknown:
+        raise UsageError(f"--strategy-sets: unknown {', '.join(unknown)}; valid: {', '.join(STRATEGY_SETS)}")
+    env = compute_envelope(config, directions=directions, duration_s=args.duration, tolerance_Ns=args.tolerance,
+                           workers=args.workers, strategy_sets=sets, gains=_load_gains(config, args.gains),
+                           progress=None if args.json else print_progress)
+    if args.plot:
+        from app.plots import plot_envelope
+
+        plot_envelope(env, args.plot)
+    print(json.dumps(env, indent=2) if args.json else format_envelope(env))
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from app.sweep import default_grid, sweep
+
+    config = _robot(args)
+    gains = sweep(config, args.plane, default_grid(), tolerance=args.tolerance)
+    print(json.dumps(gains.to_dict(), indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pushlab", description="Push recovery for position-controlled humanoids.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("push-test", help="one headless push test on the MuJoCo backend")
+    _add_robot_args(p)
+    p.add_argument("--impulse", type=_finite("--impulse", 0, 1000), help="push impulse [N*s]")
+    p.add_argument("--force", type=_finite("--force", 0, 1000), help="push force [N]")
+    p.add_argument("--duration", type=_finite("--duration", 0.001, 5), default=0.1, help="push duration [s]")
+    p.add_argument("--direction-deg", type=_finite("--direction-deg", -360, 360), default=0.0,
+                   help="0 = pushed forward, 90 = pushed to its left")
+    p.add_argument("--ball", help="swinging-ball push MASS,LENGTH,ANGLE_DEG (kg, m, deg)")
+    p.add_argument("--controller", choices=("on", "off"), default="on")
+    p.add_argument("--strategies", default="ankle,hip,arm", help="comma list of ankle, hip, arm")
+    p.add_argument("--gains", help="gains file (TOML or JSON: group -> {kp, kd})")
+    p.add_argument("--seconds", type=_finite("--seconds", 1, 120), default=4.0, help="run length [s]")
+    p.add_argument("--realism", action="store_true", help="encoder quantisation, IMU noise, latency, deadband")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--trace", help="write a per-tick CSV trace here")
+    p.set_defaults(func=cmd_push_test)
+
+    p = sub.add_parser("limits", help="capture limits of the robot's model")
+    _add_robot_args(p)
+    p.add_argument("--step-length", type=_finite("--step-length", 0, 1), default=0.10)
+    p.add_argument("--step-time", type=_finite("--step-time", 0.05, 2), default=0.3)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_limits)
+
+    p = sub.add_parser("envelope", help="largest recovered impulse per direction and strategy set")
+    _add_robot_args(p)
+    p.add_argument("--directions", default="0,90,180,270")
+    p.add_argument("--duration", type=_finite("--duration", 0.001, 5), default=0.1)
+    p.add_argument("--tolerance", type=_finite("--tolerance", 0.001, 1), default=0.02)
+    p.add_argument("--strategy-sets", default="off,ankle,ankle+hip,ankle+hip+arm")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--gains")
+    p.add_argument("--plot", help="write a bar chart PNG here")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_envelope)
+
+    p = sub.add_parser("sweep", help="the small gain sweep behind the default gains")
+    _add_robot_args(p)
+    p.add_argument("--plane", choices=("sagittal", "lateral"), default="sagittal")
+    p.add_argument("--tolerance", type=_finite("--tolerance", 0.001, 1), default=0.05)
+    p.set_defaults(func=cmd_sweep)
+
+    try:
+        from app.serve import add_serve_parser
+    except ImportError:  # the server's dependencies are part of the install; keep the CLI usable
+        pass
+    else:
+        add_serve_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (UsageError, PushlabError, ValueError) as exc:
+        print(f"pushlab {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

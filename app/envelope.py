@@ -1,0 +1,131 @@
+"""The recovery envelope: the largest recovered impulse per direction and strategy set.
+
+For each strategy set (controller off, ankle, ankle+hip, ankle+hip+arms) and
+each direction, the impulse of a push of fixed duration is bracketed by
+doubling steps and then bisected to a tolerance (0.02 N*s by default). The
+runs are independent push tests, spread over worker processes.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+from app.pushtest import PushTestSpec, run_push_test
+from backends.base import PushRequest
+from controller.config import RobotConfig
+from controller.gains import Gains
+from controller.limits import capture_limits
+
+STRATEGY_SETS: dict[str, tuple[bool, frozenset[str]]] = {
+    "off": (False, frozenset()),
+    "ankle": (True, frozenset({"ankle"})),
+    "ankle+hip": (True, frozenset({"ankle", "hip"})),
+    "ankle+hip+arm": (True, frozenset({"ankle", "hip", "arm"})),
+}
+
+
+@dataclass(frozen=True)
+class EnvelopeJob:
+    config: RobotConfig
+    strategy_set: str
+    direction_deg: float
+    duration_s: float
+    tolerance_Ns: float
+    gains: dict | None
+    seconds: float
+
+
+def recovers(config: RobotConfig, strategy_set: str, direction_deg: float, impulse: float,
+             duration_s: float, gains: Gains | None, seconds: float = 3.0) -> bool:
+    on, strategies = STRATEGY_SETS[strategy_set]
+    spec = PushTestSpec(push=PushRequest(impulse=impulse, duration=duration_s, direction_deg=direction_deg),
+                        controller=on, strategies=strategies, gains=gains, seconds=seconds)
+    return bool(run_push_test(config, spec)["recovered"])
+
+
+def largest_recovered(job: EnvelopeJob) -> float:
+    """Bracket then bisect the largest recovered impulse [N*s] (0 if even a tiny push fails)."""
+    gains = Gains.from_dict(job.config, job.gains) if job.gains else None
+
+    def ok(j: float) -> bool:
+        return recovers(job.config, job.strategy_set, job.direction_deg, j, job.duration_s, gains, job.seconds)
+
+    lo, hi = 0.0, 0.5
+    while ok(hi):
+        lo, hi = hi, hi * 1.5
+        if hi > 50:
+            return lo
+    while hi - lo > job.tolerance_Ns:
+        mid = 0.5 * (lo + hi)
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    return round(lo, 4)
+
+
+def _run(job: EnvelopeJob) -> tuple[str, float, float]:
+    return job.strategy_set, job.direction_deg, largest_recovered(job)
+
+
+def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0),
+                     duration_s: float = 0.1, tolerance_Ns: float = 0.02, workers: int = 1,
+                     strategy_sets: tuple[str, ...] = tuple(STRATEGY_SETS), gains: Gains | None = None,
+                     seconds: float = 3.0, progress: Callable[[int, int], None] | None = None) -> dict:
+    """The envelope as a dict: per strategy set and direction, the largest recovered impulse,
+    beside the capture limits and the ratio measured / limit."""
+    jobs = [EnvelopeJob(config, s, d, duration_s, tolerance_Ns, gains.to_dict() if gains else None, seconds)
+            for s in strategy_sets for d in directions]
+    results: dict[tuple[str, float], float] = {}
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for i, (s, d, v) in enumerate(pool.map(_run, jobs), 1):
+                results[(s, d)] = v
+                if progress:
+                    progress(i, len(jobs))
+    else:
+        for i, job in enumerate(jobs, 1):
+            s, d, v = _run(job)
+            results[(s, d)] = v
+            if progress:
+                progress(i, len(jobs))
+    limits = capture_limits(config, directions_deg=directions)
+    limit_of = {"off": "ankle_Ns", "ankle": "ankle_Ns", "ankle+hip": "ankle_hip_Ns",
+                "ankle+hip+arm": "ankle_hip_arm_Ns"}
+    by_dir = {lim.direction_deg: lim for lim in limits.directions}
+    rows = []
+    for s in strategy_sets:
+        for d in directions:
+            lim = getattr(by_dir[d], limit_of[s])
+            rows.append({"strategies": s, "direction_deg": d, "recovered_Ns": results[(s, d)],
+                         "limit_Ns": round(lim, 4), "ratio": round(results[(s, d)] / lim, 3) if lim else None})
+    return {"robot": config.name, "duration_s": duration_s, "tolerance_Ns": tolerance_Ns,
+            "gains": (gains or Gains.defaults(config)).to_dict(), "rows": rows, "limits": limits.to_dict()}
+
+
+def format_envelope(env: dict) -> str:
+    dirs = sorted({r["direction_deg"] for r in env["rows"]})
+    sets = list(dict.fromkeys(r["strategies"] for r in env["rows"]))
+    cell = {(r["strategies"], r["direction_deg"]): r for r in env["rows"]}
+    head = f"{'strategies':<15}" + "".join(f"{f'{d:g} deg':>22}" for d in dirs)
+    lines = [f"robot {env['robot']}: largest recovered impulse [N*s] of {env['duration_s']:g} s pushes "
+             f"(limit, ratio)", head, "-" * len(head)]
+    for s in sets:
+        row = f"{s:<15}"
+        for d in dirs:
+            r = cell[(s, d)]
+            row += f"{r['recovered_Ns']:>8.2f} ({r['limit_Ns']:.2f}, {r['ratio']:.2f})".rjust(22)
+        lines.append(row)
+    return "\n".join(lines)
+
+
+def print_progress(done: int, total: int) -> None:
+    width = 30
+    filled = int(width * done / total)
+    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()

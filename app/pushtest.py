@@ -1,0 +1,148 @@
+"""One headless push test: stand, push, score (``pushlab push-test``).
+
+The run stands the robot for ``settle_s`` with the controller running, applies
+the push (a force/impulse or the swinging ball), and runs until ``seconds``.
+Recovery is scored on the simulation's ground truth; the trace holds the
+estimates beside it.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from app.metrics import score_recovery
+from backends.base import BackendError, BallPush, PushRequest
+from backends.mujoco_backend import MuJoCoBackend, Realism
+from controller.balance import BalanceController, parse_strategies
+from controller.config import STRATEGIES, RobotConfig
+from controller.gains import Gains
+from controller.model import convex_hull_xy
+
+
+@dataclass(frozen=True)
+class PushTestSpec:
+    """What to run. Exactly one of ``push`` and ``ball``."""
+
+    push: PushRequest | None = None
+    ball: BallPush | None = None
+    controller: bool = True
+    strategies: frozenset[str] = frozenset(STRATEGIES)
+    gains: Gains | None = None
+    seconds: float = 4.0
+    settle_s: float = 0.5
+    realism: Realism = field(default_factory=Realism)
+
+    def __post_init__(self) -> None:
+        if (self.push is None) == (self.ball is None):
+            raise ValueError("give exactly one of a push or a ball")
+        if not (math.isfinite(self.seconds) and self.settle_s + 0.5 <= self.seconds <= 120):
+            raise ValueError(f"seconds must be in [{self.settle_s + 0.5}, 120], got {self.seconds}")
+
+
+TRACE_AXES = ("x", "y")
+
+
+def trace_columns(config: RobotConfig) -> list[str]:
+    cols = ["t"]
+    for name, dim in (("com", 3), ("cp_est", 2), ("cp_true", 2), ("cp_ref", 2), ("cop", 2),
+                      ("cmp_est", 2), ("cmp_true", 2)):
+        cols += [f"{name}_{a}" for a in "xyz"[:dim]]
+    cols += ["tilt", "fallen", "push_fx", "push_fy"]
+    cols += [f"offset_{k}" for k in config.group_keys]
+    return cols
+
+
+def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path | None = None) -> dict:
+    """Run one push test and return the push-test JSON (a dict)."""
+    backend = MuJoCoBackend(config, realism=spec.realism, ball=spec.ball)
+    ctrl = BalanceController(config, gains=spec.gains, strategies=spec.strategies,
+                             enabled=spec.controller, robot_model=backend.rm)
+    obs = backend.reset()
+    ctrl.reset(obs.q)
+    n_ticks = round(spec.seconds / config.control_period_s)
+    push_tick = round(spec.settle_s / config.control_period_s)
+    rows = np.full((n_ticks, len(trace_columns(config))), np.nan)
+    stand_polygon = convex_hull_xy(
+        backend.rm.sole_corners_world(backend.data).reshape(-1, 3)[:, :2])
+    unstable = None
+    n_done = 0
+    for k in range(n_ticks):
+        if k == push_tick:
+            if spec.push is not None:
+                backend.push(spec.push)
+            else:
+                backend.release_ball()
+        step = ctrl.step(obs)
+        try:
+            obs = backend.step(step.command)
+        except BackendError as exc:
+            unstable = str(exc)
+            break
+        gt = backend.ground_truth()
+        est = step.estimate
+        rows[k, :] = [obs.time, *gt.com, *est.cp, *gt.cp, *step.cp_ref, *gt.cop, *est.cmp, *gt.cmp,
+                      gt.tilt, float(gt.fallen), gt.push_force[0], gt.push_force[1],
+                      *(step.group_output[key] for key in config.group_keys)]
+        n_done = k + 1
+        if gt.fallen and k > push_tick + 50:
+            break  # fallen for good; no need to watch it lie there
+    rows = rows[:n_done]
+    cols = trace_columns(config)
+    c = {name: i for i, name in enumerate(cols)}
+
+    def xy(name: str) -> np.ndarray:
+        return rows[:, [c[f"{name}_x"], c[f"{name}_y"]]]
+
+    t = rows[:, c["t"]]
+    fallen = rows[:, c["fallen"]] > 0.5
+    if unstable is not None:
+        fallen[-1:] = True
+    onset = push_tick * config.control_period_s
+    score = score_recovery(
+        t=t, cp=xy("cp_true"), cp_ref=xy("cp_ref")[0] if len(rows) else np.zeros(2),
+        tilt=rows[:, c["tilt"]], fallen=fallen, onset_s=onset,
+        polygon=stand_polygon, settle_radius_m=config.settle_radius_m,
+        feet_displacement_m=backend.ground_truth().feet_displacement,
+        feet_tolerance_m=config.feet_tolerance_m, cop=xy("cop"), cmp=xy("cmp_true"),
+    )
+    if trace is not None:
+        write_trace(trace, cols, rows)
+    push = spec.push
+    result = {
+        "robot": config.name,
+        "controller": "on" if spec.controller else "off",
+        "strategies": sorted(spec.strategies) if spec.controller else [],
+        **score.to_dict(),
+        "impulse_Ns": push.impulse_ns if push else backend.ball_impulse,
+        "force_N": push.force_n if push else None,
+        "direction_deg": push.direction_deg if push else spec.ball.direction_deg,
+        "duration_s": push.duration if push else None,
+        "ball": None if spec.ball is None else {"mass_kg": spec.ball.mass, "length_m": spec.ball.length,
+                                                  "angle_deg": spec.ball.angle_deg},
+        "seconds": spec.seconds,
+        "push_at_s": spec.settle_s,
+        "unstable": unstable,
+        "gains": (spec.gains or ctrl.gains).to_dict(),
+    }
+    backend.close()
+    return result
+
+
+def write_trace(path: str | Path, columns: Iterable[str], rows: np.ndarray) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(list(columns))
+        for r in rows:
+            w.writerow([f"{v:.6g}" for v in r])
+
+
+def strategies_arg(text: str) -> frozenset[str]:
+    return parse_strategies(text)

@@ -1,0 +1,374 @@
+"""The MuJoCo simulation backend.
+
+Physics steps at the configuration's ``physics_dt_s`` (1-2 ms); one
+:meth:`MuJoCoBackend.step` is one control period (10 ms by default, checked to
+be a whole multiple). Pushes follow CONTROL.md: a horizontal force on a body at
+a point for a duration, or the paper's swinging ball. Optional realism, each
+off by default: encoder quantisation, IMU noise and bias, one-tick command
+latency, servo deadband.
+
+The physics loop calls ``mj_step2`` then ``mj_step1``, so at the end of every
+control period positions, velocities, contacts and sensors describe the same
+instant at the cost of exactly one ``mj_step`` per physics step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequest, SimulationExtras
+from controller.config import RobotConfig
+from controller.errors import ConfigError
+from controller.model import RobotModel, convex_hull_xy
+from controller.types import Command, Observation
+
+IMU_SENSORS = ("pushlab_imu_quat", "pushlab_imu_gyro", "pushlab_imu_accel")
+
+
+@dataclass(frozen=True)
+class Realism:
+    """Imperfections of a real robot, each off by default.
+
+    Attributes:
+        encoder_ticks: Encoder resolution [ticks/rev] (4096 on Dynamixel X/MX); 0 = exact.
+        gyro_noise: Gyro white noise std [rad/s].
+        accel_noise: Accelerometer white noise std [m/s^2].
+        tilt_noise: Orientation noise std [rad] (small random rotation per sample).
+        gyro_bias: Std of a constant gyro bias drawn at reset [rad/s].
+        latency_ticks: Commands take effect this many control ticks late (0 or 1).
+        deadband: Servo deadband [rad]: a target closer than this to the last one is ignored.
+        seed: Seed of the noise generator.
+    """
+
+    encoder_ticks: int = 0
+    gyro_noise: float = 0.0
+    accel_noise: float = 0.0
+    tilt_noise: float = 0.0
+    gyro_bias: float = 0.0
+    latency_ticks: int = 0
+    deadband: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.latency_ticks not in (0, 1):
+            raise ValueError("latency_ticks must be 0 or 1")
+        if self.encoder_ticks < 0 or min(self.gyro_noise, self.accel_noise, self.tilt_noise,
+                                         self.gyro_bias, self.deadband) < 0:
+            raise ValueError("realism settings must be >= 0")
+
+    @classmethod
+    def typical(cls, seed: int = 0) -> Realism:
+        """What a Dynamixel humanoid with a MEMS IMU is like."""
+        return cls(encoder_ticks=4096, gyro_noise=0.01, accel_noise=0.05, tilt_noise=0.003,
+                   gyro_bias=0.005, latency_ticks=1, deadband=0.002, seed=seed)
+
+
+def build_model(config: RobotConfig, ball: BallPush | None = None) -> mujoco.MjModel:
+    """Compile the robot's model with pushlab's IMU sensors (and a push ball)."""
+    try:
+        spec = mujoco.MjSpec.from_file(str(config.model_path))
+    except Exception as exc:
+        raise ConfigError(f"cannot load model {config.model_path}: {exc}") from exc
+    site = config.imu_site
+    site_obj = mujoco.mjtObj.mjOBJ_SITE
+    spec.add_sensor(name=IMU_SENSORS[0], type=mujoco.mjtSensor.mjSENS_FRAMEQUAT, objtype=site_obj, objname=site)
+    spec.add_sensor(name=IMU_SENSORS[1], type=mujoco.mjtSensor.mjSENS_GYRO, objtype=site_obj, objname=site)
+    spec.add_sensor(name=IMU_SENSORS[2], type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, objtype=site_obj,
+                    objname=site)
+    spec.option.timestep = config.physics_dt_s
+    if ball is not None:
+        _add_ball(spec, config, ball)
+    try:
+        return spec.compile()
+    except Exception as exc:
+        raise ConfigError(f"cannot compile model {config.model_path}: {exc}") from exc
+
+
+def _add_ball(spec: mujoco.MjSpec, config: RobotConfig, ball: BallPush) -> None:
+    """A pendulum whose ball, hanging at rest, just touches the push body from behind."""
+    rm = RobotModel(config)
+    stand = rm.standing_pose()
+    d = mujoco.MjData(rm.model)
+    d.qpos[:] = stand.qpos
+    mujoco.mj_kinematics(rm.model, d)
+    a = math.radians(ball.direction_deg)
+    u = np.array([math.cos(a), math.sin(a), 0.0])
+    p0 = d.site_xpos[rm.push_site] if rm.push_site is not None else d.xpos[rm.push_body]
+    # The rear surface of the push body's geoms along -u (their bounding boxes).
+    m = rm.model
+    geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == rm.push_body and m.geom_contype[g]]
+    rear = min(
+        float((d.geom_xpos[g] + d.geom_xmat[g].reshape(3, 3) @ (m.geom_aabb[g, :3] + s * m.geom_aabb[g, 3:]))
+               @ u)
+        for g in geoms for s in np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)])
+    ) if geoms else float(p0 @ u) - 0.05
+    hang = p0 + u * (rear - float(p0 @ u) - ball.radius - 0.002)
+    pivot = hang + np.array([0.0, 0.0, ball.length])
+    body = spec.worldbody.add_body(name="push_ball_pivot", pos=pivot.tolist())
+    body.add_joint(name="push_ball_hinge", type=mujoco.mjtJoint.mjJNT_HINGE,
+                   axis=np.cross([0.0, 0.0, 1.0], u).tolist(), damping=0.0)
+    body.add_geom(name="push_ball", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[ball.radius, 0, 0],
+                  pos=[0, 0, -ball.length], mass=ball.mass, contype=1, conaffinity=1,
+                  rgba=[0.85, 0.1, 0.1, 1.0], solref=[0.004, 1.0])
+    body.add_geom(name="push_ball_rope", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.002, 0, 0],
+                  fromto=[0, 0, 0, 0, 0, -ball.length], mass=1e-6, contype=0, conaffinity=0,
+                  rgba=[0.8, 0.8, 0.8, 1.0])
+
+
+class MuJoCoBackend(Backend, SimulationExtras):
+    """A robot simulated in MuJoCo.
+
+    Args:
+        config: The robot configuration.
+        realism: Imperfections to simulate (none by default).
+        ball: Build the model with the paper's swinging ball (released by :meth:`release_ball`).
+    """
+
+    def __init__(self, config: RobotConfig, *, realism: Realism | None = None,
+                 ball: BallPush | None = None) -> None:
+        self.config = config
+        self.realism = realism or Realism()
+        self.ball = ball
+        self.model = build_model(config, ball)
+        self.data = mujoco.MjData(self.model)
+        self.rm = RobotModel(config, self.model)
+        self.joint_names = config.joints
+        self.control_period_s = config.control_period_s
+        self.n_substeps = round(config.control_period_s / self.model.opt.timestep)
+        m = self.model
+        sensor = {n: m.sensor(n) for n in IMU_SENSORS}
+        self._s_quat = slice(int(sensor[IMU_SENSORS[0]].adr[0]), int(sensor[IMU_SENSORS[0]].adr[0]) + 4)
+        self._s_gyro = slice(int(sensor[IMU_SENSORS[1]].adr[0]), int(sensor[IMU_SENSORS[1]].adr[0]) + 3)
+        self._s_acc = slice(int(sensor[IMU_SENSORS[2]].adr[0]), int(sensor[IMU_SENSORS[2]].adr[0]) + 3)
+        self._floor_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] == 0])
+        robot = set(self.rm.robot_bodies.tolist())
+        feet = set(self.rm.foot_body_ids.tolist())
+        self._geom_is_robot = np.array([m.geom_bodyid[g] in robot for g in range(m.ngeom)])
+        self._geom_is_foot = np.array([m.geom_bodyid[g] in feet for g in range(m.ngeom)])
+        self._geom_is_floor = np.zeros(m.ngeom, dtype=bool)
+        self._geom_is_floor[self._floor_geoms] = True
+        self._ctrl_lo = np.where(m.actuator_ctrllimited[self.rm.actuator_ids].astype(bool),
+                                 m.actuator_ctrlrange[self.rm.actuator_ids, 0], -np.inf)
+        self._ctrl_hi = np.where(m.actuator_ctrllimited[self.rm.actuator_ids].astype(bool),
+                                 m.actuator_ctrlrange[self.rm.actuator_ids, 1], np.inf)
+        if ball is not None:
+            hinge = m.joint("push_ball_hinge")
+            self._ball_qpos = int(hinge.qposadr[0])
+            self._ball_dof = int(hinge.dofadr[0])
+            self._ball_geom = m.geom("push_ball").id
+        self._contact_force = np.zeros(6)
+        self._wrench = np.zeros(6)
+        self._closed = False
+        self.reset()
+
+    # -- Backend ------------------------------------------------------------------------------
+
+    def reset(self) -> Observation:
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        stand = self.rm.standing_pose()
+        d.qpos[:] = stand.qpos
+        d.ctrl[self.rm.actuator_ids] = self.rm.q_nominal
+        self._rng = np.random.default_rng(self.realism.seed)
+        self._gyro_bias = self._rng.normal(0.0, self.realism.gyro_bias, 3) if self.realism.gyro_bias else np.zeros(3)
+        self._pending: np.ndarray | None = None
+        self._applied = self.rm.q_nominal.copy()
+        self._push_steps_left = 0
+        self._push_force = np.zeros(3)
+        self._push_point_local = np.zeros(3)
+        self._ball_state = "held" if self.ball is not None else "none"
+        self._ball_touched = False
+        self._ball_speed_in = 0.0
+        self.ball_impulse: float | None = None
+        """Momentum the ball gave the robot [N*s], known once it has been caught."""
+        if self.ball is not None:
+            d.qpos[self._ball_qpos] = math.radians(self.ball.angle_deg)
+        mujoco.mj_forward(m, d)
+        mujoco.mj_step1(m, d)
+        self._grf = np.zeros(3)
+        self._cop = np.full(2, np.nan)
+        self._contact_xy = np.zeros((0, 2))
+        self._foot_xy0 = d.xpos[self.rm.foot_body_ids, :2].copy()
+        self._standing_com_z = float(stand.com[2])
+        return self._observe()
+
+    def step(self, command: Command) -> Observation:
+        if self._closed:
+            raise BackendError("the simulation is closed")
+        q = np.asarray(command.q_target, dtype=float)
+        if q.shape != (self.rm.n_joints,) or not np.all(np.isfinite(q)):
+            raise BackendError(f"command must be {self.rm.n_joints} finite joint targets")
+        q = np.clip(q, self._ctrl_lo, self._ctrl_hi)  # last line; the controller limits first
+        if self.realism.latency_ticks:
+            q, self._pending = (self._pending if self._pending is not None else self._applied), q
+        if self.realism.deadband:
+            q = np.where(np.abs(q - self._applied) < self.realism.deadband, self._applied, q)
+        self._applied = q
+        m, d = self.model, self.data
+        d.ctrl[self.rm.actuator_ids] = q
+        for k in range(self.n_substeps):
+            self._apply_push()
+            self._hold_or_catch_ball()
+            mujoco.mj_step2(m, d)
+            if k == self.n_substeps - 1:
+                self._measure_contacts()
+            mujoco.mj_step1(m, d)
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))) or np.abs(d.qvel).max() > 1e4:
+            raise BackendError(f"the simulation became unstable at t = {d.time:.3f} s")
+        return self._observe()
+
+    def stop(self) -> None:
+        """Hold the current position (the simulated servos stay on)."""
+        self.data.ctrl[self.rm.actuator_ids] = self.data.qpos[self.rm.qpos_adr]
+
+    def close(self) -> None:
+        self._closed = True
+
+    # -- SimulationExtras ---------------------------------------------------------------------
+
+    def push(self, request: PushRequest) -> None:
+        self._push_force = request.direction * request.force_n
+        self._push_steps_left = max(1, round(request.duration / self.model.opt.timestep))
+        body = self.rm.push_body if request.body is None else self._body_id(request.body)
+        self._push_body = body
+        if request.point is not None:
+            self._push_point_local = np.asarray(request.point, dtype=float)
+        elif request.body is None and self.rm.push_site is not None:
+            self._push_point_local = self.model.site_pos[self.rm.push_site].copy()
+        else:
+            self._push_point_local = np.zeros(3)
+
+    def release_ball(self) -> None:
+        """Let the swinging ball go (the model must have been built with ``ball``)."""
+        if self.ball is None:
+            raise BackendError("this simulation has no push ball; build it with ball=BallPush(...)")
+        self._ball_state = "swinging"
+
+    def ground_truth(self) -> GroundTruth:
+        m, d = self.model, self.data
+        mujoco.mj_subtreeVel(m, d)
+        root = self.rm.root_body
+        com = d.subtree_com[root].copy()
+        com_vel = d.subtree_linvel[root].copy()
+        omega = math.sqrt(9.81 / self.rm.standing_pose().com_height)
+        cp = com[:2] + com_vel[:2] / omega
+        f = self._grf
+        z_c = com[2] - 0.0
+        cmp = com[:2] - z_c * f[:2] / f[2] if f[2] > 1e-6 else np.full(2, np.nan)
+        zaxis = d.xmat[root].reshape(3, 3)[:, 2]
+        tilt = math.acos(max(-1.0, min(1.0, float(zaxis[2]))))
+        disp = float(np.max(np.linalg.norm(d.xpos[self.rm.foot_body_ids, :2] - self._foot_xy0, axis=1)))
+        return GroundTruth(
+            time=float(d.time), com=com, com_vel=com_vel, cp=cp, cop=self._cop.copy(), cmp=cmp,
+            grf=f.copy(), support_polygon=convex_hull_xy(self._contact_xy) if len(self._contact_xy) else
+            np.zeros((0, 2)), fallen=self._fallen(tilt, com), tilt=tilt,
+            push_force=self._push_force.copy() if self._push_steps_left > 0 else np.zeros(3),
+            feet_displacement=disp,
+        )
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _body_id(self, name: str) -> int:
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if i < 0 or i not in set(self.rm.robot_bodies.tolist()):
+            raise ValueError(f"no robot body named {name!r}")
+        return i
+
+    def _apply_push(self) -> None:
+        d = self.data
+        if self._push_steps_left <= 0:
+            if self._wrench.any():
+                d.xfrc_applied[self._push_body] = 0.0
+                self._wrench[:] = 0.0
+            return
+        b = self._push_body
+        point = d.xpos[b] + d.xmat[b].reshape(3, 3) @ self._push_point_local
+        self._wrench[:3] = self._push_force
+        self._wrench[3:] = np.cross(point - d.xipos[b], self._push_force)
+        d.xfrc_applied[b] = self._wrench
+        self._push_steps_left -= 1
+
+    def _hold_or_catch_ball(self) -> None:
+        if self._ball_state == "none":
+            return
+        d = self.data
+        if self._ball_state == "swinging":
+            touching = bool((d.contact.geom[: d.ncon] == self._ball_geom).any())
+            if touching and not self._ball_touched:
+                self._ball_speed_in = float(d.qvel[self._ball_dof])
+            self._ball_touched |= touching
+            # Caught once it has hit and swings back (as the experimenter does).
+            if self._ball_touched and not touching and d.qvel[self._ball_dof] > 0:
+                self._ball_state = "caught"
+                self.ball_impulse = self.ball.mass * self.ball.length * (
+                    float(d.qvel[self._ball_dof]) - self._ball_speed_in)
+        if self._ball_state in ("held", "caught"):
+            d.qpos[self._ball_qpos] = math.radians(self.ball.angle_deg)
+            d.qvel[self._ball_dof] = 0.0
+
+    def _measure_contacts(self) -> None:
+        """Ground reaction force, CoP and contact points from floor contacts (after mj_step2)."""
+        m, d = self.model, self.data
+        n = d.ncon
+        self._grf = np.zeros(3)
+        self._cop = np.full(2, np.nan)
+        self._contact_xy = np.zeros((0, 2))
+        if n == 0:
+            return
+        geom = d.contact.geom[:n]
+        floor = self._geom_is_floor[geom]
+        robot = self._geom_is_robot[geom]
+        sel = np.flatnonzero((floor[:, 0] & robot[:, 1]) | (floor[:, 1] & robot[:, 0]))
+        if len(sel) == 0:
+            return
+        forces = np.empty((len(sel), 3))
+        for k, i in enumerate(sel):
+            mujoco.mj_contactForce(m, d, int(i), self._contact_force)
+            frame = d.contact.frame[i].reshape(3, 3)  # rows: normal, tangent1, tangent2
+            f = frame.T @ self._contact_force[:3]
+            # The force the floor exerts on the robot points up.
+            forces[k] = f if f[2] >= 0 else -f
+        pos = d.contact.pos[sel]
+        self._grf = forces.sum(axis=0)
+        if self._grf[2] > 1e-6:
+            self._cop = (pos[:, :2] * forces[:, 2:3]).sum(axis=0) / self._grf[2]
+        self._contact_xy = pos[:, :2].copy()
+
+    def _fallen(self, tilt: float, com: np.ndarray) -> bool:
+        if tilt > self.config.fall_tilt_rad or com[2] < 0.5 * self._standing_com_z:
+            return True
+        n = self.data.ncon
+        if n == 0:
+            return False
+        geom = self.data.contact.geom[:n]
+        floor = self._geom_is_floor[geom]
+        body_not_foot = self._geom_is_robot[geom] & ~self._geom_is_foot[geom]
+        return bool(((floor[:, 0] & body_not_foot[:, 1]) | (floor[:, 1] & body_not_foot[:, 0])).any())
+
+    def _observe(self) -> Observation:
+        d, r = self.data, self.realism
+        q = d.qpos[self.rm.qpos_adr].copy()
+        qd = d.qvel[self.rm.dof_adr].copy()
+        quat = d.sensordata[self._s_quat].copy()
+        gyro = d.sensordata[self._s_gyro].copy()
+        acc = d.sensordata[self._s_acc].copy()
+        if r.encoder_ticks:
+            res = 2.0 * math.pi / r.encoder_ticks
+            q = np.round(q / res) * res
+            qd = np.round(qd / 0.024) * 0.024  # Dynamixel velocity unit, 0.229 rpm
+        if r.gyro_noise or r.gyro_bias:
+            gyro = gyro + self._gyro_bias + self._rng.normal(0.0, r.gyro_noise, 3)
+        if r.accel_noise:
+            acc = acc + self._rng.normal(0.0, r.accel_noise, 3)
+        if r.tilt_noise:
+            axis = self._rng.normal(0.0, 1.0, 3)
+            dq = np.empty(4)
+            mujoco.mju_axisAngle2Quat(dq, axis / np.linalg.norm(axis), self._rng.normal(0.0, r.tilt_noise))
+            out = np.empty(4)
+            mujoco.mju_mulQuat(out, quat, dq)
+            quat = out
+        return Observation(time=float(d.time), q=q, qd=qd, imu_quat=quat, gyro=gyro, accel=acc)

@@ -1,0 +1,152 @@
+"""The paper's push-recovery controller: CP error through PD laws into joint targets.
+
+Per joint group ``g`` and plane (eq. 17-18)::
+
+    theta_g = theta_g_nominal + s_g * (kp_g * e + kd_g * e_dot)
+
+with ``e = xi_ref - xi`` (x for the sagittal pitch groups, y for the lateral
+roll groups) and ``e_dot`` its filtered rate. The ankle groups are the ankle
+strategy (CoP control); hip, shoulder and elbow are the hip and arm strategies
+(CMP control through angular momentum). Outputs are clamped to the joint
+limits and rate-limited before they leave the controller.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from types import MappingProxyType
+
+import numpy as np
+
+from controller.config import STRATEGIES, RobotConfig
+from controller.errors import ConfigError, SafetyError
+from controller.estimator import Estimate, Estimator
+from controller.gains import Gains
+from controller.model import RobotModel
+from controller.types import Command, Observation
+
+
+def parse_strategies(strategies: Iterable[str] | str) -> frozenset[str]:
+    """``"ankle,hip"`` or an iterable of names -> a validated set."""
+    if isinstance(strategies, str):
+        strategies = [s.strip() for s in strategies.split(",") if s.strip()]
+    out = frozenset(strategies)
+    unknown = out - set(STRATEGIES)
+    if unknown:
+        raise ConfigError(f"unknown strategy {', '.join(sorted(unknown))}; valid: {', '.join(STRATEGIES)}")
+    return out
+
+
+class CommandLimiter:
+    """Clamps joint targets to the joint limits and to a per-tick rate limit.
+
+    Every command that reaches a backend goes through one of these.
+
+    Args:
+        q_min, q_max: Joint limits [rad], (n,).
+        max_step: Largest change of a target per tick [rad], scalar or (n,).
+    """
+
+    def __init__(self, q_min: np.ndarray, q_max: np.ndarray, max_step: float | np.ndarray) -> None:
+        self.q_min = np.asarray(q_min, dtype=float)
+        self.q_max = np.asarray(q_max, dtype=float)
+        self.max_step = np.broadcast_to(np.asarray(max_step, dtype=float), self.q_min.shape).copy()
+        self._last: np.ndarray | None = None
+
+    def reset(self, q: np.ndarray) -> None:
+        """Start rate limiting from ``q`` (the measured or nominal pose)."""
+        self._last = np.clip(np.asarray(q, dtype=float), self.q_min, self.q_max)
+
+    def __call__(self, q_target: np.ndarray) -> np.ndarray:
+        q = np.asarray(q_target, dtype=float)
+        if not np.all(np.isfinite(q)):
+            raise SafetyError("refusing a joint target that is not finite")
+        q = np.clip(q, self.q_min, self.q_max)
+        if self._last is not None:
+            q = np.clip(q, self._last - self.max_step, self._last + self.max_step)
+        self._last = q
+        return q
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """One tick of the controller: the command and what is worth plotting.
+
+    Attributes:
+        command: Joint targets after limits.
+        estimate: The estimator's output.
+        cp_ref: CP reference xi_ref [m], (2,).
+        error: e = xi_ref - xi [m], (2,).
+        error_rate: Filtered e_dot [m/s], (2,).
+        group_output: Per group key, the law's output kp*e + kd*e_dot [rad] (0 when off).
+    """
+
+    command: Command
+    estimate: Estimate
+    cp_ref: np.ndarray
+    error: np.ndarray
+    error_rate: np.ndarray
+    group_output: MappingProxyType
+
+
+class BalanceController:
+    """Observation in, joint targets out.
+
+    Args:
+        config: The robot configuration.
+        gains: Initial gains (the configuration's defaults when omitted).
+        strategies: Enabled strategies, a subset of ``ankle, hip, arm``.
+        enabled: With the controller off, the nominal pose is held.
+        robot_model: A bound model to share; built from ``config`` when omitted.
+    """
+
+    def __init__(self, config: RobotConfig, gains: Gains | None = None,
+                 strategies: Iterable[str] | str = STRATEGIES, enabled: bool = True,
+                 robot_model: RobotModel | None = None) -> None:
+        self.config = config
+        self.rm = robot_model if robot_model is not None else RobotModel(config)
+        self.estimator = Estimator(config, self.rm)
+        self.gains = gains if gains is not None else Gains.defaults(config)
+        self.strategies = parse_strategies(strategies)
+        self.enabled = enabled
+        standing = self.rm.standing_pose()
+        self.cp_ref = standing.feet_center_xy + np.asarray(config.cp_ref_offset_xy)
+        self.limiter = CommandLimiter(self.rm.q_min, self.rm.q_max,
+                                      config.rate_limit_rad_s * config.control_period_s)
+        self._plane_axis = {"sagittal": 0, "lateral": 1}
+        self._groups = [(g.key, self._plane_axis[g.plane], g.strategy, self.rm.group_joint_index[g.key],
+                         np.array(g.signs)) for g in config.groups]
+        self._target = self.rm.q_nominal.copy()
+        self.reset()
+
+    def reset(self, q_measured: np.ndarray | None = None) -> None:
+        """Forget filter state; rate limiting restarts from ``q_measured`` (or nominal)."""
+        self.estimator.reset()
+        self.limiter.reset(self.rm.q_nominal if q_measured is None else q_measured)
+
+    def step(self, obs: Observation) -> ControlStep:
+        est = self.estimator.update(obs)
+        error = self.cp_ref - est.cp
+        error_rate = -est.cp_rate  # xi_ref is constant while standing
+        target = self._target
+        target[:] = self.rm.q_nominal
+        outputs: dict[str, float] = {}
+        gains = self.gains  # one read: a swap between ticks is atomic
+        for key, axis, strategy, idx, signs in self._groups:
+            if not self.enabled or strategy not in self.strategies:
+                outputs[key] = 0.0
+                continue
+            g = gains[key]
+            u = g.kp * error[axis] + g.kd * error_rate[axis]
+            outputs[key] = float(u)
+            target[idx] += signs * u
+        q = self.limiter(target)
+        return ControlStep(
+            command=Command(q_target=q),
+            estimate=est,
+            cp_ref=self.cp_ref.copy(),
+            error=error,
+            error_rate=error_rate,
+            group_output=MappingProxyType(outputs),
+        )

@@ -1,0 +1,194 @@
+"""State estimation from what a real robot has: joint encoders and one IMU.
+
+The estimator runs forward kinematics of the robot model (mujoco as a
+kinematics library, on its own ``MjData``) from the encoder angles and the IMU
+orientation. It assumes the feet do not slip:
+
+* Position: the floating base is rotated by the IMU orientation, lowered so the
+  lowest sole corner is on the ground (z = 0), and shifted so the centre of the
+  soles sits at the anchor the feet had at reset (the origin: the simulation
+  places the feet there, on a real robot it defines the frame).
+* Velocity: the contact points of the feet have zero velocity, which fixes the
+  base's linear velocity; the gyro gives the base's angular velocity and the
+  encoders the joint velocities. The CoM velocity is then the CoM Jacobian times
+  that velocity, lightly low-pass filtered. No finite differences of position,
+  so no lag from them.
+
+It never reads simulator ground truth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from controller.config import RobotConfig
+from controller.model import GRAVITY, RobotModel, convex_hull_xy
+from controller.types import Observation
+
+CONTACT_TOLERANCE_M = 0.003
+"""Sole corners within this height of the lowest one count as touching the ground."""
+
+
+def lowpass_alpha(cutoff_hz: float, dt: float) -> float:
+    """Smoothing factor of a first-order low-pass filter sampled every ``dt`` [s]."""
+    tau = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return dt / (dt + tau)
+
+
+def quat_to_mat(quat_wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (wxyz), shape (3, 3)."""
+    out = np.empty(9)
+    mujoco.mju_quat2Mat(out, np.asarray(quat_wxyz, dtype=float))
+    return out.reshape(3, 3)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The estimator's output for one tick (world frame, SI units).
+
+    Attributes:
+        time: [s].
+        com: CoM [m], (3,).
+        com_vel: CoM velocity [m/s], (3,), filtered.
+        cp: Capture point xi = c + c_dot / omega [m], (2,).
+        cp_rate: Filtered d(xi)/dt [m/s], (2,).
+        cmp: LIPM estimate of the CMP, xi - xi_dot / omega [m], (2,).
+        omega: LIPM natural frequency sqrt(g / z_c) [1/s].
+        support_polygon: CCW hull of the sole corners touching the ground [m], (k, 2).
+        feet_center: Centre of all sole corners [m], (2,).
+        feet_in_contact: Per foot, whether any corner touches the ground, (n_feet,).
+        tilt: Angle between the floating base's z axis and the vertical [rad].
+    """
+
+    time: float
+    com: np.ndarray
+    com_vel: np.ndarray
+    cp: np.ndarray
+    cp_rate: np.ndarray
+    cmp: np.ndarray
+    omega: float
+    support_polygon: np.ndarray
+    feet_center: np.ndarray
+    feet_in_contact: np.ndarray
+    tilt: float
+
+
+class Estimator:
+    """CoM, CP, CMP and support polygon from encoders and the IMU.
+
+    Args:
+        config: The robot configuration.
+        robot_model: A bound model; built from ``config`` when omitted.
+    """
+
+    def __init__(self, config: RobotConfig, robot_model: RobotModel | None = None) -> None:
+        self.config = config
+        self.rm = robot_model if robot_model is not None else RobotModel(config)
+        m = self.rm.model
+        self._data = mujoco.MjData(m)
+        standing = self.rm.standing_pose()
+        self.com_height = standing.com_height
+        """Nominal CoM height z_c [m]; the LIPM's omega uses it."""
+        self.omega = math.sqrt(GRAVITY / self.com_height)
+        self.dt = config.control_period_s
+        self._alpha_vel = lowpass_alpha(config.com_vel_filter_hz, self.dt)
+        self._alpha_rate = lowpass_alpha(config.cp_rate_filter_hz, self.dt)
+        self._qpos = standing.qpos.copy()
+        self._qvel = np.zeros(m.nv)
+        self._anchor_xy = standing.feet_center_xy.copy()
+        nv = m.nv
+        self._jac_com = np.zeros((3, nv))
+        self._jacp = np.zeros((3, nv))
+        self._jacr = np.zeros((3, nv))
+        self._masses = m.body_mass[self.rm.robot_bodies]
+        self._n_feet = len(self.rm.foot_body_ids)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget filter state (call when the robot is reset)."""
+        self._com_vel: np.ndarray | None = None
+        self._cp_prev: np.ndarray | None = None
+        self._cp_rate = np.zeros(2)
+
+    def update(self, obs: Observation) -> Estimate:
+        """One estimate from one observation."""
+        rm, m, d = self.rm, self.rm.model, self._data
+        a = rm.root_qpos_adr
+        qpos = self._qpos
+        qpos[rm.qpos_adr] = obs.q
+        qpos[a:a + 3] = 0.0
+        qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+
+        # Base orientation from the IMU: R_world_base = R_world_imu * R_base_imu^T.
+        r_base_imu = d.site_xmat[rm.imu_site].reshape(3, 3)
+        r_world_imu = quat_to_mat(obs.imu_quat)
+        r = r_world_imu @ r_base_imu.T
+
+        # Positions in the base frame, rotated into the world, then anchored to the ground.
+        corners = rm.sole_corners_world(d) @ r.T  # (n_soles, 8, 3)
+        com = (self._masses @ d.xipos[rm.robot_bodies]) / self._masses.sum() @ r.T
+        z_ground = corners[:, :, 2].min()
+        touching = corners[:, :, 2] <= z_ground + CONTACT_TOLERANCE_M  # (n_soles, 8)
+        shift = np.empty(3)
+        shift[:2] = self._anchor_xy - corners[:, :, :2].reshape(-1, 2).mean(axis=0)
+        shift[2] = -z_ground
+        com = com + shift
+        corners = corners + shift
+
+        # Velocities: qvel with the base's angular velocity from the gyro (in the base
+        # frame, as MuJoCo's free joint holds it) and the joint velocities.
+        qvel = self._qvel
+        qvel[:] = 0.0
+        qvel[rm.dof_adr] = obs.qd
+        mujoco.mj_jacSite(m, d, None, self._jacr, rm.imu_site)
+        w_site_from_joints = self._jacr @ qvel
+        qvel[rm.root_dof_adr + 3:rm.root_dof_adr + 6] = r_base_imu @ obs.gyro - w_site_from_joints
+        # Zero velocity at the contact points fixes the base's linear velocity.
+        v_contact = np.zeros(3)
+        n_contact = 0
+        for foot in range(self._n_feet):
+            mask = touching[rm.sole_foot == foot]
+            if not mask.any():
+                continue
+            local = (corners[rm.sole_foot == foot][mask] - shift) @ r  # back to the base frame
+            mujoco.mj_jac(m, d, self._jacp, None, local.mean(axis=0), int(rm.foot_body_ids[foot]))
+            v_contact += self._jacp @ qvel
+            n_contact += 1
+        qvel[rm.root_dof_adr:rm.root_dof_adr + 3] = -v_contact / max(n_contact, 1)
+        mujoco.mj_jacSubtreeCom(m, d, self._jac_com, rm.root_body)
+        com_vel_raw = r @ (self._jac_com @ qvel)
+
+        if self._com_vel is None:
+            self._com_vel = com_vel_raw
+        else:
+            self._com_vel = self._com_vel + self._alpha_vel * (com_vel_raw - self._com_vel)
+        cp = com[:2] + self._com_vel[:2] / self.omega
+        if self._cp_prev is not None:
+            raw_rate = (cp - self._cp_prev) / self.dt
+            self._cp_rate = self._cp_rate + self._alpha_rate * (raw_rate - self._cp_rate)
+        self._cp_prev = cp
+        cmp = cp - self._cp_rate / self.omega
+
+        feet_in_contact = np.zeros(self._n_feet, dtype=bool)
+        feet_in_contact[np.unique(rm.sole_foot[touching.any(axis=1)])] = True
+        z_base = r[:, 2]
+        return Estimate(
+            time=obs.time,
+            com=com,
+            com_vel=self._com_vel.copy(),
+            cp=cp,
+            cp_rate=self._cp_rate.copy(),
+            cmp=cmp,
+            omega=self.omega,
+            support_polygon=convex_hull_xy(corners[touching][:, :2]),
+            feet_center=self._anchor_xy.copy(),
+            feet_in_contact=feet_in_contact,
+            tilt=float(math.acos(max(-1.0, min(1.0, z_base[2])))),
+        )

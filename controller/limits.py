@@ -1,0 +1,211 @@
+"""Physical capture limits of a robot model (CONTROL.md, "Physical limits").
+
+Everything is computed from the loaded model: mass, standing CoM height, the
+support polygon, the upper body's and the arms' inertia about the hip and
+shoulder pitch/roll axes, and those servos' torque and speed limits (speed from
+the torque-speed line: ``forcerange / damping``). The numbers say how close a
+controller gets to what physics allows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import mujoco
+import numpy as np
+
+from controller.config import RobotConfig
+from controller.model import GRAVITY, RobotModel, convex_hull_xy
+
+
+@dataclass(frozen=True)
+class FlywheelLimit:
+    """A hip or arm flywheel in one plane.
+
+    inertia [kg*m^2] about the joint axis, tau_max [N*m] (all joints of the group),
+    theta_max [rad] usable range, omega_max [rad/s] joint speed limit,
+    margin_m [m] the CP margin it adds, ceiling_m [m] the bound I*theta/(m*z_c).
+    """
+
+    inertia: float
+    tau_max: float
+    theta_max: float
+    omega_max: float
+    margin_m: float
+    ceiling_m: float
+
+
+@dataclass(frozen=True)
+class DirectionLimits:
+    """Largest instantaneous impulses [N*s] one direction allows, per strategy set."""
+
+    direction_deg: float
+    edge_distance_m: float
+    ankle_Ns: float
+    ankle_hip_Ns: float
+    ankle_hip_arm_Ns: float
+    one_step_Ns: float
+
+
+@dataclass(frozen=True)
+class CaptureLimits:
+    robot: str
+    mass_kg: float
+    com_height_m: float
+    omega: float
+    hip: dict[str, FlywheelLimit]
+    arm: dict[str, FlywheelLimit]
+    step_length_m: float
+    step_time_s: float
+    directions: tuple[DirectionLimits, ...]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def flywheel_margin(*, tau_max: float, inertia: float, theta_max: float, omega_max: float,
+                    mass: float, omega: float) -> float:
+    """CP margin [m] of a time-optimal swing that starts and ends at rest.
+
+    ``Delta = omega / (m g) * integral(e^(-omega t) tau(t) dt)`` for +tau_max until
+    the joint reaches its speed limit or half its range, coasting at the speed
+    limit, then -tau_max to rest at ``theta_max`` (bang-bang when unlimited).
+    """
+    if tau_max <= 0 or inertia <= 0 or theta_max <= 0:
+        return 0.0
+    acc = tau_max / inertia
+    t1 = math.sqrt(theta_max / acc)  # bang-bang half time
+    if acc * t1 > omega_max:  # speed-limited: accelerate, coast, decelerate
+        t1 = omega_max / acc
+        coast = (theta_max - acc * t1 * t1) / omega_max
+    else:
+        coast = 0.0
+
+    def integral(a: float, b: float) -> float:  # of e^(-omega t) over [a, b]
+        return (math.exp(-omega * a) - math.exp(-omega * b)) / omega
+
+    total = tau_max * (integral(0.0, t1) - integral(t1 + coast, 2 * t1 + coast))
+    return omega / (mass * GRAVITY) * total
+
+
+def _subtree_inertia_about_axis(m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int],
+                                point: np.ndarray, axis: np.ndarray) -> float:
+    total = 0.0
+    for b in bodies:
+        r = d.xipos[b] - point
+        rot = d.ximat[b].reshape(3, 3)
+        inertia_world = rot @ np.diag(m.body_inertia[b]) @ rot.T
+        r_perp = r - axis * (r @ axis)
+        total += float(axis @ inertia_world @ axis) + m.body_mass[b] * float(r_perp @ r_perp)
+    return total
+
+
+def _descendants(m: mujoco.MjModel, root: int) -> list[int]:
+    out = [root]
+    for b in range(root + 1, m.nbody):
+        if m.body_parentid[b] in out:
+            out.append(b)
+    return out
+
+
+def _group_flywheel(rm: RobotModel, d: mujoco.MjData, config: RobotConfig, key: str,
+                    legs: bool) -> FlywheelLimit | None:
+    if key not in config.group_keys:
+        return None
+    m = rm.model
+    g = config.group(key)
+    idx = rm.group_joint_index[key]
+    jids = rm.joint_ids[idx]
+    axis = d.xaxis[jids[0]] / np.linalg.norm(d.xaxis[jids[0]])
+    if legs:
+        # The hip strategy turns everything above the hips about the hip axis.
+        leg_bodies = set()
+        for j in jids:
+            leg_bodies.update(_descendants(m, int(m.jnt_bodyid[j])))
+        bodies = [b for b in rm.robot_bodies if b not in leg_bodies]
+        point = d.xanchor[jids].mean(axis=0)
+    else:
+        bodies = []
+        for j in jids:
+            bodies += _descendants(m, int(m.jnt_bodyid[j]))
+        point = d.xanchor[jids[0]]
+    inertia = _subtree_inertia_about_axis(m, d, bodies, point, axis) if legs else sum(
+        _subtree_inertia_about_axis(m, d, _descendants(m, int(m.jnt_bodyid[j])), d.xanchor[j],
+                                    d.xaxis[j] / np.linalg.norm(d.xaxis[j])) for j in jids)
+    acts = rm.actuator_ids[idx]
+    tau = float(np.sum(np.where(m.actuator_forcelimited[acts].astype(bool),
+                                np.abs(m.actuator_forcerange[acts, 1]), 10.0)))
+    damping = m.dof_damping[m.jnt_dofadr[jids]]
+    omega_max = float(np.min(np.where(damping > 0, tau / len(jids) / np.maximum(damping, 1e-9), 10.0)))
+    q0 = rm.q_nominal[idx]
+    signs = np.array(g.signs)
+    # Usable range: from nominal to the nearer joint limit in the direction the law drives.
+    room = np.minimum(np.where(signs > 0, rm.q_max[idx] - q0, q0 - rm.q_min[idx]),
+                      np.where(signs > 0, q0 - rm.q_min[idx], rm.q_max[idx] - q0))
+    theta_max = float(min(np.min(room), math.pi / 2))
+    return FlywheelLimit(inertia=float(inertia), tau_max=tau, theta_max=theta_max, omega_max=omega_max,
+                         margin_m=0.0, ceiling_m=0.0)
+
+
+def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *,
+                   directions_deg: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0),
+                   step_length_m: float = 0.10, step_time_s: float = 0.3) -> CaptureLimits:
+    """The capture limits of the configured robot, per push direction."""
+    rm = robot_model if robot_model is not None else RobotModel(config)
+    stand = rm.standing_pose()
+    m = rm.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = stand.qpos
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mass, z_c = rm.total_mass, stand.com_height
+    omega = math.sqrt(GRAVITY / z_c)
+    polygon = convex_hull_xy(rm.sole_corners_world(d).reshape(-1, 3)[:, :2])
+    ref = stand.feet_center_xy + np.asarray(config.cp_ref_offset_xy)
+
+    hip: dict[str, FlywheelLimit] = {}
+    arm: dict[str, FlywheelLimit] = {}
+    for plane in ("sagittal", "lateral"):
+        for table, names, legs in ((hip, ("hip",), True), (arm, ("shoulder", "elbow"), False)):
+            for name in names:
+                fw = _group_flywheel(rm, d, config, f"{plane}.{name}", legs)
+                if fw is None:
+                    continue
+                margin = flywheel_margin(tau_max=fw.tau_max, inertia=fw.inertia, theta_max=fw.theta_max,
+                                         omega_max=fw.omega_max, mass=mass, omega=omega)
+                ceiling = fw.inertia * fw.theta_max / (mass * z_c)
+                table[f"{plane}.{name}"] = FlywheelLimit(**{**asdict(fw), "margin_m": float(min(margin, ceiling)),
+                                                            "ceiling_m": float(ceiling)})
+
+    out = []
+    for deg in directions_deg:
+        a = math.radians(deg)
+        u = np.array([math.cos(a), math.sin(a)])
+        edge = _distance_to_edge(ref, u, polygon)
+        plane = "sagittal" if abs(u[0]) >= abs(u[1]) else "lateral"
+        d_hip = sum(v.margin_m for k, v in hip.items() if k.startswith(plane))
+        d_arm = sum(v.margin_m for k, v in arm.items() if k.startswith(plane))
+        step = step_length_m * math.exp(-omega * step_time_s)
+        mo = mass * omega
+        out.append(DirectionLimits(direction_deg=deg, edge_distance_m=edge, ankle_Ns=mo * edge,
+                                   ankle_hip_Ns=mo * (edge + d_hip), ankle_hip_arm_Ns=mo * (edge + d_hip + d_arm),
+                                   one_step_Ns=mo * (edge + d_hip + d_arm + step)))
+    return CaptureLimits(robot=config.name, mass_kg=mass, com_height_m=z_c, omega=omega, hip=hip, arm=arm,
+                         step_length_m=step_length_m, step_time_s=step_time_s, directions=tuple(out))
+
+
+def _distance_to_edge(point: np.ndarray, u: np.ndarray, polygon: np.ndarray) -> float:
+    """Distance [m] from ``point`` along ``u`` to the polygon's boundary."""
+    best = math.inf
+    for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
+        e = b - a
+        den = u[0] * (-e[1]) - u[1] * (-e[0])
+        if abs(den) < 1e-12:
+            continue
+        rhs = a - point
+        t = (rhs[0] * (-e[1]) - rhs[1] * (-e[0])) / den
+        s = (u[0] * rhs[1] - u[1] * rhs[0]) / den
+        if t >= 0 and -1e-9 <= s <= 1 + 1e-9:
+            best = min(best, t)
+    return float(best)

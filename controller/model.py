@@ -1,0 +1,226 @@
+"""The robot model as a kinematics library: indices, feet, limits, the standing pose.
+
+:class:`RobotModel` binds a :class:`~controller.config.RobotConfig` to a compiled
+MuJoCo model and checks that they agree (every joint exists, is a hinge and is
+driven by a position actuator; the feet, soles, IMU site and push body exist).
+It never steps physics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from controller.config import RobotConfig
+from controller.errors import ConfigError
+
+GRAVITY = 9.81
+"""[m/s^2]; the estimator and the limits use it, the simulation uses the model's."""
+
+# The 8 corners of a unit box, scaled by a box geom's half sizes.
+_BOX_CORNERS = np.array(
+    [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float
+)
+
+
+def load_mj_model(config: RobotConfig) -> mujoco.MjModel:
+    """Compile the configuration's model file."""
+    try:
+        return mujoco.MjModel.from_xml_path(str(config.model_path))
+    except Exception as exc:  # mujoco raises ValueError with the parser's message
+        raise ConfigError(f"cannot load model {config.model_path}: {exc}") from exc
+
+
+@dataclass(frozen=True)
+class StandingPose:
+    """The nominal pose with the feet flat on the ground, centred at the origin.
+
+    Attributes:
+        qpos: Full qpos, shape (nq,).
+        com: CoM [m], shape (3,).
+        feet_center_xy: Centre of all sole corners [m], shape (2,), (0, 0) by construction.
+        com_height: CoM height above the ground [m].
+    """
+
+    qpos: np.ndarray
+    com: np.ndarray
+    feet_center_xy: np.ndarray
+    com_height: float
+
+
+class RobotModel:
+    """A configuration bound to a compiled model (kinematics only).
+
+    Args:
+        config: The robot configuration.
+        model: A compiled model; loaded from ``config.model_path`` when omitted.
+            It may hold more bodies than the robot (a push ball); indices stay valid.
+    """
+
+    def __init__(self, config: RobotConfig, model: mujoco.MjModel | None = None) -> None:
+        self.config = config
+        self.model = model if model is not None else load_mj_model(config)
+        m = self.model
+
+        def _id(kind: mujoco.mjtObj, name: str, what: str) -> int:
+            i = mujoco.mj_name2id(m, kind, name)
+            if i < 0:
+                raise ConfigError(f"{config.name}: the model has no {what} named {name!r}")
+            return i
+
+        joint_ids = [_id(mujoco.mjtObj.mjOBJ_JOINT, j, "joint") for j in config.joints]
+        for j, jid in zip(config.joints, joint_ids, strict=True):
+            if m.jnt_type[jid] != mujoco.mjtJoint.mjJNT_HINGE:
+                raise ConfigError(f"{config.name}: joint {j!r} is not a hinge")
+        self.joint_ids = np.array(joint_ids)
+        self.qpos_adr = m.jnt_qposadr[self.joint_ids].copy()
+        self.dof_adr = m.jnt_dofadr[self.joint_ids].copy()
+
+        # One position actuator per configured joint, in joint order.
+        act_of_joint = {int(m.actuator_trnid[a, 0]): a for a in range(m.nu)
+                        if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT}
+        missing = [j for j, jid in zip(config.joints, joint_ids, strict=True) if jid not in act_of_joint]
+        if missing:
+            raise ConfigError(f"{config.name}: no actuator drives joint(s) {', '.join(missing)}")
+        self.actuator_ids = np.array([act_of_joint[jid] for jid in joint_ids])
+
+        free = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
+                and m.body_rootid[m.jnt_bodyid[j]] == m.body_rootid[m.jnt_bodyid[joint_ids[0]]]]
+        if not free:
+            raise ConfigError(f"{config.name}: the robot has no free joint (a floating base is needed)")
+        self.root_joint = free[0]
+        self.root_body = int(m.jnt_bodyid[self.root_joint])
+        self.root_qpos_adr = int(m.jnt_qposadr[self.root_joint])
+        self.root_dof_adr = int(m.jnt_dofadr[self.root_joint])
+        # Bodies of the robot (the subtree of the root body), for mass and CoM.
+        self.robot_bodies = np.array([b for b in range(m.nbody) if m.body_rootid[b] == self.root_body])
+        self.total_mass = float(m.body_subtreemass[self.root_body])
+
+        self.foot_body_ids = np.array([_id(mujoco.mjtObj.mjOBJ_BODY, b, "body") for b in config.foot_bodies])
+        if config.sole_geoms:
+            soles = [_id(mujoco.mjtObj.mjOBJ_GEOM, g, "geom") for g in config.sole_geoms]
+        else:
+            soles = [g for g in range(m.ngeom) if m.geom_bodyid[g] in set(self.foot_body_ids.tolist())
+                     and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX]
+            if not soles:
+                raise ConfigError(f"{config.name}: the foot bodies have no box geoms to use as soles")
+        for g in soles:
+            if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
+                raise ConfigError(f"{config.name}: sole geom {m.geom(g).name!r} is not a box")
+            if m.geom_bodyid[g] not in set(self.foot_body_ids.tolist()):
+                raise ConfigError(f"{config.name}: sole geom {m.geom(g).name!r} is not on a foot body")
+        self.sole_geom_ids = np.array(soles)
+        # Which foot each sole belongs to (index into foot_body_ids).
+        self.sole_foot = np.array([list(self.foot_body_ids).index(m.geom_bodyid[g]) for g in soles])
+        # Corners of every sole in its geom frame, shape (n_soles, 8, 3).
+        self.sole_corners_local = _BOX_CORNERS[None, :, :] * m.geom_size[self.sole_geom_ids][:, None, :]
+
+        self.imu_site = _id(mujoco.mjtObj.mjOBJ_SITE, config.imu_site, "site")
+        self.push_body = _id(mujoco.mjtObj.mjOBJ_BODY, config.push_body, "body")
+        self.push_site = (_id(mujoco.mjtObj.mjOBJ_SITE, config.push_site, "site")
+                          if config.push_site else None)
+
+        # Joint limits [rad], intersected with the actuator control range.
+        lo = np.full(len(joint_ids), -np.inf)
+        hi = np.full(len(joint_ids), np.inf)
+        limited = m.jnt_limited[self.joint_ids].astype(bool)
+        lo[limited] = m.jnt_range[self.joint_ids[limited], 0]
+        hi[limited] = m.jnt_range[self.joint_ids[limited], 1]
+        ctrl_limited = m.actuator_ctrllimited[self.actuator_ids].astype(bool)
+        lo[ctrl_limited] = np.maximum(lo[ctrl_limited], m.actuator_ctrlrange[self.actuator_ids[ctrl_limited], 0])
+        hi[ctrl_limited] = np.minimum(hi[ctrl_limited], m.actuator_ctrlrange[self.actuator_ids[ctrl_limited], 1])
+        self.q_min, self.q_max = lo, hi
+
+        self.q_nominal = np.array(config.nominal_vector())
+        outside = (self.q_nominal < self.q_min) | (self.q_nominal > self.q_max)
+        if outside.any():
+            names = [config.joints[i] for i in np.flatnonzero(outside)]
+            raise ConfigError(f"{config.name}: nominal pose outside joint limits for {', '.join(names)}")
+        self.group_joint_index = {
+            g.key: np.array([config.joints.index(j) for j in g.joints]) for g in config.groups
+        }
+        self._standing: StandingPose | None = None
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_ids)
+
+    def sole_corners_world(self, data: mujoco.MjData) -> np.ndarray:
+        """Sole corners in the world after kinematics, shape (n_soles, 8, 3)."""
+        xpos = data.geom_xpos[self.sole_geom_ids]
+        xmat = data.geom_xmat[self.sole_geom_ids].reshape(-1, 3, 3)
+        return xpos[:, None, :] + np.einsum("gij,gkj->gki", xmat, self.sole_corners_local)
+
+    def com(self, data: mujoco.MjData) -> np.ndarray:
+        """Whole-robot CoM [m] after kinematics, shape (3,)."""
+        masses = self.model.body_mass[self.robot_bodies]
+        return masses @ data.xipos[self.robot_bodies] / masses.sum()
+
+    def standing_pose(self) -> StandingPose:
+        """Nominal pose, upright, soles on z = 0, feet centred on the origin (cached)."""
+        if self._standing is None:
+            m = self.model
+            d = mujoco.MjData(m)
+            qpos = m.qpos0.copy()
+            qpos[self.qpos_adr] = self.q_nominal
+            a = self.root_qpos_adr
+            qpos[a:a + 3] = 0.0
+            qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
+            d.qpos[:] = qpos
+            mujoco.mj_kinematics(m, d)
+            corners = self.sole_corners_world(d).reshape(-1, 3)
+            shift = np.array([-corners[:, 0].mean(), -corners[:, 1].mean(), -corners[:, 2].min()])
+            qpos[a:a + 3] += shift
+            d.qpos[:] = qpos
+            mujoco.mj_kinematics(m, d)
+            com = self.com(d)
+            corners = self.sole_corners_world(d).reshape(-1, 3)
+            self._standing = StandingPose(qpos=qpos, com=com, feet_center_xy=corners[:, :2].mean(axis=0),
+                                          com_height=float(com[2]))
+        return self._standing
+
+
+def convex_hull_xy(points: np.ndarray) -> np.ndarray:
+    """Counter-clockwise convex hull of 2-D points (Andrew's monotone chain), shape (k, 2)."""
+    pts = np.unique(np.round(np.asarray(points, dtype=float)[:, :2], 9), axis=0)
+    if len(pts) <= 2:
+        return pts
+
+    def half(seq: np.ndarray) -> list[np.ndarray]:
+        out: list[np.ndarray] = []
+        for p in seq:
+            while len(out) >= 2 and _cross2(out[-1] - out[-2], p - out[-2]) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower = half(pts)
+    upper = half(pts[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _cross2(a: np.ndarray, b: np.ndarray) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
+def point_in_polygon(point: np.ndarray, polygon: np.ndarray, margin: float = 0.0) -> bool:
+    """True when ``point`` lies inside the CCW convex ``polygon`` by at least ``-margin`` [m]."""
+    return signed_distance_to_polygon(point, polygon) <= margin
+
+
+def signed_distance_to_polygon(point: np.ndarray, polygon: np.ndarray) -> float:
+    """Signed distance [m] from a point to a CCW convex polygon: negative inside."""
+    if len(polygon) < 3:
+        return float(np.min(np.linalg.norm(polygon - point, axis=1))) if len(polygon) else np.inf
+    a = polygon
+    b = np.roll(polygon, -1, axis=0)
+    edge = b - a
+    normal = np.stack([edge[:, 1], -edge[:, 0]], axis=1) / np.linalg.norm(edge, axis=1)[:, None]
+    side = np.einsum("ij,ij->i", point - a, normal)  # > 0 outside that edge
+    if side.max() <= 0:
+        return float(side.max())
+    t = np.clip(np.einsum("ij,ij->i", point - a, edge) / np.einsum("ij,ij->i", edge, edge), 0.0, 1.0)
+    closest = a + t[:, None] * edge
+    return float(np.min(np.linalg.norm(closest - point, axis=1)))
