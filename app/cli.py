@@ -110,7 +110,8 @@ def cmd_limits(args: argparse.Namespace) -> int:
     from controller.limits import capture_limits
 
     config = _robot(args)
-    limits = capture_limits(config, step_length_m=args.step_length, step_time_s=args.step_time)
+    limits = capture_limits(config, step_length_m=args.step_length, step_time_s=args.step_time,
+                            duration_s=args.duration)
     if args.json:
         print(json.dumps(limits.to_dict(), indent=2))
         return 0
@@ -119,7 +120,8 @@ def cmd_limits(args: argparse.Namespace) -> int:
     for name, fw in {**limits.hip, **limits.arm}.items():
         print(f"  flywheel {name:<18} I {fw.inertia:.4f} kg*m^2, tau {fw.tau_max:.2f} N*m, theta {fw.theta_max:.2f} rad,"
               f" speed {fw.omega_max:.2f} rad/s -> margin {1000 * fw.margin_m:.1f} mm")
-    print(f"  {'direction':>9} {'edge [m]':>9} {'ankle':>8} {'+hip':>8} {'+arms':>8} {'1 step':>8}   [N*s]")
+    print(f"  largest impulses [N*s] for {'instantaneous pushes' if not args.duration else f'{args.duration:g} s pushes'}:")
+    print(f"  {'direction':>9} {'edge [m]':>9} {'ankle':>8} {'+hip':>8} {'+arms':>8} {'1 step':>8}")
     for d in limits.directions:
         print(f"  {d.direction_deg:>9g} {d.edge_distance_m:>9.3f} {d.ankle_Ns:>8.3f} {d.ankle_hip_Ns:>8.3f} "
               f"{d.ankle_hip_arm_Ns:>8.3f} {d.one_step_Ns:>8.3f}")
@@ -184,6 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_robot_args(p)
     p.add_argument("--step-length", type=_finite("--step-length", 0, 1), default=0.10)
     p.add_argument("--step-time", type=_finite("--step-time", 0.05, 2), default=0.3)
+    p.add_argument("--duration", type=_finite("--duration", 0, 5), default=0.0,
+                   help="push duration [s] the impulses are for (0 = instantaneous)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_limits)
 

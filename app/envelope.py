@@ -92,7 +92,7 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
             results[(s, d)] = v
             if progress:
                 progress(i, len(jobs))
-    limits = capture_limits(config, directions_deg=directions)
+    limits = capture_limits(config, directions_deg=directions, duration_s=duration_s)
     limit_of = {"off": "ankle_Ns", "ankle": "ankle_Ns", "ankle+hip": "ankle_hip_Ns",
                 "ankle+hip+arm": "ankle_hip_arm_Ns"}
     by_dir = {lim.direction_deg: lim for lim in limits.directions}

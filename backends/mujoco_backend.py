@@ -97,7 +97,11 @@ def _add_ball(spec: mujoco.MjSpec, config: RobotConfig, ball: BallPush) -> None:
     mujoco.mj_kinematics(rm.model, d)
     a = math.radians(ball.direction_deg)
     u = np.array([math.cos(a), math.sin(a), 0.0])
-    p0 = d.site_xpos[rm.push_site] if rm.push_site is not None else d.xpos[rm.push_body]
+    if rm.push_site is not None:
+        p0 = d.site_xpos[rm.push_site]
+    else:
+        local = np.array(config.push_point) if config.push_point is not None else np.zeros(3)
+        p0 = d.xpos[rm.push_body] + d.xmat[rm.push_body].reshape(3, 3) @ local
     # The rear surface of the push body's geoms along -u (their bounding boxes).
     m = rm.model
     geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == rm.push_body and m.geom_contype[g]]
@@ -239,6 +243,8 @@ class MuJoCoBackend(Backend, SimulationExtras):
             self._push_point_local = np.asarray(request.point, dtype=float)
         elif request.body is None and self.rm.push_site is not None:
             self._push_point_local = self.model.site_pos[self.rm.push_site].copy()
+        elif request.body is None and self.config.push_point is not None:
+            self._push_point_local = np.array(self.config.push_point)
         else:
             self._push_point_local = np.zeros(3)
 

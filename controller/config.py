@@ -85,6 +85,7 @@ class RobotConfig:
     imu_site: str
     push_body: str
     push_site: str | None
+    push_point: tuple[float, float, float] | None = None
     control_period_s: float = 0.01
     physics_dt_s: float = 0.002
     rate_limit_rad_s: float = 6.0
@@ -202,7 +203,13 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
     imu = _need(data, "imu", dict, where)
     _check_keys(imu, {"site"}, f"{where}.imu")
     push = _need(data, "push", dict, where)
-    _check_keys(push, {"body", "site"}, f"{where}.push")
+    _check_keys(push, {"body", "site", "point"}, f"{where}.push")
+    point = push.get("point")
+    if point is not None and not (isinstance(point, list) and len(point) == 3
+                                  and all(isinstance(v, (int, float)) and math.isfinite(v) for v in point)):
+        raise ConfigError(f"{where}.push.point: expected [x, y, z] in the push body's frame [m]")
+    if point is not None and "site" in push:
+        raise ConfigError(f"{where}.push: give a site or a point, not both")
     feet = _need(data, "feet", dict, where)
     _check_keys(feet, {"bodies", "soles"}, f"{where}.feet")
     foot_bodies = tuple(_need(feet, "bodies", list, f"{where}.feet"))
@@ -267,6 +274,7 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
         imu_site=_need(imu, "site", str, f"{where}.imu"),
         push_body=_need(push, "body", str, f"{where}.push"),
         push_site=push.get("site"),
+        push_point=tuple(float(v) for v in point) if point is not None else None,
         control_period_s=period,
         physics_dt_s=physics_dt,
         rate_limit_rad_s=_num(control, "rate_limit_rad_s", f"{where}.control", 6.0, lo=0.0, lo_open=True),

@@ -58,6 +58,7 @@ class CaptureLimits:
     arm: dict[str, FlywheelLimit]
     step_length_m: float
     step_time_s: float
+    duration_s: float
     directions: tuple[DirectionLimits, ...]
 
     def to_dict(self) -> dict:
@@ -148,10 +149,23 @@ def _group_flywheel(rm: RobotModel, d: mujoco.MjData, config: RobotConfig, key: 
                          margin_m=0.0, ceiling_m=0.0)
 
 
+def duration_factor(omega: float, duration_s: float) -> float:
+    """How much more impulse a push of duration T may carry than an instantaneous one.
+
+    From ``F_max = m omega^2 d / (1 - e^(-omega T))``: ``J_max(T) = J_max(0) * omega T / (1 - e^(-omega T))``.
+    """
+    x = omega * duration_s
+    return 1.0 if x < 1e-9 else x / (1.0 - math.exp(-x))
+
+
 def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *,
                    directions_deg: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0),
-                   step_length_m: float = 0.10, step_time_s: float = 0.3) -> CaptureLimits:
-    """The capture limits of the configured robot, per push direction."""
+                   step_length_m: float = 0.10, step_time_s: float = 0.3,
+                   duration_s: float = 0.0) -> CaptureLimits:
+    """The capture limits of the configured robot, per push direction.
+
+    Impulses are for pushes of ``duration_s`` (0 = instantaneous, the CONTROL.md figures).
+    """
     rm = robot_model if robot_model is not None else RobotModel(config)
     stand = rm.standing_pose()
     m = rm.model
@@ -187,12 +201,13 @@ def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *
         d_hip = sum(v.margin_m for k, v in hip.items() if k.startswith(plane))
         d_arm = sum(v.margin_m for k, v in arm.items() if k.startswith(plane))
         step = step_length_m * math.exp(-omega * step_time_s)
-        mo = mass * omega
+        mo = mass * omega * duration_factor(omega, duration_s)
         out.append(DirectionLimits(direction_deg=deg, edge_distance_m=edge, ankle_Ns=mo * edge,
                                    ankle_hip_Ns=mo * (edge + d_hip), ankle_hip_arm_Ns=mo * (edge + d_hip + d_arm),
                                    one_step_Ns=mo * (edge + d_hip + d_arm + step)))
     return CaptureLimits(robot=config.name, mass_kg=mass, com_height_m=z_c, omega=omega, hip=hip, arm=arm,
-                         step_length_m=step_length_m, step_time_s=step_time_s, directions=tuple(out))
+                         step_length_m=step_length_m, step_time_s=step_time_s, duration_s=duration_s,
+                         directions=tuple(out))
 
 
 def _distance_to_edge(point: np.ndarray, u: np.ndarray, polygon: np.ndarray) -> float:

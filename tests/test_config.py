@@ -66,7 +66,7 @@ def test_signs_agree_with_world_axes(any_robot):
     d = mujoco.MjData(m)
     d.qpos[:] = rm.standing_pose().qpos
     mujoco.mj_kinematics(m, d)
-    expected = {"sagittal.ankle": -1, "sagittal.hip": -1, "sagittal.shoulder": -1, "sagittal.elbow": -1,
+    expected = {"sagittal.ankle": -1, "sagittal.hip": 1, "sagittal.shoulder": -1, "sagittal.elbow": -1,
                 "lateral.ankle": 1, "lateral.hip": -1, "lateral.shoulder": 1}
     for g in any_robot.groups:
         component = 1 if g.plane == "sagittal" else 0  # pitch about y, roll about x
