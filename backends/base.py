@@ -131,6 +131,10 @@ class Backend(ABC):
     def close(self) -> None:
         """Release everything (idempotent)."""
 
+    @abstractmethod
+    def resume(self) -> None:
+        """Leave the stopped state (after an e-stop release); hardware re-arms explicitly."""
+
     @property
     def is_simulation(self) -> bool:
         return isinstance(self, SimulationExtras)

@@ -180,6 +180,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
         self._rng = np.random.default_rng(self.realism.seed)
         self._gyro_bias = self._rng.normal(0.0, self.realism.gyro_bias, 3) if self.realism.gyro_bias else np.zeros(3)
         self._pending: np.ndarray | None = None
+        self._stopped_at: np.ndarray | None = None
         self._applied = self.rm.q_nominal.copy()
         self._push_steps_left = 0
         self._push_force = np.zeros(3)
@@ -206,6 +207,8 @@ class MuJoCoBackend(Backend, SimulationExtras):
         q = np.asarray(command.q_target, dtype=float)
         if q.shape != (self.rm.n_joints,) or not np.all(np.isfinite(q)):
             raise BackendError(f"command must be {self.rm.n_joints} finite joint targets")
+        if self._stopped_at is not None:
+            q = self._stopped_at  # stopped: hold, whatever is commanded
         q = np.clip(q, self._ctrl_lo, self._ctrl_hi)  # last line; the controller limits first
         if self.realism.latency_ticks:
             q, self._pending = (self._pending if self._pending is not None else self._applied), q
@@ -226,8 +229,12 @@ class MuJoCoBackend(Backend, SimulationExtras):
         return self._observe()
 
     def stop(self) -> None:
-        """Hold the current position (the simulated servos stay on)."""
-        self.data.ctrl[self.rm.actuator_ids] = self.data.qpos[self.rm.qpos_adr]
+        """Hold the current position (the simulated servos stay on) until :meth:`resume`."""
+        self._stopped_at = self.data.qpos[self.rm.qpos_adr].copy()
+        self.data.ctrl[self.rm.actuator_ids] = self._stopped_at
+
+    def resume(self) -> None:
+        self._stopped_at = None
 
     def close(self) -> None:
         self._closed = True

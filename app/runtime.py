@@ -1,0 +1,494 @@
+"""The live runtime: one thread owns the backend and runs the control loop.
+
+HTTP handlers and GUI callbacks never touch the backend or the controller.
+They call :meth:`Runtime.submit` (through the helpers below), which puts a
+command on a queue and returns a :class:`concurrent.futures.Future`; the loop
+applies queued commands at the start of a tick. Readers get the latest
+:class:`Snapshot`, an immutable value swapped once per tick.
+
+Pacing is real time through :class:`RateLimiter`, which never bursts to catch
+up after a late tick and counts late ticks.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from app.telemetry import TelemetryRing, telemetry_columns
+from app.trials import TrialBook
+from backends.base import Backend, BackendError, PushRequest, SimulationExtras
+from controller.balance import BalanceController
+from controller.config import STRATEGIES, RobotConfig
+from controller.errors import SafetyError
+from controller.gains import Gains
+from controller.model import RobotModel, convex_hull_xy
+from controller.types import Command
+
+log = logging.getLogger("pushlab.runtime")
+
+
+class RateLimiter:
+    """Sleeps until the next tick of a fixed period; never bursts after a late tick.
+
+    Args:
+        period: [s].
+        clock, sleep: Injected for tests (a fake clock); ``time.perf_counter``/``time.sleep``.
+        late_tolerance: A tick that starts more than this after its deadline is late [s].
+    """
+
+    def __init__(self, period: float, *, clock: Callable[[], float] = time.perf_counter,
+                 sleep: Callable[[float], None] = time.sleep, late_tolerance: float = 0.001) -> None:
+        self.period = period
+        self._clock = clock
+        self._sleep = sleep
+        self.late_tolerance = late_tolerance
+        self._next = clock() + period
+        self.late_ticks = 0
+        self.lateness = 0.0
+        """How late the last tick was [s] (0 when on time)."""
+
+    def sleep(self) -> float:
+        now = self._clock()
+        remaining = self._next - now
+        if remaining > 0:
+            self._sleep(remaining)
+            self._next += self.period
+            self.lateness = 0.0
+        else:
+            self.lateness = -remaining
+            if self.lateness > self.late_tolerance:
+                self.late_ticks += 1
+            self._next = now + self.period  # start afresh: no burst of catch-up ticks
+        return self.lateness
+
+
+@dataclass(frozen=True)
+class LoopStats:
+    ticks: int
+    late_ticks: int
+    period_p50_ms: float
+    period_p99_ms: float
+    period_max_ms: float
+    step_p50_us: float
+    step_p99_us: float
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The latest state, immutable. Arrays are world frame, SI units."""
+
+    time: float
+    tick: int
+    com: np.ndarray
+    cp_est: np.ndarray
+    cp_true: np.ndarray | None
+    cp_ref: np.ndarray
+    cop: np.ndarray | None
+    cmp_est: np.ndarray
+    cmp_true: np.ndarray | None
+    support_polygon: np.ndarray
+    support_polygon_true: np.ndarray | None
+    fallen: bool
+    tilt: float
+    controller_enabled: bool
+    strategies: tuple[str, ...]
+    gains_version: int
+    estop: bool
+    push_force: np.ndarray | None
+    group_output: dict[str, float]
+    q: np.ndarray
+    loop: LoopStats
+    backend: str
+    status: str
+    error: str | None
+    trial: dict | None
+    body_poses: np.ndarray | None = None
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (computed once per snapshot)."""
+        cached = self._cache.get("dict")
+        if cached is not None:
+            return cached
+
+        def arr(a: np.ndarray | None) -> list | None:
+            if a is None:
+                return None
+            a = np.asarray(a, dtype=float)
+            if not np.all(np.isfinite(a)):
+                return None
+            return a.round(6).tolist()
+
+        out = {
+            "time": round(self.time, 4), "tick": self.tick, "com": arr(self.com), "cp_est": arr(self.cp_est),
+            "cp_true": arr(self.cp_true), "cp_ref": arr(self.cp_ref), "cop": arr(self.cop),
+            "cmp_est": arr(self.cmp_est), "cmp_true": arr(self.cmp_true),
+            "support_polygon": arr(self.support_polygon), "support_polygon_true": arr(self.support_polygon_true),
+            "fallen": self.fallen, "tilt": round(self.tilt, 5), "controller_enabled": self.controller_enabled,
+            "strategies": list(self.strategies), "gains_version": self.gains_version, "estop": self.estop,
+            "push_force": arr(self.push_force), "group_output": {k: round(v, 5) for k, v in self.group_output.items()},
+            "loop": self.loop.__dict__, "backend": self.backend, "status": self.status, "error": self.error,
+            "trial": self.trial,
+        }
+        self._cache["dict"] = out
+        return out
+
+
+@dataclass(frozen=True)
+class GainsChange:
+    version: int
+    time: float
+    wall_time: float
+    source: str
+    gains: dict
+
+
+class Runtime:
+    """Owns one backend and one controller; runs the loop in its own thread.
+
+    Args:
+        config: The robot configuration.
+        backend_factory: Builds the backend (called in the loop thread).
+        gains: Initial gains (the configuration's defaults when omitted).
+        telemetry_seconds: Length of the telemetry ring [s] (at least 60).
+        trials: Where trials are kept (in memory when omitted).
+        realtime: Pace at the control rate (False: as fast as possible, for tests).
+    """
+
+    def __init__(self, config: RobotConfig, backend_factory: Callable[[], Backend], *,
+                 gains: Gains | None = None, telemetry_seconds: float = 60.0, trials: TrialBook | None = None,
+                 realtime: bool = True, backend_name: str = "mujoco") -> None:
+        self.config = config
+        self._backend_factory = backend_factory
+        self.backend_name = backend_name
+        self.rm = RobotModel(config)
+        self.controller = BalanceController(config, gains=gains, robot_model=self.rm)
+        self.columns = telemetry_columns(config)
+        self.telemetry = TelemetryRing(self.columns, int(math.ceil(max(telemetry_seconds, 60.0)
+                                                                   / config.control_period_s)) + 1)
+        self.trials = trials or TrialBook()
+        self.realtime = realtime
+        self._queue: queue.Queue[tuple[Callable[[], Any], Future]] = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._running = threading.Event()
+        self._started = threading.Event()
+        self._gains_version = 0
+        self.gains_log: deque[GainsChange] = deque(maxlen=1000)
+        self._log_gains("initial")
+        self._estop = False
+        self._hold: np.ndarray | None = None
+        self._error: str | None = None
+        self._periods = deque(maxlen=2000)
+        self._steps_us = deque(maxlen=2000)
+        self._limiter: RateLimiter | None = None
+        self.backend: Backend | None = None
+        self._snapshot: Snapshot | None = None
+        self._ticks = 0
+        self._listeners: list[Callable[[Snapshot], None]] = []
+
+    # -- lifecycle -------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._running.set()
+        self._thread = threading.Thread(target=self._run, name="pushlab-runtime", daemon=True)
+        self._thread.start()
+        if not self._started.wait(timeout=30.0):
+            raise RuntimeError("the runtime did not start within 30 s")
+        if self._error and self._snapshot is None:
+            raise RuntimeError(self._error)
+
+    def stop(self) -> None:
+        self._running.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+            self._thread = None
+
+    def add_listener(self, fn: Callable[[Snapshot], None]) -> None:
+        """Called from the loop thread after each tick with the new snapshot; keep it cheap."""
+        self._listeners.append(fn)
+
+    @property
+    def snapshot(self) -> Snapshot:
+        snap = self._snapshot
+        if snap is None:
+            raise RuntimeError("the runtime has not produced a snapshot yet")
+        return snap
+
+    @property
+    def is_simulation(self) -> bool:
+        return isinstance(self.backend, SimulationExtras)
+
+    # -- commands (any thread) -------------------------------------------------------------------
+
+    def submit(self, fn: Callable[[], Any]) -> Future:
+        fut: Future = Future()
+        if not self._running.is_set():
+            fut.set_exception(RuntimeError("the runtime is not running"))
+            return fut
+        self._queue.put((fn, fut))
+        return fut
+
+    def set_gains(self, gains: Gains, source: str = "api") -> Future:
+        def apply() -> int:
+            self.controller.gains = gains
+            self._log_gains(source)
+            return self._gains_version
+
+        return self.submit(apply)
+
+    @property
+    def gains(self) -> Gains:
+        return self.controller.gains
+
+    @property
+    def gains_version(self) -> int:
+        return self._gains_version
+
+    def set_controller(self, enabled: bool | None = None, strategies: frozenset[str] | None = None) -> Future:
+        def apply() -> dict:
+            if enabled is not None:
+                self.controller.enabled = enabled
+            if strategies is not None:
+                self.controller.strategies = frozenset(strategies)
+            return {"enabled": self.controller.enabled, "strategies": sorted(self.controller.strategies)}
+
+        return self.submit(apply)
+
+    def push(self, request: PushRequest) -> Future:
+        def apply() -> dict:
+            if not isinstance(self.backend, SimulationExtras):
+                raise SafetyError("pushes on a real robot are physical: push it by hand (or with a ball)")
+            if self._estop:
+                raise SafetyError("e-stop is engaged; release it before pushing")
+            self.backend.push(request)
+            self.trials.note_push(request, self._now())
+            return {"time": self._now(), "impulse_Ns": request.impulse_ns, "force_N": request.force_n}
+
+        return self.submit(apply)
+
+    def reset(self) -> Future:
+        def apply() -> dict:
+            if not isinstance(self.backend, SimulationExtras):
+                raise SafetyError("reset is only for simulations; stand the robot up by hand")
+            self._reset_backend()
+            return {"time": self._now()}
+
+        return self.submit(apply)
+
+    def estop(self) -> Future:
+        def apply() -> dict:
+            self._estop = True
+            self._hold = self._obs.q.copy()
+            self.backend.stop()
+            log.warning("e-stop engaged at t = %.3f s", self._now())
+            return {"estop": True}
+
+        return self.submit(apply)
+
+    def estop_release(self) -> Future:
+        def apply() -> dict:
+            self._estop = False
+            self._hold = None
+            self.backend.resume()
+            self.controller.reset(self._obs.q)
+            return {"estop": False}
+
+        return self.submit(apply)
+
+    def start_trial(self, seconds: float, label: str = "") -> Future:
+        def apply() -> dict:
+            trial = self.trials.start(label=label, seconds=seconds, start_time=self._now(),
+                                      start_tick=self.telemetry.total, gains_version=self._gains_version,
+                                      gains=self.controller.gains.to_dict(),
+                                      strategies=sorted(self.controller.strategies),
+                                      enabled=self.controller.enabled,
+                                      feet_displacement=self._feet_displacement())
+            return trial.summary()
+
+        return self.submit(apply)
+
+    # -- loop (the runtime thread) ---------------------------------------------------------------
+
+    def _now(self) -> float:
+        return float(self._obs.time) if getattr(self, "_obs", None) is not None else 0.0
+
+    def _log_gains(self, source: str) -> None:
+        self._gains_version += 1
+        self.gains_log.append(GainsChange(self._gains_version, self._now(), time.time(), source,
+                                          self.controller.gains.to_dict()))
+
+    def _reset_backend(self) -> None:
+        self._obs = self.backend.reset()
+        self.controller.reset(self._obs.q)
+        self._estop = False
+        self._hold = None
+        self.telemetry.clear()
+        self.trials.abort_running("reset")
+
+    def _feet_displacement(self) -> float:
+        if isinstance(self.backend, SimulationExtras):
+            return float(self.backend.ground_truth().feet_displacement)
+        return 0.0
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                fn, fut = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn())
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller
+                fut.set_exception(exc)
+
+    def _run(self) -> None:
+        try:
+            self.backend = self._backend_factory()
+            self._obs = self.backend.reset()
+            self.controller.reset(self._obs.q)
+            self._publish(self.controller.step(self._obs), None, 0.0)
+        except Exception as exc:  # noqa: BLE001
+            self._error = f"backend failed to start: {exc}"
+            log.exception("backend failed to start")
+            self._started.set()
+            return
+        self._started.set()
+        self._limiter = RateLimiter(self.config.control_period_s) if self.realtime else None
+        last = time.perf_counter()
+        try:
+            while self._running.is_set():
+                self._drain()
+                t0 = time.perf_counter()
+                self._periods.append(t0 - last)
+                last = t0
+                step = self.controller.step(self._obs)
+                command = Command(self._hold) if self._estop and self._hold is not None else step.command
+                try:
+                    self._obs = self.backend.step(command)
+                except BackendError as exc:
+                    self._error = str(exc)
+                    log.error("backend error: %s", exc)
+                    if isinstance(self.backend, SimulationExtras):
+                        self._reset_backend()  # a blown-up simulation starts over
+                        continue
+                    raise
+                self._steps_us.append((time.perf_counter() - t0) * 1e6)
+                self._publish(step, command, self._limiter.lateness if self._limiter else 0.0)
+                if self._limiter is not None:
+                    self._limiter.sleep()
+        except Exception as exc:  # noqa: BLE001
+            self._error = f"runtime stopped: {exc}"
+            log.exception("runtime stopped")
+        finally:
+            self._running.clear()
+            try:
+                self.backend.stop()
+            finally:
+                self.backend.close()
+            self._fail_pending()
+
+    def _fail_pending(self) -> None:
+        while True:
+            try:
+                _, fut = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if fut.set_running_or_notify_cancel():
+                fut.set_exception(RuntimeError("the runtime stopped"))
+
+    def _stats(self) -> LoopStats:
+        # Percentiles over the last 2000 ticks, recomputed every 25 ticks (not per tick).
+        if self._ticks % 25 and getattr(self, "_stats_cache", None) is not None:
+            cached = self._stats_cache
+            return LoopStats(**{**cached.__dict__, "ticks": self._ticks,
+                                "late_ticks": self._limiter.late_ticks if self._limiter else 0})
+        self._stats_cache = self._compute_stats()
+        return self._stats_cache
+
+    def _compute_stats(self) -> LoopStats:
+        periods = np.asarray(self._periods) * 1000.0 if self._periods else np.zeros(1)
+        steps = np.asarray(self._steps_us) if self._steps_us else np.zeros(1)
+        return LoopStats(
+            ticks=self._ticks, late_ticks=self._limiter.late_ticks if self._limiter else 0,
+            period_p50_ms=round(float(np.percentile(periods, 50)), 3),
+            period_p99_ms=round(float(np.percentile(periods, 99)), 3),
+            period_max_ms=round(float(periods.max()), 3),
+            step_p50_us=round(float(np.percentile(steps, 50)), 1),
+            step_p99_us=round(float(np.percentile(steps, 99)), 1),
+        )
+
+    def _publish(self, step, command: Command | None, lateness: float) -> None:  # noqa: ANN001
+        self._ticks += 1
+        est = step.estimate
+        truth = self.backend.ground_truth() if isinstance(self.backend, SimulationExtras) else None
+        fallen = truth.fallen if truth is not None else est.tilt > self.config.fall_tilt_rad
+        row = self.telemetry.row()
+        nan2 = (math.nan, math.nan)
+        row[:] = (
+            self._obs.time, *(truth.com if truth is not None else est.com), *est.cp,
+            *(truth.cp if truth is not None else nan2), *step.cp_ref, *(truth.cop if truth is not None else nan2),
+            *est.cmp, *(truth.cmp if truth is not None else nan2), truth.tilt if truth is not None else est.tilt,
+            float(fallen), *(truth.push_force[:2] if truth is not None else (0.0, 0.0)),
+            self._gains_version, lateness, *(step.group_output[k] for k in self.config.group_keys),
+        )
+        self.telemetry.commit()
+        trial = self.trials.update(self, truth)
+        if self._estop:
+            status = "e-stop"
+        elif fallen:
+            status = "fell"
+        elif np.linalg.norm(step.error) > self.config.settle_radius_m:
+            status = "recovering"
+        else:
+            status = "standing"
+        snap = Snapshot(
+            time=float(self._obs.time), tick=self._ticks, com=truth.com if truth is not None else est.com,
+            cp_est=est.cp, cp_true=truth.cp if truth is not None else None, cp_ref=step.cp_ref,
+            cop=truth.cop if truth is not None else None, cmp_est=est.cmp,
+            cmp_true=truth.cmp if truth is not None else None, support_polygon=est.support_polygon,
+            support_polygon_true=truth.support_polygon if truth is not None else None, fallen=bool(fallen),
+            tilt=float(truth.tilt if truth is not None else est.tilt), controller_enabled=self.controller.enabled,
+            strategies=tuple(s for s in STRATEGIES if s in self.controller.strategies),
+            gains_version=self._gains_version, estop=self._estop,
+            push_force=truth.push_force if truth is not None else None, group_output=dict(step.group_output),
+            q=self._obs.q, loop=self._stats(), backend=self.backend_name, status=status, error=self._error,
+            trial=trial, body_poses=self._body_poses(),
+        )
+        self._snapshot = snap
+        for fn in self._listeners:
+            try:
+                fn(snap)
+            except Exception:  # noqa: BLE001 - a listener never stops the loop
+                log.exception("snapshot listener failed")
+
+    def _body_poses(self) -> np.ndarray | None:
+        """World poses of the robot's bodies, (n_bodies, 7) pos + wxyz (simulation only)."""
+        data = getattr(self.backend, "data", None)
+        if data is None:
+            return None
+        bodies = self.rm.robot_bodies
+        return np.concatenate([data.xpos[bodies], data.xquat[bodies]], axis=1)
+
+    def standing_polygon(self) -> np.ndarray:
+        d_pose = self.rm.standing_pose()
+        import mujoco
+
+        d = mujoco.MjData(self.rm.model)
+        d.qpos[:] = d_pose.qpos
+        mujoco.mj_kinematics(self.rm.model, d)
+        return convex_hull_xy(self.rm.sole_corners_world(d).reshape(-1, 3)[:, :2])
