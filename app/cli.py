@@ -160,6 +160,20 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from app.bench import bench_server, format_server
+
+    robot_args = []
+    for flag in ("robot", "model", "robot_config"):
+        value = getattr(args, flag)
+        if value:
+            robot_args += [f"--{flag.replace('_', '-')}", value]
+    if args.what == "server":
+        result = bench_server(seconds=args.seconds, clients=args.clients, rate=args.rate, robot_args=robot_args)
+        print(json.dumps(result, indent=2) if args.json else format_server(result))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pushlab", description="Push recovery for position-controlled humanoids.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -208,6 +222,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plane", choices=("sagittal", "lateral"), default="sagittal")
     p.add_argument("--tolerance", type=_finite("--tolerance", 0.001, 1), default=0.05)
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("bench", help="benchmarks that print numbers")
+    p.add_argument("what", choices=("server",), help="server: the live loop under dashboard/API load")
+    _add_robot_args(p)
+    p.add_argument("--seconds", type=_finite("--seconds", 1, 600), default=20.0)
+    p.add_argument("--clients", type=int, default=5, help="WebSocket clients")
+    p.add_argument("--rate", type=_finite("--rate", 1, 1000), default=50.0, help="HTTP requests per second")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench)
 
     try:
         from app.serve import add_serve_parser

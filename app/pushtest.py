@@ -146,3 +146,15 @@ def write_trace(path: str | Path, columns: Iterable[str], rows: np.ndarray) -> N
 
 def strategies_arg(text: str) -> frozenset[str]:
     return parse_strategies(text)
+
+
+def run_push_test_plain(config: RobotConfig, push: dict | None, ball: dict | None, controller: bool,
+                        strategies: list[str], gains: dict | None, seconds: float) -> dict:
+    """:func:`run_push_test` from plain, picklable values (for a worker process)."""
+    spec = PushTestSpec(
+        push=PushRequest(**push) if push is not None else None,
+        ball=BallPush(**ball) if ball is not None else None,
+        controller=controller, strategies=parse_strategies(strategies),
+        gains=Gains.from_dict(config, gains) if gains is not None else None, seconds=seconds,
+    )
+    return run_push_test(config, spec)

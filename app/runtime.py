@@ -12,6 +12,7 @@ up after a late tick and counts late ticks.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import queue
@@ -144,6 +145,13 @@ class Snapshot:
         self._cache["dict"] = out
         return out
 
+    def to_json(self) -> str:
+        """The JSON text of :meth:`to_dict` (computed once per snapshot, shared by all clients)."""
+        cached = self._cache.get("json")
+        if cached is None:
+            cached = self._cache["json"] = json.dumps(self.to_dict(), separators=(",", ":"))
+        return cached
+
 
 @dataclass(frozen=True)
 class GainsChange:
@@ -227,6 +235,12 @@ class Runtime:
             raise RuntimeError("the runtime has not produced a snapshot yet")
         return snap
 
+    def has_body(self, name: str) -> bool:
+        import mujoco
+
+        i = mujoco.mj_name2id(self.rm.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        return i >= 0 and i in set(self.rm.robot_bodies.tolist())
+
     @property
     def is_simulation(self) -> bool:
         return isinstance(self.backend, SimulationExtras)
@@ -244,6 +258,16 @@ class Runtime:
     def set_gains(self, gains: Gains, source: str = "api") -> Future:
         def apply() -> int:
             self.controller.gains = gains
+            self._log_gains(source)
+            return self._gains_version
+
+        return self.submit(apply)
+
+    def patch_gains(self, changes: dict[str, dict[str, float]], source: str = "api") -> Future:
+        """Change some groups against the gains in force when the loop applies it (no lost update)."""
+
+        def apply() -> int:
+            self.controller.gains = self.controller.gains.replace(changes)
             self._log_gains(source)
             return self._gains_version
 

@@ -1,0 +1,50 @@
+"""Health, the robot description and the live state."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from app.api.deps import RuntimeDep
+from controller.limits import capture_limits
+
+router = APIRouter(prefix="/api", tags=["status"])
+
+
+@router.get("/health")
+def health(runtime: RuntimeDep) -> dict:
+    snap = runtime._snapshot  # noqa: SLF001 - may be None while starting
+    return {"status": "ok" if snap is not None and snap.error is None else ("starting" if snap is None else "error"),
+            "robot": runtime.config.name, "backend": runtime.backend_name,
+            "time": snap.time if snap else None, "error": snap.error if snap else None}
+
+
+@router.get("/robot")
+def robot(runtime: RuntimeDep) -> dict:
+    """Name, joints (limits, nominal), joint groups (signs, gain bounds), foot polygon, capture limits."""
+    config, rm = runtime.config, runtime.rm
+    cached = getattr(runtime, "_robot_view", None)
+    if cached is None:
+        limits = capture_limits(config, rm)
+        cached = {
+            "name": config.name,
+            "description": config.description,
+            "control_period_s": config.control_period_s,
+            "mass_kg": rm.total_mass,
+            "com_height_m": rm.standing_pose().com_height,
+            "joints": [{"name": j, "min_rad": float(lo), "max_rad": float(hi), "nominal_rad": float(q0)}
+                       for j, lo, hi, q0 in zip(config.joints, rm.q_min, rm.q_max, rm.q_nominal, strict=True)],
+            "groups": [{"key": g.key, "plane": g.plane, "name": g.name, "strategy": g.strategy,
+                        "joints": dict(zip(g.joints, g.signs, strict=True)),
+                        "kp": {"default": g.kp_default, "min": 0.0, "max": g.kp_max},
+                        "kd": {"default": g.kd_default, "min": 0.0, "max": g.kd_max}} for g in config.groups],
+            "foot_polygon": runtime.standing_polygon().tolist(),
+            "capture_limits": limits.to_dict(),
+        }
+        runtime._robot_view = cached  # noqa: SLF001 - computed once
+    return cached
+
+
+@router.get("/state")
+def state(runtime: RuntimeDep) -> dict:
+    """The latest snapshot (world frame, SI units)."""
+    return runtime.snapshot.to_dict()

@@ -1,0 +1,29 @@
+"""Recorded telemetry of the last seconds as CSV, JSON or MCAP (Foxglove)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from fastapi import APIRouter, Query
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
+
+from app.api.deps import RuntimeDep
+from app.telemetry import to_csv, to_json, to_mcap
+
+router = APIRouter(prefix="/api", tags=["telemetry"])
+
+
+@router.get("/telemetry")
+def telemetry(runtime: RuntimeDep, seconds: float = Query(10.0, gt=0, le=600, allow_inf_nan=False),
+              format: Literal["csv", "json", "mcap"] = "json") -> Response:  # noqa: A002
+    n = int(round(seconds / runtime.config.control_period_s))
+    rows = runtime.telemetry.last(n)
+    cols = runtime.telemetry.columns
+    name = f"pushlab-{runtime.config.name}-telemetry"
+    if format == "csv":
+        return PlainTextResponse(to_csv(cols, rows), media_type="text/csv",
+                                 headers={"Content-Disposition": f'attachment; filename="{name}.csv"'})
+    if format == "mcap":
+        return Response(to_mcap(cols, rows, robot=runtime.config.name), media_type="application/octet-stream",
+                        headers={"Content-Disposition": f'attachment; filename="{name}.mcap"'})
+    return JSONResponse(to_json(cols, rows))

@@ -1,0 +1,90 @@
+"""``pushlab serve``: the runtime, the HTTP API and (unless told not to) the dashboard, in one process."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+log = logging.getLogger("pushlab.serve")
+
+
+def add_serve_parser(sub) -> None:  # noqa: ANN001
+    from app.cli import _add_robot_args
+
+    p = sub.add_parser("serve", help="the live server: runtime, HTTP API, telemetry stream, dashboard")
+    _add_robot_args(p)
+    p.add_argument("--backend", choices=("mujoco", "dynamixel"), default="mujoco")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default loopback only)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--viser-port", type=int, default=8080)
+    p.add_argument("--no-browser-ui", action="store_true", help="no viser dashboard (headless API only)")
+    p.add_argument("--token", default=None, help="API token (generated and printed for a non-loopback bind)")
+    p.add_argument("--data-dir", default=None, help="presets, trials and recordings (default ~/.pushlab)")
+    p.add_argument("--cors-origin", action="append", default=[], help="allow this browser origin (repeatable)")
+    p.add_argument("--gains", help="initial gains file (TOML or JSON)")
+    p.add_argument("--realism", action="store_true", help="simulate encoder quantisation, IMU noise, latency")
+    p.set_defaults(func=cmd_serve)
+
+
+def build_runtime(config, *, backend: str, realism: bool, gains, data_dir: Path):  # noqa: ANN001, ANN201
+    from app.cli import UsageError
+    from app.runtime import Runtime
+    from app.trials import TrialBook
+    from backends.mujoco_backend import MuJoCoBackend, Realism
+
+    if backend != "mujoco":
+        raise UsageError("the dynamixel backend is not available yet (see the Dynamixel issue); use --backend mujoco")
+
+    def factory():  # noqa: ANN202
+        return MuJoCoBackend(config, realism=Realism.typical() if realism else Realism())
+
+    return Runtime(config, factory, gains=gains, trials=TrialBook(data_dir / "trials" / config.name),
+                   backend_name=backend)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from app.cli import _load_gains, _robot
+    from app.server import create_app
+    from app.settings import Settings
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    config = _robot(args)
+    settings = Settings(host=args.host, port=args.port, viser_port=args.viser_port,
+                        browser_ui=not args.no_browser_ui, token=args.token,
+                        cors_origins=args.cors_origin,
+                        **({"data_dir": Path(args.data_dir)} if args.data_dir else {}))
+    token = settings.ensure_token()
+    runtime = build_runtime(config, backend=args.backend, realism=args.realism,
+                            gains=_load_gains(config, args.gains), data_dir=settings.data_dir)
+    runtime.start()
+    app = create_app(settings, runtime)
+    dashboard = None
+    if settings.browser_ui:
+        try:
+            from app.dashboard import Dashboard
+        except ImportError as exc:
+            log.warning("dashboard unavailable (%s); serving the API only", exc)
+        else:
+            dashboard = Dashboard(runtime, settings)
+            dashboard.start()
+    print(f"pushlab: {config.name} on {args.backend}; API http://{settings.host}:{settings.port}/ "
+          f"(docs at /docs)", flush=True)
+    if token and settings.require_token():
+        print(f"pushlab: API token {token}  (send it as 'Authorization: Bearer <token>')", flush=True)
+    try:
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
+    finally:
+        if dashboard is not None:
+            dashboard.stop()
+        runtime.stop()
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from app.cli import main
+
+    sys.exit(main(["serve", *sys.argv[1:]]))

@@ -1,0 +1,267 @@
+"""The HTTP API with FastAPI's TestClient, over a real runtime on the MuJoCo backend."""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from app.runtime import RateLimiter, Runtime
+from app.server import create_app
+from app.settings import Settings
+from app.trials import TrialBook
+from backends.mujoco_backend import MuJoCoBackend
+
+
+def make_runtime(config, data_dir=None) -> Runtime:
+    return Runtime(config, lambda: MuJoCoBackend(config), trials=TrialBook(data_dir))
+
+
+@pytest.fixture(scope="module")
+def server(surena, tmp_path_factory):
+    data = tmp_path_factory.mktemp("data")
+    runtime = make_runtime(surena, data / "trials")
+    runtime.start()
+    app = create_app(Settings(data_dir=data), runtime)
+    with TestClient(app) as client:
+        yield client, runtime
+    runtime.stop()
+
+
+def wait_for(predicate, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError("condition not met in time")
+
+
+def test_rate_limiter_does_not_burst_after_a_late_tick():
+    now = [0.0]
+    slept = []
+
+    def sleep(dt):
+        slept.append(dt)
+        now[0] += dt
+
+    lim = RateLimiter(0.01, clock=lambda: now[0], sleep=sleep)
+    lim.sleep()
+    assert now[0] == pytest.approx(0.01)
+    now[0] += 0.035  # a tick that took 35 ms
+    assert lim.sleep() == pytest.approx(0.025)
+    assert lim.late_ticks == 1 and slept == [pytest.approx(0.01)]
+    # The next tick is a full period after the late one, not a burst of catch-up ticks.
+    lim.sleep()
+    assert slept[-1] == pytest.approx(0.01)
+
+
+def test_health_robot_state(server):
+    client, runtime = server
+    assert client.get("/api/health").json()["status"] == "ok"
+    robot = client.get("/api/robot").json()
+    assert robot["name"] == "surena_mini" and len(robot["joints"]) == 23
+    assert {g["key"] for g in robot["groups"]} >= {"sagittal.ankle", "sagittal.hip", "lateral.ankle"}
+    assert len(robot["foot_polygon"]) == 4
+    assert robot["capture_limits"]["directions"][0]["ankle_Ns"] == pytest.approx(1.43, rel=0.05)
+    state = client.get("/api/state").json()
+    for key in ("time", "com", "cp_est", "cp_true", "cp_ref", "cop", "cmp_est", "cmp_true", "support_polygon",
+                "fallen", "controller_enabled", "strategies", "gains_version", "loop"):
+        assert key in state
+    assert state["loop"]["ticks"] > 0
+    t0 = state["time"]
+    wait_for(lambda: client.get("/api/state").json()["time"] > t0 + 0.05)
+
+
+def test_gains_put_patch_versions_and_errors(server):
+    client, runtime = server
+    g = client.get("/api/gains").json()
+    v0 = g["version"]
+    assert g["bounds"]["sagittal.hip"]["kp"] == [0.0, 40.0]
+    r = client.patch("/api/gains", json={"sagittal.hip": {"kp": 4.0}})
+    assert r.status_code == 200 and r.json()["version"] == v0 + 1
+    assert r.json()["gains"]["sagittal.hip"]["kp"] == 4.0
+    # Out of bounds, unknown group, non-finite, wrong type: 422 naming the field; nothing changes.
+    for body, loc in (({"sagittal.hip": {"kp": 1000}}, ["body", "sagittal.hip", "kp"]),
+                      ({"sagittal.knee": {"kp": 1}}, ["body", "sagittal.knee"]),
+                      ({"sagittal.hip": {"kd": "fast"}}, ["body", "sagittal.hip", "kd"]),
+                      ({"sagittal.hip": {"kp": 2.0}, "lateral.hip": {"kp": -1}}, ["body", "lateral.hip", "kp"])):
+        r = client.patch("/api/gains", json=body)
+        assert r.status_code == 422, body
+        assert any(d["loc"] == loc for d in r.json()["detail"]), r.json()
+    r = client.request("PATCH", "/api/gains", content=b'{"sagittal.hip": {"kp": NaN}}',
+                       headers={"content-type": "application/json"})
+    assert r.status_code == 422
+    after = client.get("/api/gains").json()
+    assert after["version"] == v0 + 1 and after["gains"]["sagittal.hip"]["kp"] == 4.0
+    # PUT needs the whole set.
+    r = client.put("/api/gains", json={"sagittal.hip": {"kp": 1.0, "kd": 0.1}})
+    assert r.status_code == 422
+    whole = {k: {"kp": 1.0, "kd": 0.1} for k in after["gains"]}
+    r = client.put("/api/gains", json=whole)
+    assert r.status_code == 200 and r.json()["gains"] == whole
+    log = client.get("/api/gains/log").json()
+    assert [c["version"] for c in log][-2:] == [v0 + 1, v0 + 2]
+    assert all("time" in c and "source" in c for c in log)
+    wait_for(lambda: client.get("/api/state").json()["gains_version"] == v0 + 2)
+    client.put("/api/gains", json=g["gains"])  # leave the defaults for the other tests
+
+
+def test_push_moves_the_cp_and_bad_pushes_are_refused(server):
+    client, runtime = server
+    assert client.post("/api/reset").status_code == 200
+    time.sleep(0.5)
+    for body in ({}, {"impulse_Ns": 1, "force_N": 2}, {"impulse_Ns": -1}, {"impulse_Ns": 1, "duration_s": 0},
+                 {"impulse_Ns": 1, "colour": "red"}, {"impulse_Ns": 1, "body": "tail"}):
+        r = client.post("/api/push", json=body)
+        assert r.status_code == 422, body
+    x0 = client.get("/api/state").json()["cp_est"][0]
+    r = client.post("/api/push", json={"impulse_Ns": 1.2, "direction_deg": 0})
+    assert r.status_code == 200
+    seen = []
+    wait_for(lambda: seen.append(client.get("/api/state").json()["cp_est"][0]) or max(seen) > x0 + 0.01,
+             timeout=2.0)
+
+
+def test_controller_and_estop(server):
+    client, runtime = server
+    r = client.post("/api/controller", json={"enabled": True, "strategies": ["ankle"]})
+    assert r.json() == {"enabled": True, "strategies": ["ankle"]}
+    assert client.post("/api/controller", json={"strategies": ["knee"]}).status_code == 422
+    wait_for(lambda: client.get("/api/state").json()["strategies"] == ["ankle"])
+    client.post("/api/controller", json={"strategies": ["ankle", "hip", "arm"]})
+    assert client.post("/api/estop").json() == {"estop": True}
+    wait_for(lambda: client.get("/api/state").json()["estop"])
+    assert client.post("/api/push", json={"impulse_Ns": 0.5}).status_code == 409
+    assert client.post("/api/estop/release").json() == {"estop": False}
+    wait_for(lambda: not client.get("/api/state").json()["estop"])
+
+
+def test_telemetry_exports(server):
+    client, runtime = server
+    j = client.get("/api/telemetry", params={"seconds": 1}).json()
+    assert j["columns"][0] == "t" and 50 <= len(j["rows"]) <= 101
+    csv = client.get("/api/telemetry", params={"seconds": 1, "format": "csv"})
+    assert csv.headers["content-type"].startswith("text/csv")
+    assert csv.text.splitlines()[0].startswith("t,com_x")
+    mc = client.get("/api/telemetry", params={"seconds": 1, "format": "mcap"})
+    from mcap.reader import make_reader
+
+    reader = make_reader(io.BytesIO(mc.content))
+    messages = list(reader.iter_messages(topics=["/pushlab/telemetry"]))
+    assert len(messages) >= 50
+    first = json.loads(messages[0][2].data)
+    assert "cp_est_x" in first and messages[0][1].message_encoding == "json"
+    assert client.get("/api/telemetry", params={"seconds": -1}).status_code == 422
+    assert client.get("/api/telemetry", params={"format": "xml"}).status_code == 422
+
+
+def test_presets(server):
+    client, runtime = server
+    assert client.get("/api/presets/nothing").status_code == 404
+    assert client.put("/api/presets/..%2Fescape").status_code in (404, 422)
+    assert client.put("/api/presets/.hidden").status_code == 422
+    r = client.put("/api/presets/soft", json={"gains": {k: {"kp": 0.5, "kd": 0.05}
+                                                         for k in runtime.config.group_keys}})
+    assert r.status_code == 200
+    assert "soft" in client.get("/api/presets").json()
+    assert client.get("/api/presets/soft").json()["gains"]["sagittal.hip"] == {"kp": 0.5, "kd": 0.05}
+    v = client.get("/api/gains").json()["version"]
+    r = client.post("/api/presets/soft/load")
+    assert r.status_code == 200 and r.json()["version"] == v + 1
+    assert client.get("/api/gains").json()["gains"]["sagittal.hip"] == {"kp": 0.5, "kd": 0.05}
+    assert client.delete("/api/presets/soft").status_code == 204
+    assert client.delete("/api/presets/soft").status_code == 404
+    client.put("/api/gains", json={g.key: {"kp": g.kp_default, "kd": g.kd_default} for g in runtime.config.groups})
+
+
+def test_body_size_limit(server):
+    client, _ = server
+    r = client.patch("/api/gains", content=b"{" + b" " * 100_000 + b"}", headers={"content-type": "application/json"})
+    assert r.status_code == 413
+
+
+def test_websocket_frames(server):
+    client, runtime = server
+    with client.websocket_connect("/ws/telemetry") as ws:
+        frames = [json.loads(ws.receive_text()) for _ in range(10)]
+    ticks = [f["tick"] for f in frames]
+    assert ticks == sorted(ticks) and len(set(ticks)) == 10
+    assert "cp_est" in frames[0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("impulse", [1.0, 2.5])
+def test_trial_verdict_matches_the_headless_push_test(server, surena, impulse):
+    """A trial over HTTP while a push is sent over HTTP gives the headless push test's verdict."""
+    from app.pushtest import PushTestSpec, run_push_test
+    from backends.base import PushRequest
+
+    client, runtime = server
+    client.post("/api/reset")
+    time.sleep(0.6)
+    r = client.post("/api/trials", json={"seconds": 3.5, "label": f"push {impulse}"})
+    assert r.status_code == 201
+    trial_id = r.json()["id"]
+    assert client.post("/api/trials", json={"seconds": 1}).status_code == 409  # one at a time
+    time.sleep(0.3)
+    assert client.post("/api/push", json={"impulse_Ns": impulse}).status_code == 200
+    done = wait_for(lambda: (t := client.get(f"/api/trials/{trial_id}").json())["status"] == "done" and t,
+                    timeout=10)
+    headless = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=impulse), seconds=3.8, settle_s=0.3))
+    assert done["recovered"] == headless["recovered"]
+    assert done["push_detected"]
+    # The onset found from the CP error is within a few ticks of when the push was sent.
+    assert abs(done["onset_s"] - done["pushes"][0]["time"]) < 0.08
+    assert len(done["trace"]["rows"]) == 350
+    assert any(t["id"] == trial_id for t in client.get("/api/trials").json())
+    assert client.get("/api/trials/9999").status_code == 404
+
+
+def test_experiment_runs_apart_from_the_live_robot(server):
+    client, runtime = server
+    t0 = client.get("/api/state").json()["time"]
+    r = client.post("/api/experiments", json={"push": {"impulse_Ns": 0.5}, "seconds": 1.5})
+    assert r.status_code == 200, r.text
+    result = r.json()
+    assert result["recovered"] is True and result["impulse_Ns"] == 0.5
+    assert client.get("/api/state").json()["time"] > t0  # the live loop kept running
+    assert client.post("/api/experiments", json={"seconds": 1.5}).status_code == 422
+
+
+def test_token_rule_on_a_non_loopback_bind(surena, tmp_path):
+    runtime = make_runtime(surena)
+    runtime.start()
+    try:
+        settings = Settings(host="0.0.0.0", data_dir=tmp_path)
+        token = settings.ensure_token()
+        assert token and settings.require_token()
+        client = TestClient(create_app(settings, runtime))
+        assert client.get("/api/state").status_code == 200  # reading is open
+        for method, url, body in (("post", "/api/push", {"impulse_Ns": 0.1}), ("patch", "/api/gains", {}),
+                                  ("post", "/api/estop", None), ("put", "/api/presets/x", None)):
+            r = getattr(client, method)(url, **({"json": body} if body is not None else {}))
+            assert r.status_code == 401, url
+            r = getattr(client, method)(url, headers={"Authorization": "Bearer wrong"},
+                                        **({"json": body} if body is not None else {}))
+            assert r.status_code == 401, url
+        r = client.post("/api/estop", headers={"Authorization": f"Bearer {token}"})
+        assert r.status_code == 200
+        with pytest.raises(Exception):  # noqa: B017 - the server closes the socket
+            with client.websocket_connect("/ws/telemetry") as ws:
+                ws.receive_text()
+        with client.websocket_connect(f"/ws/telemetry?token={token}") as ws:
+            assert "tick" in json.loads(ws.receive_text())
+    finally:
+        runtime.stop()
+
+
+def test_snapshot_arrays_are_finite_json(server):
+    client, _ = server
+    state = client.get("/api/state").json()
+    assert np.all(np.isfinite(state["cp_est"]))

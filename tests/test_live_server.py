@@ -1,0 +1,141 @@
+"""``pushlab serve`` as a user runs it: a real uvicorn server on a free port, httpx and a
+WebSocket client, and the CI push-regression example."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+import websockets
+
+REPO = Path(__file__).resolve().parents[1]
+PUSHLAB = [sys.executable, "-m", "app.cli"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(tmp_path, *extra: str):
+    port = free_port()
+    proc = subprocess.Popen([*PUSHLAB, "serve", "--no-browser-ui", "--port", str(port), "--data-dir",
+                             str(tmp_path), *extra], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=REPO)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(base + "/api/health", timeout=1).json()["status"] == "ok":
+                return proc, base, port
+        except (httpx.HTTPError, ValueError):
+            pass
+        if proc.poll() is not None:
+            raise AssertionError(proc.stdout.read())
+        time.sleep(0.1)
+    proc.kill()
+    raise AssertionError("server did not start")
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    proc, base, port = start_server(tmp_path_factory.mktemp("live"))
+    yield base, port
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+def test_endpoints_over_http(live):
+    base, _ = live
+    with httpx.Client(base_url=base, timeout=30) as c:
+        assert c.get("/api/robot").json()["name"] == "surena_mini"
+        assert c.get("/docs").status_code == 200
+        assert "/api/push" in c.get("/openapi.json").json()["paths"]
+        assert c.patch("/api/gains", json={"sagittal.ankle": {"kd": 0.3}}).json()["gains"]["sagittal.ankle"]["kd"] == 0.3
+        assert c.patch("/api/gains", json={"sagittal.ankle": {"kd": 99}}).status_code == 422
+        assert c.post("/api/push", json={"impulse_Ns": 0.5}).status_code == 200
+        assert c.post("/api/controller", json={"enabled": False}).json()["enabled"] is False
+        assert c.post("/api/controller", json={"enabled": True}).json()["enabled"] is True
+        assert c.post("/api/estop").status_code == 200 and c.post("/api/estop/release").status_code == 200
+        assert c.post("/api/reset").status_code == 200
+        assert c.put("/api/presets/ci").status_code == 200 and c.get("/api/presets/ci").status_code == 200
+        assert c.get("/api/telemetry", params={"seconds": 2, "format": "csv"}).text.startswith("t,")
+        r = c.post("/api/experiments", json={"push": {"impulse_Ns": 0.6}, "seconds": 1.5})
+        assert r.status_code == 200 and r.json()["recovered"]
+        r = c.post("/api/trials", json={"seconds": 0.5})
+        assert r.status_code == 201
+
+
+def test_websocket_stream_rate(live):
+    _, port = live
+
+    async def collect() -> list[dict]:
+        frames = []
+        async with websockets.connect(f"ws://127.0.0.1:{port}/ws/telemetry") as ws:
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                frames.append(json.loads(await ws.recv()))
+        return frames
+
+    frames = asyncio.run(collect())
+    # 50 Hz by default; at least 30 distinct frames per second reach a client.
+    assert len({f["tick"] for f in frames}) >= 30
+    assert {"cp_est", "cop", "cmp_est", "support_polygon"} <= set(frames[-1])
+
+
+def test_token_required_on_a_non_loopback_bind(tmp_path):
+    proc, _, port = None, None, free_port()
+    proc = subprocess.Popen([*PUSHLAB, "serve", "--no-browser-ui", "--host", "0.0.0.0", "--port", str(port),
+                             "--data-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, cwd=REPO)
+    try:
+        token = None
+        deadline = time.monotonic() + 60
+        while token is None and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if "API token" in line:
+                token = line.split("API token", 1)[1].split()[0]
+        assert token, "the server did not print a token"
+        base = f"http://127.0.0.1:{port}"
+        while time.monotonic() < deadline:
+            try:
+                httpx.get(base + "/api/health", timeout=1)
+                break
+            except httpx.HTTPError:
+                time.sleep(0.1)
+        assert httpx.post(base + "/api/estop").status_code == 401
+        assert httpx.post(base + "/api/estop", headers={"Authorization": "Bearer nope"}).status_code == 401
+        assert httpx.post(base + "/api/estop", headers={"Authorization": f"Bearer {token}"}).status_code == 200
+
+        async def ws(url: str) -> str:
+            async with websockets.connect(url) as s:
+                return await s.recv()
+
+        with pytest.raises(websockets.exceptions.ConnectionClosed) as closed:
+            asyncio.run(ws(f"ws://127.0.0.1:{port}/ws/telemetry"))
+        assert closed.value.rcvd.code == 4401
+        assert "tick" in json.loads(asyncio.run(ws(f"ws://127.0.0.1:{port}/ws/telemetry?token={token}")))
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("gains", "code"), [(None, 0), ("examples/bad_gains.toml", 1)])
+def test_ci_push_regression_example(gains, code):
+    env = {**os.environ, "PUSHLAB": f"{sys.executable} -m app.cli"}
+    cmd = [sys.executable, str(REPO / "examples" / "push_regression.py")]
+    if gains:
+        cmd += ["--gains", str(REPO / gains)]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=REPO)
+    assert out.returncode == code, out.stdout + out.stderr
+    assert "pushes recovered" in out.stdout
