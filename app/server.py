@@ -17,7 +17,10 @@ from app.presets import PresetStore
 from app.runtime import Runtime
 from app.settings import Settings
 
-STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+# In a source checkout the pages are in static/ at the top; a wheel carries them in app/static.
+STATIC_DIR = next((p for p in (Path(__file__).resolve().parent / "static",
+                               Path(__file__).resolve().parent.parent / "static") if p.is_dir()),
+                  Path(__file__).resolve().parent / "static")
 
 
 class BodySizeLimit:

@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
 
 from app.runtime import RateLimiter, Runtime
 from app.server import create_app
@@ -252,9 +253,9 @@ def test_token_rule_on_a_non_loopback_bind(surena, tmp_path):
             assert r.status_code == 401, url
         r = client.post("/api/estop", headers={"Authorization": f"Bearer {token}"})
         assert r.status_code == 200
-        with pytest.raises(Exception):  # noqa: B017 - the server closes the socket
-            with client.websocket_connect("/ws/telemetry") as ws:
-                ws.receive_text()
+        with pytest.raises(WebSocketDisconnect) as closed, client.websocket_connect("/ws/telemetry") as ws:
+            ws.receive_text()
+        assert closed.value.code == 4401
         with client.websocket_connect(f"/ws/telemetry?token={token}") as ws:
             assert "tick" in json.loads(ws.receive_text())
     finally:
