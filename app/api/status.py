@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from app.api.deps import RuntimeDep
 from controller.limits import capture_limits
@@ -16,6 +16,14 @@ def health(runtime: RuntimeDep) -> dict:
     return {"status": "ok" if snap is not None and snap.error is None else ("starting" if snap is None else "error"),
             "robot": runtime.config.name, "backend": runtime.backend_name,
             "time": snap.time if snap else None, "error": snap.error if snap else None}
+
+
+@router.get("/ui")
+def ui(request: Request) -> dict:
+    """What the page at / needs: where the viser dashboard listens, whether a token is needed."""
+    settings = request.app.state.settings
+    return {"viser_port": settings.viser_port, "browser_ui": settings.browser_ui,
+            "token_required": settings.require_token()}
 
 
 @router.get("/robot")

@@ -1,0 +1,100 @@
+// pushlab page: embeds the viser dashboard, shows the live state, trials and downloads.
+// Plain JS, no build step, nothing from a CDN. Every button here is an HTTP call of the API.
+"use strict";
+
+const params = new URLSearchParams(location.search);
+const token = params.get("token");
+const headers = { "content-type": "application/json" };
+if (token) headers["authorization"] = "Bearer " + token;
+
+const $ = (id) => document.getElementById(id);
+
+async function api(method, path, body) {
+  const r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+  const text = await r.text();
+  const data = text ? JSON.parse(text) : null;
+  if (!r.ok) {
+    const detail = data && data.detail;
+    throw new Error(typeof detail === "string" ? detail : JSON.stringify(detail));
+  }
+  return data;
+}
+
+function say(text) { $("message").textContent = text; }
+
+async function init() {
+  const ui = await api("GET", "/api/ui");
+  if (ui.browser_ui) {
+    $("viser").src = `${location.protocol}//${location.hostname}:${ui.viser_port}/`;
+  } else {
+    $("viser").hidden = true;
+    $("no-viewer").hidden = false;
+  }
+  const robot = await api("GET", "/api/robot");
+  $("robot").textContent = `${robot.name} · ${robot.mass_kg.toFixed(2)} kg`;
+  if (token) for (const id of ["dl-csv", "dl-mcap", "dl-json"]) $(id).href += "&token=" + encodeURIComponent(token);
+  connect();
+  refreshTrials();
+  setInterval(refreshTrials, 2000);
+}
+
+function fmt(v, d = 3) { return v === null || v === undefined ? "–" : Number(v).toFixed(d); }
+
+function connect() {
+  const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/telemetry` +
+    (token ? "?token=" + encodeURIComponent(token) : "");
+  const ws = new WebSocket(url);
+  ws.onmessage = (ev) => {
+    const s = JSON.parse(ev.data);
+    const st = $("status");
+    st.textContent = s.status;
+    st.className = "pill " + s.status;
+    $("numbers").textContent =
+      `t ${fmt(s.time, 2)} s · CP ${fmt(s.cp_est && s.cp_est[0])}, ${fmt(s.cp_est && s.cp_est[1])} m · ` +
+      `gains v${s.gains_version} · loop p99 ${fmt(s.loop.period_p99_ms, 2)} ms`;
+    $("estop").textContent = s.estop ? "release e-stop" : "E-STOP";
+    $("estop").dataset.engaged = s.estop ? "1" : "";
+  };
+  ws.onclose = () => { $("status").textContent = "disconnected"; setTimeout(connect, 1000); };
+}
+
+async function refreshTrials() {
+  try {
+    const trials = await api("GET", "/api/trials");
+    const body = $("trials").querySelector("tbody");
+    body.innerHTML = "";
+    for (const t of trials.slice(-15).reverse()) {
+      const tr = document.createElement("tr");
+      const ok = t.recovered;
+      const push = (t.pushes || []).map((p) => `${fmt(p.impulse_Ns, 2)} N·s @${p.direction_deg}°`).join(", ");
+      const cells = [t.id, t.status !== "done" ? t.status : ok ? "recovered" : "fell/not recovered",
+        fmt(t.max_cp_error_m), fmt(t.settle_time_s, 2), push || "–"];
+      cells.forEach((c, i) => {
+        const td = document.createElement("td");
+        td.textContent = c;
+        if (i === 1 && t.status === "done") td.className = ok ? "ok" : "bad";
+        tr.appendChild(td);
+      });
+      body.appendChild(tr);
+    }
+  } catch (e) { /* the next refresh will tell */ }
+}
+
+document.querySelectorAll("button[data-dir]").forEach((b) => b.addEventListener("click", async () => {
+  try {
+    await api("POST", "/api/push", { impulse_Ns: Number($("impulse").value), duration_s: Number($("duration").value),
+      direction_deg: Number(b.dataset.dir) });
+    say(`pushed ${b.textContent}`);
+  } catch (e) { say(e.message); }
+}));
+$("trial").addEventListener("click", async () => {
+  try { const t = await api("POST", "/api/trials", { seconds: 4 }); say(`trial ${t.id} recording`); }
+  catch (e) { say(e.message); }
+});
+$("reset").addEventListener("click", async () => { try { await api("POST", "/api/reset"); say("reset"); } catch (e) { say(e.message); } });
+$("estop").addEventListener("click", async () => {
+  try { await api("POST", $("estop").dataset.engaged ? "/api/estop/release" : "/api/estop"); }
+  catch (e) { say(e.message); }
+});
+
+init().catch((e) => say("could not load: " + e.message));
