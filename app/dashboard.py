@@ -27,7 +27,8 @@ log = logging.getLogger("pushlab.dashboard")
 FRAME_HZ = 30.0
 PLOT_HZ = 10.0
 PLOT_SECONDS = 5.0
-GROUND_Z = 0.002
+OVERLAY_LIFT = 0.002
+"""Overlays are drawn this far above the top of the soles, so the feet do not hide them [m]."""
 
 COLORS = {
     "cp_est": (230, 60, 60), "cp_out": (255, 0, 200), "cp_true": (120, 20, 20), "cp_ref": (40, 160, 40),
@@ -56,11 +57,11 @@ def _capsule_mesh(radius: float, half_length: float, n: int = 16, rings: int = 4
     return verts, np.array(faces, dtype=np.int32)
 
 
-def _box_points(poly: np.ndarray) -> np.ndarray:
-    """Closed polygon as line segments (k, 2, 3) on the ground."""
+def _box_points(poly: np.ndarray, z: float) -> np.ndarray:
+    """Closed polygon as line segments (k, 2, 3) at height ``z``."""
     if len(poly) < 2:
         return np.zeros((0, 2, 3))
-    p = np.column_stack([poly, np.full(len(poly), GROUND_Z)])
+    p = np.column_stack([poly, np.full(len(poly), z)])
     return np.stack([p, np.roll(p, -1, axis=0)], axis=1)
 
 
@@ -88,7 +89,10 @@ class Dashboard:
         s = self.server.scene
         m = self.runtime.rm.model
         s.set_up_direction("+z")
-        s.add_grid("/ground", width=2.0, height=2.0, cell_size=0.1, section_size=0.5, position=(0, 0, 0))
+        s.add_grid("/ground", width=1.2, height=1.2, cell_size=0.05, section_size=0.25, position=(0, 0, 0))
+        height = float(self.runtime.rm.standing_pose().com_height)
+        self.server.initial_camera.position = (1.1 * height * 2.2, -1.3 * height * 2.2, 1.2 * height * 2.2)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.7 * height)
         self.body_frames = []
         bodies = self.runtime.rm.robot_bodies
         groups = [int(m.geom_group[g]) for g in range(m.ngeom)]
@@ -104,15 +108,16 @@ class Dashboard:
         d.qpos[:] = self.runtime.rm.standing_pose().qpos
         mujoco.mj_kinematics(m, d)
         self._set_bodies(np.concatenate([d.xpos[bodies], d.xquat[bodies]], axis=1))
+        self.ground_z = float(self.runtime.rm.sole_corners_world(d)[:, :, 2].max()) + OVERLAY_LIFT
 
         self.markers = {
-            "cp_est": s.add_icosphere("/overlay/cp_est", radius=0.012, color=COLORS["cp_est"]),
-            "cp_true": s.add_icosphere("/overlay/cp_true", radius=0.007, color=COLORS["cp_true"]),
-            "cp_ref": s.add_cylinder("/overlay/cp_ref", radius=0.01, height=0.002, color=COLORS["cp_ref"]),
-            "cop": s.add_icosphere("/overlay/cop", radius=0.01, color=COLORS["cop"]),
-            "cmp_est": s.add_icosphere("/overlay/cmp_est", radius=0.01, color=COLORS["cmp_est"]),
-            "cmp_true": s.add_icosphere("/overlay/cmp_true", radius=0.006, color=COLORS["cmp_true"]),
-            "com": s.add_icosphere("/overlay/com_ground", radius=0.008, color=COLORS["com"]),
+            "cp_est": s.add_icosphere("/overlay/cp_est", radius=0.014, color=COLORS["cp_est"]),
+            "cp_true": s.add_icosphere("/overlay/cp_true", radius=0.008, color=COLORS["cp_true"]),
+            "cp_ref": s.add_cylinder("/overlay/cp_ref", radius=0.012, height=0.002, color=COLORS["cp_ref"]),
+            "cop": s.add_icosphere("/overlay/cop", radius=0.012, color=COLORS["cop"]),
+            "cmp_est": s.add_icosphere("/overlay/cmp_est", radius=0.012, color=COLORS["cmp_est"]),
+            "cmp_true": s.add_icosphere("/overlay/cmp_true", radius=0.007, color=COLORS["cmp_true"]),
+            "com": s.add_icosphere("/overlay/com_ground", radius=0.009, color=COLORS["com"]),
         }
         self.polygon = s.add_line_segments("/overlay/support_polygon", points=np.zeros((1, 2, 3)),
                                            colors=COLORS["polygon"], thickness=0.003)
@@ -151,9 +156,14 @@ class Dashboard:
                               flat_shading=True, **pose)
 
     def _set_bodies(self, poses: np.ndarray) -> None:
-        for frame, pose in zip(self.body_frames, poses, strict=True):
-            frame.position = pose[:3]
-            frame.wxyz = pose[3:]
+        """Move the body frames that moved (each assignment is a message to every client)."""
+        last = getattr(self, "_last_poses", None)
+        moved = (np.arange(len(poses)) if last is None or last.shape != poses.shape
+                 else np.flatnonzero(np.abs(poses - last).max(axis=1) > 1e-4))
+        for i in moved:
+            self.body_frames[i].position = poses[i, :3]
+            self.body_frames[i].wxyz = poses[i, 3:]
+        self._last_poses = poses.copy()
 
     # -- GUI -----------------------------------------------------------------------------------------
 
@@ -202,24 +212,22 @@ class Dashboard:
             self.estop_button = gui.add_button("E-STOP", color="red")
             self.estop_button.on_click(self._on_estop)
             self.trial_md = gui.add_markdown("no trial yet")
-        import viser.uplot as up  # noqa: F401 - types for the plots below
-
-        empty = tuple(np.zeros(2) for _ in range(7))
-        series = ({"label": "t [s]"}, {"label": "CP est", "stroke": "#e63c3c", "width": 2},
-                  {"label": "CP true", "stroke": "#781414", "dash": (4, 3)}, {"label": "CoP", "stroke": "#1e6ee6"},
-                  {"label": "CMP est", "stroke": "#f0a014"}, {"label": "CP ref", "stroke": "#28a028"},
-                  {"label": "gains v", "stroke": "#999999", "scale": "v", "width": 1})
-        scales = {"x": {"time": False}, "v": {"auto": True}}
-        axes = ({}, {"label": "m"}, {"side": 1, "scale": "v", "label": "gains version", "grid": {"show": False}})
-        self.plot_x = gui.add_uplot(empty, series, title="x: CP, CoP, CMP (last 5 s)", scales=scales, axes=axes,
-                                    aspect=1.6)
-        self.plot_y = gui.add_uplot(empty, series, title="y: CP, CoP, CMP (last 5 s)", scales=scales, axes=axes,
-                                    aspect=1.6)
-        keys = config.group_keys
-        off_series = ({"label": "t [s]"}, *({"label": k, "stroke": c} for k, c in zip(
-            keys, ("#e63c3c", "#1e6ee6", "#f0a014", "#28a028", "#a040c0", "#00a0a0", "#808000"), strict=False)))
-        self.plot_off = gui.add_uplot(tuple(np.zeros(2) for _ in range(len(keys) + 1)), off_series,
-                                      title="joint group outputs [rad]", scales={"x": {"time": False}}, aspect=1.6)
+            empty = tuple(np.zeros(2) for _ in range(7))
+            series = ({"label": "t [s]"}, {"label": "CP est", "stroke": "#e63c3c", "width": 2},
+                      {"label": "CP true", "stroke": "#781414", "dash": (4, 3)}, {"label": "CoP", "stroke": "#1e6ee6"},
+                      {"label": "CMP est", "stroke": "#f0a014"}, {"label": "CP ref", "stroke": "#28a028"},
+                      {"label": "gains v", "stroke": "#999999", "scale": "v", "width": 1})
+            scales = {"x": {"time": False}, "v": {"auto": True}}
+            axes = ({}, {"label": "m"}, {"side": 1, "scale": "v", "label": "gains version", "grid": {"show": False}})
+            self.plot_x = gui.add_uplot(empty, series, title="x: CP, CoP, CMP (last 5 s)", scales=scales, axes=axes,
+                                        aspect=1.6)
+            self.plot_y = gui.add_uplot(empty, series, title="y: CP, CoP, CMP (last 5 s)", scales=scales, axes=axes,
+                                        aspect=1.6)
+            keys = config.group_keys
+            off_series = ({"label": "t [s]"}, *({"label": k, "stroke": c} for k, c in zip(
+                keys, ("#e63c3c", "#1e6ee6", "#f0a014", "#28a028", "#a040c0", "#00a0a0", "#808000"), strict=False)))
+            self.plot_off = gui.add_uplot(tuple(np.zeros(2) for _ in range(len(keys) + 1)), off_series,
+                                          title="joint group outputs [rad]", scales={"x": {"time": False}}, aspect=1.6)
 
     def _preset_names(self) -> list[str]:
         presets = getattr(self, "_presets", None)
@@ -319,7 +327,7 @@ class Dashboard:
                 handle.visible = False
                 return
             handle.visible = True
-            handle.position = (float(xy[0]), float(xy[1]), GROUND_Z)
+            handle.position = (float(xy[0]), float(xy[1]), self.ground_z)
 
         from controller.model import signed_distance_to_polygon
 
@@ -329,10 +337,10 @@ class Dashboard:
                            ("cmp_est", snap.cmp_est), ("cmp_true", snap.cmp_true), ("com", snap.com[:2]),
                            ("cp_ref", snap.cp_ref)):
             place(key, value)
-        self.polygon.points = _box_points(snap.support_polygon)
+        self.polygon.points = _box_points(snap.support_polygon, self.ground_z)
         for key, value in (("cp_est", snap.cp_est), ("cop", snap.cop), ("cmp_est", snap.cmp_est)):
             if value is not None and np.all(np.isfinite(value)):
-                self._trails[key].append((float(value[0]), float(value[1]), GROUND_Z))
+                self._trails[key].append((float(value[0]), float(value[1]), self.ground_z))
             pts = np.array(self._trails[key])
             if len(pts) >= 2:
                 self.trails[key].points = np.stack([pts[:-1], pts[1:]], axis=1)

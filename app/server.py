@@ -111,4 +111,8 @@ def create_app(settings: Settings, runtime: Runtime) -> FastAPI:
         def index() -> FileResponse:
             return FileResponse(STATIC_DIR / "index.html")
 
+        @app.get("/favicon.ico", include_in_schema=False)
+        def favicon() -> FileResponse:
+            return FileResponse(STATIC_DIR / "favicon.svg", media_type="image/svg+xml")
+
     return app

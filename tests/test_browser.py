@@ -1,0 +1,188 @@
+"""The dashboard in a real browser: Debian's Chromium, headless, driven by Playwright.
+
+The server runs as a user runs it (``pushlab serve`` with the viser dashboard); the
+page at / embeds the viser view. Screenshots land in ``artifacts/``.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+ARTIFACTS = REPO / "artifacts"
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--use-gl=angle",
+        "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+pytestmark = pytest.mark.browser
+
+if not Path(CHROMIUM).exists():
+    if os.environ.get("CI"):
+        raise RuntimeError(f"{CHROMIUM} is missing: .ci/run installs Debian's chromium for these tests")
+    pytest.skip(f"{CHROMIUM} not installed (apt-get install -y chromium)", allow_module_level=True)
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+Image = pytest.importorskip("PIL.Image")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    port, viser_port = _free_port(), _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--viser-port",
+                             str(viser_port), "--data-dir", str(tmp_path_factory.mktemp("data"))],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(base + "/api/health", timeout=1).json()["status"] == "ok":
+                break
+        except (httpx.HTTPError, ValueError):
+            time.sleep(0.2)
+    else:
+        proc.kill()
+        raise AssertionError(proc.stdout.read())
+    yield base
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with playwright_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def page(browser, server):
+    page = browser.new_page(viewport={"width": 1400, "height": 850})
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(server + "/")
+    viser = page.frame_locator("#viser")
+    viser.get_by_text("hip kp", exact=True).first.wait_for(timeout=30_000)
+    page.wait_for_timeout(1500)
+    # Headless Chromium renders WebGL in software; viser says so in a notification. Close it.
+    close = viser.locator(".mantine-Notification-closeButton")
+    for i in range(close.count()):
+        close.nth(i).click()
+    page.errors = errors
+    return page
+
+
+def _pixels(png: bytes):
+    img = Image.open(io.BytesIO(png)).convert("RGB")
+    return img, len(set(img.get_flattened_data()))
+
+
+def _slider(viser, label: str):
+    row = viser.locator(f"div:has(> div > p > label:text-is('{label}'))").first
+    return row.locator("[role=slider]").first
+
+
+def test_page_loads_without_console_errors(page):
+    assert page.title() == "pushlab"
+    page.wait_for_timeout(2000)
+    assert page.errors == []
+    assert page.locator("#status").inner_text() in ("standing", "recovering")
+    assert page.locator("a[href='/docs']").count() == 1
+
+
+def test_3d_canvas_is_drawn(page):
+    canvas = page.frame_locator("#viser").locator("canvas").first
+    canvas.wait_for()
+    page.wait_for_timeout(1000)
+    img, colours = _pixels(canvas.screenshot())
+    assert img.width > 200 and img.height > 200
+    assert colours > 50, "the 3D view is a flat colour"
+
+
+def test_dragging_a_slider_changes_the_gains(page, server):
+    viser = page.frame_locator("#viser")
+    viser.get_by_role("tab", name="Tune").click()
+    before = httpx.get(server + "/api/gains").json()["gains"]["sagittal.hip"]["kp"]
+    thumb = _slider(viser, "hip kp")
+    box = thumb.bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] / 2 + 40, box["y"] + box["height"] / 2, steps=5)
+    page.mouse.up()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 2.0:
+        after = httpx.get(server + "/api/gains").json()["gains"]["sagittal.hip"]["kp"]
+        if after != before:
+            break
+        time.sleep(0.02)
+    print(f"slider -> GET /api/gains in {1000 * (time.monotonic() - t0):.0f} ms")
+    assert after > before
+
+
+def test_an_api_change_moves_the_slider(page, server):
+    viser = page.frame_locator("#viser")
+    r = httpx.patch(server + "/api/gains", json={"sagittal.hip": {"kd": 2.5}})
+    assert r.status_code == 200
+    thumb = _slider(viser, "hip kd")
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 2.0 and thumb.get_attribute("aria-valuenow") != "2.5":
+        time.sleep(0.02)
+    print(f"PATCH /api/gains -> slider in {1000 * (time.monotonic() - t0):.0f} ms")
+    assert thumb.get_attribute("aria-valuenow") == "2.5"
+    httpx.patch(server + "/api/gains", json={"sagittal.hip": {"kd": 0.75}})
+
+
+def test_push_button_moves_the_cp_in_state_and_plots(page, server):
+    httpx.post(server + "/api/reset")
+    viser = page.frame_locator("#viser")
+    viser.get_by_role("tab", name="Push").click()
+    plot = viser.locator(".uplot").first
+    plot.wait_for()
+    page.wait_for_timeout(1500)
+    plot_before = plot.screenshot()
+    x0 = httpx.get(server + "/api/state").json()["cp_est"][0]
+    # Poll /api/state from before the click: a software-rendered page can take seconds to
+    # deliver the click, and the CP excursion lasts a fraction of a second.
+    seen: list[float] = []
+    stop = threading.Event()
+
+    def poll() -> None:
+        with httpx.Client(base_url=server) as c:
+            while not stop.is_set():
+                seen.append(c.get("/api/state").json()["cp_est"][0])
+                time.sleep(0.02)
+
+    poller = threading.Thread(target=poll)
+    poller.start()
+    try:
+        viser.get_by_role("button", name="forward", exact=True).click()
+        deadline = time.monotonic() + 8.0
+        while time.monotonic() < deadline and (not seen or max(seen) < x0 + 0.005):
+            time.sleep(0.02)
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "dashboard-mid-recovery.png"))
+        time.sleep(0.5)
+    finally:
+        stop.set()
+        poller.join()
+    assert max(seen) > x0 + 0.01, "the CP did not move forward in /api/state"
+    page.wait_for_timeout(500)
+    assert plot.screenshot() != plot_before, "the plot did not change"
+    assert (ARTIFACTS / "dashboard-mid-recovery.png").stat().st_size > 10_000
