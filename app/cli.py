@@ -152,9 +152,20 @@ def cmd_envelope(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from app.sweep import default_grid, sweep
+    from app.sweep import default_grid, random_search, sweep
 
     config = _robot(args)
+    if args.random:
+        try:
+            pushes = [tuple(float(v) for v in p.split(":")) for p in args.pushes.split(",")]
+        except ValueError:
+            raise UsageError("--pushes expects DIRECTION:IMPULSE:DURATION,...") from None
+        if not all(len(p) == 3 for p in pushes):
+            raise UsageError("--pushes expects DIRECTION:IMPULSE:DURATION,...")
+        results = random_search(config, args.plane, pushes, samples=args.random, seed=args.seed,
+                                log=lambda m: print(m, file=sys.stderr))
+        print(json.dumps(results[:5], indent=2))
+        return 0
     gains = sweep(config, args.plane, default_grid(), tolerance=args.tolerance)
     print(json.dumps(gains.to_dict(), indent=2))
     return 0
@@ -221,6 +232,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_robot_args(p)
     p.add_argument("--plane", choices=("sagittal", "lateral"), default="sagittal")
     p.add_argument("--tolerance", type=_finite("--tolerance", 0.001, 1), default=0.05)
+    p.add_argument("--random", type=int, default=0, metavar="N", help="random search of N gain sets instead")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--pushes", default="0:1.5:0.02", help="random search: DIRECTION:IMPULSE:DURATION,...")
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("bench", help="benchmarks that print numbers")

@@ -111,6 +111,8 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
         feet_displacement_m=backend.ground_truth().feet_displacement,
         feet_tolerance_m=config.feet_tolerance_m, cop=xy("cop"), cmp=xy("cmp_true"),
     )
+    est_err = np.linalg.norm(xy("cp_est") - xy("cp_true"), axis=1)
+    before = t < onset
     if trace is not None:
         write_trace(trace, cols, rows)
     push = spec.push
@@ -128,6 +130,9 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
         "seconds": spec.seconds,
         "push_at_s": spec.settle_s,
         "unstable": unstable,
+        # The estimator (encoders + IMU) against the simulation's true CP.
+        "cp_estimate_error_standing_max_m": float(np.nanmax(est_err[before][5:])) if before.sum() > 5 else None,
+        "cp_estimate_error_after_push_max_m": float(np.nanmax(est_err[~before])) if (~before).any() else None,
         "gains": (spec.gains or ctrl.gains).to_dict(),
     }
     backend.close()

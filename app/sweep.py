@@ -52,3 +52,33 @@ def default_grid() -> dict[str, list[tuple[float, float]]]:
         "shoulder": list(itertools.product([0.0, 5.0, 15.0], [0.0, 0.5, 1.5])),
         "elbow": list(itertools.product([0.0, 5.0], [0.0, 0.5])),
     }
+
+
+def random_search(config: RobotConfig, plane: str, pushes: list[tuple[float, float, float]], *, samples: int,
+                  seed: int, seconds: float = 3.0, log: Callable[[str], None] = print) -> list[dict]:
+    """Seeded random search over one plane's gains, within each group's bounds.
+
+    ``pushes`` are (direction_deg, impulse_Ns, duration_s). A gain set scores the number
+    of pushes it recovers; sets are returned best first (ties: the smaller CP error).
+    """
+    import numpy as np
+
+    from app.pushtest import PushTestSpec, run_push_test
+    from backends.base import PushRequest
+
+    rng = np.random.default_rng(seed)
+    groups = [g for g in config.groups if g.plane == plane]
+    results = []
+    for i in range(samples):
+        change = {g.key: {"kp": round(float(rng.uniform(0, g.kp_max / 2)), 3),
+                          "kd": round(float(rng.uniform(0, g.kd_max / 2)), 3)} for g in groups}
+        gains = Gains.defaults(config).replace(change)
+        outcome = [run_push_test(config, PushTestSpec(push=PushRequest(impulse=j, duration=t, direction_deg=d),
+                                                      gains=gains, seconds=seconds)) for d, j, t in pushes]
+        score = sum(bool(r["recovered"]) for r in outcome)
+        err = max(r["max_cp_error_m"] for r in outcome)
+        results.append({"score": score, "max_cp_error_m": err, "gains": change,
+                        "cp_max_outside_m": max(r["cp_max_outside_m"] for r in outcome)})
+        log(f"{i + 1}/{samples}: {score}/{len(pushes)} recovered, {change}")
+    results.sort(key=lambda r: (-r["score"], r["max_cp_error_m"]))
+    return results

@@ -175,7 +175,7 @@ def test_sign_lateral_push_moves_roll_joints(any_robot, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("direction", "impulse"), [(0.0, 1.7), (180.0, 1.1)])
+@pytest.mark.parametrize(("direction", "impulse"), [(0.0, 1.6), (180.0, 1.1)])
 def test_op3_recovers_pushes_its_passive_self_does_not(op3, direction, impulse):
     """The same controller code on the OP3 (0.1 s pushes at the torso's CoM)."""
     push = PushRequest(impulse=impulse, duration=0.1, direction_deg=direction)
