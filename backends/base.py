@@ -11,10 +11,12 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from controller.errors import PushlabError
+from controller.model import convex_hull_xy
 from controller.types import Command, Observation
 
 
@@ -99,11 +101,16 @@ class GroundTruth:
     cop: np.ndarray
     cmp: np.ndarray
     grf: np.ndarray
-    support_polygon: np.ndarray
+    contact_points: np.ndarray
     fallen: bool
     tilt: float
     push_force: np.ndarray
     feet_displacement: float
+
+    @cached_property
+    def support_polygon(self) -> np.ndarray:
+        """CCW hull of the floor contact points [m], (k, 2) (computed when first asked)."""
+        return convex_hull_xy(self.contact_points) if len(self.contact_points) else np.zeros((0, 2))
 
 
 class Backend(ABC):

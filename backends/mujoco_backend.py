@@ -23,7 +23,7 @@ import numpy as np
 from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequest, SimulationExtras
 from controller.config import RobotConfig
 from controller.errors import ConfigError
-from controller.model import RobotModel, convex_hull_xy
+from controller.model import RobotModel
 from controller.types import Command, Observation
 
 IMU_SENSORS = ("pushlab_imu_quat", "pushlab_imu_gyro", "pushlab_imu_accel")
@@ -183,6 +183,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
         self._stopped_at: np.ndarray | None = None
         self._applied = self.rm.q_nominal.copy()
         self._push_steps_left = 0
+        self._wrench_on = False
         self._push_force = np.zeros(3)
         self._push_point_local = np.zeros(3)
         self._ball_state = "held" if self.ball is not None else "none"
@@ -218,8 +219,10 @@ class MuJoCoBackend(Backend, SimulationExtras):
         m, d = self.model, self.data
         d.ctrl[self.rm.actuator_ids] = q
         for k in range(self.n_substeps):
-            self._apply_push()
-            self._hold_or_catch_ball()
+            if self._push_steps_left > 0 or self._wrench_on:
+                self._apply_push()
+            if self._ball_state != "none":
+                self._hold_or_catch_ball()
             mujoco.mj_step2(m, d)
             if k == self.n_substeps - 1:
                 self._measure_contacts()
@@ -277,8 +280,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
         disp = float(np.max(np.linalg.norm(d.xpos[self.rm.foot_body_ids, :2] - self._foot_xy0, axis=1)))
         return GroundTruth(
             time=float(d.time), com=com, com_vel=com_vel, cp=cp, cop=self._cop.copy(), cmp=cmp,
-            grf=f.copy(), support_polygon=convex_hull_xy(self._contact_xy) if len(self._contact_xy) else
-            np.zeros((0, 2)), fallen=self._fallen(tilt, com), tilt=tilt,
+            grf=f.copy(), contact_points=self._contact_xy, fallen=self._fallen(tilt, com), tilt=tilt,
             push_force=self._push_force.copy() if self._push_steps_left > 0 else np.zeros(3),
             feet_displacement=disp,
         )
@@ -294,10 +296,11 @@ class MuJoCoBackend(Backend, SimulationExtras):
     def _apply_push(self) -> None:
         d = self.data
         if self._push_steps_left <= 0:
-            if self._wrench.any():
-                d.xfrc_applied[self._push_body] = 0.0
-                self._wrench[:] = 0.0
+            d.xfrc_applied[self._push_body] = 0.0
+            self._wrench[:] = 0.0
+            self._wrench_on = False
             return
+        self._wrench_on = True
         b = self._push_body
         point = d.xpos[b] + d.xmat[b].reshape(3, 3) @ self._push_point_local
         self._wrench[:3] = self._push_force
@@ -338,13 +341,13 @@ class MuJoCoBackend(Backend, SimulationExtras):
         sel = np.flatnonzero((floor[:, 0] & robot[:, 1]) | (floor[:, 1] & robot[:, 0]))
         if len(sel) == 0:
             return
-        forces = np.empty((len(sel), 3))
-        for k, i in enumerate(sel):
-            mujoco.mj_contactForce(m, d, int(i), self._contact_force)
-            frame = d.contact.frame[i].reshape(3, 3)  # rows: normal, tangent1, tangent2
-            f = frame.T @ self._contact_force[:3]
-            # The force the floor exerts on the robot points up.
-            forces[k] = f if f[2] >= 0 else -f
+        local = np.empty((len(sel), 6))
+        for k, i in enumerate(sel.tolist()):
+            mujoco.mj_contactForce(m, d, i, local[k])
+        frames = d.contact.frame[sel].reshape(-1, 3, 3)  # rows: normal, tangent1, tangent2
+        forces = np.einsum("nij,ni->nj", frames, local[:, :3])
+        # The force the floor exerts on the robot points up, whichever geom came first.
+        forces *= np.where(forces[:, 2:3] < 0, -1.0, 1.0)
         pos = d.contact.pos[sel]
         self._grf = forces.sum(axis=0)
         if self._grf[2] > 1e-6:

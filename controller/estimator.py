@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import mujoco
 import numpy as np
@@ -58,7 +59,7 @@ class Estimate:
         cp_rate: Filtered d(xi)/dt [m/s], (2,).
         cmp: LIPM estimate of the CMP, xi - xi_dot / omega [m], (2,).
         omega: LIPM natural frequency sqrt(g / z_c) [1/s].
-        support_polygon: CCW hull of the sole corners touching the ground [m], (k, 2).
+        contact_points: Sole corners touching the ground [m], (k, 2).
         feet_center: Centre of all sole corners [m], (2,).
         feet_in_contact: Per foot, whether any corner touches the ground, (n_feet,).
         tilt: Angle between the floating base's z axis and the vertical [rad].
@@ -71,10 +72,15 @@ class Estimate:
     cp_rate: np.ndarray
     cmp: np.ndarray
     omega: float
-    support_polygon: np.ndarray
+    contact_points: np.ndarray
     feet_center: np.ndarray
     feet_in_contact: np.ndarray
     tilt: float
+
+    @cached_property
+    def support_polygon(self) -> np.ndarray:
+        """CCW convex hull of the contact points [m], (k, 2) (computed when first asked)."""
+        return convex_hull_xy(self.contact_points)
 
 
 class Estimator:
@@ -98,14 +104,20 @@ class Estimator:
         self._alpha_vel = lowpass_alpha(config.com_vel_filter_hz, self.dt)
         self._alpha_rate = lowpass_alpha(config.cp_rate_filter_hz, self.dt)
         self._qpos = standing.qpos.copy()
+        a = self.rm.root_qpos_adr
+        self._qpos[a:a + 3] = 0.0
+        self._qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
+        self._data.qpos[:] = self._qpos
         self._qvel = np.zeros(m.nv)
         self._anchor_xy = standing.feet_center_xy.copy()
         nv = m.nv
         self._jac_com = np.zeros((3, nv))
         self._jacp = np.zeros((3, nv))
         self._jacr = np.zeros((3, nv))
-        self._masses = m.body_mass[self.rm.robot_bodies]
         self._n_feet = len(self.rm.foot_body_ids)
+        self._foot_soles = [np.flatnonzero(self.rm.sole_foot == f) for f in range(self._n_feet)]
+        self._root_lin = slice(self.rm.root_dof_adr, self.rm.root_dof_adr + 3)
+        self._root_ang = slice(self.rm.root_dof_adr + 3, self.rm.root_dof_adr + 6)
         self.reset()
 
     def reset(self) -> None:
@@ -117,12 +129,8 @@ class Estimator:
     def update(self, obs: Observation) -> Estimate:
         """One estimate from one observation."""
         rm, m, d = self.rm, self.rm.model, self._data
-        a = rm.root_qpos_adr
-        qpos = self._qpos
-        qpos[rm.qpos_adr] = obs.q
-        qpos[a:a + 3] = 0.0
-        qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
-        d.qpos[:] = qpos
+        # The base sits at the origin, unrotated (set once in __init__); only joints change.
+        d.qpos[rm.qpos_adr] = obs.q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
 
@@ -133,7 +141,7 @@ class Estimator:
 
         # Positions in the base frame, rotated into the world, then anchored to the ground.
         corners = rm.sole_corners_world(d) @ r.T  # (n_soles, 8, 3)
-        com = (self._masses @ d.xipos[rm.robot_bodies]) / self._masses.sum() @ r.T
+        com = r @ d.subtree_com[rm.root_body]
         z_ground = corners[:, :, 2].min()
         touching = corners[:, :, 2] <= z_ground + CONTACT_TOLERANCE_M  # (n_soles, 8)
         shift = np.empty(3)
@@ -149,19 +157,19 @@ class Estimator:
         qvel[rm.dof_adr] = obs.qd
         mujoco.mj_jacSite(m, d, None, self._jacr, rm.imu_site)
         w_site_from_joints = self._jacr @ qvel
-        qvel[rm.root_dof_adr + 3:rm.root_dof_adr + 6] = r_base_imu @ obs.gyro - w_site_from_joints
+        qvel[self._root_ang] = r_base_imu @ obs.gyro - w_site_from_joints
         # Zero velocity at the contact points fixes the base's linear velocity.
         v_contact = np.zeros(3)
-        n_contact = 0
-        for foot in range(self._n_feet):
-            mask = touching[rm.sole_foot == foot]
+        feet_in_contact = np.zeros(self._n_feet, dtype=bool)
+        for foot, soles in enumerate(self._foot_soles):
+            mask = touching[soles]
             if not mask.any():
                 continue
-            local = (corners[rm.sole_foot == foot][mask] - shift) @ r  # back to the base frame
+            feet_in_contact[foot] = True
+            local = (corners[soles][mask] - shift) @ r  # back to the base frame
             mujoco.mj_jac(m, d, self._jacp, None, local.mean(axis=0), int(rm.foot_body_ids[foot]))
             v_contact += self._jacp @ qvel
-            n_contact += 1
-        qvel[rm.root_dof_adr:rm.root_dof_adr + 3] = -v_contact / max(n_contact, 1)
+        qvel[self._root_lin] = -v_contact / max(int(feet_in_contact.sum()), 1)
         mujoco.mj_jacSubtreeCom(m, d, self._jac_com, rm.root_body)
         com_vel_raw = r @ (self._jac_com @ qvel)
 
@@ -176,8 +184,6 @@ class Estimator:
         self._cp_prev = cp
         cmp = cp - self._cp_rate / self.omega
 
-        feet_in_contact = np.zeros(self._n_feet, dtype=bool)
-        feet_in_contact[np.unique(rm.sole_foot[touching.any(axis=1)])] = True
         z_base = r[:, 2]
         return Estimate(
             time=obs.time,
@@ -187,7 +193,7 @@ class Estimator:
             cp_rate=self._cp_rate.copy(),
             cmp=cmp,
             omega=self.omega,
-            support_polygon=convex_hull_xy(corners[touching][:, :2]),
+            contact_points=corners[touching][:, :2],
             feet_center=self._anchor_xy.copy(),
             feet_in_contact=feet_in_contact,
             tilt=float(math.acos(max(-1.0, min(1.0, z_base[2])))),

@@ -183,26 +183,29 @@ class RobotModel:
 
 
 def convex_hull_xy(points: np.ndarray) -> np.ndarray:
-    """Counter-clockwise convex hull of 2-D points (Andrew's monotone chain), shape (k, 2)."""
-    pts = np.unique(np.round(np.asarray(points, dtype=float)[:, :2], 9), axis=0)
+    """Counter-clockwise convex hull of 2-D points (Andrew's monotone chain), shape (k, 2).
+
+    Written on Python floats: for the tens of sole corners it sees, that is several
+    times faster than numpy's per-call overhead.
+    """
+    pts = sorted({(round(x, 9), round(y, 9)) for x, y in np.asarray(points, dtype=float)[:, :2].tolist()})
     if len(pts) <= 2:
-        return pts
+        return np.array(pts, dtype=float).reshape(-1, 2)
 
-    def half(seq: np.ndarray) -> list[np.ndarray]:
-        out: list[np.ndarray] = []
-        for p in seq:
-            while len(out) >= 2 and _cross2(out[-1] - out[-2], p - out[-2]) <= 0:
-                out.pop()
-            out.append(p)
-        return out
+    def cross(o: tuple, a: tuple, b: tuple) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 
-    lower = half(pts)
-    upper = half(pts[::-1])
-    return np.array(lower[:-1] + upper[:-1])
-
-
-def _cross2(a: np.ndarray, b: np.ndarray) -> float:
-    return float(a[0] * b[1] - a[1] * b[0])
+    lower: list[tuple] = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    upper: list[tuple] = []
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1], dtype=float)
 
 
 def point_in_polygon(point: np.ndarray, polygon: np.ndarray, margin: float = 0.0) -> bool:
