@@ -14,6 +14,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import httpx
 
@@ -59,6 +60,9 @@ async def _load(base: str, port: int, seconds: float, clients: int, rate: float)
     latencies: list[float] = []
 
     async def http_load() -> None:
+        if rate <= 0:
+            await asyncio.sleep(seconds)
+            return
         async with httpx.AsyncClient(base_url=base, timeout=5) as c:
             period = 1.0 / rate
             k = 0
@@ -87,6 +91,18 @@ async def _load(base: str, port: int, seconds: float, clients: int, rate: float)
             "http_latency_p99_ms": round(1000 * lat[min(len(lat) - 1, int(0.99 * len(lat)))], 2)}
 
 
+def _peak_rss_mb(pid: int) -> float | None:
+    """Peak resident memory of a process [MB] (Linux: VmHWM)."""
+    try:
+        text = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if line.startswith("VmHWM:"):
+            return round(int(line.split()[1]) / 1024, 1)
+    return None
+
+
 def bench_server(*, seconds: float = 20.0, clients: int = 5, rate: float = 50.0,
                  robot_args: list[str] | None = None) -> dict:
     proc, base, port = _start_server(robot_args or [])
@@ -96,11 +112,13 @@ def bench_server(*, seconds: float = 20.0, clients: int = 5, rate: float = 50.0,
         before = idle["late_ticks"], idle["ticks"]
         load = asyncio.run(_load(base, port, seconds, clients, rate))
         loop = httpx.get(base + "/api/state").json()["loop"]
+        peak_rss_mb = _peak_rss_mb(proc.pid)
         return {
             "seconds": seconds, "clients": clients, "request_rate_per_s": rate,
             "loop_period_p50_ms": loop["period_p50_ms"], "loop_period_p99_ms": loop["period_p99_ms"],
             "loop_period_max_ms": loop["period_max_ms"], "loop_step_p99_us": loop["step_p99_us"],
             "late_ticks": loop["late_ticks"] - before[0], "ticks": loop["ticks"] - before[1],
+            "server_peak_rss_MB": peak_rss_mb,
             **load,
         }
     finally:
@@ -117,9 +135,76 @@ def format_server(r: dict) -> str:
         f"for {r['seconds']:g} s",
         f"  control loop period p50 {r['loop_period_p50_ms']:.3f} ms, p99 {r['loop_period_p99_ms']:.3f} ms, "
         f"max {r['loop_period_max_ms']:.3f} ms (target 10 ms)",
-        f"  late ticks {r['late_ticks']} of {r['ticks']}",
+        f"  late ticks {r['late_ticks']} of {r['ticks']}; server peak memory {r['server_peak_rss_MB']} MB",
         f"  HTTP latency p50 {r['http_latency_p50_ms']} ms, p99 {r['http_latency_p99_ms']} ms, status {r['http_status']}",
     ]
     for i, (fps, tps) in enumerate(zip(r["ws_frames_per_s"], r["ws_distinct_ticks_per_s"], strict=True)):
         lines.append(f"  WebSocket client {i}: {fps} frames/s ({tps} distinct ticks/s)")
     return "\n".join(lines)
+
+
+def bench_sim(config, *, seconds: float = 20.0) -> dict:  # noqa: ANN001
+    """Headless push-test throughput against raw ``mj_step`` on the same model, and step costs.
+
+    All measured in this process, one after the other, so they share the machine's state.
+    """
+    import mujoco
+    import numpy as np
+
+    from app.pushtest import PushTestSpec, run_push_test
+    from backends.base import PushRequest
+    from backends.mujoco_backend import MuJoCoBackend
+    from controller.balance import BalanceController
+
+    # (a) raw physics: the same compiled model, standing, mj_step only.
+    backend = MuJoCoBackend(config)
+    m, d = backend.model, backend.data
+    n_steps = int(seconds / m.opt.timestep)
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        mujoco.mj_step(m, d)
+    raw_wall = time.perf_counter() - t0
+    raw_rate = n_steps * m.opt.timestep / raw_wall
+    # (a) the full headless push test: controller, estimator, backend, ground truth, scoring.
+    spec = PushTestSpec(push=PushRequest(impulse=1.0), seconds=seconds)
+    t0 = time.perf_counter()
+    run_push_test(config, spec)
+    test_wall = time.perf_counter() - t0
+    test_rate = seconds / test_wall
+    # (b) the controller's step (estimator included) and the estimator alone.
+    ctrl = BalanceController(config, robot_model=backend.rm)
+    obs = backend.reset()
+    ctrl.reset(obs.q)
+    step_us, est_us = [], []
+    for _ in range(int(seconds / config.control_period_s)):
+        t0 = time.perf_counter()
+        out = ctrl.step(obs)
+        step_us.append((time.perf_counter() - t0) * 1e6)
+        obs = backend.step(out.command)
+    est = ctrl.estimator
+    for _ in range(int(seconds / config.control_period_s)):
+        t0 = time.perf_counter()
+        est.update(obs)
+        est_us.append((time.perf_counter() - t0) * 1e6)
+    physics_per_tick_us = raw_wall / n_steps * backend.n_substeps * 1e6
+    return {
+        "robot": config.name, "simulated_seconds": seconds,
+        "raw_mj_step_sim_s_per_wall_s": round(raw_rate, 2),
+        "push_test_sim_s_per_wall_s": round(test_rate, 2),
+        "throughput_ratio": round(test_rate / raw_rate, 3),
+        "physics_per_control_tick_us": round(physics_per_tick_us, 1),
+        "controller_step_p50_us": round(float(np.percentile(step_us, 50)), 1),
+        "controller_step_p99_us": round(float(np.percentile(step_us, 99)), 1),
+        "estimator_p50_us": round(float(np.percentile(est_us, 50)), 1),
+        "estimator_p99_us": round(float(np.percentile(est_us, 99)), 1),
+    }
+
+
+def format_sim(r: dict) -> str:
+    return "\n".join([
+        f"{r['robot']}: headless push test {r['push_test_sim_s_per_wall_s']} sim s/wall s, raw mj_step "
+        f"{r['raw_mj_step_sim_s_per_wall_s']} sim s/wall s -> ratio {r['throughput_ratio']}",
+        f"  physics per 10 ms tick {r['physics_per_control_tick_us']} us; controller step (with estimator) "
+        f"p50 {r['controller_step_p50_us']} us, p99 {r['controller_step_p99_us']} us; estimator p50 "
+        f"{r['estimator_p50_us']} us, p99 {r['estimator_p99_us']} us",
+    ])

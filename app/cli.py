@@ -172,16 +172,29 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from app.bench import bench_server, format_server
+    from app.bench import bench_server, bench_sim, format_server, format_sim
 
     robot_args = []
     for flag in ("robot", "model", "robot_config"):
         value = getattr(args, flag)
         if value:
             robot_args += [f"--{flag.replace('_', '-')}", value]
-    if args.what == "server":
-        result = bench_server(seconds=args.seconds, clients=args.clients, rate=args.rate, robot_args=robot_args)
-        print(json.dumps(result, indent=2) if args.json else format_server(result))
+    results: dict = {}
+    if args.what in ("sim", "all"):
+        results["sim"] = bench_sim(_robot(args), seconds=args.seconds)
+        if not args.json:
+            print(format_sim(results["sim"]), flush=True)
+    if args.what in ("server", "all"):
+        if args.what == "all":
+            results["server_alone"] = bench_server(seconds=args.seconds, clients=0, rate=0, robot_args=robot_args)
+            if not args.json:
+                print(format_server(results["server_alone"]), flush=True)
+        results["server"] = bench_server(seconds=args.seconds, clients=args.clients, rate=args.rate,
+                                         robot_args=robot_args)
+        if not args.json:
+            print(format_server(results["server"]))
+    if args.json:
+        print(json.dumps(results, indent=2))
     return 0
 
 
@@ -238,11 +251,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("bench", help="benchmarks that print numbers")
-    p.add_argument("what", choices=("server",), help="server: the live loop under dashboard/API load")
+    p.add_argument("what", nargs="?", choices=("all", "sim", "server"), default="all",
+                   help="sim: throughput and step costs; server: the live loop alone and under load")
     _add_robot_args(p)
     p.add_argument("--seconds", type=_finite("--seconds", 1, 600), default=20.0)
     p.add_argument("--clients", type=int, default=5, help="WebSocket clients")
-    p.add_argument("--rate", type=_finite("--rate", 1, 1000), default=50.0, help="HTTP requests per second")
+    p.add_argument("--rate", type=_finite("--rate", 0, 1000), default=50.0, help="HTTP requests per second")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 
