@@ -302,9 +302,9 @@ class Dashboard:
                     time.sleep(period)  # nobody is looking: leave the CPU to the control loop
                     continue
                 snap = self.runtime.snapshot
+                self._sync_controls(snap)  # first: a gain change from the API reaches the sliders soonest
                 with self.server.atomic():
                     self._draw(snap)
-                self._sync_controls(snap)
                 if t0 >= next_plot:
                     self._plots()
                     next_plot = t0 + 1.0 / PLOT_HZ

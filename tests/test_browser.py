@@ -138,13 +138,19 @@ def test_dragging_a_slider_changes_the_gains(page, server):
 
 def test_an_api_change_moves_the_slider(page, server):
     viser = page.frame_locator("#viser")
+    thumb = _slider(viser, "hip kd")
+    handle = thumb.element_handle()
+    frame = handle.owner_frame()
+    # Watch the slider from inside the page, so the time measured is the page's, not polling's.
+    frame.evaluate("""(el) => { window.__moved = null; const t0 = performance.now();
+        new MutationObserver(() => { if (el.getAttribute('aria-valuenow') === '2.5' && window.__moved === null)
+            window.__moved = performance.now(); }).observe(el, {attributes: true});
+        window.__t0 = t0; }""", handle)
+    t_start = frame.evaluate("() => performance.now()")
     r = httpx.patch(server + "/api/gains", json={"sagittal.hip": {"kd": 2.5}})
     assert r.status_code == 200
-    thumb = _slider(viser, "hip kd")
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 2.0 and thumb.get_attribute("aria-valuenow") != "2.5":
-        time.sleep(0.02)
-    print(f"PATCH /api/gains -> slider in {1000 * (time.monotonic() - t0):.0f} ms")
+    frame.wait_for_function("() => window.__moved !== null", timeout=3000)
+    print(f"PATCH /api/gains -> slider moved in the page after {frame.evaluate('() => window.__moved') - t_start:.0f} ms")
     assert thumb.get_attribute("aria-valuenow") == "2.5"
     httpx.patch(server + "/api/gains", json={"sagittal.hip": {"kd": 0.75}})
 

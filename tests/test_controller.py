@@ -161,6 +161,7 @@ def test_sign_cmp_leads_cop_in_the_push_direction(any_robot, tmp_path, direction
     result, full = _trace(tmp_path, any_robot, PushTestSpec(push=push, seconds=2.0))
     _, ankle = _trace(tmp_path, any_robot, PushTestSpec(push=push, seconds=2.0, strategies=frozenset({"ankle"})))
     assert result["recovered"]
+    assert _early_lead(full, "x", sign) > 0.001  # the CMP gets ahead of the CoP (OP3: ~2 mm, surena: ~4 cm)
     assert _early_lead(full, "x", sign) > _early_lead(ankle, "x", sign) + 0.003
 
 
