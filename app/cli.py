@@ -198,6 +198,51 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_virtual_robot(args: argparse.Namespace) -> int:
+    import time as _time
+
+    from backends.base import PushRequest
+    from backends.dynamixel.virtual import VirtualRobot, parse_command
+
+    config = _robot(args)
+    robot = VirtualRobot(config, seed=args.seed)
+    robot.start()
+    print(f"pushlab virtual-robot: {config.name} on {robot.device} (Protocol 2.0, "
+          f"{len(robot.servos)} servos + IMU id {robot.dx.imu.id if robot.dx.imu else '-'})", flush=True)
+    print(robot.device, flush=True)
+    pushes = []
+    for spec in args.push_at:
+        try:
+            t, j, d = (float(v) for v in spec.split(":"))
+        except ValueError:
+            raise UsageError(f"--push-at expects SECONDS:IMPULSE:DIRECTION_DEG, got {spec!r}") from None
+        pushes.append((t, j, d))
+    start = _time.monotonic()
+    import select
+
+    try:
+        while True:
+            now = _time.monotonic() - start
+            for p in [p for p in pushes if p[0] <= now]:
+                robot.push(PushRequest(impulse=p[1], direction_deg=p[2]))
+                print(f"pushed {p[1]} N*s at {p[2]} deg", flush=True)
+                pushes.remove(p)
+            ready, _, _ = select.select([sys.stdin], [], [], 0.05) if not sys.stdin.closed else ([], [], [])
+            if ready:
+                line = sys.stdin.readline()
+                if not line:
+                    sys.stdin.close()
+                    continue
+                if line.strip() in ("quit", "exit"):
+                    break
+                print(parse_command(robot, line), flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        robot.stop()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pushlab", description="Push recovery for position-controlled humanoids.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -249,6 +294,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--pushes", default="0:1.5:0.02", help="random search: DIRECTION:IMPULSE:DURATION,...")
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("virtual-robot", help="a simulated Dynamixel robot on a pseudo-terminal (Protocol 2.0)")
+    _add_robot_args(p)
+    p.add_argument("--push-at", action="append", default=[], metavar="T:J:DIR",
+                   help="push J N*s at DIR deg T s after start (repeatable); or type 'push J DIR' on stdin")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    p.set_defaults(func=cmd_virtual_robot)
 
     p = sub.add_parser("bench", help="benchmarks that print numbers")
     p.add_argument("what", nargs="?", choices=("all", "sim", "server"), default="all",

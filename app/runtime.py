@@ -115,6 +115,8 @@ class Snapshot:
     error: str | None
     trial: dict | None
     body_poses: np.ndarray | None = None
+    armed: bool | None = None
+    backend_status: dict | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def to_dict(self) -> dict:
@@ -140,7 +142,7 @@ class Snapshot:
             "strategies": list(self.strategies), "gains_version": self.gains_version, "estop": self.estop,
             "push_force": arr(self.push_force), "group_output": {k: round(v, 5) for k, v in self.group_output.items()},
             "loop": self.loop.__dict__, "backend": self.backend, "status": self.status, "error": self.error,
-            "trial": self.trial,
+            "trial": self.trial, "armed": self.armed, "backend_status": self.backend_status,
         }
         self._cache["dict"] = out
         return out
@@ -332,6 +334,52 @@ class Runtime:
 
         return self.submit(apply)
 
+    def arm(self) -> Future:
+        def apply() -> dict:
+            arm = getattr(self.backend, "arm", None)
+            if arm is None:
+                raise SafetyError("this backend needs no arming (a simulation drives its servos always)")
+            if self._estop:
+                raise SafetyError("e-stop is engaged; release it before arming")
+            arm()
+            self.controller.reset(self._obs.q)
+            return {"armed": True}
+
+        return self.submit(apply)
+
+    def disarm(self) -> Future:
+        def apply() -> dict:
+            disarm = getattr(self.backend, "disarm", None)
+            if disarm is None:
+                raise SafetyError("this backend has no torque to switch off (a simulation)")
+            disarm()
+            return {"armed": False}
+
+        return self.submit(apply)
+
+    def switch_backend(self, factory: Callable[[], Backend], name: str) -> Future:
+        """Stop the old backend safely (torque off) and start another; gains and trials stay."""
+
+        def apply() -> dict:
+            old = self.backend
+            self.backend = None
+            if old is not None:
+                try:
+                    old.stop()
+                finally:
+                    old.close()
+            self.trials.abort_running("backend switched")
+            self.backend_name = name
+            try:
+                self._open(factory)
+            except Exception as exc:
+                self._halt(f"could not start the {name} backend: {exc}")
+                raise SafetyError(f"could not start the {name} backend: {exc}") from exc
+            self._error = None
+            return {"backend": name, "armed": getattr(self.backend, "armed", None)}
+
+        return self.submit(apply)
+
     def start_trial(self, seconds: float, label: str = "") -> Future:
         def apply() -> dict:
             trial = self.trials.start(label=label, seconds=seconds, start_time=self._now(),
@@ -380,16 +428,43 @@ class Runtime:
             except BaseException as exc:  # noqa: BLE001 - handed to the caller
                 fut.set_exception(exc)
 
+    def _open(self, factory: Callable[[], Backend]) -> None:
+        self.backend = factory()
+        self._obs = self.backend.reset()
+        self.controller.reset(self._obs.q)
+        self._estop = False
+        self._hold = None
+        self.telemetry.clear()
+
+    def _halt(self, why: str) -> None:
+        """The backend cannot go on (a hardware one): torque off, close it, keep serving."""
+        self._error = why
+        log.error("backend halted: %s", why)
+        backend, self.backend = self.backend, None
+        if backend is not None:
+            try:
+                backend.stop()
+            finally:
+                backend.close()
+        self.trials.abort_running("backend halted")
+
+    def _publish_halted(self) -> None:
+        snap = self._snapshot
+        if snap is not None and (snap.status != "halted" or snap.error != self._error):
+            from dataclasses import replace
+
+            self._snapshot = replace(snap, status="halted", error=self._error, backend=self.backend_name,
+                                     armed=False, _cache={})
+
     def _run(self) -> None:
         try:
-            self.backend = self._backend_factory()
-            self._obs = self.backend.reset()
-            self.controller.reset(self._obs.q)
+            self._open(self._backend_factory)
             self._publish(self.controller.step(self._obs), None, 0.0)
         except Exception as exc:  # noqa: BLE001
             self._error = f"backend failed to start: {exc}"
             log.exception("backend failed to start")
             self._started.set()
+            self._running.clear()
             return
         self._started.set()
         self._limiter = RateLimiter(self.config.control_period_s) if self.realtime else None
@@ -397,6 +472,10 @@ class Runtime:
         try:
             while self._running.is_set():
                 self._drain()
+                if self.backend is None:
+                    self._publish_halted()
+                    time.sleep(self.config.control_period_s)
+                    continue
                 t0 = time.perf_counter()
                 self._periods.append(t0 - last)
                 last = t0
@@ -405,12 +484,13 @@ class Runtime:
                 try:
                     self._obs = self.backend.step(command)
                 except BackendError as exc:
-                    self._error = str(exc)
-                    log.error("backend error: %s", exc)
                     if isinstance(self.backend, SimulationExtras):
+                        self._error = str(exc)
+                        log.error("simulation error, resetting: %s", exc)
                         self._reset_backend()  # a blown-up simulation starts over
-                        continue
-                    raise
+                    else:
+                        self._halt(str(exc))
+                    continue
                 self._steps_us.append((time.perf_counter() - t0) * 1e6)
                 self._publish(step, command, self._limiter.lateness if self._limiter else 0.0)
                 if self._limiter is not None:
@@ -420,10 +500,11 @@ class Runtime:
             log.exception("runtime stopped")
         finally:
             self._running.clear()
-            try:
-                self.backend.stop()
-            finally:
-                self.backend.close()
+            if self.backend is not None:
+                try:
+                    self.backend.stop()
+                finally:
+                    self.backend.close()
             self._fail_pending()
 
     def _fail_pending(self) -> None:
@@ -474,6 +555,8 @@ class Runtime:
         trial = self.trials.update(self, truth)
         if self._estop:
             status = "e-stop"
+        elif getattr(self.backend, "armed", True) is False:
+            status = "disarmed"
         elif fallen:
             status = "fell"
         elif np.linalg.norm(step.error) > self.config.settle_radius_m:
@@ -491,7 +574,8 @@ class Runtime:
             gains_version=self._gains_version, estop=self._estop,
             push_force=truth.push_force if truth is not None else None, group_output=dict(step.group_output),
             q=self._obs.q, loop=self._stats(), backend=self.backend_name, status=status, error=self._error,
-            trial=trial, body_poses=self._body_poses(),
+            trial=trial, body_poses=self._body_poses(), armed=getattr(self.backend, "armed", None),
+            backend_status=self.backend.status() if hasattr(self.backend, "status") else None,
         )
         self._snapshot = snap
         for fn in self._listeners:

@@ -17,7 +17,12 @@ def add_serve_parser(sub) -> None:  # noqa: ANN001
     _add_robot_args(p)
     p.add_argument("--backend", choices=("mujoco", "dynamixel"), default="mujoco")
     p.add_argument("--host", default="127.0.0.1", help="bind address (default loopback only)")
-    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--port", default="8000",
+                   help="HTTP port; with --backend dynamixel a device path here (--port /dev/ttyUSB0) is the bus")
+    p.add_argument("--device", default=None, help="the Dynamixel bus (default: the robot config's port)")
+    p.add_argument("--read-only", action="store_true", help="dynamixel: read everything, write nothing")
+    p.add_argument("--latency-timer-ms", type=float, default=None,
+                   help="dynamixel: the SDK's latency timer (default from the robot config; 4 for the virtual robot)")
     p.add_argument("--viser-port", type=int, default=8080)
     p.add_argument("--no-browser-ui", action="store_true", help="no viser dashboard (headless API only)")
     p.add_argument("--token", default=None, help="API token (generated and printed for a non-loopback bind)")
@@ -28,18 +33,35 @@ def add_serve_parser(sub) -> None:  # noqa: ANN001
     p.set_defaults(func=cmd_serve)
 
 
-def build_runtime(config, *, backend: str, realism: bool, gains, data_dir: Path):  # noqa: ANN001, ANN201
+def backend_factory(config, name: str, *, device: str | None = None, realism: bool = False,  # noqa: ANN001, ANN201
+                    read_only: bool = False, latency_timer_ms: float | None = None):
+    """A zero-argument callable that builds the named backend (called in the runtime thread)."""
     from app.cli import UsageError
+
+    if name == "mujoco":
+        from backends.mujoco_backend import MuJoCoBackend, Realism
+
+        return lambda: MuJoCoBackend(config, realism=Realism.typical() if realism else Realism())
+    if name == "dynamixel":
+        from backends.dynamixel.backend import DynamixelBackend
+        from backends.dynamixel.config import dynamixel_config
+
+        dx = dynamixel_config(config, port=device)  # check the [dynamixel] table now, not in the loop
+        if latency_timer_ms is not None:
+            from dataclasses import replace
+
+            dx = replace(dx, latency_timer_ms=latency_timer_ms)
+        return lambda: DynamixelBackend(config, dx, read_only=read_only)
+    raise UsageError(f"unknown backend {name!r}; valid: mujoco, dynamixel")
+
+
+def build_runtime(config, *, backend: str, realism: bool, gains, data_dir: Path,  # noqa: ANN001, ANN201
+                  device: str | None = None, read_only: bool = False, latency_timer_ms: float | None = None):
     from app.runtime import Runtime
     from app.trials import TrialBook
-    from backends.mujoco_backend import MuJoCoBackend, Realism
 
-    if backend != "mujoco":
-        raise UsageError("the dynamixel backend is not available yet (see the Dynamixel issue); use --backend mujoco")
-
-    def factory():  # noqa: ANN202
-        return MuJoCoBackend(config, realism=Realism.typical() if realism else Realism())
-
+    factory = backend_factory(config, backend, device=device, realism=realism, read_only=read_only,
+                              latency_timer_ms=latency_timer_ms)
     return Runtime(config, factory, gains=gains, trials=TrialBook(data_dir / "trials" / config.name),
                    backend_name=backend)
 
@@ -47,21 +69,37 @@ def build_runtime(config, *, backend: str, realism: bool, gains, data_dir: Path)
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from app.cli import _load_gains, _robot
+    from app.cli import UsageError, _load_gains, _robot
     from app.server import create_app
     from app.settings import Settings
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     config = _robot(args)
-    settings = Settings(host=args.host, port=args.port, viser_port=args.viser_port,
+    device = args.device
+    if args.port.isdigit():
+        http_port = int(args.port)
+    elif args.backend == "dynamixel" and device is None:
+        http_port, device = 8000, args.port  # pushlab serve --backend dynamixel --port /dev/ttyUSB0
+    else:
+        raise UsageError(f"--port: expected an HTTP port number, got {args.port!r}")
+    settings = Settings(host=args.host, port=http_port, viser_port=args.viser_port,
                         browser_ui=not args.no_browser_ui, token=args.token,
                         cors_origins=args.cors_origin,
                         **({"data_dir": Path(args.data_dir)} if args.data_dir else {}))
     token = settings.ensure_token()
     runtime = build_runtime(config, backend=args.backend, realism=args.realism,
-                            gains=_load_gains(config, args.gains), data_dir=settings.data_dir)
-    runtime.start()
-    app = create_app(settings, runtime)
+                            gains=_load_gains(config, args.gains), data_dir=settings.data_dir, device=device,
+                            read_only=args.read_only, latency_timer_ms=args.latency_timer_ms)
+    try:
+        runtime.start()
+    except RuntimeError as exc:
+        raise UsageError(str(exc)) from None
+
+    def make_backend(name: str, dev: str | None):  # noqa: ANN202
+        return backend_factory(config, name, device=dev or device, realism=args.realism, read_only=args.read_only,
+                               latency_timer_ms=args.latency_timer_ms)
+
+    app = create_app(settings, runtime, make_backend=make_backend)
     dashboard = None
     if settings.browser_ui:
         try:

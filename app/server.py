@@ -12,7 +12,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from app.api import control, experiments, gains, presets, status, telemetry, trials, ws
+from app.api import backend, control, experiments, gains, presets, status, telemetry, trials, ws
 from app.presets import PresetStore
 from app.runtime import Runtime
 from app.settings import Settings
@@ -79,8 +79,12 @@ async def validation_error(request: Request, exc: RequestValidationError) -> JSO
     return JSONResponse({"detail": _json_safe(exc.errors())}, status_code=422)
 
 
-def create_app(settings: Settings, runtime: Runtime) -> FastAPI:
-    """Build the app around a started (or about to start) runtime."""
+def create_app(settings: Settings, runtime: Runtime, *, make_backend=None) -> FastAPI:  # noqa: ANN001
+    """Build the app around a started (or about to start) runtime.
+
+    ``make_backend(name, device)`` returns a backend factory for ``POST /api/backend``; by
+    default it builds the simulation and the Dynamixel bus of the runtime's robot.
+    """
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):  # noqa: ANN202
@@ -96,8 +100,14 @@ def create_app(settings: Settings, runtime: Runtime) -> FastAPI:
     app.state.settings = settings
     app.state.runtime = runtime
     app.state.presets = PresetStore(settings.data_dir, runtime.config)
-    for router in (status.router, gains.router, control.router, trials.router, telemetry.router,
-                   experiments.router, presets.router, ws.router):
+    if make_backend is None:
+        def make_backend(name: str, device: str | None):  # noqa: ANN202
+            from app.serve import backend_factory
+
+            return backend_factory(runtime.config, name, device=device)
+    app.state.make_backend = make_backend
+    for router in (status.router, gains.router, control.router, backend.router, trials.router,
+                   telemetry.router, experiments.router, presets.router, ws.router):
         app.include_router(router)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],

@@ -193,8 +193,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
         """Momentum the ball gave the robot [N*s], known once it has been caught."""
         if self.ball is not None:
             d.qpos[self._ball_qpos] = math.radians(self.ball.angle_deg)
-        mujoco.mj_forward(m, d)
-        mujoco.mj_step1(m, d)
+        mujoco.mj_forward(m, d)  # everything mj_step1 computes, and the accelerometer too
         self._grf = np.zeros(3)
         self._cop = np.full(2, np.nan)
         self._contact_xy = np.zeros((0, 2))

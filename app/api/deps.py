@@ -63,10 +63,10 @@ def websocket_token_ok(ws: WebSocket) -> bool:
 TokenDep = Depends(require_token)
 
 
-async def run_command(fut: Future) -> Any:
+async def run_command(fut: Future, timeout: float = COMMAND_TIMEOUT_S) -> Any:
     """Wait for a runtime command; map its errors to HTTP statuses."""
     try:
-        return await asyncio.wait_for(asyncio.wrap_future(fut), COMMAND_TIMEOUT_S)
+        return await asyncio.wait_for(asyncio.wrap_future(fut), timeout)
     except TimeoutError:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the control loop did not answer in time") from None
     except SafetyError as exc:

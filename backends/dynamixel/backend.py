@@ -1,0 +1,385 @@
+"""The Dynamixel backend: the controller's joint targets on a real bus of servos.
+
+It talks through dynamixel-sdk's ``PortHandler``/``PacketHandler`` and its group
+sync read/write (never hand-built packets). Each tick: one sync write of goal
+positions (when armed) and one sync read of present velocity and position
+(fast sync read where every servo supports it), and one read of the IMU.
+
+Safety:
+* Torque goes on only in :meth:`DynamixelBackend.arm`; the backend starts disarmed.
+* ``read_only``: read everything, write nothing (not even torque).
+* :meth:`stop` (e-stop), :meth:`close` and any unhandled error: torque off.
+* A watchdog: a tick later than the period plus a margin holds the pose (or
+  turns torque off, as configured) instead of sending a target computed late.
+* Communication errors are retried and counted; after ``max_failed_cycles``
+  consecutive failed cycles the backend stops safely with a clear error.
+* Servo hardware error bits (overload, overheating, voltage) are read and surfaced.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import struct
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from backends.base import Backend, BackendError
+from backends.dynamixel.config import DynamixelConfig, dynamixel_config
+from backends.dynamixel.control_table import describe_hardware_error, rad_to_ticks, signed, ticks_to_rad
+from controller.config import RobotConfig
+from controller.errors import PushlabError, SafetyError
+from controller.types import Command, Observation
+
+log = logging.getLogger("pushlab.dynamixel")
+
+
+def _sdk():  # noqa: ANN202
+    try:
+        import dynamixel_sdk
+    except ImportError as exc:  # pragma: no cover - a declared dependency
+        raise PushlabError("the Dynamixel backend needs dynamixel-sdk (pip install dynamixel-sdk)") from exc
+    return dynamixel_sdk
+
+
+@dataclass
+class BusStats:
+    cycles: int = 0
+    failed_cycles: int = 0
+    consecutive_failures: int = 0
+    retries: int = 0
+    watchdog_trips: int = 0
+    last_error: str | None = None
+    hardware_errors: dict[str, list[str]] = field(default_factory=dict)
+    cycle_ms: float = 0.0
+    bytes_per_cycle: int = 0
+
+
+class DynamixelBackend(Backend):
+    """A robot on a Dynamixel bus.
+
+    Args:
+        config: The robot configuration (with ``[dynamixel]``).
+        dx: Bus configuration; parsed from ``config`` when omitted (``port`` overrides its port).
+        read_only: Read everything, write nothing.
+    """
+
+    def __init__(self, config: RobotConfig, dx: DynamixelConfig | None = None, *, port: str | None = None,
+                 read_only: bool = False) -> None:
+        sdk = _sdk()
+        self.config = config
+        self.dx = dx or dynamixel_config(config, port=port)
+        self.read_only = read_only
+        self.joint_names = config.joints
+        self.control_period_s = config.control_period_s
+        self.stats = BusStats()
+        self.armed = False
+        self._closed = False
+        # The SDK's timeouts busy-wait on this module global (16 ms by default).
+        sdk.port_handler.LATENCY_TIMER = self.dx.latency_timer_ms
+        self.port = sdk.PortHandler(self.dx.port)
+        self.ph = sdk.PacketHandler(self.dx.protocol)
+        try:
+            if not self.port.openPort():
+                raise BackendError(f"cannot open {self.dx.port}")
+        except Exception as exc:  # serial.SerialException and friends
+            raise BackendError(f"cannot open {self.dx.port}: {exc}") from exc
+        if not self.port.setBaudRate(self.dx.baudrate):
+            raise BackendError(f"cannot set {self.dx.baudrate} baud on {self.dx.port}")
+        self._servos = self.dx.servos
+        self._order = np.array([config.joints.index(s.joint) for s in self._servos])
+        try:
+            self._check_devices()
+            if not read_only:
+                self._configure()
+            self._build_groups(sdk)
+        except BaseException:
+            self._torque_off_quietly()
+            self.port.closePort()
+            raise
+        self._last_step: float | None = None
+        self._last_obs: Observation | None = None
+        self._t0 = time.monotonic()
+
+    # -- set-up ------------------------------------------------------------------------------------
+
+    def _check_devices(self) -> None:
+        problems = []
+        for s in self._servos:
+            number, result, error = self.ph.ping(self.port, s.id)
+            if result != 0:
+                problems.append(f"{s.joint} (id {s.id}): no answer ({self.ph.getTxRxResult(result)})")
+            elif number != s.model.model_number:
+                problems.append(f"{s.joint} (id {s.id}): model {number}, expected {s.model.name} "
+                                f"({s.model.model_number})")
+        if self.dx.imu is not None:
+            number, result, _ = self.ph.ping(self.port, self.dx.imu.id)
+            if result != 0:
+                problems.append(f"IMU (id {self.dx.imu.id}): no answer")
+            elif number != self.dx.imu.model_number:
+                problems.append(f"IMU (id {self.dx.imu.id}): model {number}, expected {self.dx.imu.model_number}")
+        if problems:
+            raise BackendError("Dynamixel bus check failed: " + "; ".join(problems))
+
+    def _write(self, dxl_id: int, address: int, size: int, value: int) -> None:
+        fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}[size]
+        for _ in range(1 + max(self.dx.retries, 2)):
+            result, error = fn(self.port, dxl_id, address, value)
+            if result == 0:
+                return
+            self.stats.retries += 1
+        raise BackendError(f"write to id {dxl_id} @{address} failed: {self.ph.getTxRxResult(result)}")
+
+    def _configure(self) -> None:
+        for s in self._servos:
+            ct = s.model
+            self._write(s.id, ct.item("torque_enable").address, 1, 0)
+            self._write(s.id, ct.item("return_delay_time").address, 1,
+                        int(round(self.dx.return_delay_us / ct.return_delay_unit_us)))
+            if "operating_mode" in ct.items:
+                self._write(s.id, ct.item("operating_mode").address, 1, 3)  # position control
+        for joint_group, gains in (self.dx.servo_gains or {}).items():
+            self.set_servo_gains(joint_group, gains)
+
+    def set_servo_gains(self, group: str, gains: dict[str, int]) -> None:
+        """Servo position P/I/D gains (the servos' own units) for the joints of a group key."""
+        if self.read_only:
+            raise SafetyError("read-only: servo gains are not written")
+        joints = self.config.group(group).joints
+        for s in self._servos:
+            if s.joint in joints:
+                for name in ("p", "i", "d"):
+                    if name in gains:
+                        item = s.model.item(f"position_{name}_gain")
+                        self._write(s.id, item.address, item.size, int(gains[name]))
+
+    def _build_groups(self, sdk) -> None:  # noqa: ANN001
+        ct = self._servos[0].model
+        self._pos_item = ct.item("present_position")
+        self._vel_item = ct.item("present_velocity")
+        self._goal_item = ct.item("goal_position")
+        self._protocol2 = self.dx.protocol == 2.0
+        if self._protocol2:
+            start = self._vel_item.address if self.dx.read_velocity else self._pos_item.address
+            self._read_start = start
+            self._read_len = self._pos_item.address + self._pos_item.size - start
+            self._sync_read = sdk.GroupSyncRead(self.port, self.ph, start, self._read_len)
+            for s in self._servos:
+                self._sync_read.addParam(s.id)
+            self._fast = all(s.model.fast_sync_read for s in self._servos)
+            err = ct.item("hardware_error_status")
+            self._error_read = sdk.GroupSyncRead(self.port, self.ph, err.address, err.size)
+            for s in self._servos:
+                self._error_read.addParam(s.id)
+        else:
+            self._sync_read = None
+            self._fast = False
+        self._sync_write = sdk.GroupSyncWrite(self.port, self.ph, self._goal_item.address, self._goal_item.size)
+        n = len(self._servos)
+        # Wire bytes of one cycle (Protocol 2.0, no stuffing): for the bus benchmark.
+        write = 14 + n * (1 + self._goal_item.size)
+        read_tx = 14 + n
+        read_rx = (8 + n * (self._read_len + 4) + 2) if self._fast else n * (11 + self._read_len)
+        imu = (14 + 11 + self.dx.imu.length) if self.dx.imu is not None else 0
+        self.stats.bytes_per_cycle = (0 if self.read_only else write) + read_tx + read_rx + imu
+
+    # -- Backend -----------------------------------------------------------------------------------
+
+    def arm(self) -> None:
+        """Torque on, holding the present pose first (never a jump to an old goal)."""
+        if self.read_only:
+            raise SafetyError("read-only mode: the servos are never armed")
+        obs = self._read()
+        self._send_goals(obs.q)
+        for s in self._servos:
+            self._write(s.id, s.model.item("torque_enable").address, 1, 1)
+        self.armed = True
+        log.warning("Dynamixel servos armed (torque on)")
+
+    def disarm(self) -> None:
+        self._torque_off_quietly()
+        self.armed = False
+
+    def reset(self) -> Observation:
+        """A real robot is not reset by software: read where it is."""
+        obs = self._read()
+        self._last_obs = obs
+        return obs
+
+    def step(self, command: Command) -> Observation:
+        if self._closed:
+            raise BackendError("the Dynamixel backend is closed")
+        now = time.monotonic()
+        gap = None if self._last_step is None else now - self._last_step
+        late = gap is not None and gap > self.control_period_s + self.dx.watchdog_margin_s
+        self._last_step = now
+        t0 = time.perf_counter()
+        if late:
+            self.stats.watchdog_trips += 1
+            self.stats.last_error = (f"watchdog: {1000 * gap:.1f} ms since the last tick "
+                                     f"(period {1000 * self.control_period_s:.0f} ms); pose held")
+            if self.dx.on_watchdog == "torque_off" and self.armed:
+                self.disarm()
+        elif self.armed and not self.read_only:
+            q = np.asarray(command.q_target, dtype=float)
+            if q.shape != (len(self.joint_names),) or not np.all(np.isfinite(q)):
+                raise BackendError("command must be finite joint targets")
+            self._send_goals(q)
+        obs = self._read_with_retries()
+        self.stats.cycle_ms = (time.perf_counter() - t0) * 1000.0
+        self.stats.cycles += 1
+        self._last_obs = obs
+        return obs
+
+    def stop(self) -> None:
+        """E-stop: torque off now."""
+        self._torque_off_quietly()
+        self.armed = False
+
+    def resume(self) -> None:
+        """After an e-stop the robot stays disarmed: arm it explicitly."""
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._torque_off_quietly()
+        self.armed = False
+        self._closed = True
+        with contextlib.suppress(Exception):  # closing a vanished port
+            self.port.closePort()
+
+    def status(self) -> dict:
+        return {"armed": self.armed, "read_only": self.read_only, "port": self.dx.port,
+                "baudrate": self.dx.baudrate, **self.stats.__dict__}
+
+    # -- I/O ---------------------------------------------------------------------------------------
+
+    def _torque_off_quietly(self) -> None:
+        """Torque off: one broadcast write reaches every servo at once, then each is confirmed."""
+        if self.read_only:
+            return
+        address = self._servos[0].model.item("torque_enable").address
+        with contextlib.suppress(Exception):  # best effort on the way down
+            self.ph.write1ByteTxOnly(self.port, 0xFE, address, 0)
+        for s in self._servos:
+            with contextlib.suppress(Exception):
+                self.ph.write1ByteTxRx(self.port, s.id, s.model.item("torque_enable").address, 0)
+
+    def _send_goals(self, q: np.ndarray) -> None:
+        sw = self._sync_write
+        sw.clearParam()
+        for s, j in zip(self._servos, self._order.tolist(), strict=True):
+            tick = rad_to_ticks(float(q[j]), s.model, s.direction, s.offset)
+            sw.addParam(s.id, list(struct.pack("<i" if self._goal_item.size == 4 else "<H", tick)))
+        result = sw.txPacket()
+        if result != 0:
+            raise _CommError(f"sync write failed: {self.ph.getTxRxResult(result)}")
+
+    def _read_with_retries(self) -> Observation:
+        last: Exception | None = None
+        for attempt in range(self.dx.retries + 1):
+            try:
+                obs = self._read()
+            except (_CommError, IndexError, OSError) as exc:
+                # IndexError: dynamixel-sdk's fast sync read indexes a short (stale or cut) reply;
+                # OSError: the port itself failed (a pulled adapter).
+                last = exc if isinstance(exc, _CommError) else _CommError(f"{type(exc).__name__}: {exc}")
+                if attempt < self.dx.retries:
+                    self.stats.retries += 1
+                continue
+            self.stats.consecutive_failures = 0
+            return obs
+        self.stats.failed_cycles += 1
+        self.stats.consecutive_failures += 1
+        self.stats.last_error = str(last)
+        if self.stats.consecutive_failures >= self.dx.max_failed_cycles:
+            self.stop()
+            raise BackendError(f"Dynamixel bus lost: {self.stats.consecutive_failures} consecutive failed cycles "
+                               f"({last}); torque off")
+        # Keep the loop going on the last good reading; the failure is counted and shown.
+        assert self._last_obs is not None
+        return self._last_obs
+
+    def _read(self) -> Observation:
+        n = len(self._servos)
+        q = np.empty(len(self.joint_names))
+        qd = np.zeros(len(self.joint_names))
+        errors: dict[str, list[str]] = {}
+        if self._protocol2:
+            gsr = self._sync_read
+            result = gsr.fastSyncRead() if self._fast else gsr.txRxPacket()
+            if result != 0:
+                raise _CommError(f"sync read failed: {self.ph.getTxRxResult(result)}")
+            for s, j in zip(self._servos, self._order.tolist(), strict=True):
+                if not gsr.isAvailable(s.id, self._pos_item.address, self._pos_item.size):
+                    raise _CommError(f"no data from {s.joint} (id {s.id})")
+                pos = signed(gsr.getData(s.id, self._pos_item.address, 4), 4)
+                q[j] = ticks_to_rad(pos, s.model, s.direction, s.offset)
+                if self.dx.read_velocity:
+                    vel = signed(gsr.getData(s.id, self._vel_item.address, 4), 4)
+                    qd[j] = s.direction * vel * s.model.rad_s_per_tick
+            alerts = self._alerts()
+        else:  # Protocol 1.0: one read per servo (AX-12 has no bulk read)
+            alerts = []
+            for s, j in zip(self._servos, self._order.tolist(), strict=True):
+                pos, result, error = self.ph.read2ByteTxRx(self.port, s.id, self._pos_item.address)
+                if result != 0:
+                    raise _CommError(f"read of {s.joint} failed: {self.ph.getTxRxResult(result)}")
+                q[j] = ticks_to_rad(pos, s.model, s.direction, s.offset)
+                if error:
+                    errors[s.joint] = describe_hardware_error(error, 1.0)
+        if self._protocol2 and self.stats.cycles % 10 == 0:
+            item = self._servos[0].model.item("hardware_error_status")
+            for s in alerts:
+                errors[s.joint] = describe_hardware_error(self._error_read.getData(s.id, item.address, 1), 2.0)
+        elif self._protocol2:
+            errors = self.stats.hardware_errors  # not polled this cycle: keep what we know
+        if errors != self.stats.hardware_errors:
+            if errors:
+                log.error("servo hardware errors: %s", errors)
+            self.stats.hardware_errors = errors
+        quat, gyro, accel = self._read_imu()
+        assert n == len(self._servos)
+        return Observation(time=time.monotonic() - self._t0, q=q, qd=qd, imu_quat=quat, gyro=gyro, accel=accel)
+
+    def _alerts(self) -> list:
+        """Servos with a hardware error, from a 1-byte sync read every 10th cycle.
+
+        GroupSyncRead drops the status packets' error bytes; a servo with a hardware
+        error keeps its Hardware Error Status set until rebooted, so polling finds it.
+        """
+        if self.stats.cycles % 10:
+            return []
+        gsr = self._error_read
+        result = gsr.fastSyncRead() if self._fast else gsr.txRxPacket()
+        if result != 0:
+            return []
+        item = self._servos[0].model.item("hardware_error_status")
+        return [s for s in self._servos if gsr.isAvailable(s.id, item.address, 1) and gsr.getData(s.id, item.address, 1)]
+
+    def _read_imu(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        imu = self.dx.imu
+        if imu is None:
+            return np.array([1.0, 0, 0, 0]), np.zeros(3), np.array([0, 0, 9.81])
+        data, result, error = self.ph.readTxRx(self.port, imu.id, imu.start, imu.length)
+        if result != 0:
+            raise _CommError(f"IMU read failed: {self.ph.getTxRxResult(result)}")
+        raw = bytes(data)
+
+        def field(f) -> np.ndarray:  # noqa: ANN001
+            fmt = "<" + ("i" if f.size == 4 else "h") * f.count
+            off = f.address - imu.start
+            return np.array(struct.unpack(fmt, raw[off:off + f.size * f.count]), dtype=float) * f.scale
+
+        quat = field(imu.quat)
+        norm = math.sqrt(float(quat @ quat))
+        if not math.isfinite(norm) or norm < 0.5:
+            raise _CommError(f"IMU orientation is not a unit quaternion: {quat}")
+        return quat / norm, field(imu.gyro), field(imu.accel)
+
+
+class _CommError(Exception):
+    pass

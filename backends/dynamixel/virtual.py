@@ -1,0 +1,407 @@
+"""A virtual Dynamixel robot: Protocol 2.0 on a pseudo-terminal, MuJoCo behind it.
+
+Every servo of the robot configuration, and its IMU device, answers on one pty
+(ping, read, write, sync read, sync write, fast sync read; CRC-16 and byte
+stuffing; status packets with their error byte). A simulation thread steps the
+robot in real time: goal positions drive the position actuators of servos with
+torque on (torque off = a limp joint), and present position/velocity/current
+and the IMU registers come from the simulation.
+
+The robot hangs on its stand (the simulation holds still) until it is armed the
+first time, as a real robot is held before its servos are switched on.
+
+Faults to test the hardware path against: dropped replies, corrupted CRCs, a
+servo's hardware error bit, and the whole bus disappearing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import random
+import struct
+import threading
+import time
+import tty
+from dataclasses import dataclass
+
+import numpy as np
+
+from backends.base import PushRequest
+from backends.dynamixel.config import DynamixelConfig, ImuConfig, ServoConfig, dynamixel_config
+from backends.dynamixel.control_table import rad_to_ticks, ticks_to_rad
+from backends.dynamixel.protocol2 import (
+    BROADCAST_ID,
+    ERR_ALERT,
+    ERR_CRC,
+    ERR_DATA_LENGTH,
+    ERR_INSTRUCTION,
+    FAST_SYNC_READ,
+    PING,
+    READ,
+    SYNC_READ,
+    SYNC_WRITE,
+    WRITE,
+    Parser,
+    crc16,
+    status_packet,
+)
+from backends.mujoco_backend import MuJoCoBackend
+from controller.config import RobotConfig
+from controller.types import Command
+
+log = logging.getLogger("pushlab.virtual")
+
+MEMORY = 256
+FIRMWARE = 52
+
+
+@dataclass
+class Faults:
+    """What the virtual bus does wrong, settable while it runs."""
+
+    drop_rate: float = 0.0
+    corrupt_next: int = 0
+    corrupt_rate: float = 0.0
+    gone: bool = False
+
+
+class VirtualDevice:
+    """One device's control table memory."""
+
+    def __init__(self, dxl_id: int, model_number: int) -> None:
+        self.id = dxl_id
+        self.mem = bytearray(MEMORY)
+        self.mem[0:2] = struct.pack("<H", model_number)
+        self.mem[6] = FIRMWARE
+        self.mem[7] = dxl_id
+        self.mem[9] = 250  # Return Delay Time: 500 us, the factory default
+
+    def read(self, address: int, length: int) -> bytes | None:
+        if address + length > MEMORY:
+            return None
+        return bytes(self.mem[address:address + length])
+
+    def write(self, address: int, data: bytes) -> bool:
+        if address + len(data) > MEMORY or address < 9:  # 0-8: model, firmware, id, baud (EEPROM, read only here)
+            return False
+        self.mem[address:address + len(data)] = data
+        return True
+
+    @property
+    def hardware_error(self) -> int:
+        return self.mem[70]
+
+
+class VirtualRobot:
+    """The simulated robot and its bus.
+
+    Args:
+        config: The robot configuration (with its ``[dynamixel]`` table).
+        dx: The bus configuration (parsed from ``config`` when omitted).
+        seed: Seed of the fault injection's random numbers.
+    """
+
+    def __init__(self, config: RobotConfig, dx: DynamixelConfig | None = None, *, seed: int = 0) -> None:
+        self.config = config
+        self.dx = dx or dynamixel_config(config)
+        self.faults = Faults()
+        self._rng = random.Random(seed)
+        self.sim = MuJoCoBackend(config)
+        self._obs = self.sim.reset()
+        self.servos: dict[int, tuple[ServoConfig, VirtualDevice]] = {}
+        for s in self.dx.servos:
+            dev = VirtualDevice(s.id, s.model.model_number)
+            dev.mem[11] = 3  # position control mode
+            dev.mem[84:86] = struct.pack("<H", 800)
+            dev.mem[144:146] = struct.pack("<H", 120)  # 12.0 V
+            dev.mem[146] = 35
+            self.servos[s.id] = (s, dev)
+        self.imu: tuple[ImuConfig, VirtualDevice] | None = None
+        if self.dx.imu is not None:
+            self.imu = (self.dx.imu, VirtualDevice(self.dx.imu.id, self.dx.imu.model_number))
+        self._servo_joint = np.array([config.joints.index(s.joint) for s in self.dx.servos])
+        self._act = self.sim.rm.actuator_ids
+        m = self.sim.model
+        self._kp = m.actuator_gainprm[self._act, 0].copy()
+        self._bias = m.actuator_biasprm[self._act, :3].copy()
+        self._torque = np.zeros(len(self.dx.servos), dtype=bool)
+        self._armed_once = False
+        self._lock = threading.Lock()  # the devices' memory
+        self._sim_lock = threading.Lock()  # the simulation
+        self._parser = Parser()
+        self._running = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self.master_fd, self.slave_fd = os.openpty()
+        tty.setraw(self.slave_fd)
+        self.device = os.ttyname(self.slave_fd)
+        self.packets = 0
+        self._write_registers()
+        for _, dev in self.servos.values():
+            dev.mem[116:120] = dev.mem[132:136]  # at power-up a servo's goal is where it is
+
+    # -- lifecycle -----------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._running.set()
+        for target, name in ((self._serve, "virtual-bus"), (self._simulate, "virtual-sim")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def stop(self) -> None:
+        self._running.clear()
+        for t in self._threads:
+            t.join(timeout=2)
+        for fd in (self.master_fd, self.slave_fd):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    # -- what a test or the command line does --------------------------------------------------
+
+    def push(self, request: PushRequest) -> None:
+        with self._sim_lock:
+            self.sim.push(request)
+
+    def set_hardware_error(self, dxl_id: int, bit: int) -> None:
+        with self._lock:
+            self.servos[dxl_id][1].mem[70] |= 1 << bit
+
+    def clear_hardware_errors(self) -> None:
+        with self._lock:
+            for _, dev in self.servos.values():
+                dev.mem[70] = 0
+
+    def disappear(self) -> None:
+        """Stop answering and hang up the line (as when the USB adapter is pulled)."""
+        self.faults.gone = True
+
+    def ground_truth(self):  # noqa: ANN201
+        with self._sim_lock:
+            return self.sim.ground_truth()
+
+    @property
+    def armed(self) -> bool:
+        return bool(self._torque.all())
+
+    # -- simulation thread ---------------------------------------------------------------------
+
+    def _simulate(self) -> None:
+        period = self.config.control_period_s
+        next_t = time.perf_counter()
+        while self._running.is_set():
+            # The bus lock is held only to copy registers in and out; the physics runs outside
+            # it, so the bus answers within the SDK's timeout while the simulation steps.
+            with self._lock:
+                torque = np.array([dev.mem[64] == 1 for _, dev in self.servos.values()])
+                goal_ticks = [struct.unpack("<i", dev.mem[116:120])[0] for _, dev in self.servos.values()]
+            with self._sim_lock:
+                self._apply_torque(torque)
+                if self._armed_once:
+                    goals = np.array([ticks_to_rad(t, s.model, s.direction, s.offset)
+                                      for t, s in zip(goal_ticks, self.dx.servos, strict=True)])
+                    # A limp servo's target does not matter (its gain is zero): keep it where it is.
+                    target = np.where(self._torque, goals, self._obs.q[self._servo_joint])
+                    self._obs = self.sim.step(Command(self._command(target)))
+            with self._lock:
+                self._write_registers()
+            next_t += period
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.perf_counter()
+
+    def _command(self, target_by_servo: np.ndarray) -> np.ndarray:
+        """Servo-ordered targets -> the simulation's joint order."""
+        q = np.empty(len(self.config.joints))
+        q[self._servo_joint] = target_by_servo
+        return np.clip(q, self.sim.rm.q_min, self.sim.rm.q_max)
+
+    def _apply_torque(self, torque: np.ndarray) -> None:
+        if torque.all() and not self._armed_once:
+            self._armed_once = True  # off the stand
+        if not np.array_equal(torque, self._torque):
+            m = self.sim.model
+            on = torque
+            m.actuator_gainprm[self._act, 0] = np.where(on, self._kp, 0.0)
+            m.actuator_biasprm[self._act, 1] = np.where(on, self._bias[:, 1], 0.0)
+            self._torque = torque
+
+    def _write_registers(self) -> None:
+        obs = self._obs
+        for (s, dev), j in zip(self.servos.values(), self._servo_joint.tolist(), strict=True):
+            dev.mem[132:136] = struct.pack("<i", rad_to_ticks(float(obs.q[j]), s.model, s.direction, s.offset))
+            vel = s.direction * obs.qd[j] / s.model.rad_s_per_tick
+            dev.mem[128:132] = struct.pack("<i", int(round(vel)))
+            force = float(self.sim.data.actuator_force[self._act[j]]) if self._armed_once else 0.0
+            dev.mem[126:128] = struct.pack("<h", int(max(-32768, min(32767, round(force / 0.0027)))))
+        if self.imu is not None:
+            cfg, dev = self.imu
+            accel = obs.accel
+            if not self._armed_once:  # held still on the stand: the accelerometer feels gravity only
+                from controller.estimator import quat_to_mat
+
+                accel = quat_to_mat(obs.imu_quat).T @ np.array([0.0, 0.0, 9.81])
+            for field, values in ((cfg.gyro, obs.gyro), (cfg.accel, accel), (cfg.quat, obs.imu_quat)):
+                fmt = "<i" if field.size == 4 else "<h"
+                for k, v in enumerate(values):
+                    raw = int(round(float(v) / field.scale))
+                    lim = 2 ** (8 * field.size - 1) - 1
+                    a = field.address + k * field.size
+                    dev.mem[a:a + field.size] = struct.pack(fmt, max(-lim, min(lim, raw)))
+
+    # -- bus thread ----------------------------------------------------------------------------
+
+    def _device(self, dxl_id: int) -> VirtualDevice | None:
+        if dxl_id in self.servos:
+            return self.servos[dxl_id][1]
+        if self.imu is not None and dxl_id == self.imu[1].id:
+            return self.imu[1]
+        return None
+
+    def _devices(self) -> list[VirtualDevice]:
+        devs = [dev for _, dev in self.servos.values()]
+        if self.imu is not None:
+            devs.append(self.imu[1])
+        return sorted(devs, key=lambda d: d.id)
+
+    def _error_byte(self, dev: VirtualDevice) -> int:
+        return ERR_ALERT if dev.hardware_error else 0
+
+    def _send(self, packet: bytes) -> None:
+        f = self.faults
+        if f.gone:
+            return
+        if f.drop_rate and self._rng.random() < f.drop_rate:
+            return
+        if f.corrupt_next > 0 or (f.corrupt_rate and self._rng.random() < f.corrupt_rate):
+            f.corrupt_next = max(0, f.corrupt_next - 1)
+            packet = packet[:-1] + bytes([packet[-1] ^ 0x5A])
+        os.write(self.master_fd, packet)
+
+    def _serve(self) -> None:
+        import select
+
+        while self._running.is_set():
+            if self.faults.gone:
+                time.sleep(0.05)
+                continue
+            ready, _, _ = select.select([self.master_fd], [], [], 0.05)
+            if not ready:
+                continue
+            try:
+                data = os.read(self.master_fd, 4096)
+            except OSError:
+                return
+            for ins in self._parser.feed(data):
+                self.packets += 1
+                with self._lock:
+                    replies = self._handle(ins)
+                for r in replies:
+                    self._send(r)
+
+    def _handle(self, ins) -> list[bytes]:  # noqa: ANN001, C901 - one branch per instruction
+        broadcast = ins.id == BROADCAST_ID
+        if not ins.crc_ok:
+            dev = self._device(ins.id)
+            return [status_packet(ins.id, ERR_CRC)] if dev is not None else []
+        p = ins.params
+        if ins.instruction == PING:
+            devs = self._devices() if broadcast else [d for d in [self._device(ins.id)] if d is not None]
+            return [status_packet(d.id, self._error_byte(d), d.read(0, 2) + bytes([FIRMWARE])) for d in devs]
+        if ins.instruction == READ and not broadcast:
+            dev = self._device(ins.id)
+            if dev is None:
+                return []
+            if len(p) != 4:
+                return [status_packet(dev.id, ERR_DATA_LENGTH)]
+            addr, length = struct.unpack("<HH", p)
+            data = dev.read(addr, length)
+            return [status_packet(dev.id, ERR_DATA_LENGTH if data is None else self._error_byte(dev), data or b"")]
+        if ins.instruction == WRITE:
+            targets = self._devices() if broadcast else [d for d in [self._device(ins.id)] if d is not None]
+            out = []
+            for dev in targets:
+                ok = len(p) > 2 and dev.write(struct.unpack("<H", p[:2])[0], p[2:])
+                if not broadcast:
+                    out.append(status_packet(dev.id, self._error_byte(dev) if ok else ERR_DATA_LENGTH))
+            return out
+        if ins.instruction == SYNC_WRITE and broadcast and len(p) >= 4:
+            addr, length = struct.unpack("<HH", p[:4])
+            body = p[4:]
+            for k in range(0, len(body) - length, length + 1):
+                dev = self._device(body[k])
+                if dev is not None:
+                    dev.write(addr, body[k + 1:k + 1 + length])
+            return []
+        if ins.instruction in (SYNC_READ, FAST_SYNC_READ) and broadcast and len(p) >= 4:
+            addr, length = struct.unpack("<HH", p[:4])
+            ids = list(p[4:])
+            if ins.instruction == SYNC_READ:
+                out = []
+                for i in ids:
+                    dev = self._device(i)
+                    if dev is not None:
+                        out.append(status_packet(i, self._error_byte(dev), dev.read(addr, length) or b""))
+                return out
+            return [self._fast_sync_read(ids, addr, length)]
+        if broadcast:
+            return []
+        dev = self._device(ins.id)
+        return [status_packet(ins.id, ERR_INSTRUCTION)] if dev is not None else []
+
+    def _fast_sync_read(self, ids: list[int], addr: int, length: int) -> bytes:
+        """One status packet from id 0xFE: per device ERR ID DATA CRC, each CRC over all so far.
+
+        Not byte-stuffed: dynamixel-sdk does not unstuff fast sync read replies.
+        """
+        present = [i for i in ids if self._device(i) is not None]
+        total = 1 + len(present) * (length + 4)
+        packet = bytearray(b"\xff\xff\xfd\x00" + bytes([BROADCAST_ID, total & 0xFF, total >> 8, 0x55]))
+        for i in present:
+            dev = self._device(i)
+            packet += bytes([self._error_byte(dev), i]) + (dev.read(addr, length) or bytes(length))
+            crc = crc16(packet)
+            packet += bytes([crc & 0xFF, crc >> 8])
+        return bytes(packet)
+
+
+def parse_command(robot: VirtualRobot, line: str) -> str:
+    """The small local command language of ``pushlab virtual-robot`` (one per line on stdin)."""
+    words = line.split()
+    if not words:
+        return ""
+    cmd, args = words[0], words[1:]
+    try:
+        if cmd == "push":
+            impulse = float(args[0])
+            direction = float(args[1]) if len(args) > 1 else 0.0
+            duration = float(args[2]) if len(args) > 2 else 0.1
+            robot.push(PushRequest(impulse=impulse, direction_deg=direction, duration=duration))
+            return f"pushed {impulse} N*s at {direction} deg"
+        if cmd == "drop":
+            robot.faults.drop_rate = float(args[0])
+            return f"dropping {robot.faults.drop_rate:.0%} of replies"
+        if cmd == "corrupt":
+            robot.faults.corrupt_next = int(args[0]) if args else 1
+            return f"corrupting the next {robot.faults.corrupt_next} replies"
+        if cmd == "error":
+            robot.set_hardware_error(int(args[0]), int(args[1]) if len(args) > 1 else 5)
+            return f"servo {args[0]} reports a hardware error"
+        if cmd == "clear":
+            robot.clear_hardware_errors()
+            robot.faults = Faults()
+            return "faults cleared"
+        if cmd == "disappear":
+            robot.disappear()
+            return "the bus is gone"
+        if cmd == "state":
+            gt = robot.ground_truth()
+            return (f"t {gt.time:.2f} s, armed {robot.armed}, fallen {gt.fallen}, tilt {math.degrees(gt.tilt):.1f} deg, "
+                    f"cp {gt.cp[0]:+.3f} {gt.cp[1]:+.3f} m")
+    except (IndexError, ValueError, KeyError) as exc:
+        return f"error: {exc}"
+    return "commands: push J [DIR_DEG [DURATION]] | drop RATE | corrupt [N] | error ID [BIT] | clear | disappear | state"

@@ -1,0 +1,329 @@
+"""The hardware path: the real dynamixel-sdk against our virtual robot over a pseudo-terminal."""
+
+from __future__ import annotations
+
+import math
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+dynamixel_sdk = pytest.importorskip("dynamixel_sdk")
+
+from backends.base import BackendError, PushRequest  # noqa: E402
+from backends.dynamixel.backend import DynamixelBackend  # noqa: E402
+from backends.dynamixel.config import dynamixel_config  # noqa: E402
+from backends.dynamixel.control_table import MODELS, rad_to_ticks, ticks_to_rad  # noqa: E402
+from backends.dynamixel.protocol2 import crc16, status_packet, stuff, unstuff  # noqa: E402
+from backends.dynamixel.virtual import VirtualRobot  # noqa: E402
+from controller.errors import ConfigError, SafetyError  # noqa: E402
+from controller.types import Command  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_crc_and_stuffing():
+    # The protocol's own example: PING to id 1 is FF FF FD 00 01 03 00 01, CRC 0x4E19.
+    assert crc16(bytes.fromhex("FFFFFD0001030001")) == 0x4E19
+    payload = bytes.fromhex("01FFFFFD0203")
+    assert stuff(payload) == bytes.fromhex("01FFFFFDFD0203")
+    assert unstuff(stuff(payload)) == payload
+    assert status_packet(1, 0, b"\x00")[-2:] != b"\x00\x00"
+
+
+def test_control_table_conversions():
+    xm = MODELS["XM430-W350"]
+    assert rad_to_ticks(0.0, xm, 1, 0.0) == 2048
+    assert rad_to_ticks(math.pi / 2, xm, 1, 0.0) == 3072
+    assert rad_to_ticks(math.pi / 2, xm, -1, 0.0) == 1024
+    for q in (-1.0, 0.3, 2.0):
+        assert ticks_to_rad(rad_to_ticks(q, xm, -1, 0.2), xm, -1, 0.2) == pytest.approx(q, abs=xm.rad_per_tick)
+    ax = MODELS["AX-12A"]
+    assert rad_to_ticks(0.0, ax, 1, 0.0) == 512 and rad_to_ticks(10.0, ax, 1, 0.0) == 1023
+    assert ax.protocol == 1.0 and MODELS["MX-28"].item("goal_position").address == 30
+
+
+def test_dynamixel_config_is_checked(surena):
+    dx = dynamixel_config(surena)
+    assert len(dx.servos) == 23 and dx.imu.id == 200 and dx.baudrate == 2_000_000
+    from dataclasses import replace
+
+    bad = replace(surena, extra={"dynamixel": {**surena.extra["dynamixel"], "baudrate": 1234}})
+    with pytest.raises(ConfigError, match="baudrate"):
+        dynamixel_config(bad)
+    servos = dict(surena.extra["dynamixel"]["servos"])
+    servos["l_knee"] = {"id": 1, "model": "MX-28-2.0"}
+    with pytest.raises(ConfigError, match="used twice"):
+        dynamixel_config(replace(surena, extra={"dynamixel": {**surena.extra["dynamixel"], "servos": servos}}))
+
+
+@pytest.fixture()
+def robot(surena):
+    vr = VirtualRobot(surena)
+    vr.start()
+    yield vr
+    vr.stop()
+
+
+@pytest.fixture()
+def sdk_port(robot):
+    dynamixel_sdk.port_handler.LATENCY_TIMER = 4
+    port = dynamixel_sdk.PortHandler(robot.device)
+    assert port.openPort() and port.setBaudRate(2_000_000)
+    yield port, dynamixel_sdk.PacketHandler(2.0)
+    port.closePort()
+
+
+def test_sdk_ping_read_write(robot, sdk_port, surena):
+    port, ph = sdk_port
+    for s in robot.dx.servos:
+        number, result, error = ph.ping(port, s.id)
+        assert (number, result, error) == (30, 0, 0), s.joint
+    assert ph.ping(port, 200)[0] == 29760
+    assert ph.ping(port, 99)[1] != 0  # nobody there
+    knee = robot.dx.servo("l_knee")
+    pos, result, _ = ph.read4ByteTxRx(port, knee.id, 132)
+    assert result == 0
+    q = ticks_to_rad(pos, knee.model, knee.direction, knee.offset)
+    assert q == pytest.approx(surena.nominal["l_knee"], abs=0.01)
+    assert ph.write1ByteTxRx(port, knee.id, 64, 1) == (0, 0)
+    assert ph.read1ByteTxRx(port, knee.id, 64)[0] == 1
+    # Sync write goals, then sync read and fast sync read them back.
+    sw = dynamixel_sdk.GroupSyncWrite(port, ph, 116, 4)
+    for s in robot.dx.servos:
+        sw.addParam(s.id, list(struct.pack("<i", 2000 + s.id)))
+    assert sw.txPacket() == 0
+    time.sleep(0.02)
+    for fast in (False, True):
+        sr = dynamixel_sdk.GroupSyncRead(port, ph, 116, 4)
+        for s in robot.dx.servos:
+            sr.addParam(s.id)
+        assert (sr.fastSyncRead() if fast else sr.txRxPacket()) == 0
+        assert all(sr.getData(s.id, 116, 4) == 2000 + s.id for s in robot.dx.servos)
+    # The IMU registers: gravity along +z while the robot hangs on its stand.
+    data, result, _ = ph.readTxRx(port, 200, 72, 12)
+    assert result == 0
+    accel = np.array(struct.unpack("<3i", bytes(data))) * 1e-6
+    assert accel[2] == pytest.approx(9.81, abs=0.3)
+
+
+def _backend(surena, robot, **kw) -> DynamixelBackend:
+    dx = dynamixel_config(surena, port=robot.device)
+    from dataclasses import replace
+
+    return DynamixelBackend(surena, replace(dx, latency_timer_ms=4.0, **kw))
+
+
+def _torque(robot) -> list[int]:
+    return [dev.mem[64] for _, dev in robot.servos.values()]
+
+
+def test_backend_starts_disarmed_and_arms_explicitly(surena, robot):
+    b = _backend(surena, robot)
+    try:
+        assert not b.armed and _torque(robot) == [0] * 23
+        obs = b.reset()
+        assert np.allclose(obs.q, b.config.nominal_vector(), atol=0.01)
+        assert np.allclose(obs.imu_quat, [1, 0, 0, 0], atol=1e-3)
+        b.step(Command(obs.q))
+        assert _torque(robot) == [0] * 23  # stepping does not arm
+        b.arm()
+        assert b.armed and _torque(robot) == [1] * 23
+        b.stop()  # e-stop
+        _wait(lambda: _torque(robot) == [0] * 23, timeout=1.0)
+        b.arm()
+    finally:
+        b.close()
+    _wait(lambda: _torque(robot) == [0] * 23, timeout=1.0)  # torque off on exit
+    assert b.stats.bytes_per_cycle > 0
+
+
+def test_read_only_never_writes(surena, robot):
+    before = [bytes(dev.mem) for _, dev in robot.servos.values()]
+    b = DynamixelBackend(surena, dynamixel_config(surena, port=robot.device), read_only=True)
+    try:
+        obs = b.reset()
+        b.step(Command(obs.q + 0.1))
+        with pytest.raises(SafetyError):
+            b.arm()
+    finally:
+        b.close()
+    after = [bytes(dev.mem) for _, dev in robot.servos.values()]
+    # Only what the simulation writes (present values) may change: no goal, no torque.
+    for a, z in zip(before, after, strict=True):
+        assert a[64] == z[64] == 0 and a[9] == z[9]
+
+
+def test_faults_corrupted_replies_error_bit_and_stalled_tick(surena, robot):
+    b = _backend(surena, robot, max_failed_cycles=5)
+    try:
+        obs = b.reset()
+        b.arm()
+        robot.faults.corrupt_next = 1
+        obs = b.step(Command(obs.q))
+        assert b.stats.retries >= 1 and b.stats.consecutive_failures == 0
+        robot.set_hardware_error(robot.dx.servo("l_knee").id, 5)  # overload
+        for _ in range(12):
+            obs = b.step(Command(obs.q))
+            time.sleep(0.004)
+        assert b.status()["hardware_errors"] == {"l_knee": ["overload"]}
+        # A stalled tick: the watchdog holds the pose instead of sending a late target.
+        goal = struct.unpack("<i", robot.servos[robot.dx.servo("l_hip_pitch").id][1].mem[116:120])[0]
+        trips = b.stats.watchdog_trips
+        time.sleep(0.05)
+        b.step(Command(obs.q + 0.2))
+        assert b.stats.watchdog_trips == trips + 1 and "watchdog" in b.stats.last_error
+        assert struct.unpack("<i", robot.servos[robot.dx.servo("l_hip_pitch").id][1].mem[116:120])[0] == goal
+    finally:
+        b.close()
+
+
+def test_the_port_disappearing_ends_in_a_safe_stop(surena, robot):
+    b = _backend(surena, robot, max_failed_cycles=3)
+    obs = b.reset()
+    b.arm()
+    robot.disappear()
+    with pytest.raises(BackendError, match="bus lost: 3 consecutive failed cycles"):
+        for _ in range(10):
+            obs = b.step(Command(obs.q))
+    assert not b.armed
+    b.close()
+
+
+def test_a_pushed_robot_recovers_over_the_wire(surena, robot):
+    """The controller, unchanged, balancing the virtual robot through the SDK."""
+    from app.runtime import RateLimiter
+    from controller.balance import BalanceController
+
+    b = _backend(surena, robot)
+    try:
+        obs = b.reset()
+        ctrl = BalanceController(surena)
+        ctrl.reset(obs.q)
+        b.arm()
+        limiter = RateLimiter(surena.control_period_s)
+        for k in range(250):
+            if k == 100:
+                robot.push(PushRequest(impulse=1.0))
+            obs = b.step(ctrl.step(obs).command)
+            limiter.sleep()
+        truth = robot.ground_truth()
+        assert not truth.fallen and math.degrees(truth.tilt) < 5
+    finally:
+        b.close()
+
+
+# -- the processes a user runs ---------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture()
+def virtual_robot_process():
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "virtual-robot"], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+    proc.stdout.readline()
+    device = proc.stdout.readline().strip()
+    assert device.startswith("/dev/"), device
+    yield proc, device
+    if proc.poll() is None:
+        proc.stdin.write("quit\n")
+        proc.stdin.flush()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def _serve(tmp_path, *args):
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--no-browser-ui", "--port", str(port),
+                             "--data-dir", str(tmp_path), "--latency-timer-ms", "4", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(base + "/api/health", timeout=1).status_code == 200:
+                return proc, base
+        except httpx.HTTPError:
+            pass
+        if proc.poll() is not None:
+            raise AssertionError(proc.stdout.read())
+        time.sleep(0.1)
+    proc.kill()
+    raise AssertionError("server did not start")
+
+
+def _wait(fn, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = fn()
+        if v:
+            return v
+        time.sleep(0.05)
+    raise AssertionError("condition not met in time")
+
+
+@pytest.mark.slow
+def test_end_to_end_serve_on_the_virtual_robot(virtual_robot_process, tmp_path):
+    vr, device = virtual_robot_process
+    server, base = _serve(tmp_path, "--backend", "dynamixel", "--device", device)
+    try:
+        c = httpx.Client(base_url=base, timeout=10)
+        state = c.get("/api/state").json()
+        assert state["backend"] == "dynamixel" and state["armed"] is False and state["status"] == "disarmed"
+        assert c.post("/api/push", json={"impulse_Ns": 1}).status_code == 409  # pushes on hardware are physical
+        assert c.post("/api/arm").json() == {"armed": True}
+        time.sleep(1.0)
+        trial = c.post("/api/trials", json={"seconds": 3.0}).json()
+        time.sleep(0.4)
+        vr.stdin.write("push 1.0 0\n")
+        vr.stdin.flush()
+        done = _wait(lambda: (t := c.get(f"/api/trials/{trial['id']}").json())["status"] == "done" and t)
+        assert done["push_detected"] and done["recovered"], done
+        # Faults end in a safe state with a clear message, and the server keeps serving.
+        vr.stdin.write("disappear\n")
+        vr.stdin.flush()
+        halted = _wait(lambda: (s := c.get("/api/state").json())["status"] == "halted" and s)
+        assert "bus lost" in halted["error"] and "torque off" in halted["error"]
+        assert c.get("/api/health").status_code == 200
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+
+
+@pytest.mark.slow
+def test_live_switch_mujoco_dynamixel_mujoco_keeps_the_gains(virtual_robot_process, tmp_path):
+    vr, device = virtual_robot_process
+    server, base = _serve(tmp_path)
+    try:
+        c = httpx.Client(base_url=base, timeout=20)
+        assert c.patch("/api/gains", json={"sagittal.hip": {"kp": 6.5}}).status_code == 200
+        gains = c.get("/api/gains").json()["gains"]
+        r = c.post("/api/backend", json={"backend": "dynamixel", "device": device})
+        assert r.status_code == 200, r.text
+        assert r.json()["armed"] is False  # hardware starts disarmed
+        state = _wait(lambda: (s := c.get("/api/state").json())["backend"] == "dynamixel" and s)
+        assert state["armed"] is False
+        assert c.get("/api/gains").json()["gains"] == gains
+        r = c.post("/api/backend", json={"backend": "mujoco"})
+        assert r.status_code == 200
+        _wait(lambda: c.get("/api/state").json()["backend"] == "mujoco")
+        assert c.get("/api/gains").json()["gains"] == gains
+        assert c.post("/api/backend", json={"backend": "dynamixel", "device": "/dev/nonexistent"}).status_code == 409
+        assert c.get("/api/health").status_code == 200
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
