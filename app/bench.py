@@ -208,3 +208,61 @@ def format_sim(r: dict) -> str:
         f"p50 {r['controller_step_p50_us']} us, p99 {r['controller_step_p99_us']} us; estimator p50 "
         f"{r['estimator_p50_us']} us, p99 {r['estimator_p99_us']} us",
     ])
+
+
+def wire_time_ms(n_bytes: int, baudrate: int) -> float:
+    """The least time ``n_bytes`` take on the wire: 10 bits a byte (start, 8 data, stop)."""
+    return n_bytes * 10 / baudrate * 1000.0
+
+
+def bench_bus(config, *, cycles: int = 500, latency_timer_ms: float = 4.0) -> dict:  # noqa: ANN001
+    """Bus cycle time (sync write + fast sync read + IMU read) on the virtual robot, in its own process."""
+    import numpy as np
+
+    from backends.dynamixel.backend import DynamixelBackend
+    from backends.dynamixel.config import dynamixel_config
+
+    cmd = [sys.executable, "-m", "app.cli", "virtual-robot", "--robot-config", str(config.config_path),
+           "--model", str(config.model_path)]
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        proc.stdout.readline()
+        device = proc.stdout.readline().strip()
+        from dataclasses import replace
+
+        dx = replace(dynamixel_config(config, port=device), latency_timer_ms=latency_timer_ms)
+        backend = DynamixelBackend(config, dx)
+        try:
+            obs = backend.reset()
+            backend.arm()
+            times = []
+            for _ in range(cycles):
+                t0 = time.perf_counter()
+                obs = backend.step(type("C", (), {"q_target": obs.q})())
+                times.append((time.perf_counter() - t0) * 1000)
+                time.sleep(max(0.0, config.control_period_s - (time.perf_counter() - t0)))
+            stats = backend.status()
+        finally:
+            backend.close()
+    finally:
+        proc.stdin.write("quit\n")
+        proc.stdin.flush()
+        proc.wait(timeout=10)
+    n_bytes = stats["bytes_per_cycle"]
+    return {
+        "robot": config.name, "servos": len(dx.servos), "imu": dx.imu is not None, "cycles": cycles,
+        "bytes_per_cycle": n_bytes, "cycle_p50_ms": round(float(np.percentile(times, 50)), 3),
+        "cycle_p99_ms": round(float(np.percentile(times, 99)), 3), "failed_cycles": stats["failed_cycles"],
+        "retries": stats["retries"],
+        "wire_minimum_ms": {f"{b // 1_000_000} Mbps": round(wire_time_ms(n_bytes, b), 3)
+                            for b in (1_000_000, 2_000_000, 4_000_000)},
+    }
+
+
+def format_bus(r: dict) -> str:
+    wire = ", ".join(f"{k}: {v} ms" for k, v in r["wire_minimum_ms"].items())
+    return (f"{r['robot']} on the virtual bus: {r['servos']} servos{' + IMU' if r['imu'] else ''}, "
+            f"{r['bytes_per_cycle']} bytes per cycle (sync write + fast sync read + IMU read)\n"
+            f"  cycle p50 {r['cycle_p50_ms']} ms, p99 {r['cycle_p99_ms']} ms over {r['cycles']} cycles "
+            f"({r['failed_cycles']} failed, {r['retries']} retries)\n"
+            f"  wire-time minimum: {wire}")

@@ -180,6 +180,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if value:
             robot_args += [f"--{flag.replace('_', '-')}", value]
     results: dict = {}
+    if args.what == "bus":
+        from app.bench import bench_bus, format_bus
+
+        results["bus"] = bench_bus(_robot(args))
+        print(json.dumps(results, indent=2) if args.json else format_bus(results["bus"]))
+        return 0
     if args.what in ("sim", "all"):
         results["sim"] = bench_sim(_robot(args), seconds=args.seconds)
         if not args.json:
@@ -303,8 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_virtual_robot)
 
     p = sub.add_parser("bench", help="benchmarks that print numbers")
-    p.add_argument("what", nargs="?", choices=("all", "sim", "server"), default="all",
-                   help="sim: throughput and step costs; server: the live loop alone and under load")
+    p.add_argument("what", nargs="?", choices=("all", "sim", "server", "bus"), default="all",
+                   help="sim: throughput and step costs; server: the live loop alone and under load; "
+                        "bus: the Dynamixel bus cycle on the virtual robot")
     _add_robot_args(p)
     p.add_argument("--seconds", type=_finite("--seconds", 1, 600), default=20.0)
     p.add_argument("--clients", type=int, default=5, help="WebSocket clients")

@@ -68,11 +68,12 @@ def _box_points(poly: np.ndarray, z: float) -> np.ndarray:
 class Dashboard:
     """The viser server and its update thread."""
 
-    def __init__(self, runtime: Runtime, settings: Settings) -> None:
+    def __init__(self, runtime: Runtime, settings: Settings, make_backend=None) -> None:  # noqa: ANN001
         import viser
 
         self.runtime = runtime
         self.settings = settings
+        self.make_backend = make_backend
         self.server = viser.ViserServer(host=settings.host, port=settings.viser_port, label="pushlab",
                                         verbose=False)
         self._running = threading.Event()
@@ -193,6 +194,22 @@ class Dashboard:
                     box = gui.add_checkbox(f"{s} strategy", s in rt.controller.strategies)
                     box.on_update(self._on_strategy)
                     self.strategy_boxes[s] = box
+            with gui.add_folder("Robot (backend)"):
+                self.backend_choice = gui.add_dropdown("backend", options=["mujoco", "dynamixel"],
+                                                       initial_value=rt.backend_name)
+                self.device = gui.add_text("device", "", hint="the Dynamixel bus; the robot config's when empty")
+                switch = gui.add_button("switch backend")
+                switch.on_click(self._on_switch)
+                self.arm_button = gui.add_button("arm (torque on)", color="orange")
+                self.arm_button.on_click(self._on_arm)
+            with gui.add_folder("Servo gains (hardware)", expand_by_default=False):
+                self.servo_sliders = {}
+                for g in config.groups:
+                    for field, initial in (("p", 800), ("i", 0), ("d", 0)):
+                        slider = gui.add_slider(f"{g.key} {field.upper()}", min=0, max=16383, step=1,
+                                                initial_value=initial, hint="the servos' own units")
+                        slider.on_update(self._on_servo_gain(g.key, field))
+                        self.servo_sliders[(g.key, field)] = slider
             with gui.add_folder("Presets"):
                 self.preset_name = gui.add_text("name", "my-gains")
                 save = gui.add_button("save preset")
@@ -250,6 +267,32 @@ class Dashboard:
             return
         chosen = frozenset(s for s, box in self.strategy_boxes.items() if box.value)
         self.runtime.set_controller(strategies=chosen)
+
+    def _on_switch(self, event) -> None:  # noqa: ANN001
+        if self.make_backend is None:
+            self.status.content = "**switching backends is not available here**"
+            return
+        name = str(self.backend_choice.value)
+        try:
+            factory = self.make_backend(name, str(self.device.value) or None)
+        except Exception as exc:  # noqa: BLE001 - shown to the user
+            self.status.content = f"**cannot switch**: {exc}"
+            return
+        self.runtime.switch_backend(factory, name)
+
+    def _on_arm(self, event) -> None:  # noqa: ANN001
+        if self.runtime.snapshot.armed:
+            self.runtime.disarm()
+        else:
+            self.runtime.arm()
+
+    def _on_servo_gain(self, key: str, field: str):  # noqa: ANN202
+        def cb(event) -> None:  # noqa: ANN001
+            if event.client is None:
+                return
+            self.runtime.set_servo_gains({key: {field: int(self.servo_sliders[(key, field)].value)}})
+
+        return cb
 
     def _on_push(self, event) -> None:  # noqa: ANN001
         direction = {"forward": 0.0, "left": 90.0, "back": 180.0, "right": 270.0}[self.push_buttons.value]
@@ -359,6 +402,10 @@ class Dashboard:
                                + (f" · trial {trial.get('id')} {trial.get('status')}" if trial else "")
                                + (f"  \n**error**: {snap.error}" if snap.error else ""))
         self.estop_button.label = "release e-stop" if snap.estop else "E-STOP"
+        self.arm_button.visible = snap.armed is not None
+        self.arm_button.label = "disarm (torque off)" if snap.armed else "arm (torque on)"
+        if snap.backend_status and snap.backend_status.get("hardware_errors"):
+            self.status.content += f"  \n**servo errors**: {snap.backend_status['hardware_errors']}"
 
     def _sync_controls(self, snap) -> None:  # noqa: ANN001
         rt = self.runtime

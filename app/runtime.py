@@ -357,6 +357,19 @@ class Runtime:
 
         return self.submit(apply)
 
+    def set_servo_gains(self, changes: dict[str, dict[str, int]]) -> Future:
+        """Servo position P/I/D gains per joint group (hardware only), in the servos' own units."""
+
+        def apply() -> dict:
+            setter = getattr(self.backend, "set_servo_gains", None)
+            if setter is None:
+                raise SafetyError("servo gains are a hardware setting; the simulation's servos are in its model")
+            for group, gains in changes.items():
+                setter(group, gains)
+            return {"servo_gains": changes}
+
+        return self.submit(apply)
+
     def switch_backend(self, factory: Callable[[], Backend], name: str) -> Future:
         """Stop the old backend safely (torque off) and start another; gains and trials stay."""
 
@@ -584,11 +597,12 @@ class Runtime:
             except Exception:  # noqa: BLE001 - a listener never stops the loop
                 log.exception("snapshot listener failed")
 
-    def _body_poses(self) -> np.ndarray | None:
-        """World poses of the robot's bodies, (n_bodies, 7) pos + wxyz (simulation only)."""
+    def _body_poses(self) -> np.ndarray:
+        """World poses of the robot's bodies, (n_bodies, 7) pos + wxyz: the simulation's own,
+        or on hardware the estimator's forward kinematics from encoders and IMU."""
         data = getattr(self.backend, "data", None)
         if data is None:
-            return None
+            return self.controller.estimator.body_poses()
         bodies = self.rm.robot_bodies
         return np.concatenate([data.xpos[bodies], data.xquat[bodies]], axis=1)
 

@@ -107,7 +107,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         except ImportError as exc:
             log.warning("dashboard unavailable (%s); serving the API only", exc)
         else:
-            dashboard = Dashboard(runtime, settings)
+            dashboard = Dashboard(runtime, settings, make_backend=make_backend)
             dashboard.start()
     print(f"pushlab: {config.name} on {args.backend}; API http://{settings.host}:{settings.port}/ "
           f"(docs at /docs)", flush=True)

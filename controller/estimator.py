@@ -120,6 +120,21 @@ class Estimator:
         self._root_ang = slice(self.rm.root_dof_adr + 3, self.rm.root_dof_adr + 6)
         self.reset()
 
+    def body_poses(self) -> np.ndarray:
+        """World poses of the robot's bodies as estimated at the last update, (n_bodies, 7):
+        position and wxyz (for drawing a real robot the way the estimator sees it)."""
+        d, bodies = self._data, self.rm.robot_bodies
+        r = getattr(self, "_last_rotation", np.eye(3))
+        shift = getattr(self, "_last_shift", np.zeros(3))
+        pos = d.xpos[bodies] @ r.T + shift
+        q_r = np.empty(4)
+        mujoco.mju_mat2Quat(q_r, r.reshape(-1))
+        w1, x1, y1, z1 = q_r
+        w2, x2, y2, z2 = d.xquat[bodies].T
+        quat = np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=1)
+        return np.concatenate([pos, quat], axis=1)
+
     def reset(self) -> None:
         """Forget filter state (call when the robot is reset)."""
         self._com_vel: np.ndarray | None = None
@@ -185,6 +200,7 @@ class Estimator:
         cmp = cp - self._cp_rate / self.omega
 
         z_base = r[:, 2]
+        self._last_rotation, self._last_shift = r, shift
         return Estimate(
             time=obs.time,
             com=com,

@@ -143,6 +143,17 @@ def test_controller_and_estop(server):
     wait_for(lambda: not client.get("/api/state").json()["estop"])
 
 
+def test_hardware_only_calls_are_refused_in_simulation(server):
+    client, _ = server
+    assert client.post("/api/arm").status_code == 409
+    assert client.post("/api/disarm").status_code == 409
+    assert client.put("/api/servo-gains", json={"sagittal.hip": {"p": 900}}).status_code == 409
+    assert client.put("/api/servo-gains", json={"sagittal.knee": {"p": 900}}).status_code == 422
+    assert client.put("/api/servo-gains", json={"sagittal.hip": {"p": 99999}}).status_code == 422
+    assert client.post("/api/backend", json={"backend": "ros"}).status_code == 422
+    assert client.get("/api/backend").json()["backend"] == "mujoco"
+
+
 def test_telemetry_exports(server):
     client, runtime = server
     j = client.get("/api/telemetry", params={"seconds": 1}).json()

@@ -90,3 +90,17 @@ def test_ball_push_hits_the_robot(surena):
     for _ in range(200):
         backend.step(Command(backend.rm.q_nominal))
     assert backend.ball_impulse is not None and backend.ball_impulse > 0.5
+
+
+def test_estimated_body_poses_match_the_simulation(surena):
+    """On hardware the dashboard draws the robot from the estimator's kinematics."""
+    backend = MuJoCoBackend(surena)
+    est = Estimator(surena)
+    obs = backend.reset()
+    for _ in range(50):
+        obs = backend.step(Command(backend.rm.q_nominal))
+    est.update(obs)
+    poses = est.body_poses()
+    bodies = backend.rm.robot_bodies
+    assert np.abs(poses[:, :3] - backend.data.xpos[bodies]).max() < 0.002
+    assert np.allclose(np.abs(np.einsum("ij,ij->i", poses[:, 3:], backend.data.xquat[bodies])), 1.0, atol=1e-6)

@@ -134,6 +134,10 @@ def test_backend_starts_disarmed_and_arms_explicitly(surena, robot):
         assert _torque(robot) == [0] * 23  # stepping does not arm
         b.arm()
         assert b.armed and _torque(robot) == [1] * 23
+        b.set_servo_gains("sagittal.hip", {"p": 1200, "d": 40})
+        for joint in ("l_hip_pitch", "r_hip_pitch"):
+            mem = robot.servos[robot.dx.servo(joint).id][1].mem
+            assert struct.unpack("<H", mem[84:86])[0] == 1200 and struct.unpack("<H", mem[80:82])[0] == 40
         b.stop()  # e-stop
         _wait(lambda: _torque(robot) == [0] * 23, timeout=1.0)
         b.arm()

@@ -38,6 +38,25 @@ async def switch_backend(request: Request, runtime: RuntimeDep, body: BackendIn)
     return {**result, "gains_version": runtime.gains_version}
 
 
+class ServoGainsIn(Strict):
+    p: int | None = Field(None, ge=0, le=16383)
+    i: int | None = Field(None, ge=0, le=16383)
+    d: int | None = Field(None, ge=0, le=16383)
+
+
+@router.put("/servo-gains", dependencies=[TokenDep])
+async def servo_gains(runtime: RuntimeDep, body: dict[str, ServoGainsIn]) -> dict:
+    """The servos' own position P/I/D gains per joint group (hardware; 409 in simulation)."""
+    unknown = [k for k in body if k not in runtime.config.group_keys]
+    if unknown:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
+                            [{"loc": ["body", k], "type": "unknown_group",
+                              "msg": f"unknown joint group {k!r}; valid: {', '.join(runtime.config.group_keys)}"}
+                             for k in unknown])
+    changes = {k: {f: v for f, v in g.model_dump().items() if v is not None} for k, g in body.items()}
+    return await run_command(runtime.set_servo_gains(changes), timeout=5.0)
+
+
 @router.post("/arm", dependencies=[TokenDep])
 async def arm(runtime: RuntimeDep) -> dict:
     """Torque on (hardware), holding the present pose first."""

@@ -197,7 +197,7 @@ class DynamixelBackend(Backend):
         for s in self._servos:
             self._write(s.id, s.model.item("torque_enable").address, 1, 1)
         self.armed = True
-        log.warning("Dynamixel servos armed (torque on)")
+        log.info("Dynamixel servos armed (torque on)")
 
     def disarm(self) -> None:
         self._torque_off_quietly()
