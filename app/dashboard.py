@@ -321,6 +321,9 @@ class Dashboard:
             self.status.content = f"**preset not loaded**: {exc}"
             return
         self.runtime.set_gains(gains, source=f"preset:{name}")
+        from app.presets import ActivePreset
+
+        ActivePreset(self.settings.data_dir, self.runtime.config).set(name)
 
     # -- the update thread ---------------------------------------------------------------------------
 

@@ -82,3 +82,19 @@ class PresetStore:
         if not path.is_file():
             raise PresetNotFound(f"no preset named {name!r}")
         path.unlink()
+
+
+class ActivePreset:
+    """Which preset was made live last, so a restarted server comes back with it."""
+
+    def __init__(self, data_dir: str | Path, config: RobotConfig) -> None:
+        self.path = Path(data_dir) / "state" / f"{config.name}.json"
+
+    def get(self) -> str | None:
+        try:
+            return json.loads(self.path.read_text()).get("active_preset")
+        except (OSError, ValueError):
+            return None
+
+    def set(self, name: str | None) -> None:
+        atomic_write_text(self.path, json.dumps({"active_preset": name}))

@@ -206,6 +206,13 @@ class Runtime:
         self._snapshot: Snapshot | None = None
         self._ticks = 0
         self._listeners: list[Callable[[Snapshot], None]] = []
+        self.events: deque[dict] = deque(maxlen=500)
+        """What happened: falls, sensor faults, simulation resets, halts, backend switches."""
+        self._event_sink: Callable[[dict], None] | None = None
+        self._fault: str | None = None
+        self._fallen = False
+        self._enabled_before_fall: bool | None = None
+        self.on_fall_hardware = config.fall_on_hardware
 
     # -- lifecycle -------------------------------------------------------------------------------
 
@@ -225,6 +232,20 @@ class Runtime:
         if self._thread is not None:
             self._thread.join(timeout=10.0)
             self._thread = None
+
+    def set_event_sink(self, fn: Callable[[dict], None]) -> None:
+        """Called (in the loop thread) with every event, e.g. to append it to a file."""
+        self._event_sink = fn
+
+    def _event(self, kind: str, message: str) -> None:
+        event = {"time": self._now(), "wall_time": time.time(), "kind": kind, "message": message}
+        self.events.append(event)
+        (log.warning if kind in ("fall", "sensor_fault", "halt", "sim_reset") else log.info)("%s: %s", kind, message)
+        if self._event_sink is not None:
+            try:
+                self._event_sink(event)
+            except Exception:  # noqa: BLE001 - a full disk must not stop the loop
+                log.exception("event sink failed")
 
     def add_listener(self, fn: Callable[[Snapshot], None]) -> None:
         """Called from the loop thread after each tick with the new snapshot; keep it cheap."""
@@ -389,6 +410,8 @@ class Runtime:
                 self._halt(f"could not start the {name} backend: {exc}")
                 raise SafetyError(f"could not start the {name} backend: {exc}") from exc
             self._error = None
+            self._event("backend", f"switched to {name}" + (" (disarmed)" if getattr(self.backend, "armed", None)
+                                                              is False else ""))
             return {"backend": name, "armed": getattr(self.backend, "armed", None)}
 
         return self.submit(apply)
@@ -418,6 +441,10 @@ class Runtime:
     def _reset_backend(self) -> None:
         self._obs = self.backend.reset()
         self.controller.reset(self._obs.q)
+        if self._fallen and self._enabled_before_fall is not None:
+            self.controller.enabled = self._enabled_before_fall
+        self._fallen = False
+        self._enabled_before_fall = None
         self._estop = False
         self._hold = None
         self.telemetry.clear()
@@ -452,6 +479,7 @@ class Runtime:
     def _halt(self, why: str) -> None:
         """The backend cannot go on (a hardware one): torque off, close it, keep serving."""
         self._error = why
+        self._event("halt", why)
         log.error("backend halted: %s", why)
         backend, self.backend = self.backend, None
         if backend is not None:
@@ -499,7 +527,7 @@ class Runtime:
                 except BackendError as exc:
                     if isinstance(self.backend, SimulationExtras):
                         self._error = str(exc)
-                        log.error("simulation error, resetting: %s", exc)
+                        self._event("sim_reset", f"{exc}; the simulation was reset")
                         self._reset_backend()  # a blown-up simulation starts over
                     else:
                         self._halt(str(exc))
@@ -552,9 +580,19 @@ class Runtime:
 
     def _publish(self, step, command: Command | None, lateness: float) -> None:  # noqa: ANN001
         self._ticks += 1
+        if step.fault != self._fault:
+            if step.fault is not None:
+                self._event("sensor_fault", f"{step.fault}: holding the last safe command")
+            else:
+                self._event("sensor_ok", "sensor data is usable again")
+            self._fault = step.fault
         est = step.estimate
+        if est is None:
+            return  # no good reading yet: nothing to show
         truth = self.backend.ground_truth() if isinstance(self.backend, SimulationExtras) else None
         fallen = truth.fallen if truth is not None else est.tilt > self.config.fall_tilt_rad
+        if fallen and not self._fallen:
+            self._on_fall()
         row = self.telemetry.row()
         nan2 = (math.nan, math.nan)
         row[:] = (
@@ -566,7 +604,9 @@ class Runtime:
         )
         self.telemetry.commit()
         trial = self.trials.update(self, truth)
-        if self._estop:
+        if step.fault is not None:
+            status = "sensor fault"
+        elif self._estop:
             status = "e-stop"
         elif getattr(self.backend, "armed", True) is False:
             status = "disarmed"
@@ -586,7 +626,8 @@ class Runtime:
             strategies=tuple(s for s in STRATEGIES if s in self.controller.strategies),
             gains_version=self._gains_version, estop=self._estop,
             push_force=truth.push_force if truth is not None else None, group_output=dict(step.group_output),
-            q=self._obs.q, loop=self._stats(), backend=self.backend_name, status=status, error=self._error,
+            q=self._obs.q, loop=self._stats(), backend=self.backend_name, status=status,
+            error=self._error or step.fault,
             trial=trial, body_poses=self._body_poses(), armed=getattr(self.backend, "armed", None),
             backend_status=self.backend.status() if hasattr(self.backend, "status") else None,
         )
@@ -596,6 +637,18 @@ class Runtime:
                 fn(snap)
             except Exception:  # noqa: BLE001 - a listener never stops the loop
                 log.exception("snapshot listener failed")
+
+    def _on_fall(self) -> None:
+        """Stop driving recovery: the nominal pose in simulation, torque off (or the nominal pose,
+        as configured) on hardware."""
+        self._fallen = True
+        self._enabled_before_fall = self.controller.enabled
+        self.controller.enabled = False
+        if not isinstance(self.backend, SimulationExtras) and self.on_fall_hardware == "torque_off":
+            self.backend.stop()
+            self._event("fall", "the robot fell: torque off")
+        else:
+            self._event("fall", "the robot fell: recovery stopped, moving to the nominal pose")
 
     def _body_poses(self) -> np.ndarray:
         """World poses of the robot's bodies, (n_bodies, 7) pos + wxyz: the simulation's own,

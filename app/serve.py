@@ -62,14 +62,31 @@ def build_runtime(config, *, backend: str, realism: bool, gains, data_dir: Path,
 
     factory = backend_factory(config, backend, device=device, realism=realism, read_only=read_only,
                               latency_timer_ms=latency_timer_ms)
-    return Runtime(config, factory, gains=gains, trials=TrialBook(data_dir / "trials" / config.name),
-                   backend_name=backend)
+    runtime = Runtime(config, factory, gains=gains, trials=TrialBook(data_dir / "trials" / config.name),
+                      backend_name=backend)
+    runtime.set_event_sink(JsonLines(data_dir / "events" / f"{config.name}.jsonl"))
+    return runtime
+
+
+class JsonLines:
+    """Append one JSON object per line, flushed at once: readable after any crash."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = path.open("a", buffering=1)
+
+    def __call__(self, record: dict) -> None:
+        import json
+
+        self._file.write(json.dumps(record) + "\n")
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from app.cli import UsageError, _load_gains, _robot
+    from app.presets import ActivePreset, PresetStore
+    from app.recording import Recorder
     from app.server import create_app
     from app.settings import Settings
 
@@ -87,8 +104,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
                         cors_origins=args.cors_origin,
                         **({"data_dir": Path(args.data_dir)} if args.data_dir else {}))
     token = settings.ensure_token()
+    gains = _load_gains(config, args.gains)
+    active = ActivePreset(settings.data_dir, config)
+    if gains is None and active.get():
+        # A restarted server comes back with the preset that was live last.
+        try:
+            gains = PresetStore(settings.data_dir, config).load(active.get())
+            log.info("starting with the last active preset %r", active.get())
+        except Exception as exc:  # noqa: BLE001 - a deleted or broken preset: start from the defaults
+            log.warning("last active preset %r not loaded: %s", active.get(), exc)
     runtime = build_runtime(config, backend=args.backend, realism=args.realism,
-                            gains=_load_gains(config, args.gains), data_dir=settings.data_dir, device=device,
+                            gains=gains, data_dir=settings.data_dir, device=device,
                             read_only=args.read_only, latency_timer_ms=args.latency_timer_ms)
     try:
         runtime.start()
@@ -100,6 +126,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
                                latency_timer_ms=args.latency_timer_ms)
 
     app = create_app(settings, runtime, make_backend=make_backend)
+    recorder = Recorder(runtime.telemetry, settings.data_dir / "recordings", config.name)
+    recorder.start()
     dashboard = None
     if settings.browser_ui:
         try:
@@ -118,6 +146,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     finally:
         if dashboard is not None:
             dashboard.stop()
+        recorder.stop()
         runtime.stop()
     return 0
 

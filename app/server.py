@@ -13,7 +13,7 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from app.api import backend, control, experiments, gains, presets, status, telemetry, trials, ws
-from app.presets import PresetStore
+from app.presets import ActivePreset, PresetStore
 from app.runtime import Runtime
 from app.settings import Settings
 
@@ -100,6 +100,7 @@ def create_app(settings: Settings, runtime: Runtime, *, make_backend=None) -> Fa
     app.state.settings = settings
     app.state.runtime = runtime
     app.state.presets = PresetStore(settings.data_dir, runtime.config)
+    app.state.active_preset = ActivePreset(settings.data_dir, runtime.config)
     if make_backend is None:
         def make_backend(name: str, device: str | None):  # noqa: ANN202
             from app.serve import backend_factory

@@ -165,6 +165,9 @@ class MuJoCoBackend(Backend, SimulationExtras):
             self._ball_dof = int(hinge.dofadr[0])
             self._ball_geom = m.geom("push_ball").id
         self._contact_force = np.zeros(6)
+        self._bad_warnings = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                               mujoco.mjtWarning.mjWARN_BADQACC)]
+        self._bad_warning_count = 0
         self._wrench = np.zeros(6)
         self._closed = False
         self.reset()
@@ -174,6 +177,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
     def reset(self) -> Observation:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
+        self._bad_warning_count = 0
         stand = self.rm.standing_pose()
         d.qpos[:] = stand.qpos
         d.ctrl[self.rm.actuator_ids] = self.rm.q_nominal
@@ -226,7 +230,11 @@ class MuJoCoBackend(Backend, SimulationExtras):
             if k == self.n_substeps - 1:
                 self._measure_contacts()
             mujoco.mj_step1(m, d)
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))) or np.abs(d.qvel).max() > 1e4:
+        # MuJoCo resets the data itself on a bad qpos/qvel/qacc and counts a warning: catch both.
+        warnings = sum(int(d.warning[w].number) for w in self._bad_warnings)
+        if (warnings != self._bad_warning_count or not np.all(np.isfinite(d.qvel))
+                or np.abs(d.qvel).max() > 1e4):
+            self._bad_warning_count = warnings
             raise BackendError(f"the simulation became unstable at t = {d.time:.3f} s")
         return self._observe()
 

@@ -24,6 +24,7 @@ from controller.errors import ConfigError, SafetyError
 from controller.estimator import Estimate, Estimator
 from controller.gains import Gains
 from controller.model import RobotModel
+from controller.sensors import SensorCheck
 from controller.types import Command, Observation
 
 
@@ -75,11 +76,12 @@ class ControlStep:
 
     Attributes:
         command: Joint targets after limits.
-        estimate: The estimator's output.
+        estimate: The estimator's output (the last good one while ``fault`` is set).
         cp_ref: CP reference xi_ref [m], (2,).
         error: e = xi_ref - xi [m], (2,).
         error_rate: Filtered e_dot [m/s], (2,).
         group_output: Per group key, the law's output kp*e + kd*e_dot [rad] (0 when off).
+        fault: What was wrong with the observation (the command then holds), else None.
     """
 
     command: Command
@@ -88,6 +90,7 @@ class ControlStep:
     error: np.ndarray
     error_rate: np.ndarray
     group_output: MappingProxyType
+    fault: str | None = None
 
 
 class BalanceController:
@@ -118,15 +121,27 @@ class BalanceController:
         self._groups = [(g.key, self._plane_axis[g.plane], g.strategy, self.rm.group_joint_index[g.key],
                          np.array(g.signs)) for g in config.groups]
         self._target = self.rm.q_nominal.copy()
+        # A joint cannot move more than its speed limit allows in a tick; three times that,
+        # plus encoder noise, is a jump no real joint makes.
+        self.sensors = SensorCheck(self.rm.n_joints, 3 * config.rate_limit_rad_s * config.control_period_s + 0.05)
         self.reset()
 
     def reset(self, q_measured: np.ndarray | None = None) -> None:
         """Forget filter state; rate limiting restarts from ``q_measured`` (or nominal)."""
         self.estimator.reset()
+        self.sensors.reset()
+        self._last: ControlStep | None = None
+        self._fault_ticks = 0
         self.limiter.reset(self.rm.q_nominal if q_measured is None else q_measured)
 
     def step(self, obs: Observation) -> ControlStep:
+        fault = self.sensors(obs)
+        if fault is not None:
+            return self._hold(fault)
         est = self.estimator.update(obs)
+        if not (np.all(np.isfinite(est.cp)) and np.all(np.isfinite(est.cp_rate))):
+            return self._hold("the estimate is not finite")
+        self._fault_ticks = 0
         error = self.cp_ref - est.cp
         error_rate = -est.cp_rate  # xi_ref is constant while standing
         target = self._target
@@ -142,7 +157,7 @@ class BalanceController:
             outputs[key] = float(u)
             target[idx] += signs * u
         q = self.limiter(target)
-        return ControlStep(
+        self._last = ControlStep(
             command=Command(q_target=q),
             estimate=est,
             cp_ref=self.cp_ref.copy(),
@@ -150,3 +165,20 @@ class BalanceController:
             error_rate=error_rate,
             group_output=MappingProxyType(outputs),
         )
+        return self._last
+
+    def _hold(self, fault: str) -> ControlStep:
+        """Bad sensor data: hold the last safe command; after half a second, go to the nominal
+        pose (rate-limited). Never a target computed from bad numbers."""
+        self._fault_ticks += 1
+        last = self._last
+        if last is None or self._fault_ticks * self.config.control_period_s > 0.5:
+            q = self.limiter(self.rm.q_nominal)
+        else:
+            q = self.limiter(last.command.q_target)
+        zero = MappingProxyType({key: 0.0 for key, *_ in self._groups})
+        if last is None:
+            return ControlStep(command=Command(q), estimate=None, cp_ref=self.cp_ref.copy(), error=np.zeros(2),
+                               error_rate=np.zeros(2), group_output=zero, fault=fault)
+        return ControlStep(command=Command(q), estimate=last.estimate, cp_ref=last.cp_ref, error=last.error,
+                           error_rate=last.error_rate, group_output=zero, fault=fault)

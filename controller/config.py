@@ -93,6 +93,7 @@ class RobotConfig:
     com_vel_filter_hz: float = 25.0
     cp_ref_offset_xy: tuple[float, float] = (0.0, 0.0)
     fall_tilt_rad: float = math.radians(45.0)
+    fall_on_hardware: str = "torque_off"
     settle_radius_m: float = 0.02
     feet_tolerance_m: float = 0.01
     description: str = ""
@@ -220,7 +221,10 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
     soles = tuple(feet.get("soles", []))
 
     fall = data.get("fall", {})
-    _check_keys(fall, {"tilt_deg"}, f"{where}.fall")
+    _check_keys(fall, {"tilt_deg", "on_hardware"}, f"{where}.fall")
+    on_hardware = fall.get("on_hardware", "torque_off")
+    if on_hardware not in ("torque_off", "safe_pose"):
+        raise ConfigError(f"{where}.fall.on_hardware: 'torque_off' or 'safe_pose', got {on_hardware!r}")
     recovery = data.get("recovery", {})
     _check_keys(recovery, {"settle_radius_m", "feet_tolerance_m"}, f"{where}.recovery")
 
@@ -284,6 +288,7 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
                                lo_open=True),
         cp_ref_offset_xy=(float(offset[0]), float(offset[1])),
         fall_tilt_rad=math.radians(_num(fall, "tilt_deg", f"{where}.fall", 45.0, lo=1.0, hi=90.0)),
+        fall_on_hardware=on_hardware,
         settle_radius_m=_num(recovery, "settle_radius_m", f"{where}.recovery", 0.02, lo=0.0,
                              lo_open=True),
         feet_tolerance_m=_num(recovery, "feet_tolerance_m", f"{where}.recovery", 0.01, lo=0.0,

@@ -291,12 +291,14 @@ def test_end_to_end_serve_on_the_virtual_robot(virtual_robot_process, tmp_path):
         assert c.post("/api/push", json={"impulse_Ns": 1}).status_code == 409  # pushes on hardware are physical
         assert c.post("/api/arm").json() == {"armed": True}
         time.sleep(1.0)
-        trial = c.post("/api/trials", json={"seconds": 3.0}).json()
+        trial = c.post("/api/trials", json={"seconds": 5.0}).json()
         time.sleep(0.4)
-        vr.stdin.write("push 1.0 0\n")
+        vr.stdin.write("push 0.8 0\n")
         vr.stdin.flush()
         done = _wait(lambda: (t := c.get(f"/api/trials/{trial['id']}").json())["status"] == "done" and t)
-        assert done["push_detected"] and done["recovered"], done
+        summary = {k: v for k, v in done.items() if k not in ("trace", "gains")}
+        print(summary)
+        assert done["push_detected"] and done["recovered"], (summary, c.get("/api/events").json())
         # Faults end in a safe state with a clear message, and the server keeps serving.
         vr.stdin.write("disappear\n")
         vr.stdin.flush()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, HTTPException, Request, status
 
 from app.api.deps import PresetsDep, RuntimeDep, TokenDep, run_command
 from app.api.gains import validate_gains
@@ -51,8 +51,9 @@ def delete_preset(presets: PresetsDep, name: str) -> None:
 
 
 @router.post("/{name}/load", dependencies=[TokenDep])
-async def load_preset(presets: PresetsDep, runtime: RuntimeDep, name: str) -> dict:
+async def load_preset(request: Request, presets: PresetsDep, runtime: RuntimeDep, name: str) -> dict:
     """Make a preset the live gains."""
     gains = _check(lambda: presets.load(name))
     version = await run_command(runtime.set_gains(gains, source=f"preset:{name}"))
+    request.app.state.active_preset.set(name)
     return {"name": name, "version": version, "gains": gains.to_dict()}

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Query, Request
 
 from app.api.deps import RuntimeDep
 from controller.limits import capture_limits
@@ -56,3 +56,9 @@ def robot(runtime: RuntimeDep) -> dict:
 def state(runtime: RuntimeDep) -> dict:
     """The latest snapshot (world frame, SI units)."""
     return runtime.snapshot.to_dict()
+
+
+@router.get("/events")
+def events(runtime: RuntimeDep, since: float = Query(0.0, allow_inf_nan=False)) -> list[dict]:
+    """Falls, sensor faults, simulation resets, halts and backend switches (newest last)."""
+    return [e for e in list(runtime.events) if e["wall_time"] > since]

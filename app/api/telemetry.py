@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Literal
 
-from fastapi import APIRouter, Query
-from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from fastapi import APIRouter, HTTPException, Query, Request, status
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
 
 from app.api.deps import RuntimeDep
 from app.telemetry import to_csv, to_json, to_mcap
@@ -27,3 +27,20 @@ def telemetry(runtime: RuntimeDep, seconds: float = Query(10.0, gt=0, le=600, al
         return Response(to_mcap(cols, rows, robot=runtime.config.name), media_type="application/octet-stream",
                         headers={"Content-Disposition": f'attachment; filename="{name}.mcap"'})
     return JSONResponse(to_json(cols, rows))
+
+
+@router.get("/recordings")
+def recordings(request: Request) -> list[dict]:
+    """Telemetry recordings on disk (written as they happen; newest last)."""
+    directory = request.app.state.settings.data_dir / "recordings"
+    files = sorted(directory.glob("*.csv"), key=lambda p: p.stat().st_mtime) if directory.is_dir() else []
+    return [{"name": p.name, "bytes": p.stat().st_size} for p in files]
+
+
+@router.get("/recordings/{name}")
+def recording(request: Request, name: str) -> Response:
+    directory = request.app.state.settings.data_dir / "recordings"
+    path = directory / name
+    if "/" in name or name.startswith(".") or not name.endswith(".csv") or not path.is_file():
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no recording {name!r}")
+    return FileResponse(path, media_type="text/csv", filename=name)

@@ -1,0 +1,228 @@
+"""Bad sensor data, blow-ups, falls, crashes: the robot stays safe and nothing is lost."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from app.presets import PresetStore, atomic_write_text
+from app.recording import read_recording
+from app.runtime import Runtime
+from backends.base import PushRequest
+from backends.mujoco_backend import MuJoCoBackend
+from controller.balance import BalanceController
+from controller.gains import Gains
+from controller.types import Command
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _obs_stream(config, n=30):
+    backend = MuJoCoBackend(config)
+    obs = backend.reset()
+    out = []
+    for _ in range(n):
+        obs = backend.step(Command(backend.rm.q_nominal))
+        out.append(obs)
+    return out
+
+
+@pytest.mark.parametrize("fault", ["nan_joint", "inf_gyro", "bad_quat", "encoder_jump", "frozen_imu"])
+def test_bad_sensor_data_holds_the_last_safe_command(surena, fault):
+    ctrl = BalanceController(surena)
+    stream = _obs_stream(surena, 60)
+    ctrl.reset(stream[0].q)
+    good = None
+    for obs in stream[:10]:
+        good = ctrl.step(obs)
+    assert good.fault is None
+    bad = stream[10]
+    if fault == "nan_joint":
+        bad = replace(bad, q=np.where(np.arange(len(bad.q)) == 3, np.nan, bad.q))
+    elif fault == "inf_gyro":
+        bad = replace(bad, gyro=np.array([0.0, np.inf, 0.0]))
+    elif fault == "bad_quat":
+        bad = replace(bad, imu_quat=np.array([2.0, 0.0, 0.0, 0.0]))
+    elif fault == "encoder_jump":
+        q = bad.q.copy()
+        q[5] += 0.8
+        bad = replace(bad, q=q)
+    steps = []
+    if fault == "frozen_imu":
+        frozen = stream[10]
+        for obs in stream[10:45]:
+            steps.append(ctrl.step(replace(obs, imu_quat=frozen.imu_quat, gyro=frozen.gyro)))
+    else:
+        steps.append(ctrl.step(bad))
+    step = steps[-1]
+    assert step.fault is not None
+    assert np.all(np.isfinite(step.command.q_target))
+    assert np.allclose(step.command.q_target, good.command.q_target, atol=0.06 * 3)  # held (rate-limited)
+    # Good data again: the controller goes on.
+    assert ctrl.step(stream[50]).fault is None or fault == "encoder_jump"
+
+
+def test_a_persistent_fault_returns_to_the_nominal_pose(surena):
+    ctrl = BalanceController(surena)
+    stream = _obs_stream(surena, 10)
+    ctrl.reset(stream[0].q)
+    ctrl.step(stream[1])
+    bad = replace(stream[2], q=np.full(len(stream[2].q), np.nan))
+    for _ in range(100):  # 1 s
+        step = ctrl.step(bad)
+    assert np.allclose(step.command.q_target, ctrl.rm.q_nominal, atol=1e-9)
+
+
+@pytest.fixture()
+def runtime(surena):
+    rt = Runtime(surena, lambda: MuJoCoBackend(surena))
+    rt.start()
+    yield rt
+    rt.stop()
+
+
+def _until(fn, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = fn()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError("condition not met in time")
+
+
+def test_a_simulation_blow_up_resets_and_is_recorded(runtime):
+    def blow_up():
+        runtime.backend.data.qvel[:] = 1e7
+
+    runtime.submit(blow_up).result(timeout=2)
+    event = _until(lambda: next((e for e in runtime.events if e["kind"] == "sim_reset"), None))
+    assert "unstable" in event["message"]
+    t = runtime.snapshot.time
+    _until(lambda: runtime.snapshot.time > t + 0.1)  # still running
+    assert not runtime.snapshot.fallen
+
+
+def test_a_fall_stops_recovery_and_says_so(runtime):
+    runtime.push(PushRequest(impulse=4.0)).result(timeout=2)
+    _until(lambda: runtime.snapshot.status == "fell")
+    event = _until(lambda: next((e for e in runtime.events if e["kind"] == "fall"), None))
+    assert "nominal pose" in event["message"]
+    assert runtime.controller.enabled is False
+    _until(lambda: np.allclose(runtime.snapshot.group_output and list(runtime.snapshot.group_output.values()), 0))
+    runtime.reset().result(timeout=2)
+    assert runtime.controller.enabled is True
+    _until(lambda: runtime.snapshot.status == "standing")
+
+
+def test_a_sensor_fault_is_logged_and_shown(runtime):
+    backend_step = None
+
+    def corrupt():
+        nonlocal backend_step
+        backend = runtime.backend
+        backend_step = backend.step
+
+        def bad_step(command):
+            obs = backend_step(command)
+            return replace(obs, q=np.full(len(obs.q), np.nan))
+
+        backend.step = bad_step
+
+    runtime.submit(corrupt).result(timeout=2)
+    _until(lambda: runtime.snapshot.status == "sensor fault")
+    assert "not finite" in runtime.snapshot.error
+    assert any(e["kind"] == "sensor_fault" for e in runtime.events)
+    runtime.submit(lambda: setattr(runtime.backend, "step", backend_step)).result(timeout=2)
+    _until(lambda: runtime.snapshot.status in ("standing", "recovering"))
+    assert any(e["kind"] == "sensor_ok" for e in runtime.events)
+
+
+def test_an_interrupted_preset_write_leaves_the_old_preset(surena, tmp_path, monkeypatch):
+    store = PresetStore(tmp_path, surena)
+    old = Gains.defaults(surena)
+    store.save("mine", old)
+    new = old.replace({"sagittal.hip": {"kp": 1.0}})
+
+    def crash(fd):
+        raise OSError("power cut")
+
+    monkeypatch.setattr(os, "fsync", crash)
+    with pytest.raises(OSError, match="power cut"):
+        store.save("mine", new)
+    monkeypatch.undo()
+    assert store.load("mine") == old
+    assert [p.name for p in store.dir.iterdir()] == ["mine.json"]  # no temporary file left behind
+    atomic_write_text(store.dir / "x.json", "{}")
+    assert json.loads((store.dir / "x.json").read_text()) == {}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _serve(data_dir: Path):
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--no-browser-ui", "--port", str(port),
+                             "--data-dir", str(data_dir)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            cwd=REPO)
+    base = f"http://127.0.0.1:{port}"
+    _until(lambda: proc.poll() is None and _healthy(base), timeout=60)
+    return proc, base
+
+
+def _healthy(base: str) -> bool:
+    try:
+        return httpx.get(base + "/api/health", timeout=1).status_code == 200
+    except httpx.HTTPError:
+        return False
+
+
+@pytest.mark.slow
+def test_sigkill_loses_nothing_and_a_restart_comes_back(tmp_path):
+    """Recordings and trials written as they happen survive SIGKILL; the restarted server
+    has the last active preset and the trial history."""
+    proc, base = _serve(tmp_path)
+    try:
+        c = httpx.Client(base_url=base, timeout=10)
+        gains = {k: {"kp": 0.5, "kd": 0.05} for k in c.get("/api/gains").json()["gains"]}
+        gains["sagittal.ankle"] = {"kp": 3.0, "kd": 0.1}
+        assert c.put("/api/presets/field-test", json={"gains": gains}).status_code == 200
+        assert c.post("/api/presets/field-test/load").status_code == 200
+        trial = c.post("/api/trials", json={"seconds": 0.5}).json()
+        _until(lambda: c.get(f"/api/trials/{trial['id']}").json()["status"] == "done")
+        time.sleep(1.5)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    recordings = sorted((tmp_path / "recordings").glob("*.csv"))
+    assert recordings
+    columns, rows = read_recording(recordings[-1])
+    assert columns[0] == "t" and len(rows) > 100
+    assert np.all(np.diff(rows[:, 0]) > 0)  # complete, ordered records
+    proc, base = _serve(tmp_path)
+    try:
+        c = httpx.Client(base_url=base, timeout=10)
+        assert c.get("/api/gains").json()["gains"] == gains
+        assert [t["id"] for t in c.get("/api/trials").json()] == [trial["id"]]
+        assert c.get(f"/api/trials/{trial['id']}").json()["trace"]["rows"]
+        listed = c.get("/api/recordings").json()
+        assert any(r["name"] == recordings[-1].name for r in listed)
+        assert c.get(f"/api/recordings/{recordings[-1].name}").text.startswith("t,")
+        assert c.get("/api/recordings/..%2Fsecret.csv").status_code == 404
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
