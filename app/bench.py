@@ -42,10 +42,25 @@ def _start_server(robot_args: list[str]) -> tuple[subprocess.Popen, str, int]:
     raise RuntimeError("the server did not start")
 
 
-async def _load(base: str, port: int, seconds: float, clients: int, rate: float) -> dict:
+async def _load(base: str, port: int, seconds: float, clients: int, rate: float, slow_client: bool = False) -> dict:
     import websockets
 
     stop_at = time.monotonic() + seconds
+    slow: dict = {}
+
+    async def stalled_client() -> None:
+        """Connects, then stops reading for 10 s (a frozen browser tab)."""
+        async with websockets.connect(f"ws://127.0.0.1:{port}/ws/telemetry", max_queue=1) as ws:
+            await ws.recv()
+            await asyncio.sleep(min(10.0, max(0.0, stop_at - time.monotonic() - 1.0)))
+            try:
+                async with asyncio.timeout(3.0):
+                    while True:
+                        await ws.recv()
+            except websockets.exceptions.ConnectionClosed:
+                slow["dropped_by_server"] = True
+            except TimeoutError:
+                slow["dropped_by_server"] = False
     counts = [0] * clients
     ticks: list[set] = [set() for _ in range(clients)]
 
@@ -81,36 +96,50 @@ async def _load(base: str, port: int, seconds: float, clients: int, rate: float)
                 next_t += period
                 await asyncio.sleep(max(0.0, next_t - time.monotonic()))
 
-    await asyncio.gather(*(ws_client(i) for i in range(clients)), http_load())
+    tasks = [*(ws_client(i) for i in range(clients)), http_load()]
+    if slow_client:
+        tasks.append(stalled_client())
+    await asyncio.gather(*tasks)
     lat = sorted(latencies) or [0.0]
     return {"ws_frames_per_s": [round(c / seconds, 1) for c in counts],
             "ws_distinct_ticks_per_s": [round(len(t) / seconds, 1) for t in ticks],
             "http_requests": sum(status_codes.values()), "http_status": status_codes,
             "http_rate_per_s": round(sum(status_codes.values()) / seconds, 1),
             "http_latency_p50_ms": round(1000 * lat[len(lat) // 2], 2),
-            "http_latency_p99_ms": round(1000 * lat[min(len(lat) - 1, int(0.99 * len(lat)))], 2)}
+            "http_latency_p99_ms": round(1000 * lat[min(len(lat) - 1, int(0.99 * len(lat)))], 2),
+            "slow_client": slow or None}
+
+
+def _rss_mb(pid: int) -> float | None:
+    return _status_mb(pid, "VmRSS:")
 
 
 def _peak_rss_mb(pid: int) -> float | None:
-    """Peak resident memory of a process [MB] (Linux: VmHWM)."""
+    return _status_mb(pid, "VmHWM:")
+
+
+def _status_mb(pid: int, key: str) -> float | None:
+    """A memory figure of a process [MB] from /proc (VmRSS: now, VmHWM: peak)."""
     try:
         text = Path(f"/proc/{pid}/status").read_text()
     except OSError:
         return None
     for line in text.splitlines():
-        if line.startswith("VmHWM:"):
+        if line.startswith(key):
             return round(int(line.split()[1]) / 1024, 1)
     return None
 
 
 def bench_server(*, seconds: float = 20.0, clients: int = 5, rate: float = 50.0,
-                 robot_args: list[str] | None = None) -> dict:
+                 robot_args: list[str] | None = None, slow_client: bool = False) -> dict:
     proc, base, port = _start_server(robot_args or [])
     try:
         time.sleep(1.0)  # let the loop settle
         idle = httpx.get(base + "/api/state").json()["loop"]
         before = idle["late_ticks"], idle["ticks"]
-        load = asyncio.run(_load(base, port, seconds, clients, rate))
+        rss_before = _rss_mb(proc.pid)
+        load = asyncio.run(_load(base, port, seconds, clients, rate, slow_client))
+        load["server_rss_before_MB"], load["server_rss_after_MB"] = rss_before, _rss_mb(proc.pid)
         loop = httpx.get(base + "/api/state").json()["loop"]
         peak_rss_mb = _peak_rss_mb(proc.pid)
         return {
@@ -138,8 +167,16 @@ def format_server(r: dict) -> str:
         f"  late ticks {r['late_ticks']} of {r['ticks']}; server peak memory {r['server_peak_rss_MB']} MB",
         f"  HTTP latency p50 {r['http_latency_p50_ms']} ms, p99 {r['http_latency_p99_ms']} ms, status {r['http_status']}",
     ]
-    for i, (fps, tps) in enumerate(zip(r["ws_frames_per_s"], r["ws_distinct_ticks_per_s"], strict=True)):
-        lines.append(f"  WebSocket client {i}: {fps} frames/s ({tps} distinct ticks/s)")
+    fps = r["ws_frames_per_s"]
+    if len(fps) > 6:
+        lines.append(f"  WebSocket clients: {len(fps)}, frames/s min {min(fps)}, max {max(fps)}")
+    else:
+        for i, (f, tps) in enumerate(zip(fps, r["ws_distinct_ticks_per_s"], strict=True)):
+            lines.append(f"  WebSocket client {i}: {f} frames/s ({tps} distinct ticks/s)")
+    if r.get("slow_client"):
+        lines.append(f"  a client that stopped reading for 10 s: dropped by the server: "
+                     f"{r['slow_client'].get('dropped_by_server')}")
+    lines.append(f"  server memory {r.get('server_rss_before_MB')} MB before, {r.get('server_rss_after_MB')} MB after")
     return "\n".join(lines)
 
 

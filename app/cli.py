@@ -196,7 +196,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             if not args.json:
                 print(format_server(results["server_alone"]), flush=True)
         results["server"] = bench_server(seconds=args.seconds, clients=args.clients, rate=args.rate,
-                                         robot_args=robot_args)
+                                         robot_args=robot_args, slow_client=args.slow_client)
         if not args.json:
             print(format_server(results["server"]))
     if args.json:
@@ -316,6 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=_finite("--seconds", 1, 600), default=20.0)
     p.add_argument("--clients", type=int, default=5, help="WebSocket clients")
     p.add_argument("--rate", type=_finite("--rate", 0, 1000), default=50.0, help="HTTP requests per second")
+    p.add_argument("--slow-client", action="store_true", help="add a WebSocket client that stops reading for 10 s")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 

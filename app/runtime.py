@@ -392,11 +392,18 @@ class Runtime:
         return self.submit(apply)
 
     def switch_backend(self, factory: Callable[[], Backend], name: str) -> Future:
-        """Stop the old backend safely (torque off) and start another; gains and trials stay."""
+        """Start another backend, then stop the old one safely (torque off); gains and trials stay.
+
+        The new backend is opened first: when it cannot start, the old one goes on untouched.
+        """
 
         def apply() -> dict:
-            old = self.backend
-            self.backend = None
+            try:
+                new = factory()
+                obs = new.reset()
+            except Exception as exc:
+                raise SafetyError(f"could not start the {name} backend: {exc}") from exc
+            old, self.backend = self.backend, new
             if old is not None:
                 try:
                     old.stop()
@@ -404,15 +411,16 @@ class Runtime:
                     old.close()
             self.trials.abort_running("backend switched")
             self.backend_name = name
-            try:
-                self._open(factory)
-            except Exception as exc:
-                self._halt(f"could not start the {name} backend: {exc}")
-                raise SafetyError(f"could not start the {name} backend: {exc}") from exc
+            self._obs = obs
+            self.controller.reset(obs.q)
+            self._estop = False
+            self._hold = None
+            self._fallen = False
+            self.telemetry.clear()
             self._error = None
-            self._event("backend", f"switched to {name}" + (" (disarmed)" if getattr(self.backend, "armed", None)
+            self._event("backend", f"switched to {name}" + (" (disarmed)" if getattr(new, "armed", None)
                                                               is False else ""))
-            return {"backend": name, "armed": getattr(self.backend, "armed", None)}
+            return {"backend": name, "armed": getattr(new, "armed", None)}
 
         return self.submit(apply)
 

@@ -139,3 +139,18 @@ def test_ci_push_regression_example(gains, code):
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=REPO)
     assert out.returncode == code, out.stdout + out.stderr
     assert "pushes recovered" in out.stdout
+
+
+@pytest.mark.slow
+def test_load_with_a_stalled_client():
+    """20 WebSocket clients, 100 requests/s and a client that stops reading for 10 s: the loop
+    keeps ticking, memory stays bounded, the other clients keep their frame rate."""
+    from app.bench import bench_server
+
+    r = bench_server(seconds=12.0, clients=20, rate=100.0, slow_client=True)
+    assert r["ticks"] >= 0.9 * 12.0 * 100  # the loop kept (about) its rate; late ticks are counted
+    assert r["http_status"] == {200: r["http_requests"]}
+    assert min(r["ws_frames_per_s"]) >= 30
+    assert r["server_rss_after_MB"] - r["server_rss_before_MB"] < 50
+    assert r["slow_client"] is not None
+    print(r)

@@ -1,0 +1,123 @@
+"""Bad input at the API: schemathesis against a live server's OpenAPI schema, and hypothesis
+on the gain and push models. No request may produce a 5xx, change state when it is rejected,
+or put a non-finite number into a command."""
+
+from __future__ import annotations
+
+import math
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+schemathesis = pytest.importorskip("schemathesis")
+hypothesis = pytest.importorskip("hypothesis")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from app.api.models import PushIn  # noqa: E402
+from controller.errors import GainsError  # noqa: E402
+from controller.gains import Gains  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--no-browser-ui", "--port", str(port),
+                             "--data-dir", str(tmp_path_factory.mktemp("fuzz"))],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(base + "/api/health", timeout=1).status_code == 200:
+                break
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    yield base
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+def _state(base: str) -> dict:
+    s = httpx.get(base + "/api/state", timeout=5).json()
+    return {"gains": httpx.get(base + "/api/gains", timeout=5).json()["gains"],
+            "presets": httpx.get(base + "/api/presets", timeout=5).json(),
+            "controller": (s["controller_enabled"], tuple(s["strategies"])), "estop": s["estop"],
+            "backend": s["backend"], "trials": len(httpx.get(base + "/api/trials", timeout=5).json())}
+
+
+def test_schemathesis_against_the_live_server(live):
+    """Every operation of the OpenAPI schema, fuzzed (schemathesis' own strategies, driven here
+    by hypothesis: its pytest plugin does not run on this pytest)."""
+    schema = schemathesis.openapi.from_url(live + "/openapi.json")
+    operations = [r.ok() for r in schema.get_all_operations()]
+    assert len(operations) >= 25
+    calls = 0
+
+    def fuzz(operation, examples: int) -> None:  # noqa: ANN001
+        @given(data=st.data())
+        @settings(max_examples=examples, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+        def check(data):  # noqa: ANN001
+            nonlocal calls
+            case = data.draw(operation.as_strategy())
+            before = _state(live)
+            response = case.call(base_url=live, timeout=30)
+            calls += 1
+            assert response.status_code < 500, (case.method, case.path, response.text[:300])
+            after = _state(live)
+            if 400 <= response.status_code < 500 and case.method.upper() in ("POST", "PUT", "PATCH", "DELETE"):
+                assert after == before, f"a rejected {case.method} {case.path} changed state"
+            state = httpx.get(live + "/api/state", timeout=5).json()
+            assert all(math.isfinite(v) for v in state["group_output"].values())
+            assert state["status"] != "halted", state["error"]
+
+        check()
+
+    for operation in operations:
+        fuzz(operation, 3 if operation.path == "/api/experiments" else 12)
+    assert calls > 100
+
+
+@given(kp=st.floats(allow_nan=True, allow_infinity=True), kd=st.floats(allow_nan=True, allow_infinity=True))
+@settings(max_examples=300, deadline=None)
+def test_gains_accept_exactly_the_finite_values_in_bounds(surena, kp, kd):
+    g = Gains.defaults(surena)
+    group = surena.group("sagittal.hip")
+    ok = all(math.isfinite(v) and v >= 0 for v in (kp, kd)) and kp <= group.kp_max and kd <= group.kd_max
+    try:
+        new = g.replace({"sagittal.hip": {"kp": kp, "kd": kd}})
+    except GainsError:
+        assert not ok
+    else:
+        assert ok and new["sagittal.hip"].kp == kp
+
+
+@given(impulse=st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True)),
+       force=st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True)),
+       duration=st.floats(allow_nan=True, allow_infinity=True),
+       direction=st.floats(allow_nan=True, allow_infinity=True))
+@settings(max_examples=300, deadline=None)
+def test_push_model_yields_only_finite_pushes(impulse, force, duration, direction):
+    from pydantic import ValidationError
+
+    try:
+        body = PushIn(impulse_Ns=impulse, force_N=force, duration_s=duration, direction_deg=direction)
+    except ValidationError:
+        return
+    request = body.to_request()
+    assert math.isfinite(request.force_n) and math.isfinite(request.impulse_ns)
+    assert 0.001 <= request.duration <= 5 and math.isfinite(request.direction_deg)
+    assert (impulse is None) != (force is None)
