@@ -39,3 +39,19 @@ def test_limits_on_the_op3(op3):
     assert lim.mass_kg == pytest.approx(3.15, abs=0.05)
     assert "sagittal.hip" in lim.hip and "sagittal.shoulder" in lim.arm
     assert np.isfinite([d.ankle_Ns for d in lim.directions]).all()
+
+
+def test_envelope_bisection_and_plot(surena, tmp_path):
+    """A small envelope (one direction, two strategy sets, coarse tolerance) and its plot."""
+    from app.envelope import compute_envelope, format_envelope
+    from app.plots import plot_envelope
+
+    env = compute_envelope(surena, directions=(0.0,), strategy_sets=("off", "ankle+hip+arm"), tolerance_Ns=0.1,
+                           seconds=2.5)
+    by = {r["strategies"]: r for r in env["rows"]}
+    assert 0.8 < by["off"]["recovered_Ns"] < by["ankle+hip+arm"]["recovered_Ns"]
+    assert by["ankle+hip+arm"]["limit_Ns"] == pytest.approx(env["limits"]["directions"][0]["ankle_hip_arm_Ns"],
+                                                            rel=1e-3)
+    assert "ankle+hip+arm" in format_envelope(env)
+    plot_envelope(env, tmp_path / "env.png")
+    assert (tmp_path / "env.png").stat().st_size > 5000
