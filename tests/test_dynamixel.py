@@ -200,11 +200,12 @@ def test_the_port_disappearing_ends_in_a_safe_stop(surena, robot):
 
 
 def test_a_pushed_robot_recovers_over_the_wire(surena, robot):
-    """The controller, unchanged, balancing the virtual robot through the SDK."""
+    """The controller, unchanged, balancing the virtual robot through the SDK (reading the
+    servos' currents too)."""
     from app.runtime import RateLimiter
     from controller.balance import BalanceController
 
-    b = _backend(surena, robot)
+    b = _backend(surena, robot, read_current=True)
     try:
         obs = b.reset()
         ctrl = BalanceController(surena)
@@ -218,6 +219,7 @@ def test_a_pushed_robot_recovers_over_the_wire(surena, robot):
             limiter.sleep()
         truth = robot.ground_truth()
         assert not truth.fallen and math.degrees(truth.tilt) < 5
+        assert 0.0 < b.status()["current_max_A"] < 3.0  # holding a standing robot takes some current
     finally:
         b.close()
 
@@ -252,7 +254,9 @@ def virtual_robot_process():
 
 def _serve(tmp_path, *args):
     port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--no-browser-ui", "--port", str(port),
+    ui = [] if "--with-browser-ui" in args else ["--no-browser-ui"]
+    args = tuple(a for a in args if a != "--with-browser-ui")
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", *ui, "--port", str(port),
                              "--data-dir", str(tmp_path), "--latency-timer-ms", "4", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
     base = f"http://127.0.0.1:{port}"
@@ -283,7 +287,8 @@ def _wait(fn, timeout=10.0):
 @pytest.mark.slow
 def test_end_to_end_serve_on_the_virtual_robot(virtual_robot_process, tmp_path):
     vr, device = virtual_robot_process
-    server, base = _serve(tmp_path, "--backend", "dynamixel", "--device", device)
+    server, base = _serve(tmp_path, "--backend", "dynamixel", "--device", device,
+                          "--gains", str(REPO / "robots" / "surena_mini" / "gains-hardware.toml"))
     try:
         c = httpx.Client(base_url=base, timeout=10)
         state = c.get("/api/state").json()
@@ -291,11 +296,12 @@ def test_end_to_end_serve_on_the_virtual_robot(virtual_robot_process, tmp_path):
         assert c.post("/api/push", json={"impulse_Ns": 1}).status_code == 409  # pushes on hardware are physical
         assert c.post("/api/arm").json() == {"armed": True}
         time.sleep(1.0)
-        trial = c.post("/api/trials", json={"seconds": 5.0}).json()
+        # Over the wire the loop sees the robot 1-2 ticks late: the gains tuned with latency on.
+        trial = c.post("/api/trials", json={"seconds": 4.0}).json()
         time.sleep(0.4)
         vr.stdin.write("push 0.8 0\n")
         vr.stdin.flush()
-        done = _wait(lambda: (t := c.get(f"/api/trials/{trial['id']}").json())["status"] == "done" and t)
+        done = _wait(lambda: (t := c.get(f"/api/trials/{trial['id']}").json())["status"] == "done" and t, timeout=15)
         summary = {k: v for k, v in done.items() if k not in ("trace", "gains")}
         print(summary)
         assert done["push_detected"] and done["recovered"], (summary, c.get("/api/events").json())
@@ -313,7 +319,8 @@ def test_end_to_end_serve_on_the_virtual_robot(virtual_robot_process, tmp_path):
 @pytest.mark.slow
 def test_live_switch_mujoco_dynamixel_mujoco_keeps_the_gains(virtual_robot_process, tmp_path):
     vr, device = virtual_robot_process
-    server, base = _serve(tmp_path)
+    viser_port = _free_port()
+    server, base = _serve(tmp_path, "--with-browser-ui", "--viser-port", str(viser_port))
     try:
         c = httpx.Client(base_url=base, timeout=20)
         assert c.patch("/api/gains", json={"sagittal.hip": {"kp": 6.5}}).status_code == 200
@@ -324,10 +331,12 @@ def test_live_switch_mujoco_dynamixel_mujoco_keeps_the_gains(virtual_robot_proce
         state = _wait(lambda: (s := c.get("/api/state").json())["backend"] == "dynamixel" and s)
         assert state["armed"] is False
         assert c.get("/api/gains").json()["gains"] == gains
+        assert httpx.get(f"http://127.0.0.1:{viser_port}/", timeout=5).status_code == 200  # the dashboard serves
         r = c.post("/api/backend", json={"backend": "mujoco"})
         assert r.status_code == 200
         _wait(lambda: c.get("/api/state").json()["backend"] == "mujoco")
         assert c.get("/api/gains").json()["gains"] == gains
+        assert httpx.get(f"http://127.0.0.1:{viser_port}/", timeout=5).status_code == 200
         assert c.post("/api/backend", json={"backend": "dynamixel", "device": "/dev/nonexistent"}).status_code == 409
         assert c.get("/api/health").status_code == 200
     finally:

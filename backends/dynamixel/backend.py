@@ -36,6 +36,9 @@ from controller.types import Command, Observation
 
 log = logging.getLogger("pushlab.dynamixel")
 
+CURRENT_UNIT_A = 0.00269
+"""X-series Present Current unit [A per LSB] (2.69 mA)."""
+
 
 def _sdk():  # noqa: ANN202
     try:
@@ -162,8 +165,13 @@ class DynamixelBackend(Backend):
         self._vel_item = ct.item("present_velocity")
         self._goal_item = ct.item("goal_position")
         self._protocol2 = self.dx.protocol == 2.0
+        self._cur_item = ct.items.get("present_current")
+        self.present_current_A = np.zeros(len(self._servos))
+        """Per servo, the last present current [A] (read when ``read_current`` is set; X-series)."""
         if self._protocol2:
             start = self._vel_item.address if self.dx.read_velocity else self._pos_item.address
+            if self.dx.read_current and self._cur_item is not None:
+                start = self._cur_item.address  # 126: current, 128: velocity, 132: position, one read
             self._read_start = start
             self._read_len = self._pos_item.address + self._pos_item.size - start
             self._sync_read = sdk.GroupSyncRead(self.port, self.ph, start, self._read_len)
@@ -252,8 +260,11 @@ class DynamixelBackend(Backend):
             self.port.closePort()
 
     def status(self) -> dict:
-        return {"armed": self.armed, "read_only": self.read_only, "port": self.dx.port,
-                "baudrate": self.dx.baudrate, **self.stats.__dict__}
+        out = {"armed": self.armed, "read_only": self.read_only, "port": self.dx.port,
+               "baudrate": self.dx.baudrate, **self.stats.__dict__}
+        if self.dx.read_current:
+            out["current_max_A"] = round(float(np.abs(self.present_current_A).max()), 3)
+        return out
 
     # -- I/O ---------------------------------------------------------------------------------------
 
@@ -321,6 +332,10 @@ class DynamixelBackend(Backend):
                 if self.dx.read_velocity:
                     vel = signed(gsr.getData(s.id, self._vel_item.address, 4), 4)
                     qd[j] = s.direction * vel * s.model.rad_s_per_tick
+            if self.dx.read_current and self._cur_item is not None:
+                for k, s in enumerate(self._servos):
+                    raw = signed(gsr.getData(s.id, self._cur_item.address, 2), 2)
+                    self.present_current_A[k] = s.direction * raw * CURRENT_UNIT_A
             alerts = self._alerts()
         else:  # Protocol 1.0: one read per servo (AX-12 has no bulk read)
             alerts = []

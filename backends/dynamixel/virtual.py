@@ -109,7 +109,11 @@ class VirtualRobot:
         self.dx = dx or dynamixel_config(config)
         self.faults = Faults()
         self._rng = random.Random(seed)
-        self.sim = MuJoCoBackend(config)
+        # The simulation steps at the physics rate (2 ms), reading goals and writing present
+        # values every step: servos act on a goal within a millisecond, not at the next 10 ms.
+        from dataclasses import replace
+
+        self.sim = MuJoCoBackend(replace(config, control_period_s=config.physics_dt_s))
         self._obs = self.sim.reset()
         self.servos: dict[int, tuple[ServoConfig, VirtualDevice]] = {}
         for s in self.dx.servos:
@@ -189,7 +193,7 @@ class VirtualRobot:
     # -- simulation thread ---------------------------------------------------------------------
 
     def _simulate(self) -> None:
-        period = self.config.control_period_s
+        period = self.sim.control_period_s
         next_t = time.perf_counter()
         while self._running.is_set():
             # The bus lock is held only to copy registers in and out; the physics runs outside
@@ -237,7 +241,9 @@ class VirtualRobot:
             vel = s.direction * obs.qd[j] / s.model.rad_s_per_tick
             dev.mem[128:132] = struct.pack("<i", int(round(vel)))
             force = float(self.sim.data.actuator_force[self._act[j]]) if self._armed_once else 0.0
-            dev.mem[126:128] = struct.pack("<h", int(max(-32768, min(32767, round(force / 0.0027)))))
+            # Torque -> current through a torque constant of about 1 N*m/A (XM430-W350: 1.0 at 12 V).
+            current = force / 1.0 / 0.00269
+            dev.mem[126:128] = struct.pack("<h", int(max(-32768, min(32767, round(s.direction * current)))))
         if self.imu is not None:
             cfg, dev = self.imu
             accel = obs.accel
