@@ -208,7 +208,12 @@ def test_a_pushed_robot_recovers_over_the_wire(surena, robot):
     b = _backend(surena, robot, read_current=True)
     try:
         obs = b.reset()
-        ctrl = BalanceController(surena)
+        import tomllib
+
+        from controller.gains import Gains
+
+        hardware = tomllib.loads((REPO / "robots" / "surena_mini" / "gains-hardware.toml").read_text())
+        ctrl = BalanceController(surena, gains=Gains.from_dict(surena, hardware))
         ctrl.reset(obs.q)
         b.arm()
         limiter = RateLimiter(surena.control_period_s)
