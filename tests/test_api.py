@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
+from support import wait_until
 
 from app.runtime import RateLimiter, Runtime
 from app.server import create_app
@@ -31,16 +32,6 @@ def server(surena, tmp_path_factory):
     with TestClient(app) as client:
         yield client, runtime
     runtime.stop()
-
-
-def wait_for(predicate, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError("condition not met in time")
 
 
 def test_rate_limiter_does_not_burst_after_a_late_tick():
@@ -76,7 +67,7 @@ def test_health_robot_state(server):
         assert key in state
     assert state["loop"]["ticks"] > 0
     t0 = state["time"]
-    wait_for(lambda: client.get("/api/state").json()["time"] > t0 + 0.05)
+    wait_until(lambda: client.get("/api/state").json()["time"] > t0 + 0.05)
 
 
 def test_gains_put_patch_versions_and_errors(server):
@@ -109,7 +100,7 @@ def test_gains_put_patch_versions_and_errors(server):
     log = client.get("/api/gains/log").json()
     assert [c["version"] for c in log][-2:] == [v0 + 1, v0 + 2]
     assert all("time" in c and "source" in c for c in log)
-    wait_for(lambda: client.get("/api/state").json()["gains_version"] == v0 + 2)
+    wait_until(lambda: client.get("/api/state").json()["gains_version"] == v0 + 2)
     client.put("/api/gains", json=g["gains"])  # leave the defaults for the other tests
 
 
@@ -125,7 +116,7 @@ def test_push_moves_the_cp_and_bad_pushes_are_refused(server):
     r = client.post("/api/push", json={"impulse_Ns": 1.2, "direction_deg": 0})
     assert r.status_code == 200
     seen = []
-    wait_for(lambda: seen.append(client.get("/api/state").json()["cp_est"][0]) or max(seen) > x0 + 0.01,
+    wait_until(lambda: seen.append(client.get("/api/state").json()["cp_est"][0]) or max(seen) > x0 + 0.01,
              timeout=2.0)
 
 
@@ -134,13 +125,13 @@ def test_controller_and_estop(server):
     r = client.post("/api/controller", json={"enabled": True, "strategies": ["ankle"]})
     assert r.json() == {"enabled": True, "strategies": ["ankle"]}
     assert client.post("/api/controller", json={"strategies": ["knee"]}).status_code == 422
-    wait_for(lambda: client.get("/api/state").json()["strategies"] == ["ankle"])
+    wait_until(lambda: client.get("/api/state").json()["strategies"] == ["ankle"])
     client.post("/api/controller", json={"strategies": ["ankle", "hip", "arm"]})
     assert client.post("/api/estop").json() == {"estop": True}
-    wait_for(lambda: client.get("/api/state").json()["estop"])
+    wait_until(lambda: client.get("/api/state").json()["estop"])
     assert client.post("/api/push", json={"impulse_Ns": 0.5}).status_code == 409
     assert client.post("/api/estop/release").json() == {"estop": False}
-    wait_for(lambda: not client.get("/api/state").json()["estop"])
+    wait_until(lambda: not client.get("/api/state").json()["estop"])
 
 
 def test_hardware_only_calls_are_refused_in_simulation(server):
@@ -223,7 +214,7 @@ def test_trial_verdict_matches_the_headless_push_test(server, surena, impulse):
     assert client.post("/api/trials", json={"seconds": 1}).status_code == 409  # one at a time
     time.sleep(0.3)
     assert client.post("/api/push", json={"impulse_Ns": impulse}).status_code == 200
-    done = wait_for(lambda: (t := client.get(f"/api/trials/{trial_id}").json())["status"] == "done" and t,
+    done = wait_until(lambda: (t := client.get(f"/api/trials/{trial_id}").json())["status"] == "done" and t,
                     timeout=10)
     headless = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=impulse), seconds=3.8, settle_s=0.3))
     assert done["recovered"] == headless["recovered"]

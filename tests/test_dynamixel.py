@@ -7,11 +7,11 @@ import struct
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
+from support import REPO, free_port, start_server, stop, wait_until
 
 dynamixel_sdk = pytest.importorskip("dynamixel_sdk")
 
@@ -23,8 +23,6 @@ from backends.dynamixel.protocol2 import crc16, status_packet, stuff, unstuff  #
 from backends.dynamixel.virtual import VirtualRobot  # noqa: E402
 from controller.errors import ConfigError, SafetyError  # noqa: E402
 from controller.types import Command  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def test_crc_and_stuffing():
@@ -139,11 +137,11 @@ def test_backend_starts_disarmed_and_arms_explicitly(surena, robot):
             mem = robot.servos[robot.dx.servo(joint).id][1].mem
             assert struct.unpack("<H", mem[84:86])[0] == 1200 and struct.unpack("<H", mem[80:82])[0] == 40
         b.stop()  # e-stop
-        _wait(lambda: _torque(robot) == [0] * 23, timeout=1.0)
+        wait_until(lambda: _torque(robot) == [0] * 23, timeout=1.0)
         b.arm()
     finally:
         b.close()
-    _wait(lambda: _torque(robot) == [0] * 23, timeout=1.0)  # torque off on exit
+    wait_until(lambda: _torque(robot) == [0] * 23, timeout=1.0)  # torque off on exit
     assert b.stats.bytes_per_cycle > 0
 
 
@@ -232,14 +230,6 @@ def test_a_pushed_robot_recovers_over_the_wire(surena, robot):
 # -- the processes a user runs ---------------------------------------------------------------------
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture()
 def virtual_robot_process():
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "virtual-robot"], stdin=subprocess.PIPE,
@@ -257,36 +247,8 @@ def virtual_robot_process():
             proc.kill()
 
 
-def _serve(tmp_path, *args):
-    port = _free_port()
-    ui = [] if "--with-browser-ui" in args else ["--no-browser-ui"]
-    args = tuple(a for a in args if a != "--with-browser-ui")
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", *ui, "--port", str(port),
-                             "--data-dir", str(tmp_path), "--latency-timer-ms", "4", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(base + "/api/health", timeout=1).status_code == 200:
-                return proc, base
-        except httpx.HTTPError:
-            pass
-        if proc.poll() is not None:
-            raise AssertionError(proc.stdout.read())
-        time.sleep(0.1)
-    proc.kill()
-    raise AssertionError("server did not start")
-
-
-def _wait(fn, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = fn()
-        if v:
-            return v
-        time.sleep(0.05)
-    raise AssertionError("condition not met in time")
+def _serve(tmp_path, *args, ui=False):
+    return start_server(tmp_path, "--latency-timer-ms", "4", *args, ui=ui)
 
 
 @pytest.mark.slow
@@ -306,26 +268,25 @@ def test_end_to_end_serve_on_the_virtual_robot(virtual_robot_process, tmp_path):
         time.sleep(0.4)
         vr.stdin.write("push 0.8 0\n")
         vr.stdin.flush()
-        done = _wait(lambda: (t := c.get(f"/api/trials/{trial['id']}").json())["status"] == "done" and t, timeout=15)
+        done = wait_until(lambda: (t := c.get(f"/api/trials/{trial['id']}").json())["status"] == "done" and t, timeout=15)
         summary = {k: v for k, v in done.items() if k not in ("trace", "gains")}
         print(summary)
         assert done["push_detected"] and done["recovered"], (summary, c.get("/api/events").json())
         # Faults end in a safe state with a clear message, and the server keeps serving.
         vr.stdin.write("disappear\n")
         vr.stdin.flush()
-        halted = _wait(lambda: (s := c.get("/api/state").json())["status"] == "halted" and s)
+        halted = wait_until(lambda: (s := c.get("/api/state").json())["status"] == "halted" and s)
         assert "bus lost" in halted["error"] and "torque off" in halted["error"]
         assert c.get("/api/health").status_code == 200
     finally:
-        server.terminate()
-        server.wait(timeout=10)
+        stop(server)
 
 
 @pytest.mark.slow
 def test_live_switch_mujoco_dynamixel_mujoco_keeps_the_gains(virtual_robot_process, tmp_path):
     vr, device = virtual_robot_process
-    viser_port = _free_port()
-    server, base = _serve(tmp_path, "--with-browser-ui", "--viser-port", str(viser_port))
+    viser_port = free_port()
+    server, base = _serve(tmp_path, "--viser-port", str(viser_port), ui=True)
     try:
         c = httpx.Client(base_url=base, timeout=20)
         assert c.patch("/api/gains", json={"sagittal.hip": {"kp": 6.5}}).status_code == 200
@@ -333,17 +294,16 @@ def test_live_switch_mujoco_dynamixel_mujoco_keeps_the_gains(virtual_robot_proce
         r = c.post("/api/backend", json={"backend": "dynamixel", "device": device})
         assert r.status_code == 200, r.text
         assert r.json()["armed"] is False  # hardware starts disarmed
-        state = _wait(lambda: (s := c.get("/api/state").json())["backend"] == "dynamixel" and s)
+        state = wait_until(lambda: (s := c.get("/api/state").json())["backend"] == "dynamixel" and s)
         assert state["armed"] is False
         assert c.get("/api/gains").json()["gains"] == gains
         assert httpx.get(f"http://127.0.0.1:{viser_port}/", timeout=5).status_code == 200  # the dashboard serves
         r = c.post("/api/backend", json={"backend": "mujoco"})
         assert r.status_code == 200
-        _wait(lambda: c.get("/api/state").json()["backend"] == "mujoco")
+        wait_until(lambda: c.get("/api/state").json()["backend"] == "mujoco")
         assert c.get("/api/gains").json()["gains"] == gains
         assert httpx.get(f"http://127.0.0.1:{viser_port}/", timeout=5).status_code == 200
         assert c.post("/api/backend", json={"backend": "dynamixel", "device": "/dev/nonexistent"}).status_code == 409
         assert c.get("/api/health").status_code == 200
     finally:
-        server.terminate()
-        server.wait(timeout=10)
+        stop(server)

@@ -5,14 +5,10 @@ or put a non-finite number into a command."""
 from __future__ import annotations
 
 import math
-import socket
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 import httpx
 import pytest
+from support import start_server, stop
 
 schemathesis = pytest.importorskip("schemathesis")
 hypothesis = pytest.importorskip("hypothesis")
@@ -23,32 +19,12 @@ from app.api.models import PushIn  # noqa: E402
 from controller.errors import GainsError  # noqa: E402
 from controller.gains import Gains  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--no-browser-ui", "--port", str(port),
-                             "--data-dir", str(tmp_path_factory.mktemp("fuzz"))],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(base + "/api/health", timeout=1).status_code == 200:
-                break
-        except httpx.HTTPError:
-            time.sleep(0.1)
+    proc, base = start_server(tmp_path_factory.mktemp("fuzz"))
     yield base
-    proc.terminate()
-    proc.wait(timeout=10)
+    stop(proc)
 
 
 def _state(base: str) -> dict:

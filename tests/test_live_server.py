@@ -6,52 +6,24 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import httpx
 import pytest
 import websockets
+from support import REPO, free_port, start_server, stop
 
-REPO = Path(__file__).resolve().parents[1]
 PUSHLAB = [sys.executable, "-m", "app.cli"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def start_server(tmp_path, *extra: str):
-    port = free_port()
-    proc = subprocess.Popen([*PUSHLAB, "serve", "--no-browser-ui", "--port", str(port), "--data-dir",
-                             str(tmp_path), *extra], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            cwd=REPO)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(base + "/api/health", timeout=1).json()["status"] == "ok":
-                return proc, base, port
-        except (httpx.HTTPError, ValueError):
-            pass
-        if proc.poll() is not None:
-            raise AssertionError(proc.stdout.read())
-        time.sleep(0.1)
-    proc.kill()
-    raise AssertionError("server did not start")
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    proc, base, port = start_server(tmp_path_factory.mktemp("live"))
+    port = free_port()
+    proc, base = start_server(tmp_path_factory.mktemp("live"), port=port)
     yield base, port
-    proc.terminate()
-    proc.wait(timeout=10)
+    stop(proc)
 
 
 def test_endpoints_over_http(live):

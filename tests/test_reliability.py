@@ -5,16 +5,13 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
-import subprocess
-import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
+from support import start_server, stop, wait_until
 
 from app.presets import PresetStore, atomic_write_text
 from app.recording import read_recording
@@ -24,8 +21,6 @@ from backends.mujoco_backend import MuJoCoBackend
 from controller.balance import BalanceController
 from controller.gains import Gains
 from controller.types import Command
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def _obs_stream(config, n=30):
@@ -92,38 +87,28 @@ def runtime(surena):
     rt.stop()
 
 
-def _until(fn, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = fn()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError("condition not met in time")
-
-
 def test_a_simulation_blow_up_resets_and_is_recorded(runtime):
     def blow_up():
         runtime.backend.data.qvel[:] = 1e7
 
     runtime.submit(blow_up).result(timeout=2)
-    event = _until(lambda: next((e for e in runtime.events if e["kind"] == "sim_reset"), None))
+    event = wait_until(lambda: next((e for e in runtime.events if e["kind"] == "sim_reset"), None))
     assert "unstable" in event["message"]
     t = runtime.snapshot.time
-    _until(lambda: runtime.snapshot.time > t + 0.1)  # still running
+    wait_until(lambda: runtime.snapshot.time > t + 0.1)  # still running
     assert not runtime.snapshot.fallen
 
 
 def test_a_fall_stops_recovery_and_says_so(runtime):
     runtime.push(PushRequest(impulse=4.0)).result(timeout=2)
-    _until(lambda: runtime.snapshot.status == "fell")
-    event = _until(lambda: next((e for e in runtime.events if e["kind"] == "fall"), None))
+    wait_until(lambda: runtime.snapshot.status == "fell")
+    event = wait_until(lambda: next((e for e in runtime.events if e["kind"] == "fall"), None))
     assert "nominal pose" in event["message"]
     assert runtime.controller.enabled is False
-    _until(lambda: np.allclose(runtime.snapshot.group_output and list(runtime.snapshot.group_output.values()), 0))
+    wait_until(lambda: np.allclose(runtime.snapshot.group_output and list(runtime.snapshot.group_output.values()), 0))
     runtime.reset().result(timeout=2)
     assert runtime.controller.enabled is True
-    _until(lambda: runtime.snapshot.status == "standing")
+    wait_until(lambda: runtime.snapshot.status == "standing")
 
 
 def test_a_sensor_fault_is_logged_and_shown(runtime):
@@ -141,11 +126,11 @@ def test_a_sensor_fault_is_logged_and_shown(runtime):
         backend.step = bad_step
 
     runtime.submit(corrupt).result(timeout=2)
-    _until(lambda: runtime.snapshot.status == "sensor fault")
+    wait_until(lambda: runtime.snapshot.status == "sensor fault")
     assert "not finite" in runtime.snapshot.error
     assert any(e["kind"] == "sensor_fault" for e in runtime.events)
     runtime.submit(lambda: setattr(runtime.backend, "step", backend_step)).result(timeout=2)
-    _until(lambda: runtime.snapshot.status in ("standing", "recovering"))
+    wait_until(lambda: runtime.snapshot.status in ("standing", "recovering"))
     assert any(e["kind"] == "sensor_ok" for e in runtime.events)
 
 
@@ -168,34 +153,11 @@ def test_an_interrupted_preset_write_leaves_the_old_preset(surena, tmp_path, mon
     assert json.loads((store.dir / "x.json").read_text()) == {}
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _serve(data_dir: Path):
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--no-browser-ui", "--port", str(port),
-                             "--data-dir", str(data_dir)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            cwd=REPO)
-    base = f"http://127.0.0.1:{port}"
-    _until(lambda: proc.poll() is None and _healthy(base), timeout=60)
-    return proc, base
-
-
-def _healthy(base: str) -> bool:
-    try:
-        return httpx.get(base + "/api/health", timeout=1).status_code == 200
-    except httpx.HTTPError:
-        return False
-
-
 @pytest.mark.slow
 def test_sigkill_loses_nothing_and_a_restart_comes_back(tmp_path):
     """Recordings and trials written as they happen survive SIGKILL; the restarted server
     has the last active preset and the trial history."""
-    proc, base = _serve(tmp_path)
+    proc, base = start_server(tmp_path)
     try:
         c = httpx.Client(base_url=base, timeout=10)
         gains = {k: {"kp": 0.5, "kd": 0.05} for k in c.get("/api/gains").json()["gains"]}
@@ -203,7 +165,7 @@ def test_sigkill_loses_nothing_and_a_restart_comes_back(tmp_path):
         assert c.put("/api/presets/field-test", json={"gains": gains}).status_code == 200
         assert c.post("/api/presets/field-test/load").status_code == 200
         trial = c.post("/api/trials", json={"seconds": 0.5}).json()
-        _until(lambda: c.get(f"/api/trials/{trial['id']}").json()["status"] == "done")
+        wait_until(lambda: c.get(f"/api/trials/{trial['id']}").json()["status"] == "done")
         time.sleep(1.5)
     finally:
         proc.send_signal(signal.SIGKILL)
@@ -213,7 +175,7 @@ def test_sigkill_loses_nothing_and_a_restart_comes_back(tmp_path):
     columns, rows = read_recording(recordings[-1])
     assert columns[0] == "t" and len(rows) > 100
     assert np.all(np.diff(rows[:, 0]) > 0)  # complete, ordered records
-    proc, base = _serve(tmp_path)
+    proc, base = start_server(tmp_path)
     try:
         c = httpx.Client(base_url=base, timeout=10)
         assert c.get("/api/gains").json()["gains"] == gains
@@ -224,5 +186,4 @@ def test_sigkill_loses_nothing_and_a_restart_comes_back(tmp_path):
         assert c.get(f"/api/recordings/{recordings[-1].name}").text.startswith("t,")
         assert c.get("/api/recordings/..%2Fsecret.csv").status_code == 404
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+        stop(proc)
