@@ -70,7 +70,7 @@ def robot(surena):
 
 @pytest.fixture()
 def sdk_port(robot):
-    dynamixel_sdk.port_handler.LATENCY_TIMER = 4
+    dynamixel_sdk.port_handler.LATENCY_TIMER = 8
     port = dynamixel_sdk.PortHandler(robot.device)
     assert port.openPort() and port.setBaudRate(2_000_000)
     yield port, dynamixel_sdk.PacketHandler(2.0)
@@ -114,7 +114,9 @@ def _backend(surena, robot, **kw) -> DynamixelBackend:
     dx = dynamixel_config(surena, port=robot.device)
     from dataclasses import replace
 
-    return DynamixelBackend(surena, replace(dx, latency_timer_ms=4.0, **kw))
+    # The virtual robot shares this process (and its GIL) with the SDK here: a longer latency
+    # timer than a real bus needs.
+    return DynamixelBackend(surena, replace(dx, latency_timer_ms=8.0, **kw))
 
 
 def _torque(robot) -> list[int]:
@@ -147,7 +149,10 @@ def test_backend_starts_disarmed_and_arms_explicitly(surena, robot):
 
 def test_read_only_never_writes(surena, robot):
     before = [bytes(dev.mem) for _, dev in robot.servos.values()]
-    b = DynamixelBackend(surena, dynamixel_config(surena, port=robot.device), read_only=True)
+    from dataclasses import replace
+
+    b = DynamixelBackend(surena, replace(dynamixel_config(surena, port=robot.device), latency_timer_ms=8.0),
+                         read_only=True)
     try:
         obs = b.reset()
         b.step(Command(obs.q + 0.1))

@@ -12,6 +12,7 @@ from fastapi import Depends, HTTPException, Request, WebSocket, status
 from app.presets import PresetStore
 from app.runtime import Runtime
 from app.settings import Settings
+from backends.base import BackendError
 from controller.errors import GainsError, SafetyError
 
 COMMAND_TIMEOUT_S = 2.0
@@ -71,6 +72,8 @@ async def run_command(fut: Future, timeout: float = COMMAND_TIMEOUT_S) -> Any:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the control loop did not answer in time") from None
     except SafetyError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    except BackendError as exc:  # the bus failed during the command (e.g. arming)
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from None
     except GainsError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
     except RuntimeError as exc:

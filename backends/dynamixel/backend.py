@@ -112,20 +112,29 @@ class DynamixelBackend(Backend):
     def _check_devices(self) -> None:
         problems = []
         for s in self._servos:
-            number, result, error = self.ph.ping(self.port, s.id)
+            number, result, error = self._ping(s.id)
             if result != 0:
                 problems.append(f"{s.joint} (id {s.id}): no answer ({self.ph.getTxRxResult(result)})")
             elif number != s.model.model_number:
                 problems.append(f"{s.joint} (id {s.id}): model {number}, expected {s.model.name} "
                                 f"({s.model.model_number})")
         if self.dx.imu is not None:
-            number, result, _ = self.ph.ping(self.port, self.dx.imu.id)
+            number, result, _ = self._ping(self.dx.imu.id)
             if result != 0:
                 problems.append(f"IMU (id {self.dx.imu.id}): no answer")
             elif number != self.dx.imu.model_number:
                 problems.append(f"IMU (id {self.dx.imu.id}): model {number}, expected {self.dx.imu.model_number}")
         if problems:
             raise BackendError("Dynamixel bus check failed: " + "; ".join(problems))
+
+    def _ping(self, dxl_id: int) -> tuple[int, int, int]:
+        """A ping, tried three times before a device counts as missing (a busy bus drops one)."""
+        for _ in range(3):
+            number, result, error = self.ph.ping(self.port, dxl_id)
+            if result == 0:
+                return number, result, error
+            self.stats.retries += 1
+        return number, result, error
 
     def _write(self, dxl_id: int, address: int, size: int, value: int) -> None:
         fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}[size]
