@@ -405,5 +405,5 @@ class DynamixelBackend(Backend):
         return quat / norm, field(imu.gyro), field(imu.accel)
 
 
-class _CommError(Exception):
-    pass
+class _CommError(BackendError):
+    """One failed transaction (retried and counted; a BackendError if it escapes)."""
