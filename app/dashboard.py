@@ -80,6 +80,7 @@ class Dashboard:
         self._thread: threading.Thread | None = None
         self._trails: dict[str, deque] = {k: deque(maxlen=45) for k in ("cp_est", "cop", "cmp_est")}
         self._gains_version_shown = -1
+        self._trial_shown: str | None = "none"
         self._frames = 0
         self._build_scene()
         self._build_gui()
@@ -424,8 +425,11 @@ class Dashboard:
         for s, box in self.strategy_boxes.items():
             if bool(box.value) != (s in snap.strategies):
                 box.value = s in snap.strategies
-        trials = rt.trials.list()
-        done = [t for t in trials if t.get("status") == "done"]
+        trial = snap.trial or {}
+        if trial.get("status") == self._trial_shown:
+            return
+        self._trial_shown = trial.get("status")
+        done = [t for t in rt.trials.list() if t.get("status") == "done"]
         if done:
             t = done[-1]
             settle = "-" if t.get("settle_time_s") is None else f"{t['settle_time_s']:.2f} s"

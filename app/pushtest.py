@@ -45,9 +45,6 @@ class PushTestSpec:
             raise ValueError(f"seconds must be in [{self.settle_s + 0.5}, 120], got {self.seconds}")
 
 
-TRACE_AXES = ("x", "y")
-
-
 def trace_columns(config: RobotConfig) -> list[str]:
     cols = ["t"]
     for name, dim in (("com", 3), ("cp_est", 2), ("cp_true", 2), ("cp_ref", 2), ("cop", 2),
@@ -147,10 +144,6 @@ def write_trace(path: str | Path, columns: Iterable[str], rows: np.ndarray) -> N
         w.writerow(list(columns))
         for r in rows:
             w.writerow([f"{v:.6g}" for v in r])
-
-
-def strategies_arg(text: str) -> frozenset[str]:
-    return parse_strategies(text)
 
 
 def run_push_test_plain(config: RobotConfig, push: dict | None, ball: dict | None, controller: bool,

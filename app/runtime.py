@@ -205,7 +205,6 @@ class Runtime:
         self.backend: Backend | None = None
         self._snapshot: Snapshot | None = None
         self._ticks = 0
-        self._listeners: list[Callable[[Snapshot], None]] = []
         self.events: deque[dict] = deque(maxlen=500)
         """What happened: falls, sensor faults, simulation resets, halts, backend switches."""
         self._event_sink: Callable[[dict], None] | None = None
@@ -246,10 +245,6 @@ class Runtime:
                 self._event_sink(event)
             except Exception:  # noqa: BLE001 - a full disk must not stop the loop
                 log.exception("event sink failed")
-
-    def add_listener(self, fn: Callable[[Snapshot], None]) -> None:
-        """Called from the loop thread after each tick with the new snapshot; keep it cheap."""
-        self._listeners.append(fn)
 
     @property
     def snapshot(self) -> Snapshot:
@@ -640,11 +635,6 @@ class Runtime:
             backend_status=self.backend.status() if hasattr(self.backend, "status") else None,
         )
         self._snapshot = snap
-        for fn in self._listeners:
-            try:
-                fn(snap)
-            except Exception:  # noqa: BLE001 - a listener never stops the loop
-                log.exception("snapshot listener failed")
 
     def _on_fall(self) -> None:
         """Stop driving recovery: the nominal pose in simulation, torque off (or the nominal pose,

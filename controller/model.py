@@ -208,11 +208,6 @@ def convex_hull_xy(points: np.ndarray) -> np.ndarray:
     return np.array(lower[:-1] + upper[:-1], dtype=float)
 
 
-def point_in_polygon(point: np.ndarray, polygon: np.ndarray, margin: float = 0.0) -> bool:
-    """True when ``point`` lies inside the CCW convex ``polygon`` by at least ``-margin`` [m]."""
-    return signed_distance_to_polygon(point, polygon) <= margin
-
-
 def signed_distance_to_polygon(point: np.ndarray, polygon: np.ndarray) -> float:
     """Signed distance [m] from a point to a CCW convex polygon: negative inside."""
     if len(polygon) < 3:

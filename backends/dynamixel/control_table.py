@@ -135,10 +135,3 @@ def signed(value: int, size: int) -> int:
     """Two's complement of a little-endian unsigned field of ``size`` bytes."""
     bits = 8 * size
     return value - (1 << bits) if value >= 1 << (bits - 1) else value
-
-
-def velocity_to_rad_s(raw: int, ct: ControlTable, direction: int) -> float:
-    if ct.protocol == 1.0:  # bit 10 is the direction, bits 0-9 the magnitude
-        mag = raw & 0x3FF
-        return direction * (-mag if raw & 0x400 else mag) * ct.rad_s_per_tick
-    return direction * signed(raw, 4) * ct.rad_s_per_tick
