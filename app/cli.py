@@ -204,6 +204,34 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    from pathlib import Path as _Path
+
+    from app.presets import PresetStore
+    from app.tune import HELD_OUT_PUSHES, score, tune
+    from controller.gains import Gains
+
+    config = _robot(args)
+    data_dir = _Path(args.data_dir).expanduser() if args.data_dir else _Path.home() / ".pushlab"
+    data_dir.mkdir(parents=True, exist_ok=True)
+    storage = args.storage or f"sqlite:///{data_dir / 'tune.db'}"
+    study = args.study or f"{config.name}-gains"
+    result = tune(config, storage=storage, study=study, trials=args.trials, workers=args.workers, seed=args.seed,
+                  seconds=args.seconds)
+    tuned = Gains.from_dict(config, result["gains"])
+    preset = args.preset or f"tuned-{study}"
+    PresetStore(data_dir, config).save(preset, tuned)
+    result["preset"] = preset
+    if args.holdout:
+        result["held_out_pushes"] = [list(p) for p in HELD_OUT_PUSHES]
+        result["held_out_score_default"] = round(score(config, Gains.defaults(config), HELD_OUT_PUSHES,
+                                                       seed=1000, seconds=args.seconds), 4)
+        result["held_out_score_tuned"] = round(score(config, tuned, HELD_OUT_PUSHES, seed=1000,
+                                                     seconds=args.seconds), 4)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
 def cmd_virtual_robot(args: argparse.Namespace) -> int:
     import time as _time
 
@@ -300,6 +328,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--pushes", default="0:1.5:0.02", help="random search: DIRECTION:IMPULSE:DURATION,...")
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("tune", help="tune the gains with Optuna over pushes with realism on")
+    _add_robot_args(p)
+    p.add_argument("--trials", type=int, default=50, help="finished trials the study should hold")
+    p.add_argument("--storage", default=None,
+                   help="Optuna storage URL (default sqlite in the data dir; a PostgreSQL URL shares one study "
+                        "across machines)")
+    p.add_argument("--study", default=None, help="study name (default <robot>-gains)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes on this machine")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seconds", type=_finite("--seconds", 1.5, 30), default=3.0, help="length of each push test")
+    p.add_argument("--preset", default=None, help="save the best gains as this preset (default tuned-<study>)")
+    p.add_argument("--data-dir", default=None)
+    p.add_argument("--holdout", action="store_true", help="score default and tuned gains on held-out pushes")
+    p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser("virtual-robot", help="a simulated Dynamixel robot on a pseudo-terminal (Protocol 2.0)")
     _add_robot_args(p)

@@ -1,0 +1,37 @@
+"""Automatic tuning: worker processes share one Optuna study and finish the trials together."""
+
+from __future__ import annotations
+
+import pytest
+
+optuna = pytest.importorskip("optuna")
+
+from app.presets import PresetStore  # noqa: E402
+from app.tune import search_space, tune  # noqa: E402
+
+
+def test_two_workers_share_one_study(surena, tmp_path):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    result = tune(surena, storage=storage, study="ci", trials=4, workers=2, pushes=((0.0, 0.8), (180.0, 0.8)),
+                  seconds=1.5)
+    study = optuna.load_study(study_name="ci", storage=storage)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert 4 <= len(complete) <= 5  # together, not 4 each (one may finish while the other stops)
+    assert len({t.user_attrs["worker_pid"] for t in complete}) == 2
+    assert result["trials"] == len(complete) and 0.0 <= result["best_value"] <= 1.0
+    # The first trial is the configuration's defaults: the tuner only has to beat them.
+    first = min(complete, key=lambda t: t.number)
+    assert first.params["sagittal.hip.kp"] == surena.group("sagittal.hip").kp_default
+    for key, (lo, hi) in search_space(surena).items():
+        group, field = key.rsplit(".", 1)
+        bound = getattr(surena.group(group), f"{field}_max")
+        assert lo == 0.0 and 0 < hi <= bound
+
+
+def test_the_cli_saves_the_best_gains_as_a_preset(surena, tmp_path):
+    from app.cli import main
+
+    code = main(["tune", "--trials", "2", "--storage", f"sqlite:///{tmp_path / 's.db'}", "--seconds", "1.5",
+                 "--data-dir", str(tmp_path), "--preset", "best"])
+    assert code == 0
+    assert PresetStore(tmp_path, surena).load("best") is not None
