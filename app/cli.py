@@ -91,7 +91,8 @@ def cmd_push_test(args: argparse.Namespace) -> int:
                            direction_deg=args.direction_deg)
     spec = PushTestSpec(push=push, ball=ball, controller=args.controller == "on",
                         strategies=parse_strategies(args.strategies), gains=_load_gains(config, args.gains),
-                        seconds=args.seconds, realism=Realism.typical(args.seed) if args.realism else Realism())
+                        seconds=args.seconds, realism=Realism.typical(args.seed) if args.realism else Realism(),
+                        priority=args.priority)
     result = run_push_test(config, spec, trace=args.trace)
     if args.json:
         print(json.dumps(result, indent=2))
@@ -294,6 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", help="gains file (TOML or JSON: group -> {kp, kd})")
     p.add_argument("--seconds", type=_finite("--seconds", 1, 120), default=4.0, help="run length [s]")
     p.add_argument("--realism", action="store_true", help="encoder quantisation, IMU noise, latency, deadband")
+    p.add_argument("--priority", action="store_true", help="strategy priority: hip and arms only near the edge")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--trace", help="write a per-tick CSV trace here")

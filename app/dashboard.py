@@ -195,6 +195,16 @@ class Dashboard:
                     box = gui.add_checkbox(f"{s} strategy", s in rt.controller.strategies)
                     box.on_update(self._on_strategy)
                     self.strategy_boxes[s] = box
+            with gui.add_folder("Strategy priority"):
+                pr = rt.controller.priority
+                self.priority_on = gui.add_checkbox("priority on", pr.enabled,
+                                                    hint="ankle alone deep inside; hip and arms near the edge")
+                self.priority_start = gui.add_slider("start [m inside]", min=0.0, max=0.1, step=0.001,
+                                                     initial_value=pr.start_m)
+                self.priority_full = gui.add_slider("full [m inside]", min=0.0, max=0.1, step=0.001,
+                                                    initial_value=pr.full_m)
+                for handle in (self.priority_on, self.priority_start, self.priority_full):
+                    handle.on_update(self._on_priority)
             with gui.add_folder("Robot (backend)"):
                 self.backend_choice = gui.add_dropdown("backend", options=["mujoco", "dynamixel"],
                                                        initial_value=rt.backend_name)
@@ -268,6 +278,19 @@ class Dashboard:
             return
         chosen = frozenset(s for s, box in self.strategy_boxes.items() if box.value)
         self.runtime.set_controller(strategies=chosen)
+
+    def _on_priority(self, event) -> None:  # noqa: ANN001
+        if event.client is None:
+            return
+        from controller.balance import Priority
+
+        try:
+            value = Priority(enabled=bool(self.priority_on.value), start_m=float(self.priority_start.value),
+                             full_m=float(self.priority_full.value))
+        except Exception as exc:  # noqa: BLE001 - shown to the user
+            self.status.content = f"**priority not set**: {exc}"
+            return
+        self.runtime.set_priority(value)
 
     def _on_switch(self, event) -> None:  # noqa: ANN001
         if self.make_backend is None:

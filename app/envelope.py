@@ -24,6 +24,7 @@ STRATEGY_SETS: dict[str, tuple[bool, frozenset[str]]] = {
     "ankle": (True, frozenset({"ankle"})),
     "ankle+hip": (True, frozenset({"ankle", "hip"})),
     "ankle+hip+arm": (True, frozenset({"ankle", "hip", "arm"})),
+    "priority": (True, frozenset({"ankle", "hip", "arm"})),  # with strategy priority on
 }
 
 
@@ -42,7 +43,8 @@ def recovers(config: RobotConfig, strategy_set: str, direction_deg: float, impul
              duration_s: float, gains: Gains | None, seconds: float = 3.0) -> bool:
     on, strategies = STRATEGY_SETS[strategy_set]
     spec = PushTestSpec(push=PushRequest(impulse=impulse, duration=duration_s, direction_deg=direction_deg),
-                        controller=on, strategies=strategies, gains=gains, seconds=seconds)
+                        controller=on, strategies=strategies, gains=gains, seconds=seconds,
+                        priority=strategy_set == "priority")
     return bool(run_push_test(config, spec)["recovered"])
 
 
@@ -94,7 +96,7 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
                 progress(i, len(jobs))
     limits = capture_limits(config, directions_deg=directions, duration_s=duration_s)
     limit_of = {"off": "ankle_Ns", "ankle": "ankle_Ns", "ankle+hip": "ankle_hip_Ns",
-                "ankle+hip+arm": "ankle_hip_arm_Ns"}
+                "ankle+hip+arm": "ankle_hip_arm_Ns", "priority": "ankle_hip_arm_Ns"}
     by_dir = {lim.direction_deg: lim for lim in limits.directions}
     rows = []
     for s in strategy_sets:

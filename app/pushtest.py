@@ -37,6 +37,7 @@ class PushTestSpec:
     seconds: float = 4.0
     settle_s: float = 0.5
     realism: Realism = field(default_factory=Realism)
+    priority: bool = False
 
     def __post_init__(self) -> None:
         if (self.push is None) == (self.ball is None):
@@ -60,6 +61,10 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
     backend = MuJoCoBackend(config, realism=spec.realism, ball=spec.ball)
     ctrl = BalanceController(config, gains=spec.gains, strategies=spec.strategies,
                              enabled=spec.controller, robot_model=backend.rm)
+    if spec.priority:
+        from dataclasses import replace as _replace
+
+        ctrl.priority = _replace(ctrl.priority, enabled=True)
     obs = backend.reset()
     ctrl.reset(obs.q)
     n_ticks = round(spec.seconds / config.control_period_s)
@@ -117,6 +122,7 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
         "robot": config.name,
         "controller": "on" if spec.controller else "off",
         "strategies": sorted(spec.strategies) if spec.controller else [],
+        "priority": spec.priority,
         **score.to_dict(),
         "impulse_Ns": push.impulse_ns if push else backend.ball_impulse,
         "force_N": push.force_n if push else None,

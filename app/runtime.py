@@ -117,6 +117,7 @@ class Snapshot:
     body_poses: np.ndarray | None = None
     armed: bool | None = None
     backend_status: dict | None = None
+    blend: float = 1.0
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def to_dict(self) -> dict:
@@ -143,6 +144,7 @@ class Snapshot:
             "push_force": arr(self.push_force), "group_output": {k: round(v, 5) for k, v in self.group_output.items()},
             "loop": self.loop.__dict__, "backend": self.backend, "status": self.status, "error": self.error,
             "trial": self.trial, "armed": self.armed, "backend_status": self.backend_status,
+            "blend": round(self.blend, 3),
         }
         self._cache["dict"] = out
         return out
@@ -278,6 +280,15 @@ class Runtime:
             self.controller.gains = gains
             self._log_gains(source)
             return self._gains_version
+
+        return self.submit(apply)
+
+    def set_priority(self, priority) -> Future:  # noqa: ANN001 - controller.balance.Priority
+        """Strategy priority on/off and its blend thresholds (a validated value)."""
+
+        def apply() -> dict:
+            self.controller.priority = priority
+            return priority.__dict__.copy()
 
         return self.submit(apply)
 
@@ -633,6 +644,7 @@ class Runtime:
             error=self._error or step.fault,
             trial=trial, body_poses=self._body_poses(), armed=getattr(self.backend, "armed", None),
             backend_status=self.backend.status() if hasattr(self.backend, "status") else None,
+            blend=step.blend,
         )
         self._snapshot = snap
 

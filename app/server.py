@@ -107,7 +107,7 @@ def create_app(settings: Settings, runtime: Runtime, *, make_backend=None) -> Fa
 
             return backend_factory(runtime.config, name, device=device)
     app.state.make_backend = make_backend
-    for router in (status.router, gains.router, control.router, backend.router, trials.router,
+    for router in (status.router, gains.router, gains.priority_router, control.router, backend.router, trials.router,
                    telemetry.router, experiments.router, presets.router, ws.router):
         app.include_router(router)
     if settings.cors_origins:

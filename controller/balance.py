@@ -23,9 +23,36 @@ from controller.config import STRATEGIES, RobotConfig
 from controller.errors import ConfigError, SafetyError
 from controller.estimator import Estimate, Estimator
 from controller.gains import Gains
-from controller.model import RobotModel
+from controller.model import RobotModel, convex_hull_xy, signed_distance_to_polygon
 from controller.sensors import SensorCheck
 from controller.types import Command, Observation
+
+
+@dataclass(frozen=True)
+class Priority:
+    """Strategy priority (the paper's future work): the ankle strategy alone while the CP is
+    well inside the support polygon; the hip and arm strategies blended in as it nears the edge.
+
+    The blend weight of hip and arm is 0 while the CP is at least ``start_m`` inside the
+    standing support polygon, 1 once it is ``full_m`` or less inside (or outside), linear between.
+    """
+
+    enabled: bool = False
+    start_m: float = 0.04
+    full_m: float = 0.01
+
+    def __post_init__(self) -> None:
+        import math
+
+        if not (math.isfinite(self.start_m) and math.isfinite(self.full_m)
+                and 0.0 <= self.full_m < self.start_m <= 0.2):
+            raise ConfigError(f"priority: need 0 <= full_m < start_m <= 0.2 m, got full_m={self.full_m}, "
+                              f"start_m={self.start_m}")
+
+    def weight(self, inside_m: float) -> float:
+        if not self.enabled:
+            return 1.0
+        return float(min(1.0, max(0.0, (self.start_m - inside_m) / (self.start_m - self.full_m))))
 
 
 def parse_strategies(strategies: Iterable[str] | str) -> frozenset[str]:
@@ -82,6 +109,7 @@ class ControlStep:
         error_rate: Filtered e_dot [m/s], (2,).
         group_output: Per group key, the law's output kp*e + kd*e_dot [rad] (0 when off).
         fault: What was wrong with the observation (the command then holds), else None.
+        blend: Weight of the hip and arm strategies under strategy priority (1 without it).
     """
 
     command: Command
@@ -91,6 +119,7 @@ class ControlStep:
     error_rate: np.ndarray
     group_output: MappingProxyType
     fault: str | None = None
+    blend: float = 1.0
 
 
 class BalanceController:
@@ -113,8 +142,10 @@ class BalanceController:
         self.gains = gains if gains is not None else Gains.defaults(config)
         self.strategies = parse_strategies(strategies)
         self.enabled = enabled
+        self.priority = Priority(enabled=False, start_m=config.priority_start_m, full_m=config.priority_full_m)
         standing = self.rm.standing_pose()
         self.cp_ref = standing.feet_center_xy + np.asarray(config.cp_ref_offset_xy)
+        self._stand_polygon = self._standing_polygon()
         self.limiter = CommandLimiter(self.rm.q_min, self.rm.q_max,
                                       config.rate_limit_rad_s * config.control_period_s)
         self._plane_axis = {"sagittal": 0, "lateral": 1}
@@ -148,12 +179,18 @@ class BalanceController:
         target[:] = self.rm.q_nominal
         outputs: dict[str, float] = {}
         gains = self.gains  # one read: a swap between ticks is atomic
+        priority = self.priority
+        blend = 1.0
+        if priority.enabled:
+            blend = priority.weight(-signed_distance_to_polygon(est.cp, self._stand_polygon))
         for key, axis, strategy, idx, signs in self._groups:
             if not self.enabled or strategy not in self.strategies:
                 outputs[key] = 0.0
                 continue
             g = gains[key]
             u = g.kp * error[axis] + g.kd * error_rate[axis]
+            if strategy != "ankle":
+                u *= blend
             outputs[key] = float(u)
             target[idx] += signs * u
         q = self.limiter(target)
@@ -164,8 +201,17 @@ class BalanceController:
             error=error,
             error_rate=error_rate,
             group_output=MappingProxyType(outputs),
+            blend=blend,
         )
         return self._last
+
+    def _standing_polygon(self) -> np.ndarray:
+        import mujoco
+
+        d = mujoco.MjData(self.rm.model)
+        d.qpos[:] = self.rm.standing_pose().qpos
+        mujoco.mj_kinematics(self.rm.model, d)
+        return convex_hull_xy(self.rm.sole_corners_world(d).reshape(-1, 3)[:, :2])
 
     def _hold(self, fault: str) -> ControlStep:
         """Bad sensor data: hold the last safe command; after half a second, go to the nominal

@@ -94,6 +94,8 @@ class RobotConfig:
     cp_ref_offset_xy: tuple[float, float] = (0.0, 0.0)
     fall_tilt_rad: float = math.radians(45.0)
     fall_on_hardware: str = "torque_off"
+    priority_start_m: float = 0.04
+    priority_full_m: float = 0.01
     settle_radius_m: float = 0.02
     feet_tolerance_m: float = 0.01
     description: str = ""
@@ -125,7 +127,7 @@ class RobotConfig:
 
 _TOP_KEYS = {
     "name", "description", "model", "joints", "control", "estimator", "imu", "push",
-    "feet", "fall", "recovery", "nominal", "groups", "dynamixel",
+    "feet", "fall", "recovery", "nominal", "groups", "dynamixel", "priority",
 }
 
 
@@ -228,6 +230,9 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
     recovery = data.get("recovery", {})
     _check_keys(recovery, {"settle_radius_m", "feet_tolerance_m"}, f"{where}.recovery")
 
+    priority = data.get("priority", {})
+    _check_keys(priority, {"start_m", "full_m"}, f"{where}.priority")
+
     nominal = dict(data.get("nominal", {}))
     for j, v in nominal.items():
         if j not in joints:
@@ -289,6 +294,8 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
         cp_ref_offset_xy=(float(offset[0]), float(offset[1])),
         fall_tilt_rad=math.radians(_num(fall, "tilt_deg", f"{where}.fall", 45.0, lo=1.0, hi=90.0)),
         fall_on_hardware=on_hardware,
+        priority_start_m=_num(priority, "start_m", f"{where}.priority", 0.04, lo=0.0, hi=0.2),
+        priority_full_m=_num(priority, "full_m", f"{where}.priority", 0.01, lo=0.0, hi=0.2),
         settle_radius_m=_num(recovery, "settle_radius_m", f"{where}.recovery", 0.02, lo=0.0,
                              lo_open=True),
         feet_tolerance_m=_num(recovery, "feet_tolerance_m", f"{where}.recovery", 0.01, lo=0.0,

@@ -134,6 +134,19 @@ def test_controller_and_estop(server):
     wait_until(lambda: not client.get("/api/state").json()["estop"])
 
 
+def test_strategy_priority_over_http(server):
+    client, runtime = server
+    assert client.get("/api/priority").json() == {"enabled": False, "start_m": 0.04, "full_m": 0.01}
+    r = client.patch("/api/priority", json={"enabled": True, "start_m": 0.05})
+    assert r.status_code == 200 and r.json()["enabled"] is True and r.json()["start_m"] == 0.05
+    assert client.patch("/api/priority", json={"full_m": 0.06}).status_code == 422  # full must be < start
+    assert client.request("PATCH", "/api/priority", content=b'{"start_m": Infinity}',
+                          headers={"content-type": "application/json"}).status_code == 422
+    assert client.get("/api/priority").json()["start_m"] == 0.05
+    wait_until(lambda: "blend" in client.get("/api/state").json())
+    assert client.patch("/api/priority", json={"enabled": False, "start_m": 0.04}).status_code == 200
+
+
 def test_hardware_only_calls_are_refused_in_simulation(server):
     client, _ = server
     assert client.post("/api/arm").status_code == 409

@@ -221,3 +221,28 @@ def test_cli_bad_arguments_exit_2(args, message):
     out = _run_cli("push-test", *args)
     assert out.returncode == 2
     assert message in out.stderr
+
+
+def test_strategy_priority_blends_hip_and_arms_in_near_the_edge(surena):
+    from dataclasses import replace
+
+    from controller.balance import Priority
+
+    p = Priority(enabled=True, start_m=0.04, full_m=0.01)
+    assert p.weight(0.05) == 0.0 and p.weight(0.01) == 1.0 and p.weight(-0.02) == 1.0
+    assert p.weight(0.025) == pytest.approx(0.5)
+    assert Priority(enabled=False).weight(0.05) == 1.0
+    with pytest.raises(ConfigError, match="full_m < start_m"):
+        Priority(enabled=True, start_m=0.01, full_m=0.02)
+    gains = Gains.defaults(surena).replace({"sagittal.hip": {"kp": 2.0, "kd": 0.0}})
+    ctrl = BalanceController(surena, gains=gains)
+    ctrl.priority = replace(ctrl.priority, enabled=True)
+    # A CP a little ahead of the centre (deep inside the polygon): ankle only.
+    step = ctrl.step(_obs_with_com_velocity(ctrl, 0.05, 0.0))
+    assert step.blend == 0.0 and step.group_output["sagittal.hip"] == 0.0
+    assert step.group_output["sagittal.ankle"] != 0.0
+    # A CP near the toe edge: hip and arms in full.
+    ctrl2 = BalanceController(surena, gains=gains)
+    ctrl2.priority = replace(ctrl2.priority, enabled=True)
+    step = ctrl2.step(_obs_with_com_velocity(ctrl2, 0.4, 0.0))
+    assert step.blend == 1.0 and step.group_output["sagittal.hip"] != 0.0

@@ -46,12 +46,12 @@ def test_envelope_bisection_and_plot(surena, tmp_path):
     from app.envelope import compute_envelope, format_envelope
     from app.plots import plot_envelope
 
-    env = compute_envelope(surena, directions=(0.0,), strategy_sets=("off", "ankle+hip+arm"), tolerance_Ns=0.1,
-                           seconds=2.5)
+    env = compute_envelope(surena, directions=(0.0,), strategy_sets=("off", "ankle+hip+arm", "priority"),
+                           tolerance_Ns=0.1, seconds=2.5)
     by = {r["strategies"]: r for r in env["rows"]}
     assert 0.8 < by["off"]["recovered_Ns"] < by["ankle+hip+arm"]["recovered_Ns"]
     assert by["ankle+hip+arm"]["limit_Ns"] == pytest.approx(env["limits"]["directions"][0]["ankle_hip_arm_Ns"],
                                                             rel=1e-3)
-    assert "ankle+hip+arm" in format_envelope(env)
+    assert "ankle+hip+arm" in format_envelope(env) and by["priority"]["recovered_Ns"] > 0.8
     plot_envelope(env, tmp_path / "env.png")
     assert (tmp_path / "env.png").stat().st_size > 5000

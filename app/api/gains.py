@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Body, HTTPException, status
+from pydantic import Field
 
 from app.api.deps import RuntimeDep, TokenDep, run_command
-from app.api.models import GroupGainsIn
+from app.api.models import GroupGainsIn, Strict
 from controller.config import RobotConfig
 from controller.gains import Gains
 
@@ -79,3 +80,34 @@ async def patch_gains(runtime: RuntimeDep, body: dict[str, GroupGainsIn] = Body(
 def gains_log(runtime: RuntimeDep) -> list[dict]:
     """Every change: version, simulation/robot time [s], wall time, source, gains."""
     return [c.__dict__ for c in list(runtime.gains_log)]
+
+
+priority_router = APIRouter(prefix="/api/priority", tags=["gains"])
+
+
+class PriorityIn(Strict):
+    enabled: bool | None = None
+    start_m: float | None = Field(None, ge=0, le=0.2, allow_inf_nan=False)
+    full_m: float | None = Field(None, ge=0, le=0.2, allow_inf_nan=False)
+
+
+@priority_router.get("")
+def get_priority(runtime: RuntimeDep) -> dict:
+    """Strategy priority: ankle alone deep inside the polygon, hip and arms blended in near its edge."""
+    return runtime.controller.priority.__dict__.copy()
+
+
+@priority_router.patch("", dependencies=[TokenDep])
+async def patch_priority(runtime: RuntimeDep, body: PriorityIn) -> dict:
+    from dataclasses import replace
+
+    from controller.balance import Priority  # noqa: F401 - the value type
+    from controller.errors import ConfigError
+
+    current = runtime.controller.priority
+    try:
+        new = replace(current, **{k: v for k, v in body.model_dump().items() if v is not None})
+    except ConfigError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
+                            [{"loc": ["body", "full_m"], "type": "value_error", "msg": str(exc)}]) from None
+    return await run_command(runtime.set_priority(new))
