@@ -82,6 +82,7 @@ class Dashboard:
         self._gains_version_shown = -1
         self._trial_shown: str | None = "none"
         self._frames = 0
+        self._frame_times: deque[float] = deque(maxlen=90)
         self._build_scene()
         self._build_gui()
 
@@ -379,6 +380,7 @@ class Dashboard:
                     self._plots()
                     next_plot = t0 + 1.0 / PLOT_HZ
                 self._frames += 1
+                self._frame_times.append(time.monotonic())
             except Exception:  # noqa: BLE001 - the dashboard never takes the server down
                 log.exception("dashboard frame failed")
             time.sleep(max(0.0, period - (time.monotonic() - t0)))
@@ -386,6 +388,14 @@ class Dashboard:
     @property
     def frames(self) -> int:
         return self._frames
+
+    @property
+    def fps(self) -> float:
+        """Scene updates sent per second over the last few seconds (0 with no client connected)."""
+        times = self._frame_times
+        if len(times) < 2 or time.monotonic() - times[-1] > 1.0:
+            return 0.0
+        return (len(times) - 1) / (times[-1] - times[0])
 
     def _draw(self, snap) -> None:  # noqa: ANN001
         if snap.body_poses is not None:

@@ -137,6 +137,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         else:
             dashboard = Dashboard(runtime, settings, make_backend=make_backend)
             dashboard.start()
+            app.state.dashboard = dashboard
     print(f"pushlab: {config.name} on {args.backend}; API http://{settings.host}:{settings.port}/ "
           f"(docs at /docs)", flush=True)
     if token and settings.require_token():

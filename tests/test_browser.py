@@ -83,6 +83,13 @@ def test_page_loads_without_console_errors(page):
     assert page.locator("a[href='/docs']").count() == 1
 
 
+def test_the_dashboard_streams_at_30_hz_or_more(page, server):
+    page.wait_for_timeout(1500)
+    fps = httpx.get(server + "/api/ui").json()["dashboard_fps"]
+    print(f"viser scene updates: {fps} per second")
+    assert fps >= 25  # 30 Hz nominal; a loaded 2-core CI machine may lose a few
+
+
 def test_3d_canvas_is_drawn(page):
     canvas = page.frame_locator("#viser").locator("canvas").first
     canvas.wait_for()
