@@ -22,7 +22,6 @@ from backends.mujoco_backend import MuJoCoBackend, Realism
 from controller.balance import BalanceController, parse_strategies
 from controller.config import STRATEGIES, RobotConfig
 from controller.gains import Gains
-from controller.model import convex_hull_xy
 
 
 @dataclass(frozen=True)
@@ -70,8 +69,7 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
     n_ticks = round(spec.seconds / config.control_period_s)
     push_tick = round(spec.settle_s / config.control_period_s)
     rows = np.full((n_ticks, len(trace_columns(config))), np.nan)
-    stand_polygon = convex_hull_xy(
-        backend.rm.sole_corners_world(backend.data).reshape(-1, 3)[:, :2])
+    stand_polygon = backend.rm.standing_pose().support_polygon
     unstable = None
     n_done = 0
     for k in range(n_ticks):

@@ -33,7 +33,7 @@ from controller.balance import BalanceController
 from controller.config import STRATEGIES, RobotConfig
 from controller.errors import SafetyError
 from controller.gains import Gains
-from controller.model import RobotModel, convex_hull_xy
+from controller.model import RobotModel
 from controller.types import Command
 
 log = logging.getLogger("pushlab.runtime")
@@ -670,10 +670,5 @@ class Runtime:
         return np.concatenate([data.xpos[bodies], data.xquat[bodies]], axis=1)
 
     def standing_polygon(self) -> np.ndarray:
-        d_pose = self.rm.standing_pose()
-        import mujoco
-
-        d = mujoco.MjData(self.rm.model)
-        d.qpos[:] = d_pose.qpos
-        mujoco.mj_kinematics(self.rm.model, d)
-        return convex_hull_xy(self.rm.sole_corners_world(d).reshape(-1, 3)[:, :2])
+        """The standing support polygon [m], (k, 2)."""
+        return self.rm.standing_pose().support_polygon

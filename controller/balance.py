@@ -23,7 +23,7 @@ from controller.config import STRATEGIES, RobotConfig
 from controller.errors import ConfigError, SafetyError
 from controller.estimator import Estimate, Estimator
 from controller.gains import Gains
-from controller.model import RobotModel, convex_hull_xy, signed_distance_to_polygon
+from controller.model import RobotModel, signed_distance_to_polygon
 from controller.sensors import SensorCheck
 from controller.types import Command, Observation
 
@@ -145,7 +145,7 @@ class BalanceController:
         self.priority = Priority(enabled=False, start_m=config.priority_start_m, full_m=config.priority_full_m)
         standing = self.rm.standing_pose()
         self.cp_ref = standing.feet_center_xy + np.asarray(config.cp_ref_offset_xy)
-        self._stand_polygon = self._standing_polygon()
+        self._stand_polygon = standing.support_polygon
         self.limiter = CommandLimiter(self.rm.q_min, self.rm.q_max,
                                       config.rate_limit_rad_s * config.control_period_s)
         self._plane_axis = {"sagittal": 0, "lateral": 1}
@@ -204,14 +204,6 @@ class BalanceController:
             blend=blend,
         )
         return self._last
-
-    def _standing_polygon(self) -> np.ndarray:
-        import mujoco
-
-        d = mujoco.MjData(self.rm.model)
-        d.qpos[:] = self.rm.standing_pose().qpos
-        mujoco.mj_kinematics(self.rm.model, d)
-        return convex_hull_xy(self.rm.sole_corners_world(d).reshape(-1, 3)[:, :2])
 
     def _hold(self, fault: str) -> ControlStep:
         """Bad sensor data: hold the last safe command; after half a second, go to the nominal

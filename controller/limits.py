@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from controller.config import RobotConfig
-from controller.model import GRAVITY, RobotModel, convex_hull_xy
+from controller.model import GRAVITY, RobotModel
 
 
 @dataclass(frozen=True)
@@ -175,7 +175,7 @@ def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *
     mujoco.mj_comPos(m, d)
     mass, z_c = rm.total_mass, stand.com_height
     omega = math.sqrt(GRAVITY / z_c)
-    polygon = convex_hull_xy(rm.sole_corners_world(d).reshape(-1, 3)[:, :2])
+    polygon = stand.support_polygon
     ref = stand.feet_center_xy + np.asarray(config.cp_ref_offset_xy)
 
     hip: dict[str, FlywheelLimit] = {}

@@ -42,12 +42,14 @@ class StandingPose:
         com: CoM [m], shape (3,).
         feet_center_xy: Centre of all sole corners [m], shape (2,), (0, 0) by construction.
         com_height: CoM height above the ground [m].
+        support_polygon: CCW hull of all sole corners, the standing support polygon [m], (k, 2).
     """
 
     qpos: np.ndarray
     com: np.ndarray
     feet_center_xy: np.ndarray
     com_height: float
+    support_polygon: np.ndarray
 
 
 class RobotModel:
@@ -178,7 +180,7 @@ class RobotModel:
             com = self.com(d)
             corners = self.sole_corners_world(d).reshape(-1, 3)
             self._standing = StandingPose(qpos=qpos, com=com, feet_center_xy=corners[:, :2].mean(axis=0),
-                                          com_height=float(com[2]))
+                                          com_height=float(com[2]), support_polygon=convex_hull_xy(corners[:, :2]))
         return self._standing
 
 

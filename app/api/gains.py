@@ -101,7 +101,6 @@ def get_priority(runtime: RuntimeDep) -> dict:
 async def patch_priority(runtime: RuntimeDep, body: PriorityIn) -> dict:
     from dataclasses import replace
 
-    from controller.balance import Priority  # noqa: F401 - the value type
     from controller.errors import ConfigError
 
     current = runtime.controller.priority
