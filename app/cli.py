@@ -9,6 +9,7 @@ server). Bad arguments print one clear line and exit with code 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -36,6 +37,17 @@ def _robot(args: argparse.Namespace):  # noqa: ANN202
     if args.robot and args.robot_config:
         raise UsageError("give --robot or --robot-config, not both")
     return resolve_robot(args.robot, model=args.model, robot_config=args.robot_config)
+
+
+def _realism(args: argparse.Namespace):  # noqa: ANN202 - mujoco is imported late, for a fast --help
+    from backends.mujoco_backend import Realism
+
+    if not args.realism:
+        if args.latency_ticks is not None:
+            raise UsageError("--latency-ticks needs --realism")
+        return Realism()
+    base = Realism.typical(args.seed)
+    return base if args.latency_ticks is None else dataclasses.replace(base, latency_ticks=args.latency_ticks)
 
 
 def _load_gains(config, path: str | None):  # noqa: ANN001, ANN202
@@ -72,7 +84,6 @@ def _finite(name: str, lo: float, hi: float):  # noqa: ANN202
 def cmd_push_test(args: argparse.Namespace) -> int:
     from app.pushtest import PushTestSpec, run_push_test
     from backends.base import BallPush, PushRequest
-    from backends.mujoco_backend import Realism
     from controller.balance import parse_strategies
 
     config = _robot(args)
@@ -91,7 +102,7 @@ def cmd_push_test(args: argparse.Namespace) -> int:
                            direction_deg=args.direction_deg)
     spec = PushTestSpec(push=push, ball=ball, controller=args.controller == "on",
                         strategies=parse_strategies(args.strategies), gains=_load_gains(config, args.gains),
-                        seconds=args.seconds, realism=Realism.typical(args.seed) if args.realism else Realism(),
+                        seconds=args.seconds, realism=_realism(args),
                         priority=args.priority)
     result = run_push_test(config, spec, trace=args.trace)
     if args.json:
@@ -295,6 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", help="gains file (TOML or JSON: group -> {kp, kd})")
     p.add_argument("--seconds", type=_finite("--seconds", 1, 120), default=4.0, help="run length [s]")
     p.add_argument("--realism", action="store_true", help="encoder quantisation, IMU noise, latency, deadband")
+    p.add_argument("--latency-ticks", type=int, choices=(0, 1, 2, 3),
+                   help="with --realism: command latency in control ticks (default 1)")
     p.add_argument("--priority", action="store_true", help="strategy priority: hip and arms only near the edge")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the result as JSON")

@@ -4,8 +4,8 @@ Physics steps at the configuration's ``physics_dt_s`` (1-2 ms); one
 :meth:`MuJoCoBackend.step` is one control period (10 ms by default, checked to
 be a whole multiple). Pushes follow CONTROL.md: a horizontal force on a body at
 a point for a duration, or the paper's swinging ball. Optional realism, each
-off by default: encoder quantisation, IMU noise and bias, one-tick command
-latency, servo deadband.
+off by default: encoder quantisation, IMU noise and bias, command latency of
+up to three ticks, servo deadband.
 
 The physics loop calls ``mj_step2`` then ``mj_step1``, so at the end of every
 control period positions, velocities, contacts and sensors describe the same
@@ -14,6 +14,7 @@ instant at the cost of exactly one ``mj_step`` per physics step.
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -39,7 +40,7 @@ class Realism:
         accel_noise: Accelerometer white noise std [m/s^2].
         tilt_noise: Orientation noise std [rad] (small random rotation per sample).
         gyro_bias: Std of a constant gyro bias drawn at reset [rad/s].
-        latency_ticks: Commands take effect this many control ticks late (0 or 1).
+        latency_ticks: Commands take effect this many control ticks late (0 to 3).
         deadband: Servo deadband [rad]: a target closer than this to the last one is ignored.
         seed: Seed of the noise generator.
     """
@@ -54,8 +55,8 @@ class Realism:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.latency_ticks not in (0, 1):
-            raise ValueError("latency_ticks must be 0 or 1")
+        if self.latency_ticks not in (0, 1, 2, 3):
+            raise ValueError("latency_ticks must be 0, 1, 2 or 3")
         if self.encoder_ticks < 0 or min(self.gyro_noise, self.accel_noise, self.tilt_noise,
                                          self.gyro_bias, self.deadband) < 0:
             raise ValueError("realism settings must be >= 0")
@@ -183,7 +184,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
         d.ctrl[self.rm.actuator_ids] = self.rm.q_nominal
         self._rng = np.random.default_rng(self.realism.seed)
         self._gyro_bias = self._rng.normal(0.0, self.realism.gyro_bias, 3) if self.realism.gyro_bias else np.zeros(3)
-        self._pending: np.ndarray | None = None
+        self._pending: collections.deque[np.ndarray] = collections.deque()
         self._stopped_at: np.ndarray | None = None
         self._applied = self.rm.q_nominal.copy()
         self._push_steps_left = 0
@@ -215,7 +216,8 @@ class MuJoCoBackend(Backend, SimulationExtras):
             q = self._stopped_at  # stopped: hold, whatever is commanded
         q = np.clip(q, self._ctrl_lo, self._ctrl_hi)  # last line; the controller limits first
         if self.realism.latency_ticks:
-            q, self._pending = (self._pending if self._pending is not None else self._applied), q
+            self._pending.append(q)
+            q = self._pending.popleft() if len(self._pending) > self.realism.latency_ticks else self._applied
         if self.realism.deadband:
             q = np.where(np.abs(q - self._applied) < self.realism.deadband, self._applied, q)
         self._applied = q

@@ -104,3 +104,19 @@ def test_estimated_body_poses_match_the_simulation(surena):
     bodies = backend.rm.robot_bodies
     assert np.abs(poses[:, :3] - backend.data.xpos[bodies]).max() < 0.002
     assert np.allclose(np.abs(np.einsum("ij,ij->i", poses[:, 3:], backend.data.xquat[bodies])), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("ticks", [1, 2, 3])
+def test_command_latency_delays_the_target_by_whole_ticks(surena, ticks):
+    b = MuJoCoBackend(surena, realism=Realism(latency_ticks=ticks))
+    b.reset()
+    nominal = b.rm.q_nominal
+    moved = nominal + np.where(np.arange(b.rm.n_joints) == 0, 0.05, 0.0)
+    applied = []
+    for _ in range(ticks + 2):
+        b.step(Command(moved))
+        applied.append(b.data.ctrl[b.rm.actuator_ids[0]])
+    # The first `ticks` control periods still hold the old target; then the new one acts.
+    assert np.allclose(applied[:ticks], nominal[0]) and np.allclose(applied[ticks:], moved[0])
+    with pytest.raises(ValueError, match="latency_ticks"):
+        Realism(latency_ticks=4)
