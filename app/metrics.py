@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.model import signed_distance_to_polygon
+from controller.model import signed_distances_to_polygon
 
 
 @dataclass(frozen=True)
@@ -40,11 +40,7 @@ class RecoveryScore:
 
 
 def _outside(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
-    out = np.full(len(points), np.nan)
-    for i, p in enumerate(points):
-        if np.all(np.isfinite(p)):
-            out[i] = signed_distance_to_polygon(p, polygon)
-    return out
+    return signed_distances_to_polygon(points, polygon)
 
 
 def score_recovery(*, t: np.ndarray, cp: np.ndarray, cp_ref: np.ndarray, tilt: np.ndarray,

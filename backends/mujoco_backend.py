@@ -30,6 +30,17 @@ from controller.types import Command, Observation
 IMU_SENSORS = ("pushlab_imu_quat", "pushlab_imu_gyro", "pushlab_imu_accel")
 
 
+_PAIR_KIND = np.zeros(16, dtype=np.intp)
+for _a, _b in ((1, 2), (2, 1)):
+    _PAIR_KIND[_a * 4 + _b] = 1
+for _a, _b in ((1, 3), (3, 1)):
+    _PAIR_KIND[_a * 4 + _b] = 2
+
+
+_PYRAMID_EDGES = np.arange(4)
+_PYRAMID_DECODE = np.array([[1.0, 1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 0.0, 1.0], [1.0, 0.0, -1.0]])
+
+
 @dataclass(frozen=True)
 class Realism:
     """Imperfections of a real robot, each off by default.
@@ -166,8 +177,17 @@ class MuJoCoBackend(Backend, SimulationExtras):
             self._ball_dof = int(hinge.dofadr[0])
             self._ball_geom = m.geom("push_ball").id
         self._contact_force = np.zeros(6)
-        self._bad_warnings = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                                               mujoco.mjtWarning.mjWARN_BADQACC)]
+        self._bad_warnings = np.array([int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS,
+                                                        mujoco.mjtWarning.mjWARN_BADQVEL,
+                                                        mujoco.mjtWarning.mjWARN_BADQACC)])
+        # Per geom: 1 floor, 2 robot foot, 3 robot elsewhere, 0 anything else; a contact's
+        # kind is _PAIR_KIND[class(g1) * 4 + class(g2)]: 1 floor-foot, 2 floor-body.
+        self._geom_class = np.zeros(m.ngeom, dtype=np.intp)
+        self._geom_class[self._geom_is_robot] = 3
+        self._geom_class[self._geom_is_foot] = 2
+        self._geom_class[self._geom_is_floor] = 1
+        self._pyramidal = m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+        self._omega = math.sqrt(9.81 / self.rm.standing_pose().com_height)
         self._bad_warning_count = 0
         self._wrench = np.zeros(6)
         self._closed = False
@@ -202,6 +222,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
         self._grf = np.zeros(3)
         self._cop = np.full(2, np.nan)
         self._contact_xy = np.zeros((0, 2))
+        self._body_on_floor = False
         self._foot_xy0 = d.xpos[self.rm.foot_body_ids, :2].copy()
         self._standing_com_z = float(stand.com[2])
         return self._observe()
@@ -210,11 +231,11 @@ class MuJoCoBackend(Backend, SimulationExtras):
         if self._closed:
             raise BackendError("the simulation is closed")
         q = np.asarray(command.q_target, dtype=float)
-        if q.shape != (self.rm.n_joints,) or not np.all(np.isfinite(q)):
+        if q.shape != (self.rm.n_joints,) or not math.isfinite(q.sum()):
             raise BackendError(f"command must be {self.rm.n_joints} finite joint targets")
         if self._stopped_at is not None:
             q = self._stopped_at  # stopped: hold, whatever is commanded
-        q = np.clip(q, self._ctrl_lo, self._ctrl_hi)  # last line; the controller limits first
+        q = np.minimum(np.maximum(q, self._ctrl_lo), self._ctrl_hi)  # last line; the controller limits first
         if self.realism.latency_ticks:
             self._pending.append(q)
             q = self._pending.popleft() if len(self._pending) > self.realism.latency_ticks else self._applied
@@ -233,9 +254,8 @@ class MuJoCoBackend(Backend, SimulationExtras):
                 self._measure_contacts()
             mujoco.mj_step1(m, d)
         # MuJoCo resets the data itself on a bad qpos/qvel/qacc and counts a warning: catch both.
-        warnings = sum(int(d.warning[w].number) for w in self._bad_warnings)
-        if (warnings != self._bad_warning_count or not np.all(np.isfinite(d.qvel))
-                or np.abs(d.qvel).max() > 1e4):
+        warnings = int(d.warning.number[self._bad_warnings].sum())
+        if warnings != self._bad_warning_count or not np.abs(d.qvel).max() <= 1e4:  # NaN fails the <=
             self._bad_warning_count = warnings
             raise BackendError(f"the simulation became unstable at t = {d.time:.3f} s")
         return self._observe()
@@ -279,14 +299,13 @@ class MuJoCoBackend(Backend, SimulationExtras):
         root = self.rm.root_body
         com = d.subtree_com[root].copy()
         com_vel = d.subtree_linvel[root].copy()
-        omega = math.sqrt(9.81 / self.rm.standing_pose().com_height)
-        cp = com[:2] + com_vel[:2] / omega
+        cp = com[:2] + com_vel[:2] * (1.0 / self._omega)
         f = self._grf
         z_c = com[2] - 0.0
         cmp = com[:2] - z_c * f[:2] / f[2] if f[2] > 1e-6 else np.full(2, np.nan)
-        zaxis = d.xmat[root].reshape(3, 3)[:, 2]
-        tilt = math.acos(max(-1.0, min(1.0, float(zaxis[2]))))
-        disp = float(np.max(np.linalg.norm(d.xpos[self.rm.foot_body_ids, :2] - self._foot_xy0, axis=1)))
+        tilt = math.acos(max(-1.0, min(1.0, float(d.xmat[root, 8]))))  # z axis . vertical
+        moved = d.xpos[self.rm.foot_body_ids, :2] - self._foot_xy0
+        disp = math.sqrt(float((moved * moved).sum(axis=1).max()))
         return GroundTruth(
             time=float(d.time), com=com, com_vel=com_vel, cp=cp, cop=self._cop.copy(), cmp=cmp,
             grf=f.copy(), contact_points=self._contact_xy, fallen=self._fallen(tilt, com), tilt=tilt,
@@ -336,43 +355,44 @@ class MuJoCoBackend(Backend, SimulationExtras):
             d.qvel[self._ball_dof] = 0.0
 
     def _measure_contacts(self) -> None:
-        """Ground reaction force, CoP and contact points from floor contacts (after mj_step2)."""
+        """Ground reaction force, CoP and contact points from floor contacts (after mj_step2),
+        and whether anything but a foot touches the floor."""
         m, d = self.model, self.data
         n = d.ncon
         self._grf = np.zeros(3)
         self._cop = np.full(2, np.nan)
         self._contact_xy = np.zeros((0, 2))
+        self._body_on_floor = False
         if n == 0:
             return
-        geom = d.contact.geom[:n]
-        floor = self._geom_is_floor[geom]
-        robot = self._geom_is_robot[geom]
-        sel = np.flatnonzero((floor[:, 0] & robot[:, 1]) | (floor[:, 1] & robot[:, 0]))
+        cls = self._geom_class[d.contact.geom[:n]]
+        kind = _PAIR_KIND[cls[:, 0] * 4 + cls[:, 1]]
+        self._body_on_floor = bool((kind == 2).any())
+        sel = np.flatnonzero(kind)
         if len(sel) == 0:
             return
-        local = np.empty((len(sel), 6))
-        for k, i in enumerate(sel.tolist()):
-            mujoco.mj_contactForce(m, d, i, local[k])
+        adr = d.contact.efc_address[sel]
+        if self._pyramidal and (d.contact.dim[sel] == 3).all() and (adr >= 0).all():
+            # mj_contactForce's pyramid decoding, for all contacts at once: the normal force
+            # is the sum of the four edge forces, each tangent the difference of a pair * mu.
+            local = d.efc_force[adr[:, None] + _PYRAMID_EDGES] @ _PYRAMID_DECODE
+            local[:, 1:] *= d.contact.friction[sel, :2]
+        else:
+            local = np.empty((len(sel), 6))
+            for k, i in enumerate(sel.tolist()):
+                mujoco.mj_contactForce(m, d, i, local[k])
         frames = d.contact.frame[sel].reshape(-1, 3, 3)  # rows: normal, tangent1, tangent2
-        forces = np.einsum("nij,ni->nj", frames, local[:, :3])
+        forces = np.matmul(local[:, None, :3], frames).reshape(-1, 3)
         # The force the floor exerts on the robot points up, whichever geom came first.
         forces *= np.where(forces[:, 2:3] < 0, -1.0, 1.0)
         pos = d.contact.pos[sel]
         self._grf = forces.sum(axis=0)
         if self._grf[2] > 1e-6:
-            self._cop = (pos[:, :2] * forces[:, 2:3]).sum(axis=0) / self._grf[2]
-        self._contact_xy = pos[:, :2].copy()
+            self._cop = (forces[:, 2] @ pos[:, :2]) / self._grf[2]
+        self._contact_xy = pos[:, :2]
 
     def _fallen(self, tilt: float, com: np.ndarray) -> bool:
-        if tilt > self.config.fall_tilt_rad or com[2] < 0.5 * self._standing_com_z:
-            return True
-        n = self.data.ncon
-        if n == 0:
-            return False
-        geom = self.data.contact.geom[:n]
-        floor = self._geom_is_floor[geom]
-        body_not_foot = self._geom_is_robot[geom] & ~self._geom_is_foot[geom]
-        return bool(((floor[:, 0] & body_not_foot[:, 1]) | (floor[:, 1] & body_not_foot[:, 0])).any())
+        return tilt > self.config.fall_tilt_rad or com[2] < 0.5 * self._standing_com_z or self._body_on_floor
 
     def _observe(self) -> Observation:
         d, r = self.data, self.realism

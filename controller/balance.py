@@ -13,6 +13,7 @@ limits and rate-limited before they leave the controller.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -88,11 +89,12 @@ class CommandLimiter:
 
     def __call__(self, q_target: np.ndarray) -> np.ndarray:
         q = np.asarray(q_target, dtype=float)
-        if not np.all(np.isfinite(q)):
+        if not math.isfinite(q.sum()):  # finite exactly when every target is
             raise SafetyError("refusing a joint target that is not finite")
-        q = np.clip(q, self.q_min, self.q_max)
-        if self._last is not None:
-            q = np.clip(q, self._last - self.max_step, self._last + self.max_step)
+        q = np.minimum(np.maximum(q, self.q_min), self.q_max)
+        last = self._last
+        if last is not None:
+            q = np.minimum(np.maximum(q, last - self.max_step), last + self.max_step)
         self._last = q
         return q
 
@@ -151,6 +153,16 @@ class BalanceController:
         self._plane_axis = {"sagittal": 0, "lateral": 1}
         self._groups = [(g.key, self._plane_axis[g.plane], g.strategy, self.rm.group_joint_index[g.key],
                          np.array(g.signs)) for g in config.groups]
+        # The laws of all groups at once: outputs u (n_groups,) = kp * e[axis] + kd * e_dot[axis],
+        # joint offsets = S @ u with S the groups' joints and signs, (n_joints, n_groups).
+        self._group_keys = [g.key for g in config.groups]
+        self._group_axis = np.array([self._plane_axis[g.plane] for g in config.groups])
+        self._group_is_ankle = np.array([g.strategy == "ankle" for g in config.groups])
+        self._group_strategy = [g.strategy for g in config.groups]
+        self._sign_matrix = np.zeros((self.rm.n_joints, len(config.groups)))
+        for col, (_key, _axis, _strategy, idx, signs) in enumerate(self._groups):
+            self._sign_matrix[idx, col] = signs
+        self._law_cache: tuple | None = None
         self._target = self.rm.q_nominal.copy()
         # A joint cannot move more than its speed limit allows in a tick; three times that,
         # plus encoder noise, is a jump no real joint makes.
@@ -175,35 +187,36 @@ class BalanceController:
         self._fault_ticks = 0
         error = self.cp_ref - est.cp
         error_rate = -est.cp_rate  # xi_ref is constant while standing
-        target = self._target
-        target[:] = self.rm.q_nominal
-        outputs: dict[str, float] = {}
-        gains = self.gains  # one read: a swap between ticks is atomic
         priority = self.priority
         blend = 1.0
         if priority.enabled:
             blend = priority.weight(-signed_distance_to_polygon(est.cp, self._stand_polygon))
-        for key, axis, strategy, idx, signs in self._groups:
-            if not self.enabled or strategy not in self.strategies:
-                outputs[key] = 0.0
-                continue
-            g = gains[key]
-            u = g.kp * error[axis] + g.kd * error_rate[axis]
-            if strategy != "ankle":
-                u *= blend
-            outputs[key] = float(u)
-            target[idx] += signs * u
-        q = self.limiter(target)
+        kp, kd, on = self._law_vectors()
+        axis = self._group_axis
+        u = (kp * error[axis] + kd * error_rate[axis]) * np.where(self._group_is_ankle, on, on * blend)
+        q = self.limiter(self.rm.q_nominal + self._sign_matrix @ u)
         self._last = ControlStep(
             command=Command(q_target=q),
             estimate=est,
-            cp_ref=self.cp_ref.copy(),
+            cp_ref=self.cp_ref,
             error=error,
             error_rate=error_rate,
-            group_output=MappingProxyType(outputs),
+            group_output=MappingProxyType(dict(zip(self._group_keys, u.tolist(), strict=True))),
             blend=blend,
         )
         return self._last
+
+    def _law_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """kp, kd and on/off (1/0) per group, rebuilt only when the gains, the strategies or
+        the enable flag change (each is replaced whole, never edited: identity tells)."""
+        gains, strategies, enabled = self.gains, self.strategies, self.enabled  # one read each
+        cache = self._law_cache
+        if cache is None or cache[0] is not gains or cache[1] is not strategies or cache[2] != enabled:
+            kp = np.array([gains[k].kp for k in self._group_keys])
+            kd = np.array([gains[k].kd for k in self._group_keys])
+            on = np.array([1.0 if enabled and s in strategies else 0.0 for s in self._group_strategy])
+            cache = self._law_cache = (gains, strategies, enabled, kp, kd, on)
+        return cache[3], cache[4], cache[5]
 
     def _hold(self, fault: str) -> ControlStep:
         """Bad sensor data: hold the last safe command; after half a second, go to the nominal

@@ -109,16 +109,38 @@ class Estimator:
         self._qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
         self._data.qpos[:] = self._qpos
         self._qvel = np.zeros(m.nv)
-        self._anchor_xy = standing.feet_center_xy.copy()
         nv = m.nv
+        # Buffers the hot path writes into (no per-tick allocation of these).
         self._jac_com = np.zeros((3, nv))
         self._jacp = np.zeros((3, nv))
         self._jacr = np.zeros((3, nv))
+        self._r_world_imu = np.empty(9)
+        self._foot_body = [int(b) for b in self.rm.foot_body_ids]
         self._n_feet = len(self.rm.foot_body_ids)
-        self._foot_soles = [np.flatnonzero(self.rm.sole_foot == f) for f in range(self._n_feet)]
+        n_soles = len(self.rm.sole_geom_ids)
+        # Sole corners in their geom frames as (n_soles, 3, 8), ready for xmat @ local.
+        self._corners_local_t = np.ascontiguousarray(self.rm.sole_corners_local.transpose(0, 2, 1))
+        self._n_corners = 8 * n_soles
+        # Per foot, which of the flattened (n_soles * 8) corners are its own.
+        corner_foot = np.repeat(self.rm.sole_foot, 8)
+        self._foot_corner_mask = [corner_foot == f for f in range(self._n_feet)]
+        # Rows: feet; columns: corners. 0/1 membership, and membership / corners per foot.
+        self._foot_of_corner = np.array(self._foot_corner_mask, dtype=float)
+        self._foot_mean = self._foot_of_corner / self._foot_of_corner.sum(axis=1, keepdims=True)
         self._root_lin = slice(self.rm.root_dof_adr, self.rm.root_dof_adr + 3)
         self._root_ang = slice(self.rm.root_dof_adr + 3, self.rm.root_dof_adr + 6)
+        # Where each foot's sole centre is in the world frame (xy). Feet on the ground
+        # hold the frame; a foot in the air follows the kinematics and is re-anchored
+        # where it lands, so the frame survives a step.
+        corners = self.rm.sole_corners_world_flat(self._standing_data())
+        self._foot_anchor0 = np.array([corners[mask, :2].mean(axis=0) for mask in self._foot_corner_mask])
         self.reset()
+
+    def _standing_data(self) -> mujoco.MjData:
+        d = mujoco.MjData(self.rm.model)
+        d.qpos[:] = self.rm.standing_pose().qpos
+        mujoco.mj_kinematics(self.rm.model, d)
+        return d
 
     def body_poses(self) -> np.ndarray:
         """World poses of the robot's bodies as estimated at the last update, (n_bodies, 7):
@@ -140,6 +162,13 @@ class Estimator:
         self._com_vel: np.ndarray | None = None
         self._cp_prev: np.ndarray | None = None
         self._cp_rate = np.zeros(2)
+        self._foot_anchor = self._foot_anchor0.copy()
+
+    @property
+    def foot_anchors(self) -> np.ndarray:
+        """World xy of each foot's sole centre [m], (n_feet, 2): where the feet stand (or,
+        for a foot in the air, where it is)."""
+        return self._foot_anchor.copy()
 
     def update(self, obs: Observation) -> Estimate:
         """One estimate from one observation."""
@@ -151,19 +180,33 @@ class Estimator:
 
         # Base orientation from the IMU: R_world_base = R_world_imu * R_base_imu^T.
         r_base_imu = d.site_xmat[rm.imu_site].reshape(3, 3)
-        r_world_imu = quat_to_mat(obs.imu_quat)
-        r = r_world_imu @ r_base_imu.T
+        mujoco.mju_quat2Mat(self._r_world_imu, obs.imu_quat)
+        r = self._r_world_imu.reshape(3, 3) @ r_base_imu.T
 
-        # Positions in the base frame, rotated into the world, then anchored to the ground.
-        corners = rm.sole_corners_world(d) @ r.T  # (n_soles, 8, 3)
-        com = r @ d.subtree_com[rm.root_body]
-        z_ground = corners[:, :, 2].min()
-        touching = corners[:, :, 2] <= z_ground + CONTACT_TOLERANCE_M  # (n_soles, 8)
+        # Sole corners in the base frame (n_soles * 8, 3), then rotated into the world.
+        sole = rm.sole_geom_ids
+        base_corners = (d.geom_xmat[sole].reshape(-1, 3, 3) @ self._corners_local_t).transpose(0, 2, 1)
+        base_corners = (base_corners + d.geom_xpos[sole][:, None, :]).reshape(-1, 3)
+        corners = base_corners @ r.T
+        z = corners[:, 2]
+        z_ground = z.min()
+        touching = z <= z_ground + CONTACT_TOLERANCE_M
+        touch_w = self._foot_of_corner * touching  # (n_feet, n_corners), 1 where touching
+        n_touch = touch_w.sum(axis=1)
+        feet_in_contact = n_touch > 0
+        n_contact = int(feet_in_contact.sum())
+        # Anchor: the feet on the ground sit where they were put down; a foot in the air
+        # follows the kinematics (and lands where it was last seen).
+        anchor = self._foot_anchor
+        centers = self._foot_mean @ corners[:, :2]  # (n_feet, 2)
         shift = np.empty(3)
-        shift[:2] = self._anchor_xy - corners[:, :, :2].reshape(-1, 2).mean(axis=0)
+        shift[:2] = (feet_in_contact / max(n_contact, 1)) @ (anchor - centers)
         shift[2] = -z_ground
-        com = com + shift
-        corners = corners + shift
+        if n_contact < self._n_feet:
+            air = ~feet_in_contact
+            anchor[air] = centers[air] + shift[:2]
+        com = r @ d.subtree_com[rm.root_body] + shift
+        corners += shift
 
         # Velocities: qvel with the base's angular velocity from the gyro (in the base
         # frame, as MuJoCo's free joint holds it) and the joint velocities.
@@ -171,20 +214,14 @@ class Estimator:
         qvel[:] = 0.0
         qvel[rm.dof_adr] = obs.qd
         mujoco.mj_jacSite(m, d, None, self._jacr, rm.imu_site)
-        w_site_from_joints = self._jacr @ qvel
-        qvel[self._root_ang] = r_base_imu @ obs.gyro - w_site_from_joints
+        qvel[self._root_ang] = r_base_imu @ obs.gyro - self._jacr @ qvel
         # Zero velocity at the contact points fixes the base's linear velocity.
         v_contact = np.zeros(3)
-        feet_in_contact = np.zeros(self._n_feet, dtype=bool)
-        for foot, soles in enumerate(self._foot_soles):
-            mask = touching[soles]
-            if not mask.any():
-                continue
-            feet_in_contact[foot] = True
-            local = (corners[soles][mask] - shift) @ r  # back to the base frame
-            mujoco.mj_jac(m, d, self._jacp, None, local.mean(axis=0), int(rm.foot_body_ids[foot]))
+        points = (touch_w @ base_corners) / np.maximum(n_touch, 1.0)[:, None]  # per foot, base frame
+        for foot in np.flatnonzero(feet_in_contact).tolist():
+            mujoco.mj_jac(m, d, self._jacp, None, points[foot], self._foot_body[foot])
             v_contact += self._jacp @ qvel
-        qvel[self._root_lin] = -v_contact / max(int(feet_in_contact.sum()), 1)
+        qvel[self._root_lin] = v_contact * (-1.0 / max(n_contact, 1))
         mujoco.mj_jacSubtreeCom(m, d, self._jac_com, rm.root_body)
         com_vel_raw = r @ (self._jac_com @ qvel)
 
@@ -192,25 +229,24 @@ class Estimator:
             self._com_vel = com_vel_raw
         else:
             self._com_vel = self._com_vel + self._alpha_vel * (com_vel_raw - self._com_vel)
-        cp = com[:2] + self._com_vel[:2] / self.omega
+        cp = com[:2] + self._com_vel[:2] * (1.0 / self.omega)
         if self._cp_prev is not None:
-            raw_rate = (cp - self._cp_prev) / self.dt
+            raw_rate = (cp - self._cp_prev) * (1.0 / self.dt)
             self._cp_rate = self._cp_rate + self._alpha_rate * (raw_rate - self._cp_rate)
         self._cp_prev = cp
-        cmp = cp - self._cp_rate / self.omega
+        cmp = cp - self._cp_rate * (1.0 / self.omega)
 
-        z_base = r[:, 2]
         self._last_rotation, self._last_shift = r, shift
         return Estimate(
             time=obs.time,
             com=com,
-            com_vel=self._com_vel.copy(),
+            com_vel=self._com_vel,  # replaced, never written in place: safe to share
             cp=cp,
-            cp_rate=self._cp_rate.copy(),
+            cp_rate=self._cp_rate,
             cmp=cmp,
             omega=self.omega,
-            contact_points=corners[touching][:, :2],
-            feet_center=self._anchor_xy.copy(),
+            contact_points=corners[touching, :2],
+            feet_center=anchor.sum(axis=0) / self._n_feet,
             feet_in_contact=feet_in_contact,
-            tilt=float(math.acos(max(-1.0, min(1.0, z_base[2])))),
+            tilt=math.acos(max(-1.0, min(1.0, float(r[2, 2])))),
         )

@@ -155,6 +155,10 @@ class RobotModel:
         xmat = data.geom_xmat[self.sole_geom_ids].reshape(-1, 3, 3)
         return xpos[:, None, :] + np.einsum("gij,gkj->gki", xmat, self.sole_corners_local)
 
+    def sole_corners_world_flat(self, data: mujoco.MjData) -> np.ndarray:
+        """Sole corners in the world after kinematics, flattened to (n_soles * 8, 3)."""
+        return self.sole_corners_world(data).reshape(-1, 3)
+
     def com(self, data: mujoco.MjData) -> np.ndarray:
         """Whole-robot CoM [m] after kinematics, shape (3,)."""
         masses = self.model.body_mass[self.robot_bodies]
@@ -224,3 +228,21 @@ def signed_distance_to_polygon(point: np.ndarray, polygon: np.ndarray) -> float:
     t = np.clip(np.einsum("ij,ij->i", point - a, edge) / np.einsum("ij,ij->i", edge, edge), 0.0, 1.0)
     closest = a + t[:, None] * edge
     return float(np.min(np.linalg.norm(closest - point, axis=1)))
+
+
+def signed_distances_to_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """:func:`signed_distance_to_polygon` for many points at once, (n, 2) -> (n,); NaN rows stay NaN."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(polygon) < 3:
+        return np.array([signed_distance_to_polygon(p, polygon) if np.isfinite(p).all() else np.nan
+                         for p in points])
+    a = polygon
+    edge = np.roll(polygon, -1, axis=0) - a  # (k, 2)
+    length = np.linalg.norm(edge, axis=1)
+    normal = np.stack([edge[:, 1], -edge[:, 0]], axis=1) / length[:, None]
+    rel = points[:, None, :] - a[None, :, :]  # (n, k, 2)
+    side = np.einsum("nkj,kj->nk", rel, normal).max(axis=1)  # > 0 outside some edge
+    t = np.clip(np.einsum("nkj,kj->nk", rel, edge) / (length * length), 0.0, 1.0)
+    gap = rel - t[:, :, None] * edge[None, :, :]
+    dist = np.sqrt((gap * gap).sum(axis=2)).min(axis=1)
+    return np.where(side <= 0, side, dist)

@@ -8,6 +8,8 @@ in one tick than the joint can move, an IMU whose output has stopped changing.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from controller.types import Observation
@@ -36,23 +38,27 @@ class SensorCheck:
 
     def __call__(self, obs: Observation) -> str | None:
         """None when the observation is usable, else what is wrong with it."""
-        q, qd = np.asarray(obs.q), np.asarray(obs.qd)
+        q, qd = np.asarray(obs.q, dtype=float), np.asarray(obs.qd, dtype=float)
+        quat, gyro, accel = (np.asarray(v, dtype=float) for v in (obs.imu_quat, obs.gyro, obs.accel))
         if q.shape != (self.n_joints,) or qd.shape != (self.n_joints,):
             return f"expected {self.n_joints} joint readings"
-        for name, value in (("joint angle", q), ("joint velocity", qd), ("IMU orientation", obs.imu_quat),
-                            ("gyro", obs.gyro), ("accelerometer", obs.accel)):
-            if not np.all(np.isfinite(value)):
-                return f"{name} is not finite"
-        norm = float(np.linalg.norm(obs.imu_quat))
+        # One sum per array: it is finite exactly when every element is (the magnitudes
+        # here are far from overflow); name the culprit only when something is wrong.
+        if not math.isfinite(q.sum() + qd.sum() + quat.sum() + gyro.sum() + accel.sum()):
+            for name, value in (("joint angle", q), ("joint velocity", qd), ("IMU orientation", quat),
+                                ("gyro", gyro), ("accelerometer", accel)):
+                if not np.isfinite(value).all():
+                    return f"{name} is not finite"
+        norm = math.sqrt(float(quat.dot(quat)))
         if abs(norm - 1.0) > 0.1:
             return f"IMU orientation is not a unit quaternion (norm {norm:.3f})"
         if self._q_prev is not None:
             jump = np.abs(q - self._q_prev)
-            worst = int(np.argmax(jump))
-            if jump[worst] > self.max_joint_step:
+            if jump.max() > self.max_joint_step:
+                worst = int(np.argmax(jump))
                 return f"encoder jump on joint {worst}: {jump[worst]:.3f} rad in one tick"
         self._q_prev = q.copy()
-        imu = np.asarray(obs.imu_quat, dtype=float).tobytes() + np.asarray(obs.gyro, dtype=float).tobytes()
+        imu = quat.tobytes() + gyro.tobytes()
         self._same = self._same + 1 if imu == self._imu_prev else 0
         self._imu_prev = imu
         if self._same >= self.frozen_ticks:

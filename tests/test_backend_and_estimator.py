@@ -120,3 +120,28 @@ def test_command_latency_delays_the_target_by_whole_ticks(surena, ticks):
     assert np.allclose(applied[:ticks], nominal[0]) and np.allclose(applied[ticks:], moved[0])
     with pytest.raises(ValueError, match="latency_ticks"):
         Realism(latency_ticks=4)
+
+
+def test_vectorised_contact_forces_equal_mj_contact_force(any_robot):
+    """The GRF/CoP path decodes the friction pyramids itself; it must agree with MuJoCo's."""
+    b = MuJoCoBackend(any_robot)
+    b.reset()
+    b.push(PushRequest(impulse=0.8, duration=0.1))
+    fast_path = b._measure_contacts
+    worst, checked = 0.0, 0
+
+    def both() -> None:
+        nonlocal worst, checked
+        fast_path()
+        fast = np.concatenate([b._grf, b._cop])
+        b._pyramidal = False
+        fast_path()
+        b._pyramidal = True
+        worst = max(worst, float(np.nanmax(np.abs(fast - np.concatenate([b._grf, b._cop])))))
+        checked += 1
+
+    b._measure_contacts = both
+    for _ in range(40):
+        b.step(Command(b.rm.q_nominal))
+    assert checked == 40 and b._grf[2] > 0.5 * 9.81 * b.rm.total_mass
+    assert worst < 1e-9

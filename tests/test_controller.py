@@ -246,3 +246,16 @@ def test_strategy_priority_blends_hip_and_arms_in_near_the_edge(surena):
     ctrl2.priority = replace(ctrl2.priority, enabled=True)
     step = ctrl2.step(_obs_with_com_velocity(ctrl2, 0.4, 0.0))
     assert step.blend == 1.0 and step.group_output["sagittal.hip"] != 0.0
+
+
+def test_vectorised_polygon_distances_match_the_scalar_ones():
+    from controller.model import signed_distance_to_polygon, signed_distances_to_polygon
+
+    polygon = np.array([[-0.05, -0.08], [0.1, -0.08], [0.1, 0.08], [-0.05, 0.08]])
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-0.3, 0.3, size=(200, 2))
+    points[7] = np.nan
+    many = signed_distances_to_polygon(points, polygon)
+    one = [signed_distance_to_polygon(p, polygon) for p in points[np.isfinite(points).all(axis=1)]]
+    assert np.isnan(many[7]) and np.allclose(many[np.isfinite(many)], one)
+    assert (many < 0).sum() > 10 and (many > 0).sum() > 10  # both sides exercised
