@@ -25,6 +25,7 @@ STRATEGY_SETS: dict[str, tuple[bool, frozenset[str]]] = {
     "ankle+hip": (True, frozenset({"ankle", "hip"})),
     "ankle+hip+arm": (True, frozenset({"ankle", "hip", "arm"})),
     "priority": (True, frozenset({"ankle", "hip", "arm"})),  # with strategy priority on
+    "ankle+hip+arm+step": (True, frozenset({"ankle", "hip", "arm", "step"})),  # stepping (experimental)
 }
 
 
@@ -96,7 +97,8 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
                 progress(i, len(jobs))
     limits = capture_limits(config, directions_deg=directions, duration_s=duration_s)
     limit_of = {"off": "ankle_Ns", "ankle": "ankle_Ns", "ankle+hip": "ankle_hip_Ns",
-                "ankle+hip+arm": "ankle_hip_arm_Ns", "priority": "ankle_hip_arm_Ns"}
+                "ankle+hip+arm": "ankle_hip_arm_Ns", "priority": "ankle_hip_arm_Ns",
+                "ankle+hip+arm+step": "one_step_Ns"}
     by_dir = {lim.direction_deg: lim for lim in limits.directions}
     rows = []
     for s in strategy_sets:

@@ -20,7 +20,7 @@ from app.metrics import score_recovery
 from backends.base import BackendError, BallPush, PushRequest
 from backends.mujoco_backend import MuJoCoBackend, Realism
 from controller.balance import BalanceController, parse_strategies
-from controller.config import STRATEGIES, RobotConfig
+from controller.config import STEP, STRATEGIES, RobotConfig
 from controller.gains import Gains
 
 
@@ -66,6 +66,7 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
         ctrl.priority = _replace(ctrl.priority, enabled=True)
     obs = backend.reset()
     ctrl.reset(obs.q)
+    stepping = spec.controller and STEP in spec.strategies
     n_ticks = round(spec.seconds / config.control_period_s)
     push_tick = round(spec.settle_s / config.control_period_s)
     rows = np.full((n_ticks, len(trace_columns(config))), np.nan)
@@ -105,11 +106,12 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
         fallen[-1:] = True
     onset = push_tick * config.control_period_s
     score = score_recovery(
-        t=t, cp=xy("cp_true"), cp_ref=xy("cp_ref")[0] if len(rows) else np.zeros(2),
+        t=t, cp=xy("cp_true"), cp_ref=xy("cp_ref") if len(rows) else np.zeros(2),
         tilt=rows[:, c["tilt"]], fallen=fallen, onset_s=onset,
         polygon=stand_polygon, settle_radius_m=config.settle_radius_m,
         feet_displacement_m=backend.ground_truth().feet_displacement,
-        feet_tolerance_m=config.feet_tolerance_m, cop=xy("cop"), cmp=xy("cmp_true"),
+        # A step moves a foot on purpose: then recovering means standing, settled on the new feet.
+        feet_tolerance_m=math.inf if stepping else config.feet_tolerance_m, cop=xy("cop"), cmp=xy("cmp_true"),
     )
     est_err = np.linalg.norm(xy("cp_est") - xy("cp_true"), axis=1)
     before = t < onset
@@ -131,6 +133,7 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
         "seconds": spec.seconds,
         "push_at_s": spec.settle_s,
         "unstable": unstable,
+        "steps": ctrl.stepper.steps if stepping and ctrl.stepper is not None else 0,
         # The estimator (encoders + IMU) against the simulation's true CP.
         "cp_estimate_error_standing_max_m": float(np.nanmax(est_err[before][5:])) if before.sum() > 5 else None,
         "cp_estimate_error_after_push_max_m": float(np.nanmax(est_err[~before])) if (~before).any() else None,

@@ -20,12 +20,13 @@ from types import MappingProxyType
 
 import numpy as np
 
-from controller.config import STRATEGIES, RobotConfig
+from controller.config import ALL_STRATEGIES, STEP, STRATEGIES, RobotConfig
 from controller.errors import ConfigError, SafetyError
 from controller.estimator import Estimate, Estimator
 from controller.gains import Gains
 from controller.model import RobotModel, signed_distance_to_polygon
 from controller.sensors import SensorCheck
+from controller.stepping import Stepper, StepPlan
 from controller.types import Command, Observation
 
 
@@ -61,9 +62,9 @@ def parse_strategies(strategies: Iterable[str] | str) -> frozenset[str]:
     if isinstance(strategies, str):
         strategies = [s.strip() for s in strategies.split(",") if s.strip()]
     out = frozenset(strategies)
-    unknown = out - set(STRATEGIES)
+    unknown = out - set(ALL_STRATEGIES)
     if unknown:
-        raise ConfigError(f"unknown strategy {', '.join(sorted(unknown))}; valid: {', '.join(STRATEGIES)}")
+        raise ConfigError(f"unknown strategy {', '.join(sorted(unknown))}; valid: {', '.join(ALL_STRATEGIES)}")
     return out
 
 
@@ -112,6 +113,9 @@ class ControlStep:
         group_output: Per group key, the law's output kp*e + kd*e_dot [rad] (0 when off).
         fault: What was wrong with the observation (the command then holds), else None.
         blend: Weight of the hip and arm strategies under strategy priority (1 without it).
+        step: The step under way (stepping strategy), else None.
+        support_polygon: The support polygon the laws balance on: standing, or the new
+            one after a step [m], (k, 2).
     """
 
     command: Command
@@ -122,6 +126,8 @@ class ControlStep:
     group_output: MappingProxyType
     fault: str | None = None
     blend: float = 1.0
+    step: StepPlan | None = None
+    support_polygon: np.ndarray | None = None
 
 
 class BalanceController:
@@ -148,6 +154,8 @@ class BalanceController:
         standing = self.rm.standing_pose()
         self.cp_ref = standing.feet_center_xy + np.asarray(config.cp_ref_offset_xy)
         self._stand_polygon = standing.support_polygon
+        self._cp_ref_stand = self.cp_ref.copy()
+        self._stepper: Stepper | None = None  # built when stepping is first enabled
         self.limiter = CommandLimiter(self.rm.q_min, self.rm.q_max,
                                       config.rate_limit_rad_s * config.control_period_s)
         self._plane_axis = {"sagittal": 0, "lateral": 1}
@@ -158,6 +166,7 @@ class BalanceController:
         self._group_keys = [g.key for g in config.groups]
         self._group_axis = np.array([self._plane_axis[g.plane] for g in config.groups])
         self._group_is_ankle = np.array([g.strategy == "ankle" for g in config.groups])
+        self._group_is_arm = np.array([g.strategy == "arm" for g in config.groups], dtype=float)
         self._group_strategy = [g.strategy for g in config.groups]
         self._sign_matrix = np.zeros((self.rm.n_joints, len(config.groups)))
         for col, (_key, _axis, _strategy, idx, signs) in enumerate(self._groups):
@@ -176,6 +185,24 @@ class BalanceController:
         self._last: ControlStep | None = None
         self._fault_ticks = 0
         self.limiter.reset(self.rm.q_nominal if q_measured is None else q_measured)
+        # After steps the feet stand elsewhere: back to the standing pose and polygon.
+        self._q_base = self.rm.q_nominal.copy()
+        self.cp_ref = self._cp_ref_stand.copy()
+        self._polygon = self._stand_polygon
+        if self._stepper is not None:
+            self._stepper.reset()
+
+    @property
+    def stepper(self) -> Stepper | None:
+        """The stepping strategy's planner (None on a robot without ``[stepping]``)."""
+        if self._stepper is None and self.config.stepping is not None:
+            from controller.limits import capture_limits
+
+            lim = capture_limits(self.config, self.rm)
+            margin = {plane: sum(v.margin_m for k, v in {**lim.hip, **lim.arm}.items() if k.startswith(plane))
+                      for plane in ("sagittal", "lateral")}
+            self._stepper = Stepper(self.config, self.rm, (margin["sagittal"], margin["lateral"]))
+        return self._stepper
 
     def step(self, obs: Observation) -> ControlStep:
         fault = self.sensors(obs)
@@ -190,11 +217,28 @@ class BalanceController:
         priority = self.priority
         blend = 1.0
         if priority.enabled:
-            blend = priority.weight(-signed_distance_to_polygon(est.cp, self._stand_polygon))
+            blend = priority.weight(-signed_distance_to_polygon(est.cp, self._polygon))
         kp, kd, on = self._law_vectors()
         axis = self._group_axis
         u = (kp * error[axis] + kd * error_rate[axis]) * np.where(self._group_is_ankle, on, on * blend)
-        q = self.limiter(self.rm.q_nominal + self._sign_matrix @ u)
+        legs: dict[int, np.ndarray] = {}
+        plan = None
+        if self.enabled and STEP in self.strategies and self.stepper is not None:
+            stepper = self._stepper
+            legs, new_base = stepper.update(est, self.estimator.foot_anchors, self._polygon, self._q_base,
+                                            self.config.control_period_s)
+            plan = stepper.plan if legs else None
+            if legs:
+                u = u * self._group_is_arm  # the legs are the step's; the arms keep balancing
+            if new_base is not None:
+                self._q_base = new_base
+                anchors = self.estimator.foot_anchors
+                self._polygon = stepper.support_polygon(anchors)
+                self.cp_ref = anchors.mean(axis=0) + np.asarray(self.config.cp_ref_offset_xy)
+        target = self._q_base + self._sign_matrix @ u
+        for foot, q_leg in legs.items():
+            target[stepper.ik.joint_index[foot]] = q_leg
+        q = self.limiter(target)
         self._last = ControlStep(
             command=Command(q_target=q),
             estimate=est,
@@ -203,6 +247,8 @@ class BalanceController:
             error_rate=error_rate,
             group_output=MappingProxyType(dict(zip(self._group_keys, u.tolist(), strict=True))),
             blend=blend,
+            step=plan,
+            support_polygon=self._polygon,
         )
         return self._last
 
@@ -224,7 +270,7 @@ class BalanceController:
         self._fault_ticks += 1
         last = self._last
         if last is None or self._fault_ticks * self.config.control_period_s > 0.5:
-            q = self.limiter(self.rm.q_nominal)
+            q = self.limiter(self._q_base)
         else:
             q = self.limiter(last.command.q_target)
         zero = MappingProxyType({key: 0.0 for key, *_ in self._groups})

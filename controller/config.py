@@ -30,7 +30,11 @@ GROUPS_BY_PLANE = {
 }
 
 STRATEGIES = ("ankle", "hip", "arm")
-"""Ankle = CoP control; hip and arm = CMP control through angular momentum."""
+"""Ankle = CoP control; hip and arm = CMP control through angular momentum (the paper's)."""
+
+STEP = "step"
+ALL_STRATEGIES = (*STRATEGIES, STEP)
+"""The paper's strategies and ours: a step when the others cannot stop the robot."""
 
 STRATEGY_OF_GROUP = {"ankle": "ankle", "hip": "hip", "shoulder": "arm", "elbow": "arm"}
 
@@ -71,6 +75,35 @@ class JointGroup:
 
 
 @dataclass(frozen=True)
+class SteppingConfig:
+    """The stepping strategy's limits for one robot (``[stepping]`` in the robot TOML).
+
+    Attributes:
+        legs: Per foot (in ``feet.bodies`` order), the leg's joints from hip to ankle.
+        swing_time_s: Lift-off to touch-down [s].
+        step_height_m: Apex of the swing foot above the ground [m].
+        max_forward_m, max_backward_m: Reach of the swing foot ahead of / behind the
+            stance foot [m] (sole centre to sole centre).
+        max_outward_m: How much wider than the standing stance a step may be [m].
+        landing_s: After touch-down, the time to bring the pelvis over the new support
+            polygon before the balance laws take over again [s].
+        crouch_m: How far the stance leg lowers the pelvis during the swing [m].
+        lookahead_s: The step is triggered by the CP this far ahead on its current rate
+            (a push still acting keeps the CP moving; waiting for it costs the step).
+    """
+
+    legs: tuple[tuple[str, ...], ...]
+    swing_time_s: float = 0.2
+    step_height_m: float = 0.02
+    max_forward_m: float = 0.12
+    max_backward_m: float = 0.10
+    max_outward_m: float = 0.05
+    landing_s: float = 0.3
+    lookahead_s: float = 0.1
+    crouch_m: float = 0.03
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """A validated robot configuration. Build it with :func:`load_robot_config`."""
 
@@ -99,6 +132,7 @@ class RobotConfig:
     settle_radius_m: float = 0.02
     feet_tolerance_m: float = 0.01
     description: str = ""
+    stepping: SteppingConfig | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     def group(self, key: str) -> JointGroup:
@@ -127,7 +161,7 @@ class RobotConfig:
 
 _TOP_KEYS = {
     "name", "description", "model", "joints", "control", "estimator", "imu", "push",
-    "feet", "fall", "recovery", "nominal", "groups", "dynamixel", "priority",
+    "feet", "fall", "recovery", "nominal", "groups", "dynamixel", "priority", "stepping",
 }
 
 
@@ -300,7 +334,41 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
                              lo_open=True),
         feet_tolerance_m=_num(recovery, "feet_tolerance_m", f"{where}.recovery", 0.01, lo=0.0,
                               lo_open=True),
+        stepping=_stepping(data.get("stepping"), joints, foot_bodies, f"{where}.stepping"),
         extra={k: data[k] for k in ("dynamixel",) if k in data},
+    )
+
+
+def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tuple[str, ...],
+              where: str) -> SteppingConfig | None:
+    if table is None:
+        return None
+    _check_keys(table, {"legs", "swing_time_s", "step_height_m", "max_forward_m", "max_backward_m",
+                        "max_outward_m", "landing_s", "lookahead_s", "crouch_m"}, where)
+    legs = _need(table, "legs", list, where)
+    if len(legs) != len(feet) or len(feet) != 2:
+        raise ConfigError(f"{where}.legs: one joint list per foot ({len(feet)} feet), got {len(legs)}; "
+                          "stepping needs two feet")
+    seen: set[str] = set()
+    for i, leg in enumerate(legs):
+        if not isinstance(leg, list) or len(leg) != 6 or not all(isinstance(j, str) for j in leg):
+            raise ConfigError(f"{where}.legs[{i}]: six joint names, hip to ankle")
+        for j in leg:
+            if j not in joints:
+                raise ConfigError(f"{where}.legs[{i}]: {j!r} is not in joints")
+            if j in seen:
+                raise ConfigError(f"{where}.legs: {j!r} is in both legs")
+            seen.add(j)
+    return SteppingConfig(
+        legs=tuple(tuple(leg) for leg in legs),
+        swing_time_s=_num(table, "swing_time_s", where, 0.2, lo=0.08, hi=1.0),
+        step_height_m=_num(table, "step_height_m", where, 0.02, lo=0.005, hi=0.1),
+        max_forward_m=_num(table, "max_forward_m", where, 0.12, lo=0.0, hi=0.5),
+        max_backward_m=_num(table, "max_backward_m", where, 0.10, lo=0.0, hi=0.5),
+        max_outward_m=_num(table, "max_outward_m", where, 0.05, lo=0.0, hi=0.3),
+        landing_s=_num(table, "landing_s", where, 0.3, lo=0.05, hi=2.0),
+        lookahead_s=_num(table, "lookahead_s", where, 0.1, lo=0.0, hi=0.5),
+        crouch_m=_num(table, "crouch_m", where, 0.03, lo=0.0, hi=0.15),
     )
 
 

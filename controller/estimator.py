@@ -63,6 +63,8 @@ class Estimate:
         feet_center: Centre of all sole corners [m], (2,).
         feet_in_contact: Per foot, whether any corner touches the ground, (n_feet,).
         tilt: Angle between the floating base's z axis and the vertical [rad].
+        base_rotation: Orientation of the floating base (pelvis) in the world, (3, 3).
+        base_position: Position of the floating base's origin in the world [m], (3,).
     """
 
     time: float
@@ -76,6 +78,8 @@ class Estimate:
     feet_center: np.ndarray
     feet_in_contact: np.ndarray
     tilt: float
+    base_rotation: np.ndarray
+    base_position: np.ndarray
 
     @cached_property
     def support_polygon(self) -> np.ndarray:
@@ -249,4 +253,6 @@ class Estimator:
             feet_center=anchor.sum(axis=0) / self._n_feet,
             feet_in_contact=feet_in_contact,
             tilt=math.acos(max(-1.0, min(1.0, float(r[2, 2])))),
+            base_rotation=r,
+            base_position=shift,
         )
