@@ -163,3 +163,19 @@ def run_push_test_plain(config: RobotConfig, push: dict | None, ball: dict | Non
         gains=Gains.from_dict(config, gains) if gains is not None else None, seconds=seconds,
     )
     return run_push_test(config, spec)
+
+
+def recovery_map_plain(config: RobotConfig, gains: dict, strategies: list[str], controller: bool,
+                       directions: list[float], impulses: list[float], duration: float, seconds: float) -> list[dict]:
+    """One push test per (direction, impulse) with these gains: the cells of a recovery map."""
+    g = Gains.from_dict(config, gains)
+    cells = []
+    for d in directions:
+        for j in impulses:
+            r = run_push_test(config, PushTestSpec(
+                push=PushRequest(impulse=j, duration=duration, direction_deg=d), controller=controller,
+                strategies=parse_strategies(strategies) if controller else frozenset(STRATEGIES),
+                gains=g, seconds=seconds))
+            cells.append({"direction_deg": d, "impulse_Ns": j, "recovered": r["recovered"], "fell_at_s": r["fell_at_s"],
+                          "max_cp_error_m": r["max_cp_error_m"], "settle_time_s": r["settle_time_s"]})
+    return cells

@@ -12,7 +12,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from app.api import backend, control, experiments, gains, presets, status, telemetry, trials, ws
+from app.api import analysis, backend, control, experiments, gains, presets, status, telemetry, trials, ws
 from app.presets import ActivePreset, PresetStore
 from app.runtime import Runtime
 from app.settings import Settings
@@ -108,7 +108,7 @@ def create_app(settings: Settings, runtime: Runtime, *, make_backend=None) -> Fa
             return backend_factory(runtime.config, name, device=device)
     app.state.make_backend = make_backend
     for router in (status.router, gains.router, gains.priority_router, control.router, backend.router, trials.router,
-                   telemetry.router, experiments.router, presets.router, ws.router):
+                   telemetry.router, experiments.router, analysis.router, presets.router, ws.router):
         app.include_router(router)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],

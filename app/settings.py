@@ -33,6 +33,7 @@ class Settings(BaseSettings):
     data_dir: Path = Field(default_factory=lambda: Path.home() / ".pushlab")
     max_body_bytes: int = Field(64 * 1024, ge=1024)
     ws_rate_hz: float = Field(50.0, gt=0, le=200)
+    tune_storage: str | None = Field(None, description="Optuna storage URL of the tuner (default: sqlite in data_dir)")
 
     def require_token(self) -> bool:
         """A token is required whenever the server listens beyond loopback."""

@@ -36,6 +36,8 @@ async function init() {
   connect();
   refreshTrials();
   setInterval(refreshTrials, 2000);
+  refreshTuning();
+  setInterval(refreshTuning, 5000);
 }
 
 function fmt(v, d = 3) { return v === null || v === undefined ? "–" : Number(v).toFixed(d); }
@@ -98,3 +100,53 @@ $("estop").addEventListener("click", async () => {
 });
 
 init().catch((e) => say("could not load: " + e.message));
+
+// Recovery map: impulse (rows) x direction (columns) with the live gains, each cell one
+// headless push test in its own simulation (POST /api/recovery-map).
+const DIR_NAMES = { 0: "fwd", 90: "left", 180: "back", 270: "right" };
+$("map-run").addEventListener("click", async () => {
+  $("map-note").textContent = "running push tests…";
+  $("map-run").disabled = true;
+  try {
+    const m = await api("POST", "/api/recovery-map", {});
+    const tbody = $("recovery-map").querySelector("tbody");
+    tbody.innerHTML = "";
+    const head = document.createElement("tr");
+    head.innerHTML = "<th>N·s</th>" + m.directions_deg.map((d) => `<th>${DIR_NAMES[d] || d + "°"}</th>`).join("");
+    tbody.appendChild(head);
+    for (const j of [...m.impulses_Ns].reverse()) {
+      const tr = document.createElement("tr");
+      tr.innerHTML = `<th>${j.toFixed(2)}</th>` + m.directions_deg.map((d) => {
+        const c = m.cells.find((x) => x.direction_deg === d && x.impulse_Ns === j);
+        const title = c.recovered ? `recovered, settles in ${fmt(c.settle_time_s, 2)} s` : `fell at ${fmt(c.fell_at_s, 2)} s`;
+        return `<td class="cell ${c.recovered ? "ok" : "bad"}" title="${title}"></td>`;
+      }).join("");
+      tbody.appendChild(tr);
+    }
+    const n = m.cells.filter((c) => c.recovered).length;
+    $("map-note").textContent = `${n}/${m.cells.length} recovered · gains v${m.gains_version}`;
+  } catch (e) {
+    $("map-note").textContent = e.message;
+  } finally {
+    $("map-run").disabled = false;
+  }
+});
+
+// Tuning progress: the studies of pushlab tune, best score so far after each trial.
+function sparkline(values) {
+  if (values.length < 2) return "";
+  const w = 300, h = 40, lo = Math.min(...values), hi = Math.max(...values), span = hi - lo || 1;
+  const pts = values.map((v, i) => `${(i / (values.length - 1)) * w},${h - 2 - ((v - lo) / span) * (h - 4)}`).join(" ");
+  return `<svg width="${w}" height="${h}" viewBox="0 0 ${w} ${h}"><polyline fill="none" stroke="#2563eb" stroke-width="1.5" points="${pts}"/></svg>`;
+}
+
+async function refreshTuning() {
+  try {
+    const t = await api("GET", "/api/tuning");
+    if (!t.studies.length) return;
+    $("tuning").innerHTML = t.studies.map((s) => `<div class="study" data-study="${s.study}">
+      <b>${s.study}</b>: ${s.complete} trials done${s.running ? `, ${s.running} running` : ""} ·
+      best ${fmt(s.best_value, 3)} (trial ${s.best_trial ?? "–"}) · preset <code>${s.preset || "–"}</code>
+      ${sparkline(s.best_so_far)}</div>`).join("");
+  } catch (e) { /* the storage may be busy; try again on the next tick */ }
+}

@@ -281,3 +281,41 @@ def test_snapshot_arrays_are_finite_json(server):
     client, _ = server
     state = client.get("/api/state").json()
     assert np.all(np.isfinite(state["cp_est"]))
+
+
+def test_recovery_map_runs_the_live_gains_on_a_grid(server):
+    client, runtime = server
+    r = client.post("/api/recovery-map", json={"directions_deg": [0, 180], "impulses_Ns": [0.5, 3.5],
+                                               "seconds": 2.0})
+    assert r.status_code == 200, r.text
+    m = r.json()
+    assert m["gains_version"] == runtime.gains_version and len(m["cells"]) == 4
+    by = {(c["direction_deg"], c["impulse_Ns"]): c["recovered"] for c in m["cells"]}
+    assert by[(0, 0.5)] and by[(180, 0.5)]  # a small push is recovered
+    assert not by[(0, 3.5)] and not by[(180, 3.5)]  # far beyond the capture limit it is not
+    # Bad grids are refused, naming the field.
+    too_big = client.post("/api/recovery-map", json={"directions_deg": list(range(12)), "impulses_Ns": [0.1] * 11})
+    assert too_big.status_code == 422 and "cells" in too_big.text
+    neg = client.post("/api/recovery-map", json={"impulses_Ns": [-1]})
+    assert neg.status_code == 422 and "impulses_Ns" in neg.text
+
+
+def test_tuning_progress_reads_the_tuners_study(surena, tmp_path):
+    from app.tune import tune
+
+    runtime = make_runtime(surena)
+    runtime.start()
+    try:
+        client = TestClient(create_app(Settings(data_dir=tmp_path), runtime))
+        assert client.get("/api/tuning").json()["studies"] == []  # no storage yet: nothing, and none created
+        assert not (tmp_path / "tune.db").exists()
+        tune(surena, storage=f"sqlite:///{tmp_path / 'tune.db'}", study="s1", trials=3,
+             pushes=((0.0, 0.8), (180.0, 0.8)), seconds=2.0)
+        body = client.get("/api/tuning").json()
+        (s,) = body["studies"]
+        assert s["study"] == "s1" and s["complete"] == 3 and len(s["best_so_far"]) == 3
+        assert s["best_so_far"] == sorted(s["best_so_far"]) and s["best_value"] == max(s["values"])
+        assert s["preset"] == "tuned-s1" and "sagittal.ankle.kp" in s["best_params"]
+        assert client.get("/api/tuning", params={"study": "nope"}).status_code == 404
+    finally:
+        runtime.stop()

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import io
 import os
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -33,8 +35,13 @@ Image = pytest.importorskip("PIL.Image")
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    proc, base = start_server(tmp_path_factory.mktemp("data"), "--viser-port", str(free_port()), ui=True)
+def data_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("data")
+
+
+@pytest.fixture(scope="module")
+def server(data_dir):
+    proc, base = start_server(data_dir, "--viser-port", str(free_port()), ui=True)
     yield base
     stop(proc)
 
@@ -175,3 +182,23 @@ def test_push_button_moves_the_cp_in_state_and_plots(page, server):
     page.wait_for_timeout(500)
     assert plot.screenshot() != plot_before, "the plot did not change"
     assert (ARTIFACTS / "dashboard-mid-recovery.png").stat().st_size > 10_000
+
+
+def test_recovery_map_and_tuning_progress_on_the_page(page, server, data_dir):
+    # A real (tiny) tuning study in the server's data dir, as `pushlab tune` makes it.
+    out = subprocess.run([sys.executable, "-m", "app.cli", "tune", "--robot", "surena_mini", "--trials", "3",
+                          "--seconds", "2", "--data-dir", str(data_dir)],
+                         capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    study = page.locator("#tuning .study")
+    study.first.wait_for(timeout=15_000)
+    text = study.first.inner_text()
+    assert "surena_mini-gains" in text and "3 trials done" in text and "tuned-surena_mini-gains" in text
+    assert study.first.locator("svg polyline").count() == 1  # best-so-far curve
+    page.click("#map-run")
+    page.wait_for_function("document.querySelectorAll('#recovery-map td.cell').length === 24", timeout=120_000)
+    ok = page.locator("#recovery-map td.cell.ok").count()
+    bad = page.locator("#recovery-map td.cell.bad").count()
+    assert ok + bad == 24 and ok >= 8 and bad >= 4  # small pushes recovered, big ones not
+    assert "recovered" in page.locator("#map-note").inner_text()
+    assert page.errors == []
