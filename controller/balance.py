@@ -227,6 +227,8 @@ class BalanceController:
             stepper = self._stepper
             legs, new_base = stepper.update(est, self.estimator.foot_anchors, self._polygon, self._q_base,
                                             self.config.control_period_s)
+            # The estimator trusts the planner's contact schedule: the swinging foot is no anchor.
+            self.estimator.swing_foot = stepper.swing_foot if stepper.phase == "swing" else None
             plan = stepper.plan if legs else None
             if legs:
                 u = u * self._group_is_arm  # the legs are the step's; the arms keep balancing

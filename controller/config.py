@@ -87,7 +87,8 @@ class SteppingConfig:
         max_outward_m: How much wider than the standing stance a step may be [m].
         landing_s: After touch-down, the time to bring the pelvis over the new support
             polygon before the balance laws take over again [s].
-        crouch_m: How far the stance leg lowers the pelvis during the swing [m].
+        crouch_m: How far the stance leg lowers the pelvis during the swing [m] (0: the
+            stance leg holds its angles).
         lookahead_s: The step is triggered by the CP this far ahead on its current rate
             (a push still acting keeps the CP moving; waiting for it costs the step).
     """
@@ -100,7 +101,7 @@ class SteppingConfig:
     max_outward_m: float = 0.05
     landing_s: float = 0.3
     lookahead_s: float = 0.1
-    crouch_m: float = 0.03
+    crouch_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -368,7 +369,7 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
         max_outward_m=_num(table, "max_outward_m", where, 0.05, lo=0.0, hi=0.3),
         landing_s=_num(table, "landing_s", where, 0.3, lo=0.05, hi=2.0),
         lookahead_s=_num(table, "lookahead_s", where, 0.1, lo=0.0, hi=0.5),
-        crouch_m=_num(table, "crouch_m", where, 0.03, lo=0.0, hi=0.15),
+        crouch_m=_num(table, "crouch_m", where, 0.0, lo=0.0, hi=0.15),
     )
 
 

@@ -61,7 +61,9 @@ class Estimate:
         omega: LIPM natural frequency sqrt(g / z_c) [1/s].
         contact_points: Sole corners touching the ground [m], (k, 2).
         feet_center: Centre of all sole corners [m], (2,).
-        feet_in_contact: Per foot, whether any corner touches the ground, (n_feet,).
+        feet_in_contact: Per foot, whether it stands: a corner touches the ground and the
+            stepper has not lifted it, (n_feet,).
+        feet_touching: Per foot, whether any corner touches the ground, (n_feet,).
         tilt: Angle between the floating base's z axis and the vertical [rad].
         base_rotation: Orientation of the floating base (pelvis) in the world, (3, 3).
         base_position: Position of the floating base's origin in the world [m], (3,).
@@ -77,6 +79,7 @@ class Estimate:
     contact_points: np.ndarray
     feet_center: np.ndarray
     feet_in_contact: np.ndarray
+    feet_touching: np.ndarray
     tilt: float
     base_rotation: np.ndarray
     base_position: np.ndarray
@@ -167,6 +170,8 @@ class Estimator:
         self._cp_prev: np.ndarray | None = None
         self._cp_rate = np.zeros(2)
         self._foot_anchor = self._foot_anchor0.copy()
+        self.swing_foot: int | None = None
+        """A foot the stepper has lifted (index into the feet), or None."""
 
     @property
     def foot_anchors(self) -> np.ndarray:
@@ -198,6 +203,15 @@ class Estimator:
         touch_w = self._foot_of_corner * touching  # (n_feet, n_corners), 1 where touching
         n_touch = touch_w.sum(axis=1)
         feet_in_contact = n_touch > 0
+        feet_touching = feet_in_contact.copy()
+        if self.swing_foot is not None:
+            # The planner lifted this foot: whatever it grazes, it carries no weight and
+            # its contact points are not still; it neither anchors nor constrains.
+            feet_in_contact[self.swing_foot] = False
+            touch_w[self.swing_foot] = 0.0
+            if not feet_in_contact.any():  # never leave the frame without an anchor
+                feet_in_contact[self.swing_foot] = n_touch[self.swing_foot] > 0
+                touch_w[self.swing_foot] = self._foot_of_corner[self.swing_foot] * touching
         n_contact = int(feet_in_contact.sum())
         # Anchor: the feet on the ground sit where they were put down; a foot in the air
         # follows the kinematics (and lands where it was last seen).
@@ -252,6 +266,7 @@ class Estimator:
             contact_points=corners[touching, :2],
             feet_center=anchor.sum(axis=0) / self._n_feet,
             feet_in_contact=feet_in_contact,
+            feet_touching=feet_touching,
             tilt=math.acos(max(-1.0, min(1.0, float(r[2, 2])))),
             base_rotation=r,
             base_position=shift,

@@ -205,7 +205,13 @@ class Stepper:
             lengths.append(float(np.linalg.norm(knee - hip) + np.linalg.norm(ankle - knee)))
         return min(lengths)
 
+    @property
+    def swing_foot(self) -> int | None:
+        """The foot in the air (or on its way), while a step is under way."""
+        return self._swing_foot if self.phase != "idle" else None
+
     def reset(self) -> None:
+        self._swing_foot = 0
         self.phase = "idle"
         self.plan: StepPlan | None = None
         self.steps = 0
@@ -309,17 +315,28 @@ class Stepper:
         remaining = max(0.0, sc.swing_time_s - self._t)
         pelvis = est.base_position.copy()
         pelvis[:2] += est.com_vel[:2] * remaining
+        if sc.crouch_m > 0.0:
+            pelvis[2] = min(pelvis[2], self._pelvis0[2] - sc.crouch_m)
         p, r = self._foot_target_in_pelvis(f, self._target, -0.003, est.base_rotation, pelvis)
         self._q_land, _ = self.ik.solve(f, self._q_land, p, r)
         s = _min_jerk(tau)
         lift = math.sin(math.pi * min(1.0, tau)) if tau < 1.0 else 0.0
         self._q_leg[f] = self._q_leg0[f] + (self._q_land - self._q_leg0[f]) * s + self._lift_dq[f] * lift
-        self._publish("swing", min(1.0, tau))
-        in_contact = bool(est.feet_in_contact[f])
-        self._lifted |= not in_contact
-        if tau >= 1.0 or (tau > 0.6 and self._lifted and in_contact):
-            self._touchdown(est)
+        # The stance leg bends: a nearly straight leg under a high hip has no reach forward.
+        # Its foot stays flat at the anchor under an upright pelvis lowered by crouch_m.
         stance = self._stance_foot
+        if sc.crouch_m > 0.0:
+            crouched = est.base_position.copy()
+            crouched[2] = self._pelvis0[2] - sc.crouch_m * _min_jerk(2.0 * tau)
+            p, r = self._foot_target_in_pelvis(stance, anchors[stance], 0.0, np.eye(3), crouched)
+            self._q_leg[stance], _ = self.ik.solve(stance, self._q_leg[stance], p, r)
+        self._publish("swing", min(1.0, tau))
+        in_contact = bool(est.feet_touching[f])
+        self._lifted |= not in_contact
+        # Touch-down: the foot is seen on the ground again after it left it; or, if it never
+        # lifted, the swing time is up; at the latest, half a swing time late.
+        if (tau > 0.6 and self._lifted and in_contact) or (tau >= 1.0 and not self._lifted) or tau >= 1.5:
+            self._touchdown(est)
         return {f: self._q_leg[f], stance: self._q_leg[stance]}
 
     def _touchdown(self, est: Estimate) -> None:

@@ -57,10 +57,11 @@ def test_leg_ik_reaches_reachable_foot_poses(any_robot):
 
 
 @pytest.mark.parametrize("forward", [0.06])
-def test_a_commanded_step_lands_and_the_estimator_follows_the_foot(surena, forward):
+def test_a_commanded_step_lands_and_the_estimator_follows_the_foot(any_robot, forward):
     """From standing, make the stepper take one step forward with the left foot (the plan is
     fixed, the trigger forced): the foot lifts, moves, lands; the estimator re-anchors it where
     it landed; the controller then balances on the new support polygon."""
+    surena = any_robot
     b = MuJoCoBackend(surena)
     obs = b.reset()
     ctrl = BalanceController(surena, robot_model=b.rm, strategies="ankle,hip,arm,step")
@@ -68,20 +69,21 @@ def test_a_commanded_step_lands_and_the_estimator_follows_the_foot(surena, forwa
     stepper = ctrl.stepper
     stepper._plan_target = lambda est, anchors: anchors[0] + np.array([forward, 0.0])
     real_outside = stepper.outside_region
-    left = int(b.rm.foot_body_ids[0])
+    sole_id = int(b.rm.sole_geom_ids[0])
+    stand_z = float(b.data.geom_xpos[sole_id, 2])
     lifted, phases = 0.0, set()
     for k in range(300):
         stepper.outside_region = (lambda cp, poly: 1.0) if 50 <= k < 52 else real_outside
         step = ctrl.step(obs)
         obs = b.step(step.command)
         truth = b.ground_truth()
-        lifted = max(lifted, float(b.data.xpos[left, 2] - 0.035))
+        lifted = max(lifted, float(b.data.geom_xpos[sole_id, 2] - stand_z))
         phases.add(stepper.phase)
         assert not truth.fallen, k
     assert {"swing", "landing", "idle"} <= phases and stepper.steps == 1
     assert lifted > 0.005  # the foot left the ground
     anchors = ctrl.estimator.foot_anchors
-    sole = b.data.geom_xpos[b.rm.sole_geom_ids[0], :2]
+    sole = b.data.geom_xpos[b.rm.sole_geom_ids[b.rm.sole_foot == 0], :2].mean(axis=0)  # the left foot's soles
     assert anchors[0][0] > 0.02  # it went forward
     assert np.linalg.norm(anchors[0] - sole) < 0.012  # and the estimate knows where it is
     assert ctrl.cp_ref[0] > 0.005  # the reference moved with the feet
