@@ -25,9 +25,26 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _start_server(robot_args: list[str]) -> tuple[subprocess.Popen, str, int]:
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--use-gl=angle",
+                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+def dashboard_available() -> str | None:
+    """None when a headless browser can open the dashboard, else why not."""
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "playwright is not installed (pip install '.[test]')"
+    if not Path(CHROMIUM).exists():
+        return f"{CHROMIUM} is missing (apt-get install chromium)"
+    return None
+
+
+def _start_server(robot_args: list[str], viser_port: int | None = None) -> tuple[subprocess.Popen, str, int]:
     port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--no-browser-ui", "--port", str(port),
+    ui = ["--viser-port", str(viser_port)] if viser_port else ["--no-browser-ui"]
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", *ui, "--port", str(port),
                              "--data-dir", tempfile.mkdtemp(prefix="pushlab-bench-"), *robot_args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{port}"
@@ -130,27 +147,80 @@ def _status_mb(pid: int, key: str) -> float | None:
     return None
 
 
+class _Browser:
+    """Headless Chromium showing the page (and so the viser dashboard) for the whole run.
+
+    Playwright's sync API owns an event loop, so it lives on its own thread here.
+    """
+
+    def __init__(self, url: str) -> None:
+        import threading
+
+        self._ready = threading.Event()
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(url,), name="bench-browser", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(90) or self.error is not None:
+            raise RuntimeError(f"the dashboard did not open in headless Chromium: {self.error}")
+
+    def _run(self, url: str) -> None:
+        from playwright.sync_api import sync_playwright
+
+        # The browser runs at the lowest CPU priority: on a robot the dashboard is watched from
+        # another computer; here it shares two cores with the server and renders WebGL in
+        # software, and the benchmark is of the server, not of SwiftShader.
+        wrapper = Path(tempfile.mkdtemp(prefix="pushlab-bench-")) / "chromium-nice"
+        wrapper.write_text(f'#!/bin/sh\nexec nice -n 19 {CHROMIUM} "$@"\n')
+        wrapper.chmod(0o755)
+        try:
+            with sync_playwright() as pw:
+                browser = pw.chromium.launch(executable_path=str(wrapper), headless=True, args=CHROMIUM_ARGS)
+                page = browser.new_page(viewport={"width": 1400, "height": 850})
+                page.goto(url)
+                page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=60_000)
+                self._ready.set()
+                while not self._stop.wait(0.2):
+                    page.wait_for_timeout(50)  # keep Playwright's loop turning
+                browser.close()
+        except BaseException as exc:  # reported to the caller
+            self.error = exc
+            self._ready.set()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=30)
+
+
 def bench_server(*, seconds: float = 20.0, clients: int = 5, rate: float = 50.0,
-                 robot_args: list[str] | None = None, slow_client: bool = False) -> dict:
-    proc, base, port = _start_server(robot_args or [])
+                 robot_args: list[str] | None = None, slow_client: bool = False, dashboard: bool = False) -> dict:
+    proc, base, port = _start_server(robot_args or [], viser_port=_free_port() if dashboard else None)
+    browser = None
     try:
+        if dashboard:
+            browser = _Browser(base + "/")
         time.sleep(1.0)  # let the loop settle
         idle = httpx.get(base + "/api/state").json()["loop"]
         before = idle["late_ticks"], idle["ticks"]
         rss_before = _rss_mb(proc.pid)
         load = asyncio.run(_load(base, port, seconds, clients, rate, slow_client))
         load["server_rss_before_MB"], load["server_rss_after_MB"] = rss_before, _rss_mb(proc.pid)
-        loop = httpx.get(base + "/api/state").json()["loop"]
+        loop = httpx.get(base + "/api/loop", params={"seconds": min(seconds, 20.0)}).json()  # the load window
+        ui = httpx.get(base + "/api/ui").json()
         peak_rss_mb = _peak_rss_mb(proc.pid)
         return {
             "seconds": seconds, "clients": clients, "request_rate_per_s": rate,
+            "dashboard_browser": dashboard, "viser_scene_updates_per_s": ui.get("dashboard_fps"),
             "loop_period_p50_ms": loop["period_p50_ms"], "loop_period_p99_ms": loop["period_p99_ms"],
             "loop_period_max_ms": loop["period_max_ms"], "loop_step_p99_us": loop["step_p99_us"],
             "late_ticks": loop["late_ticks"] - before[0], "ticks": loop["ticks"] - before[1],
+            "loop_thread_priority": loop["priority"],
             "server_peak_rss_MB": peak_rss_mb,
             **load,
         }
     finally:
+        if browser is not None:
+            browser.close()
         proc.terminate()
         try:
             proc.wait(timeout=10)
@@ -177,6 +247,8 @@ def format_server(r: dict) -> str:
         lines.append(f"  a client that stopped reading for 10 s: dropped by the server: "
                      f"{r['slow_client'].get('dropped_by_server')}")
     lines.append(f"  server memory {r.get('server_rss_before_MB')} MB before, {r.get('server_rss_after_MB')} MB after")
+    if r.get("dashboard_browser"):
+        lines.append(f"  dashboard open in headless Chromium: viser scene updates {r['viser_scene_updates_per_s']}/s")
     return "\n".join(lines)
 
 

@@ -192,6 +192,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if value:
             robot_args += [f"--{flag.replace('_', '-')}", value]
     results: dict = {}
+    dashboard = False
+    if args.what in ("server", "all") and args.dashboard != "off":
+        from app.bench import dashboard_available
+
+        why_not = dashboard_available()
+        if why_not is not None and args.dashboard == "on":
+            raise UsageError(f"--dashboard on: {why_not}")
+        dashboard = why_not is None
+        if why_not is not None:
+            results["dashboard_skipped"] = why_not
     if args.what == "bus":
         from app.bench import bench_bus, format_bus
 
@@ -208,7 +218,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             if not args.json:
                 print(format_server(results["server_alone"]), flush=True)
         results["server"] = bench_server(seconds=args.seconds, clients=args.clients, rate=args.rate,
-                                         robot_args=robot_args, slow_client=args.slow_client)
+                                         robot_args=robot_args, slow_client=args.slow_client, dashboard=dashboard)
         if not args.json:
             print(format_server(results["server"]))
     if args.json:
@@ -375,6 +385,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clients", type=int, default=5, help="WebSocket clients")
     p.add_argument("--rate", type=_finite("--rate", 0, 1000), default=50.0, help="HTTP requests per second")
     p.add_argument("--slow-client", action="store_true", help="add a WebSocket client that stops reading for 10 s")
+    p.add_argument("--dashboard", choices=("auto", "on", "off"), default="auto",
+                   help="server: also keep the dashboard open in headless Chromium (auto: when it is installed)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 

@@ -39,6 +39,26 @@ from controller.types import Command
 log = logging.getLogger("pushlab.runtime")
 
 
+def _raise_thread_priority() -> str:
+    """Best effort: make the calling (control) thread win the CPU over the server's other
+    threads and over anything else on the machine. Linux SCHED_FIFO where allowed (root or
+    CAP_SYS_NICE, as on a robot's computer), else a lower nice value, else nothing. Returns
+    what it got, for ``/api/state``."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))  # 0: this thread on Linux
+        return "SCHED_FIFO 10"
+    except (AttributeError, OSError):
+        pass
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, -5)
+        return "nice -5"
+    except (AttributeError, OSError):
+        return "normal"
+
+
 class RateLimiter:
     """Sleeps until the next tick of a fixed period; never bursts after a late tick.
 
@@ -83,6 +103,7 @@ class LoopStats:
     period_max_ms: float
     step_p50_us: float
     step_p99_us: float
+    priority: str | None = None
 
 
 @dataclass(frozen=True)
@@ -512,6 +533,7 @@ class Runtime:
                                      armed=False, _cache={})
 
     def _run(self) -> None:
+        self.realtime_priority = _raise_thread_priority() if self.realtime else None
         try:
             self._open(self._backend_factory)
             self._publish(self.controller.step(self._obs), None, 0.0)
@@ -580,9 +602,17 @@ class Runtime:
         self._stats_cache = self._compute_stats()
         return self._stats_cache
 
-    def _compute_stats(self) -> LoopStats:
-        periods = np.asarray(self._periods) * 1000.0 if self._periods else np.zeros(1)
-        steps = np.asarray(self._steps_us) if self._steps_us else np.zeros(1)
+    def loop_stats(self, last_ticks: int | None = None) -> LoopStats:
+        """Loop statistics over the last ``last_ticks`` ticks (all kept, up to 2000, when None)."""
+        return self._compute_stats(last_ticks)
+
+    def _compute_stats(self, last_ticks: int | None = None) -> LoopStats:
+        periods = list(self._periods)  # a copy: the loop thread appends meanwhile
+        steps = list(self._steps_us)
+        if last_ticks is not None:
+            periods, steps = periods[-last_ticks:], steps[-last_ticks:]
+        periods = np.asarray(periods) * 1000.0 if periods else np.zeros(1)
+        steps = np.asarray(steps) if steps else np.zeros(1)
         return LoopStats(
             ticks=self._ticks, late_ticks=self._limiter.late_ticks if self._limiter else 0,
             period_p50_ms=round(float(np.percentile(periods, 50)), 3),
@@ -590,6 +620,7 @@ class Runtime:
             period_max_ms=round(float(periods.max()), 3),
             step_p50_us=round(float(np.percentile(steps, 50)), 1),
             step_p99_us=round(float(np.percentile(steps, 99)), 1),
+            priority=getattr(self, "realtime_priority", None),
         )
 
     def _publish(self, step, command: Command | None, lateness: float) -> None:  # noqa: ANN001

@@ -91,6 +91,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from app.settings import Settings
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # The control thread waits for the GIL whenever a server thread holds it; Python hands it
+    # over every 5 ms by default, half a control period. 1 ms keeps the wait small.
+    sys.setswitchinterval(0.001)
     config = _robot(args)
     device = args.device
     if args.port.isdigit():

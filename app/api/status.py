@@ -28,6 +28,13 @@ def ui(request: Request) -> dict:
             "dashboard_fps": round(dashboard.fps, 1) if dashboard is not None else None}
 
 
+@router.get("/loop")
+def loop(runtime: RuntimeDep, seconds: float = Query(10.0, gt=0, le=20)) -> dict:
+    """The control loop's period and step-cost statistics over the last ``seconds`` (at most 20 s)."""
+    ticks = max(1, round(seconds / runtime.config.control_period_s))
+    return {"seconds": seconds, **runtime.loop_stats(ticks).__dict__}
+
+
 @router.get("/robot")
 def robot(runtime: RuntimeDep) -> dict:
     """Name, joints (limits, nominal), joint groups (signs, gain bounds), foot polygon, capture limits."""
