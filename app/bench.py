@@ -171,7 +171,7 @@ class _Browser:
         # another computer; here it shares two cores with the server and renders WebGL in
         # software, and the benchmark is of the server, not of SwiftShader.
         wrapper = Path(tempfile.mkdtemp(prefix="pushlab-bench-")) / "chromium-nice"
-        wrapper.write_text(f'#!/bin/sh\nexec nice -n 19 {CHROMIUM} "$@"\n')
+        wrapper.write_text(f'#!/bin/sh\nexec chrt --idle 0 nice -n 19 {CHROMIUM} "$@"\n')
         wrapper.chmod(0o755)
         try:
             with sync_playwright() as pw:
@@ -214,7 +214,6 @@ def bench_server(*, seconds: float = 20.0, clients: int = 5, rate: float = 50.0,
             "loop_period_p50_ms": loop["period_p50_ms"], "loop_period_p99_ms": loop["period_p99_ms"],
             "loop_period_max_ms": loop["period_max_ms"], "loop_step_p99_us": loop["step_p99_us"],
             "late_ticks": loop["late_ticks"] - before[0], "ticks": loop["ticks"] - before[1],
-            "loop_thread_priority": loop["priority"],
             "server_peak_rss_MB": peak_rss_mb,
             **load,
         }

@@ -283,7 +283,10 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
                 robot.push(PushRequest(impulse=p[1], direction_deg=p[2]))
                 print(f"pushed {p[1]} N*s at {p[2]} deg", flush=True)
                 pushes.remove(p)
-            ready, _, _ = select.select([sys.stdin], [], [], 0.05) if not sys.stdin.closed else ([], [], [])
+            if sys.stdin.closed:  # no console (stdin at its end): just keep the robot running
+                _time.sleep(0.05)
+                continue
+            ready, _, _ = select.select([sys.stdin], [], [], 0.05)
             if ready:
                 line = sys.stdin.readline()
                 if not line:

@@ -20,7 +20,7 @@ import numpy as np
 from app.runtime import Runtime
 from app.settings import Settings
 from backends.base import PushRequest
-from controller.config import STRATEGIES
+from controller.config import ALL_STRATEGIES
 
 log = logging.getLogger("pushlab.dashboard")
 
@@ -33,7 +33,7 @@ OVERLAY_LIFT = 0.002
 COLORS = {
     "cp_est": (230, 60, 60), "cp_out": (255, 0, 200), "cp_true": (120, 20, 20), "cp_ref": (40, 160, 40),
     "cop": (30, 110, 230), "cmp_est": (240, 160, 20), "cmp_true": (150, 90, 0), "com": (90, 90, 90),
-    "polygon": (20, 20, 20), "push": (200, 0, 0),
+    "polygon": (20, 20, 20), "push": (200, 0, 0), "capture": (120, 120, 200), "footstep": (0, 170, 170),
 }
 
 
@@ -124,6 +124,12 @@ class Dashboard:
         }
         self.polygon = s.add_line_segments("/overlay/support_polygon", points=np.zeros((1, 2, 3)),
                                            colors=COLORS["polygon"], thickness=0.003)
+        # The 0-step capture region (where the CP may go before only a step saves the robot)
+        # and the planned footstep while a step is under way.
+        self.capture_region = s.add_line_segments("/overlay/capture_region", points=np.zeros((1, 2, 3)),
+                                                  colors=COLORS["capture"], thickness=0.0015, visible=False)
+        self.footstep = s.add_line_segments("/overlay/footstep", points=np.zeros((1, 2, 3)),
+                                            colors=COLORS["footstep"], thickness=0.004, visible=False)
         self.trails = {k: s.add_line_segments(f"/overlay/trail_{k}", points=np.zeros((1, 2, 3)), colors=COLORS[k],
                                               thickness=0.002) for k in self._trails}
         self.push_arrow = s.add_arrows("/overlay/push", points=np.zeros((1, 2, 3)), colors=COLORS["push"],
@@ -192,8 +198,11 @@ class Dashboard:
                 self.enabled.on_update(lambda e: e.client is not None and rt.set_controller(
                     enabled=bool(self.enabled.value)))
                 self.strategy_boxes = {}
-                for s in STRATEGIES:
-                    box = gui.add_checkbox(f"{s} strategy", s in rt.controller.strategies)
+                for s in ALL_STRATEGIES:
+                    if s == "step" and rt.config.stepping is None:
+                        continue
+                    label = "step strategy (experimental)" if s == "step" else f"{s} strategy"
+                    box = gui.add_checkbox(label, s in rt.controller.strategies)
                     box.on_update(self._on_strategy)
                     self.strategy_boxes[s] = box
             with gui.add_folder("Strategy priority"):
@@ -418,6 +427,14 @@ class Dashboard:
                            ("cp_ref", snap.cp_ref)):
             place(key, value)
         self.polygon.points = _box_points(snap.support_polygon, self.ground_z)
+        region = snap.capture_region
+        self.capture_region.visible = region is not None
+        if region is not None:
+            self.capture_region.points = _box_points(region, self.ground_z)
+        plan = snap.step
+        self.footstep.visible = plan is not None
+        if plan is not None:
+            self.footstep.points = _box_points(np.asarray(plan["foot_polygon"]), self.ground_z)
         for key, value in (("cp_est", snap.cp_est), ("cop", snap.cop), ("cmp_est", snap.cmp_est)):
             if value is not None and np.all(np.isfinite(value)):
                 self._trails[key].append((float(value[0]), float(value[1]), self.ground_z))

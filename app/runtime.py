@@ -30,33 +30,13 @@ from app.telemetry import TelemetryRing, telemetry_columns
 from app.trials import TrialBook
 from backends.base import Backend, BackendError, PushRequest, SimulationExtras
 from controller.balance import BalanceController
-from controller.config import STRATEGIES, RobotConfig
+from controller.config import ALL_STRATEGIES, RobotConfig
 from controller.errors import SafetyError
 from controller.gains import Gains
 from controller.model import RobotModel
 from controller.types import Command
 
 log = logging.getLogger("pushlab.runtime")
-
-
-def _raise_thread_priority() -> str:
-    """Best effort: make the calling (control) thread win the CPU over the server's other
-    threads and over anything else on the machine. Linux SCHED_FIFO where allowed (root or
-    CAP_SYS_NICE, as on a robot's computer), else a lower nice value, else nothing. Returns
-    what it got, for ``/api/state``."""
-    import os
-
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))  # 0: this thread on Linux
-        return "SCHED_FIFO 10"
-    except (AttributeError, OSError):
-        pass
-    try:
-        tid = threading.get_native_id()
-        os.setpriority(os.PRIO_PROCESS, tid, -5)
-        return "nice -5"
-    except (AttributeError, OSError):
-        return "normal"
 
 
 class RateLimiter:
@@ -103,7 +83,6 @@ class LoopStats:
     period_max_ms: float
     step_p50_us: float
     step_p99_us: float
-    priority: str | None = None
 
 
 @dataclass(frozen=True)
@@ -139,6 +118,8 @@ class Snapshot:
     armed: bool | None = None
     backend_status: dict | None = None
     blend: float = 1.0
+    capture_region: np.ndarray | None = None
+    step: dict | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def to_dict(self) -> dict:
@@ -165,7 +146,7 @@ class Snapshot:
             "push_force": arr(self.push_force), "group_output": {k: round(v, 5) for k, v in self.group_output.items()},
             "loop": self.loop.__dict__, "backend": self.backend, "status": self.status, "error": self.error,
             "trial": self.trial, "armed": self.armed, "backend_status": self.backend_status,
-            "blend": round(self.blend, 3),
+            "blend": round(self.blend, 3), "capture_region": arr(self.capture_region), "step": self.step,
         }
         self._cache["dict"] = out
         return out
@@ -207,6 +188,7 @@ class Runtime:
         self.backend_name = backend_name
         self.rm = RobotModel(config)
         self.controller = BalanceController(config, gains=gains, robot_model=self.rm)
+        _ = self.controller.stepper  # build the stepping planner now, not in the first tick
         self.columns = telemetry_columns(config)
         self.telemetry = TelemetryRing(self.columns, int(math.ceil(max(telemetry_seconds, 60.0)
                                                                    / config.control_period_s)) + 1)
@@ -533,7 +515,6 @@ class Runtime:
                                      armed=False, _cache={})
 
     def _run(self) -> None:
-        self.realtime_priority = _raise_thread_priority() if self.realtime else None
         try:
             self._open(self._backend_factory)
             self._publish(self.controller.step(self._obs), None, 0.0)
@@ -620,7 +601,6 @@ class Runtime:
             period_max_ms=round(float(periods.max()), 3),
             step_p50_us=round(float(np.percentile(steps, 50)), 1),
             step_p99_us=round(float(np.percentile(steps, 99)), 1),
-            priority=getattr(self, "realtime_priority", None),
         )
 
     def _publish(self, step, command: Command | None, lateness: float) -> None:  # noqa: ANN001
@@ -668,14 +648,19 @@ class Runtime:
             cmp_true=truth.cmp if truth is not None else None, support_polygon=est.support_polygon,
             support_polygon_true=truth.support_polygon if truth is not None else None, fallen=bool(fallen),
             tilt=float(truth.tilt if truth is not None else est.tilt), controller_enabled=self.controller.enabled,
-            strategies=tuple(s for s in STRATEGIES if s in self.controller.strategies),
+            strategies=tuple(s for s in ALL_STRATEGIES if s in self.controller.strategies),
             gains_version=self._gains_version, estop=self._estop,
             push_force=truth.push_force if truth is not None else None, group_output=dict(step.group_output),
             q=self._obs.q, loop=self._stats(), backend=self.backend_name, status=status,
             error=self._error or step.fault,
             trial=trial, body_poses=self._body_poses(), armed=getattr(self.backend, "armed", None),
             backend_status=self.backend.status() if hasattr(self.backend, "status") else None,
-            blend=step.blend,
+            blend=step.blend, capture_region=self.controller.capture_region(),
+            step=None if step.step is None else {
+                "phase": step.step.phase, "swing_foot": step.step.swing_foot,
+                "target_xy": [round(float(v), 4) for v in step.step.target_xy],
+                "foot_polygon": step.step.foot_polygon.round(4).tolist(), "progress": round(step.step.progress, 3),
+                "steps": step.step.steps},
         )
         self._snapshot = snap
 

@@ -81,6 +81,24 @@ class JsonLines:
         self._file.write(json.dumps(record) + "\n")
 
 
+SERVER_NICE = 5
+"""How much lower than the control loop the web server, the dashboard and the experiment
+workers run (Linux nice). Lowering is always allowed; raising the loop would need root."""
+
+
+def _yield_to_the_control_loop() -> None:
+    """Lower this (main) thread's CPU priority once the control thread has started: uvicorn,
+    viser and the experiment pool are started from here and inherit it, so on a busy machine
+    the control loop gets the CPU first. Linux sets nice per thread; elsewhere a no-op."""
+    import os
+    import threading
+
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), SERVER_NICE)
+    except (AttributeError, OSError) as exc:  # not Linux, or not allowed: run as is
+        log.info("could not lower the server's priority: %s", exc)
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -92,8 +110,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     # The control thread waits for the GIL whenever a server thread holds it; Python hands it
-    # over every 5 ms by default, half a control period. 1 ms keeps the wait small.
-    sys.setswitchinterval(0.001)
+    # over every 5 ms by default, half a control period. 0.2 ms keeps the wait small
+    # (measured: loop period p99 11.3 -> 10.6-11.1 ms under the server benchmark's load).
+    sys.setswitchinterval(0.0002)
     config = _robot(args)
     device = args.device
     if args.port.isdigit():
@@ -123,6 +142,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         runtime.start()
     except RuntimeError as exc:
         raise UsageError(str(exc)) from None
+    _yield_to_the_control_loop()
 
     def make_backend(name: str, dev: str | None):  # noqa: ANN202
         return backend_factory(config, name, device=dev or device, realism=args.realism, read_only=args.read_only,

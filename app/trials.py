@@ -161,7 +161,9 @@ class TrialBook:
             t=t, cp=cp, cp_ref=cp_ref, tilt=rows[:, c["tilt"]], fallen=rows[:, c["fallen"]] > 0.5,
             onset_s=onset if onset is not None else float(t[0]), polygon=runtime.standing_polygon(),
             settle_radius_m=runtime.config.settle_radius_m, feet_displacement_m=max(feet, 0.0),
-            feet_tolerance_m=runtime.config.feet_tolerance_m, cop=rows[:, [c["cop_x"], c["cop_y"]]], cmp=cmp,
+            # A step moves a foot on purpose; then recovering means standing, settled on the new feet.
+            feet_tolerance_m=math.inf if "step" in trial.strategies else runtime.config.feet_tolerance_m,
+            cop=rows[:, [c["cop_x"], c["cop_y"]]], cmp=cmp,
         )
         trial.onset_s = onset
         trial.metrics = {**score.to_dict(), "push_detected": onset is not None}

@@ -192,6 +192,17 @@ class BalanceController:
         if self._stepper is not None:
             self._stepper.reset()
 
+    def capture_region(self) -> np.ndarray | None:
+        """The 0-step capture region around the polygon the laws balance on: where the CP may
+        go before only a step can stop the robot (None on a robot without ``[stepping]``)."""
+        stepper = self.stepper
+        if stepper is None:
+            return None
+        cached = getattr(self, "_region_cache", None)
+        if cached is None or cached[0] is not self._polygon:
+            cached = self._region_cache = (self._polygon, stepper.capture_region(self._polygon))
+        return cached[1]
+
     @property
     def stepper(self) -> Stepper | None:
         """The stepping strategy's planner (None on a robot without ``[stepping]``)."""

@@ -213,16 +213,21 @@ class Estimator:
                 feet_in_contact[self.swing_foot] = n_touch[self.swing_foot] > 0
                 touch_w[self.swing_foot] = self._foot_of_corner[self.swing_foot] * touching
         n_contact = int(feet_in_contact.sum())
-        # Anchor: the feet on the ground sit where they were put down; a foot in the air
-        # follows the kinematics (and lands where it was last seen).
+        # Anchor: the feet sit where they were put down.
         anchor = self._foot_anchor
         centers = self._foot_mean @ corners[:, :2]  # (n_feet, 2)
         shift = np.empty(3)
-        shift[:2] = (feet_in_contact / max(n_contact, 1)) @ (anchor - centers)
+        swing = self.swing_foot
+        if swing is None:
+            # No step planned: every foot stays where it was put down, even one that lifts
+            # for a moment under a sideways push (it comes down where it was).
+            shift[:2] = (anchor - centers).sum(axis=0) / self._n_feet
+        else:
+            # A planned step: the stance foot alone holds the frame; the swing foot follows
+            # the kinematics and is anchored where it lands.
+            shift[:2] = (feet_in_contact / max(n_contact, 1)) @ (anchor - centers)
+            anchor[swing] = centers[swing] + shift[:2]
         shift[2] = -z_ground
-        if n_contact < self._n_feet:
-            air = ~feet_in_contact
-            anchor[air] = centers[air] + shift[:2]
         com = r @ d.subtree_com[rm.root_body] + shift
         corners += shift
 

@@ -226,10 +226,8 @@ class Stepper:
 
     def capture_region(self, polygon: np.ndarray) -> np.ndarray:
         """The 0-step capture region: the polygon grown by the flywheel margins (per axis), (k, 2)."""
-        c = polygon.mean(axis=0)
-        rel = polygon - c
-        norm = np.maximum(np.linalg.norm(rel, axis=1, keepdims=True), 1e-9)
-        return polygon + rel / norm * self.margins
+        rel = polygon - polygon.mean(axis=0)
+        return polygon + np.sign(rel) * self.margins  # each vertex out by the margin of each axis
 
     def outside_region(self, cp: np.ndarray, polygon: np.ndarray) -> float:
         """How far [m] the CP is beyond the 0-step capture region (negative: inside)."""

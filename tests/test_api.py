@@ -319,3 +319,31 @@ def test_tuning_progress_reads_the_tuners_study(surena, tmp_path):
         assert client.get("/api/tuning", params={"study": "nope"}).status_code == 404
     finally:
         runtime.stop()
+
+
+def test_capture_region_and_planned_footstep_in_the_state(surena):
+    runtime = make_runtime(surena)
+    runtime.start()
+    try:
+        client = TestClient(create_app(Settings(), runtime))
+        state = client.get("/api/state").json()
+        region, polygon = np.array(state["capture_region"]), np.array(state["support_polygon"])
+        assert state["step"] is None and len(region) >= 4
+        assert region[:, 0].max() > polygon[:, 0].max() + 0.02  # grown by the flywheel margins
+        r = client.post("/api/controller", json={"strategies": ["ankle", "hip", "arm", "step"]})
+        assert r.status_code == 200 and "step" in client.get("/api/state").json()["strategies"]
+        assert client.post("/api/push", json={"impulse_Ns": 2.0, "direction_deg": 0}).status_code == 200
+        plans = []
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not plans:
+            s = client.get("/api/state").json()
+            if s["step"] is not None:
+                plans.append(s["step"])
+            time.sleep(0.01)
+        assert plans, "no step was planned for a push beyond the 0-step capture region"
+        plan = plans[0]
+        assert plan["phase"] in ("swing", "landing") and len(plan["foot_polygon"]) == 4
+        assert plan["target_xy"][0] > 0.0  # forward push: the step goes forward
+        assert client.post("/api/controller", json={"strategies": ["ankle", "leap"]}).status_code == 422
+    finally:
+        runtime.stop()

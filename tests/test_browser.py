@@ -191,7 +191,9 @@ def test_recovery_map_and_tuning_progress_on_the_page(page, server, data_dir):
                          capture_output=True, text=True, timeout=300, cwd=REPO)
     assert out.returncode == 0, out.stderr
     study = page.locator("#tuning .study")
-    study.first.wait_for(timeout=15_000)
+    # The panel polls every 5 s: it may first show the study while it was still running.
+    page.wait_for_function("(document.querySelector('#tuning .study') || {}).innerText?.includes('3 trials done')",
+                           timeout=20_000)
     text = study.first.inner_text()
     assert "surena_mini-gains" in text and "3 trials done" in text and "tuned-surena_mini-gains" in text
     assert study.first.locator("svg polyline").count() == 1  # best-so-far curve

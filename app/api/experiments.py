@@ -17,11 +17,25 @@ from controller.gains import Gains
 router = APIRouter(prefix="/api/experiments", tags=["experiments"])
 
 
+def die_with_parent() -> None:
+    """Pool initializer: on Linux, the worker gets SIGTERM when the server process dies, so a
+    killed server leaves no simulation running on its own."""
+    import contextlib
+    import ctypes
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
 def experiment_pool(request: Request) -> ProcessPoolExecutor:
     pool = getattr(request.app.state, "experiment_pool", None)
     if pool is None:
         # spawn: the worker never inherits the server's threads (uvicorn, the control loop).
-        pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=die_with_parent)
         request.app.state.experiment_pool = pool
     return pool
 

@@ -55,12 +55,13 @@ class BallIn(Strict):
                         direction_deg=self.direction_deg)
 
 
-StrategyName = Literal["ankle", "hip", "arm"]
+StrategyName = Literal["ankle", "hip", "arm", "step"]
+"""The paper's three and our stepping strategy (experimental)."""
 
 
 class ControllerIn(Strict):
     enabled: bool | None = None
-    strategies: list[StrategyName] | None = Field(None, max_length=3)
+    strategies: list[StrategyName] | None = Field(None, max_length=4)
 
 
 class TrialIn(Strict):
@@ -74,7 +75,7 @@ class ExperimentIn(Strict):
     push: PushIn | None = None
     ball: BallIn | None = None
     controller: bool = True
-    strategies: list[StrategyName] = Field(default_factory=lambda: ["ankle", "hip", "arm"], max_length=3)
+    strategies: list[StrategyName] = Field(default_factory=lambda: ["ankle", "hip", "arm"], max_length=4)
     gains: dict[str, GroupGainsIn] | None = Field(None, description="whole set; the live gains when omitted")
     seconds: float = Field(4.0, ge=1.0, le=30, allow_inf_nan=False)
 
