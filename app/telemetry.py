@@ -94,9 +94,10 @@ def to_csv(columns: tuple[str, ...], rows: np.ndarray) -> str:
 
 
 def to_json(columns: tuple[str, ...], rows: np.ndarray) -> dict:
-    clean = np.where(np.isfinite(rows), rows, np.nan)
-    return {"columns": list(columns),
-            "rows": [[None if not np.isfinite(v) else float(v) for v in r] for r in clean]}
+    """Columns and rows, NaN/inf as null (JSON has no NaN). Vectorised: a poll of the last
+    seconds must not hold the interpreter (and so the control loop) for milliseconds."""
+    rows = np.asarray(rows, dtype=float)
+    return {"columns": list(columns), "rows": np.where(np.isfinite(rows), rows, None).tolist()}
 
 
 MCAP_TOPIC = "/pushlab/telemetry"

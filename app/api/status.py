@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Query, Request, Response
 
 from app.api.deps import RuntimeDep
 from controller.limits import capture_limits
@@ -61,10 +61,14 @@ def robot(runtime: RuntimeDep) -> dict:
     return cached
 
 
-@router.get("/state")
-def state(runtime: RuntimeDep) -> dict:
-    """The latest snapshot (world frame, SI units)."""
-    return runtime.snapshot.to_dict()
+@router.get("/state", response_class=Response,
+            responses={200: {"content": {"application/json": {}}, "description": "the latest snapshot"}})
+async def state(runtime: RuntimeDep) -> Response:
+    """The latest snapshot (world frame, SI units).
+
+    The JSON text is made once per snapshot and shared with the WebSocket stream; a poll
+    costs the control loop almost nothing (no per-request encoding, no thread hop)."""
+    return Response(content=runtime.snapshot.to_json(), media_type="application/json")
 
 
 @router.get("/events")
