@@ -89,6 +89,9 @@ class SteppingConfig:
             polygon before the balance laws take over again [s].
         crouch_m: How far the stance leg lowers the pelvis during the swing [m] (0: the
             stance leg holds its angles).
+        shift_s: Before lift-off, the time to move the pelvis over the stance foot [s] (0: lift
+            at once).
+        shift_fraction: How far, as a fraction of the way to the stance foot's centre.
         lookahead_s: The step is triggered by the CP this far ahead on its current rate
             (a push still acting keeps the CP moving; waiting for it costs the step).
     """
@@ -102,6 +105,8 @@ class SteppingConfig:
     landing_s: float = 0.3
     lookahead_s: float = 0.1
     crouch_m: float = 0.0
+    shift_s: float = 0.0
+    shift_fraction: float = 0.7
 
 
 @dataclass(frozen=True)
@@ -345,7 +350,8 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
     if table is None:
         return None
     _check_keys(table, {"legs", "swing_time_s", "step_height_m", "max_forward_m", "max_backward_m",
-                        "max_outward_m", "landing_s", "lookahead_s", "crouch_m"}, where)
+                        "max_outward_m", "landing_s", "lookahead_s", "crouch_m", "shift_s", "shift_fraction"},
+                where)
     legs = _need(table, "legs", list, where)
     if len(legs) != len(feet) or len(feet) != 2:
         raise ConfigError(f"{where}.legs: one joint list per foot ({len(feet)} feet), got {len(legs)}; "
@@ -370,6 +376,8 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
         landing_s=_num(table, "landing_s", where, 0.3, lo=0.05, hi=2.0),
         lookahead_s=_num(table, "lookahead_s", where, 0.1, lo=0.0, hi=0.5),
         crouch_m=_num(table, "crouch_m", where, 0.0, lo=0.0, hi=0.15),
+        shift_s=_num(table, "shift_s", where, 0.0, lo=0.0, hi=0.5),
+        shift_fraction=_num(table, "shift_fraction", where, 0.7, lo=0.0, hi=1.5),
     )
 
 

@@ -274,6 +274,10 @@ class Stepper:
         self._q_leg0 = [q_base[idx].copy() for idx in self.ik.joint_index]
         self._q_leg = [q.copy() for q in self._q_leg0]
         self._q_land = self._q_leg[self._swing_foot].copy()
+        self._pelvis_begin = est.base_position.copy()
+        self._rot_begin = est.base_rotation.copy()
+        stance_y = float(anchors[self._stance_foot][1] - center[1])
+        self._shift_y = self.sc.shift_fraction * stance_y
         self._lifted = False
         self.phase = "swing"
         self._t = 0.0
@@ -286,7 +290,7 @@ class Stepper:
         outline = self._foot_outline[self._stance_foot] + stance
         lo, hi = outline.min(axis=0), outline.max(axis=0)
         p = np.minimum(np.maximum(est.cp, lo), hi)  # the CoP at the stance foot's edge
-        remaining = max(0.0, sc.swing_time_s - self._t)
+        remaining = max(0.0, sc.shift_s + sc.swing_time_s - self._t)
         xi = p + (est.cp - p) * math.exp(est.omega * remaining)
         # Relative to the stance foot: forward/back reach, and a stance no narrower than
         # standing and at most max_outward_m wider.
@@ -307,10 +311,23 @@ class Stepper:
         target seen from where the pelvis will be at touch-down (re-solved every tick)."""
         sc = self.sc
         f = self._swing_foot
-        tau = self._t / sc.swing_time_s
+        if self._t < sc.shift_s:
+            # Weight onto the stance foot first: the pelvis moves over it, both feet planted.
+            s_shift = _min_jerk(self._t / sc.shift_s)
+            pelvis = self._pelvis_begin.copy()
+            pelvis[1] += self._shift_y * s_shift
+            for foot in (0, 1):
+                p, r = self._foot_target_in_pelvis(foot, anchors[foot], 0.0, self._rot_begin, pelvis)
+                self._q_leg[foot], _ = self.ik.solve(foot, self._q_leg[foot], p, r)
+            self._q_leg0 = [q.copy() for q in self._q_leg]  # the swing starts from here
+            self._q_land = self._q_leg[f].copy()
+            self._target = self._plan_target(est, anchors)
+            self._publish("swing", 0.0)
+            return {0: self._q_leg[0], 1: self._q_leg[1]}
+        tau = (self._t - sc.shift_s) / sc.swing_time_s
         if tau < 0.5:
             self._target = self._plan_target(est, anchors)
-        remaining = max(0.0, sc.swing_time_s - self._t)
+        remaining = max(0.0, sc.shift_s + sc.swing_time_s - self._t)
         pelvis = est.base_position.copy()
         pelvis[:2] += est.com_vel[:2] * remaining
         if sc.crouch_m > 0.0:

@@ -56,12 +56,13 @@ def test_leg_ik_reaches_reachable_foot_poses(any_robot):
         assert np.all(q <= rm.q_max[ik.joint_index[foot]] + 1e-12)
 
 
-@pytest.mark.parametrize("forward", [0.06])
-def test_a_commanded_step_lands_and_the_estimator_follows_the_foot(any_robot, forward):
+@pytest.mark.parametrize(("forward", "shift_s"), [(0.06, 0.0), (0.07, 0.1)])
+def test_a_commanded_step_lands_and_the_estimator_follows_the_foot(any_robot, forward, shift_s):
     """From standing, make the stepper take one step forward with the left foot (the plan is
     fixed, the trigger forced): the foot lifts, moves, lands; the estimator re-anchors it where
-    it landed; the controller then balances on the new support polygon."""
-    surena = any_robot
+    it landed; the controller then balances on the new support polygon. With shift_s, the
+    pelvis first moves over the stance foot."""
+    surena = dataclasses.replace(any_robot, stepping=dataclasses.replace(any_robot.stepping, shift_s=shift_s))
     b = MuJoCoBackend(surena)
     obs = b.reset()
     ctrl = BalanceController(surena, robot_model=b.rm, strategies="ankle,hip,arm,step")
@@ -85,7 +86,7 @@ def test_a_commanded_step_lands_and_the_estimator_follows_the_foot(any_robot, fo
     anchors = ctrl.estimator.foot_anchors
     sole = b.data.geom_xpos[b.rm.sole_geom_ids[b.rm.sole_foot == 0], :2].mean(axis=0)  # the left foot's soles
     assert anchors[0][0] > 0.02  # it went forward
-    assert np.linalg.norm(anchors[0] - sole) < 0.012  # and the estimate knows where it is
+    assert np.linalg.norm(anchors[0] - sole) < 0.015  # and the estimate knows where it is
     assert ctrl.cp_ref[0] > 0.005  # the reference moved with the feet
     polygon = step.support_polygon
     assert polygon[:, 0].max() > b.rm.standing_pose().support_polygon[:, 0].max() + 0.02

@@ -1,0 +1,83 @@
+"""Can a step save the robot at all? The stepper with its trigger forced at push onset.
+
+The stepping strategy's trigger waits for the CP to leave the 0-step capture region. This
+experiment removes that wait: the step starts 1 or 4 ticks after the push begins, with or
+without a weight shift first, to a fixed target or the planned one. If no variant recovers,
+the limit is the robot (servo torque, nominal pose), not the trigger.
+
+    python examples/stepping_oracle.py [--impulses 1.8,2.0,2.2]
+
+Prints, per variant, whether the robot stood or when it fell, how high the swing foot got
+above the stance foot, and where it landed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from backends.base import PushRequest  # noqa: E402
+from backends.mujoco_backend import MuJoCoBackend  # noqa: E402
+from controller.balance import BalanceController  # noqa: E402
+from robots import resolve_robot  # noqa: E402
+
+
+def run(config, impulse: float, *, shift_s: float, target_dx: float | None, trigger_tick: int,  # noqa: ANN001
+        push_tick: int = 100, ticks: int = 400) -> str:
+    config = dataclasses.replace(config, stepping=dataclasses.replace(config.stepping, shift_s=shift_s))
+    backend = MuJoCoBackend(config)
+    obs = backend.reset()
+    ctrl = BalanceController(config, robot_model=backend.rm, strategies="ankle,hip,arm,step")
+    ctrl.reset(obs.q)
+    stepper = ctrl.stepper
+    if target_dx is not None:
+        stepper._plan_target = lambda est, anchors: anchors[stepper.swing_foot] + np.array([target_dx, 0.0])
+    planned_trigger = stepper.outside_region
+    sole = backend.rm.sole_geom_ids
+    lift, landed = 0.0, None
+    for k in range(ticks):
+        if k == push_tick:
+            backend.push(PushRequest(impulse=impulse, duration=0.1, direction_deg=0.0))
+        if trigger_tick <= k < trigger_tick + 2:
+            stepper.outside_region = lambda cp, polygon: 1.0  # step now
+        elif k < trigger_tick + 60:
+            stepper.outside_region = lambda cp, polygon: -1.0  # and only this one step
+        else:
+            stepper.outside_region = planned_trigger
+        step = ctrl.step(obs)
+        obs = backend.step(step.command)
+        truth = backend.ground_truth()
+        if stepper.phase == "swing":
+            f = stepper.swing_foot
+            z = backend.data.geom_xpos[sole, 2]
+            lift = max(lift, float(z[f] - z[1 - f]))
+        if stepper.phase == "landing" and landed is None:
+            landed = backend.data.geom_xpos[sole[stepper.swing_foot], :2].round(3).tolist()
+        if truth.fallen:
+            return f"fell {0.01 * (k - push_tick):.2f} s after the push; lift {1000 * lift:.0f} mm; landed at {landed}"
+    return f"STOOD; steps {stepper.steps}; lift {1000 * lift:.0f} mm; landed at {landed}"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robot", default="surena_mini")
+    ap.add_argument("--impulses", default="1.8,2.0,2.2")
+    args = ap.parse_args()
+    config = resolve_robot(args.robot)
+    for impulse in (float(x) for x in args.impulses.split(",")):
+        for shift_s, target_dx, trigger in itertools.product((0.0, 0.1), (0.08, 0.12, None), (101, 104)):
+            target = "planned" if target_dx is None else f"{100 * target_dx:.0f} cm ahead"
+            print(f"{impulse:.1f} N*s, shift {shift_s:.1f} s, target {target}, step at tick {trigger - 100}: "
+                  f"{run(config, impulse, shift_s=shift_s, target_dx=target_dx, trigger_tick=trigger)}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
