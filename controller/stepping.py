@@ -139,6 +139,7 @@ class LegIK:
 
 
 _MAX_IK_STEP_RAD = 0.2
+TOUCHDOWN_TAU = 0.6
 
 
 def _min_jerk(s: float) -> float:
@@ -350,7 +351,7 @@ class Stepper:
         self._lifted |= not in_contact
         # Touch-down: the foot is seen on the ground again after it left it; or, if it never
         # lifted, the swing time is up; at the latest, half a swing time late.
-        if (tau > 0.6 and self._lifted and in_contact) or (tau >= 1.0 and not self._lifted) or tau >= 1.5:
+        if (tau > TOUCHDOWN_TAU and self._lifted and in_contact) or (tau >= 1.0 and not self._lifted) or tau >= 1.5:
             self._touchdown(est)
         return {f: self._q_leg[f], stance: self._q_leg[stance]}
 
