@@ -39,6 +39,13 @@ class RecoveryScore:
         return {k: clean(v) for k, v in self.__dict__.items()}
 
 
+def feet_tolerance_m(config, strategies) -> float:  # noqa: ANN001 - RobotConfig, a set of names
+    """How far a foot may move in a recovery: the configured slip tolerance, or any distance
+    when the stepping strategy is on (a step moves a foot on purpose; then recovering means
+    standing, settled on the new feet)."""
+    return math.inf if "step" in strategies else config.feet_tolerance_m
+
+
 def _outside(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     return signed_distances_to_polygon(points, polygon)
 

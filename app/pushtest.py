@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.metrics import score_recovery
+from app.metrics import feet_tolerance_m, score_recovery
 from backends.base import BackendError, BallPush, PushRequest
 from backends.mujoco_backend import MuJoCoBackend, Realism
 from controller.balance import BalanceController, parse_strategies
@@ -110,8 +110,8 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
         tilt=rows[:, c["tilt"]], fallen=fallen, onset_s=onset,
         polygon=stand_polygon, settle_radius_m=config.settle_radius_m,
         feet_displacement_m=backend.ground_truth().feet_displacement,
-        # A step moves a foot on purpose: then recovering means standing, settled on the new feet.
-        feet_tolerance_m=math.inf if stepping else config.feet_tolerance_m, cop=xy("cop"), cmp=xy("cmp_true"),
+        feet_tolerance_m=feet_tolerance_m(config, spec.strategies if spec.controller else ()),
+        cop=xy("cop"), cmp=xy("cmp_true"),
     )
     est_err = np.linalg.norm(xy("cp_est") - xy("cp_true"), axis=1)
     before = t < onset

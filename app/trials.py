@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from app.metrics import score_recovery
+from app.metrics import feet_tolerance_m, score_recovery
 from app.telemetry import to_csv
 
 if TYPE_CHECKING:
@@ -161,8 +161,7 @@ class TrialBook:
             t=t, cp=cp, cp_ref=cp_ref, tilt=rows[:, c["tilt"]], fallen=rows[:, c["fallen"]] > 0.5,
             onset_s=onset if onset is not None else float(t[0]), polygon=runtime.standing_polygon(),
             settle_radius_m=runtime.config.settle_radius_m, feet_displacement_m=max(feet, 0.0),
-            # A step moves a foot on purpose; then recovering means standing, settled on the new feet.
-            feet_tolerance_m=math.inf if "step" in trial.strategies else runtime.config.feet_tolerance_m,
+            feet_tolerance_m=feet_tolerance_m(runtime.config, trial.strategies if trial.enabled else ()),
             cop=rows[:, [c["cop_x"], c["cop_y"]]], cmp=cmp,
         )
         trial.onset_s = onset

@@ -96,7 +96,6 @@ class LegIK:
                 self._lo[f][3] = max(self._lo[f][3], 0.0)
             else:
                 self._hi[f][3] = min(self._hi[f][3], 0.0)
-        self.foot_body = [int(b) for b in rm.foot_body_ids]
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
         self._damping2 = damping * damping
