@@ -13,6 +13,7 @@ stops when the study holds the requested number of finished trials.
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import os
 from dataclasses import dataclass
@@ -101,9 +102,12 @@ def tune(config: RobotConfig, *, storage: str, study: str, trials: int, workers:
     """Run the study with ``workers`` processes; return the best trial and its gains."""
     optuna = _optuna()
     s = optuna.create_study(study_name=study, storage=storage, direction="maximize", load_if_exists=True)
+    job = TuneJob(config, storage, study, trials, pushes, seed, seconds)
     if not s.trials:  # start from the configuration's defaults: the tuner only has to beat them
         s.enqueue_trial({f"{g.key}.{f}": getattr(g, f"{f}_default") for g in config.groups for f in ("kp", "kd")})
-    job = TuneJob(config, storage, study, trials, pushes, seed, seconds)
+        # Scored here, before any worker starts: with SQLite two workers can pop the same
+        # waiting trial (no row locks) and the second one's result is refused.
+        worker(dataclasses.replace(job, trials=1))
     if workers > 1:
         ctx = multiprocessing.get_context("spawn")
         with ctx.Pool(workers) as pool:

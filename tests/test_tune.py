@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 optuna = pytest.importorskip("optuna")
@@ -17,7 +19,8 @@ def test_two_workers_share_one_study(surena, tmp_path):
     study = optuna.load_study(study_name="ci", storage=storage)
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert 4 <= len(complete) <= 5  # together, not 4 each (one may finish while the other stops)
-    assert len({t.user_attrs["worker_pid"] for t in complete}) == 2
+    # The defaults are scored in this process first; the rest by the two worker processes.
+    assert len({t.user_attrs["worker_pid"] for t in complete} - {os.getpid()}) == 2
     assert result["trials"] == len(complete) and 0.0 <= result["best_value"] <= 1.0
     # The first trial is the configuration's defaults: the tuner only has to beat them.
     first = min(complete, key=lambda t: t.number)
