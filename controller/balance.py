@@ -156,6 +156,7 @@ class BalanceController:
         self._stand_polygon = standing.support_polygon
         self._cp_ref_stand = self.cp_ref.copy()
         self._stepper: Stepper | None = None  # built when stepping is first enabled
+        self._region_cache: tuple[np.ndarray, np.ndarray] | None = None
         self.limiter = CommandLimiter(self.rm.q_min, self.rm.q_max,
                                       config.rate_limit_rad_s * config.control_period_s)
         self._plane_axis = {"sagittal": 0, "lateral": 1}
@@ -172,7 +173,6 @@ class BalanceController:
         for col, (_key, _axis, _strategy, idx, signs) in enumerate(self._groups):
             self._sign_matrix[idx, col] = signs
         self._law_cache: tuple | None = None
-        self._target = self.rm.q_nominal.copy()
         # A joint cannot move more than its speed limit allows in a tick; three times that,
         # plus encoder noise, is a jump no real joint makes.
         self.sensors = SensorCheck(self.rm.n_joints, 3 * config.rate_limit_rad_s * config.control_period_s + 0.05)
@@ -198,7 +198,7 @@ class BalanceController:
         stepper = self.stepper
         if stepper is None:
             return None
-        cached = getattr(self, "_region_cache", None)
+        cached = self._region_cache
         if cached is None or cached[0] is not self._polygon:
             cached = self._region_cache = (self._polygon, stepper.capture_region(self._polygon))
         return cached[1]
