@@ -251,11 +251,15 @@ def format_server(r: dict) -> str:
     return "\n".join(lines)
 
 
-def bench_sim(config, *, seconds: float = 20.0) -> dict:  # noqa: ANN001
+def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noqa: ANN001
     """Headless push-test throughput against raw ``mj_step`` on the same model, and step costs.
 
-    All measured in this process, one after the other, so they share the machine's state.
+    All in this process, in ``rounds`` alternating rounds (raw physics, then the push test,
+    then the step costs; ``seconds`` split between the rounds) so that a slow moment of a
+    shared machine lands on both sides of a ratio; the medians over the rounds are reported.
     """
+    import statistics
+
     import mujoco
     import numpy as np
 
@@ -264,43 +268,46 @@ def bench_sim(config, *, seconds: float = 20.0) -> dict:  # noqa: ANN001
     from backends.mujoco_backend import MuJoCoBackend
     from controller.balance import BalanceController
 
-    # (a) raw physics: the same compiled model, standing, mj_step only.
+    per_round = seconds / rounds
     backend = MuJoCoBackend(config)
     m, d = backend.model, backend.data
-    n_steps = int(seconds / m.opt.timestep)
-    t0 = time.perf_counter()
-    for _ in range(n_steps):
-        mujoco.mj_step(m, d)
-    raw_wall = time.perf_counter() - t0
-    raw_rate = n_steps * m.opt.timestep / raw_wall
-    # (a) the full headless push test: controller, estimator, backend, ground truth, scoring.
-    spec = PushTestSpec(push=PushRequest(impulse=1.0), seconds=seconds)
-    t0 = time.perf_counter()
-    run_push_test(config, spec)
-    test_wall = time.perf_counter() - t0
-    test_rate = seconds / test_wall
-    # (b) the controller's step (estimator included) and the estimator alone.
     ctrl = BalanceController(config, robot_model=backend.rm)
-    obs = backend.reset()
-    ctrl.reset(obs.q)
-    step_us, est_us = [], []
-    for _ in range(int(seconds / config.control_period_s)):
+    raw_rates, test_rates, step_us, est_us = [], [], [], []
+    for _ in range(rounds):
+        # (a) raw physics: the same compiled model, standing, mj_step only.
+        backend.reset()
+        n_steps = int(per_round / m.opt.timestep)
         t0 = time.perf_counter()
-        out = ctrl.step(obs)
-        step_us.append((time.perf_counter() - t0) * 1e6)
-        obs = backend.step(out.command)
-    est = ctrl.estimator
-    for _ in range(int(seconds / config.control_period_s)):
+        for _ in range(n_steps):
+            mujoco.mj_step(m, d)
+        raw_rates.append(n_steps * m.opt.timestep / (time.perf_counter() - t0))
+        # (a) the full headless push test: controller, estimator, backend, ground truth, scoring.
+        spec = PushTestSpec(push=PushRequest(impulse=1.0), seconds=per_round)
         t0 = time.perf_counter()
-        est.update(obs)
-        est_us.append((time.perf_counter() - t0) * 1e6)
-    physics_per_tick_us = raw_wall / n_steps * backend.n_substeps * 1e6
+        run_push_test(config, spec)
+        test_rates.append(per_round / (time.perf_counter() - t0))
+        # (b) the controller's step (estimator included), in the loop with the physics.
+        obs = backend.reset()
+        ctrl.reset(obs.q)
+        for _ in range(int(per_round / config.control_period_s)):
+            t0 = time.perf_counter()
+            out = ctrl.step(obs)
+            step_us.append((time.perf_counter() - t0) * 1e6)
+            obs = backend.step(out.command)
+        est = ctrl.estimator
+        for _ in range(int(per_round / config.control_period_s)):
+            t0 = time.perf_counter()
+            est.update(obs)
+            est_us.append((time.perf_counter() - t0) * 1e6)
+    ratios = [t / r for t, r in zip(test_rates, raw_rates, strict=True)]
+    raw = statistics.median(raw_rates)
     return {
-        "robot": config.name, "simulated_seconds": seconds,
-        "raw_mj_step_sim_s_per_wall_s": round(raw_rate, 2),
-        "push_test_sim_s_per_wall_s": round(test_rate, 2),
-        "throughput_ratio": round(test_rate / raw_rate, 3),
-        "physics_per_control_tick_us": round(physics_per_tick_us, 1),
+        "robot": config.name, "simulated_seconds": seconds, "rounds": rounds,
+        "raw_mj_step_sim_s_per_wall_s": round(raw, 2),
+        "push_test_sim_s_per_wall_s": round(statistics.median(test_rates), 2),
+        "throughput_ratio": round(statistics.median(ratios), 3),
+        "throughput_ratio_per_round": [round(x, 3) for x in ratios],
+        "physics_per_control_tick_us": round(1e6 * config.control_period_s / raw, 1),
         "controller_step_p50_us": round(float(np.percentile(step_us, 50)), 1),
         "controller_step_p99_us": round(float(np.percentile(step_us, 99)), 1),
         "estimator_p50_us": round(float(np.percentile(est_us, 50)), 1),

@@ -220,7 +220,8 @@ class BalanceController:
         if fault is not None:
             return self._hold(fault)
         est = self.estimator.update(obs)
-        if not (np.all(np.isfinite(est.cp)) and np.all(np.isfinite(est.cp_rate))):
+        cp, rate = est.cp, est.cp_rate
+        if not math.isfinite(cp[0] + cp[1] + rate[0] + rate[1]):  # finite exactly when all four are
             return self._hold("the estimate is not finite")
         self._fault_ticks = 0
         error = self.cp_ref - est.cp
@@ -231,7 +232,8 @@ class BalanceController:
             blend = priority.weight(-signed_distance_to_polygon(est.cp, self._polygon))
         kp, kd, on = self._law_vectors()
         axis = self._group_axis
-        u = (kp * error[axis] + kd * error_rate[axis]) * np.where(self._group_is_ankle, on, on * blend)
+        scale = on if blend == 1.0 else np.where(self._group_is_ankle, on, on * blend)
+        u = (kp * error[axis] + kd * error_rate[axis]) * scale
         legs: dict[int, np.ndarray] = {}
         plan = None
         if self.enabled and STEP in self.strategies and self.stepper is not None:

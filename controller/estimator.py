@@ -40,6 +40,13 @@ def lowpass_alpha(cutoff_hz: float, dt: float) -> float:
     return dt / (dt + tau)
 
 
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` as a slice when it is a run of consecutive integers, else unchanged."""
+    if len(index) and np.all(np.diff(index) == 1):
+        return slice(int(index[0]), int(index[-1]) + 1)
+    return index
+
+
 def quat_to_mat(quat_wxyz: np.ndarray) -> np.ndarray:
     """Rotation matrix of a unit quaternion (wxyz), shape (3, 3)."""
     out = np.empty(9)
@@ -123,6 +130,9 @@ class Estimator:
         self._jacr = np.zeros((3, nv))
         self._r_world_imu = np.empty(9)
         self._foot_body = [int(b) for b in self.rm.foot_body_ids]
+        # Joint addresses as slices where they are contiguous (a slice copy is cheaper).
+        self._qpos_index = _as_slice(self.rm.qpos_adr)
+        self._dof_index = _as_slice(self.rm.dof_adr)
         self._n_feet = len(self.rm.foot_body_ids)
         n_soles = len(self.rm.sole_geom_ids)
         # Sole corners in their geom frames as (n_soles, 3, 8), ready for xmat @ local.
@@ -183,7 +193,7 @@ class Estimator:
         """One estimate from one observation."""
         rm, m, d = self.rm, self.rm.model, self._data
         # The base sits at the origin, unrotated (set once in __init__); only joints change.
-        d.qpos[rm.qpos_adr] = obs.q
+        d.qpos[self._qpos_index] = obs.q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
 
@@ -235,7 +245,7 @@ class Estimator:
         # frame, as MuJoCo's free joint holds it) and the joint velocities.
         qvel = self._qvel
         qvel[:] = 0.0
-        qvel[rm.dof_adr] = obs.qd
+        qvel[self._dof_index] = obs.qd
         mujoco.mj_jacSite(m, d, None, self._jacr, rm.imu_site)
         qvel[self._root_ang] = r_base_imu @ obs.gyro - self._jacr @ qvel
         # Zero velocity at the contact points fixes the base's linear velocity.

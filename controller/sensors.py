@@ -44,7 +44,7 @@ class SensorCheck:
             return f"expected {self.n_joints} joint readings"
         # One sum per array: it is finite exactly when every element is (the magnitudes
         # here are far from overflow); name the culprit only when something is wrong.
-        if not math.isfinite(q.sum() + qd.sum() + quat.sum() + gyro.sum() + accel.sum()):
+        if not math.isfinite(q.sum() + qd.sum() + sum(quat.tolist()) + sum(gyro.tolist()) + sum(accel.tolist())):
             for name, value in (("joint angle", q), ("joint velocity", qd), ("IMU orientation", quat),
                                 ("gyro", gyro), ("accelerometer", accel)):
                 if not np.isfinite(value).all():
