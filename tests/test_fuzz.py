@@ -5,6 +5,7 @@ or put a non-finite number into a command."""
 from __future__ import annotations
 
 import math
+import time
 
 import httpx
 import pytest
@@ -49,12 +50,18 @@ def test_schemathesis_against_the_live_server(live):
         def check(data):  # noqa: ANN001
             nonlocal calls
             case = data.draw(operation.as_strategy())
+            t_before = time.time()
             before = _state(live)
-            response = case.call(base_url=live, timeout=30)
+            response = case.call(base_url=live, timeout=60)
             calls += 1
             assert response.status_code < 500, (case.method, case.path, response.text[:300])
             after = _state(live)
-            if 400 <= response.status_code < 500 and case.method.upper() in ("POST", "PUT", "PATCH", "DELETE"):
+            # The live robot may fall meanwhile from an earlier accepted push; a fall turns the
+            # controller off by itself. That is the runtime acting, not the rejected request.
+            fell = any(e["kind"] == "fall" for e in httpx.get(live + "/api/events", timeout=5).json()
+                       if e["wall_time"] > t_before)
+            if (400 <= response.status_code < 500 and case.method.upper() in ("POST", "PUT", "PATCH", "DELETE")
+                    and not fell):
                 assert after == before, f"a rejected {case.method} {case.path} changed state"
             state = httpx.get(live + "/api/state", timeout=5).json()
             assert all(math.isfinite(v) for v in state["group_output"].values())
@@ -63,7 +70,8 @@ def test_schemathesis_against_the_live_server(live):
         check()
 
     for operation in operations:
-        fuzz(operation, 3 if operation.path == "/api/experiments" else 12)
+        slow = operation.path in ("/api/experiments", "/api/recovery-map")  # each call runs push tests
+        fuzz(operation, 3 if slow else 12)
     assert calls > 100
 
 

@@ -25,6 +25,7 @@ from app.pushtest import recovery_map_plain
 router = APIRouter(tags=["analysis"])
 
 MAX_CELLS = 120
+MAX_SIMULATED_S = 360.0
 
 
 class RecoveryMapIn(Strict):
@@ -41,8 +42,12 @@ class RecoveryMapIn(Strict):
             raise ValueError("directions_deg: finite angles within +-360")
         if any(not math.isfinite(j) or j < 0 or j > 100 for j in self.impulses_Ns):
             raise ValueError("impulses_Ns: finite impulses in [0, 100] N*s")
-        if len(self.directions_deg) * len(self.impulses_Ns) > MAX_CELLS:
+        cells = len(self.directions_deg) * len(self.impulses_Ns)
+        if cells > MAX_CELLS:
             raise ValueError(f"impulses_Ns x directions_deg: at most {MAX_CELLS} cells")
+        if cells * self.seconds > MAX_SIMULATED_S:
+            raise ValueError(f"impulses_Ns x directions_deg x seconds: at most {MAX_SIMULATED_S:g} simulated "
+                             "seconds per map (about 15 s of work)")
         return self
 
 
