@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import shutil
 import socket
 import subprocess
 import sys
@@ -171,7 +172,9 @@ class _Browser:
         # another computer; here it shares two cores with the server and renders WebGL in
         # software, and the benchmark is of the server, not of SwiftShader.
         wrapper = Path(tempfile.mkdtemp(prefix="pushlab-bench-")) / "chromium-nice"
-        wrapper.write_text(f'#!/bin/sh\nexec chrt --idle 0 nice -n 19 {CHROMIUM} "$@"\n')
+        # SCHED_IDLE where chrt exists (as root Chromium renices itself back up otherwise).
+        idle = "chrt --idle 0 " if shutil.which("chrt") else ""
+        wrapper.write_text(f'#!/bin/sh\nexec {idle}nice -n 19 {CHROMIUM} "$@"\n')
         wrapper.chmod(0o755)
         try:
             with sync_playwright() as pw:

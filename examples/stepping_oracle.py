@@ -5,7 +5,10 @@ experiment removes that wait: the step starts 1 or 4 ticks after the push begins
 without a weight shift first, to a fixed target or the planned one. If no variant recovers,
 the limit is the robot (servo torque, nominal pose), not the trigger.
 
-    python examples/stepping_oracle.py [--impulses 1.8,2.0,2.2]
+    python examples/stepping_oracle.py [--impulses 1.8,2.0,2.2] [--knee 0.6]
+
+``--knee`` stands the robot on more bent legs (knee at that angle, hip and ankle pitch at
+minus half of it) to see whether reach is what is missing.
 
 Prints, per variant, whether the robot stood or when it fell, how high the swing foot got
 above the stance foot, and where it landed.
@@ -69,8 +72,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robot", default="surena_mini")
     ap.add_argument("--impulses", default="1.8,2.0,2.2")
+    ap.add_argument("--knee", type=float, default=None, help="nominal knee angle [rad] (surena_mini joint names)")
     args = ap.parse_args()
     config = resolve_robot(args.robot)
+    if args.knee is not None:
+        nominal = dict(config.nominal)
+        for side in ("l", "r"):
+            nominal.update({f"{side}_knee": args.knee, f"{side}_hip_pitch": -args.knee / 2,
+                            f"{side}_ankle_pitch": -args.knee / 2})
+        config = dataclasses.replace(config, nominal=nominal)
     for impulse in (float(x) for x in args.impulses.split(",")):
         for shift_s, target_dx, trigger in itertools.product((0.0, 0.1), (0.08, 0.12, None), (101, 104)):
             target = "planned" if target_dx is None else f"{100 * target_dx:.0f} cm ahead"
