@@ -87,9 +87,11 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
             break
         gt = backend.ground_truth()
         est = step.estimate
-        rows[k, :] = [obs.time, *gt.com, *est.cp, *gt.cp, *step.cp_ref, *gt.cop, *est.cmp, *gt.cmp,
-                      gt.tilt, float(gt.fallen), gt.push_force[0], gt.push_force[1],
-                      *(step.group_output[key] for key in config.group_keys)]
+        row = rows[k]
+        row[0] = obs.time
+        row[1:16] = np.concatenate((gt.com, est.cp, gt.cp, step.cp_ref, gt.cop, est.cmp, gt.cmp))
+        row[16:20] = (gt.tilt, gt.fallen, gt.push_force[0], gt.push_force[1])
+        row[20:] = step.group_u
         n_done = k + 1
         if gt.fallen and k > push_tick + 50:
             break  # fallen for good; no need to watch it lie there

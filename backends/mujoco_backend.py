@@ -21,9 +21,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from backends import mujoco_kernels
 from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequest, SimulationExtras
 from controller.config import RobotConfig
 from controller.errors import ConfigError
+from controller.estimator import _as_slice, _f64
 from controller.model import RobotModel
 from controller.types import Command, Observation
 
@@ -35,10 +37,6 @@ for _a, _b in ((1, 2), (2, 1)):
     _PAIR_KIND[_a * 4 + _b] = 1
 for _a, _b in ((1, 3), (3, 1)):
     _PAIR_KIND[_a * 4 + _b] = 2
-
-
-_PYRAMID_EDGES = np.arange(4)
-_PYRAMID_DECODE = np.array([[1.0, 1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 0.0, 1.0], [1.0, 0.0, -1.0]])
 
 
 @dataclass(frozen=True)
@@ -176,7 +174,6 @@ class MuJoCoBackend(Backend, SimulationExtras):
             self._ball_qpos = int(hinge.qposadr[0])
             self._ball_dof = int(hinge.dofadr[0])
             self._ball_geom = m.geom("push_ball").id
-        self._contact_force = np.zeros(6)
         self._bad_warnings = np.array([int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS,
                                                         mujoco.mjtWarning.mjWARN_BADQVEL,
                                                         mujoco.mjtWarning.mjWARN_BADQACC)])
@@ -187,6 +184,15 @@ class MuJoCoBackend(Backend, SimulationExtras):
         self._geom_class[self._geom_is_foot] = 2
         self._geom_class[self._geom_is_floor] = 1
         self._pyramidal = m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+        # Views of the MjData buffers the tick touches, made once (they live as long as the data).
+        d = self.data
+        self._ctrl_view, self._qvel_view, self._warning_view = d.ctrl, d.qvel, d.warning.number
+        self._qpos_view, self._sensor_view = d.qpos, d.sensordata
+        self._act_index = _as_slice(self.rm.actuator_ids)
+        self._truth_views = (d.subtree_com, d.subtree_linvel, d.xmat, d.xpos, int(self.rm.root_body),
+                             self.rm.foot_body_ids.astype(np.int64))
+        self._q_index = _as_slice(self.rm.qpos_adr)
+        self._qd_index = _as_slice(self.rm.dof_adr)
         self._omega = math.sqrt(9.81 / self.rm.standing_pose().com_height)
         self._bad_warning_count = 0
         self._wrench = np.zeros(6)
@@ -230,12 +236,14 @@ class MuJoCoBackend(Backend, SimulationExtras):
     def step(self, command: Command) -> Observation:
         if self._closed:
             raise BackendError("the simulation is closed")
-        q = np.asarray(command.q_target, dtype=float)
-        if q.shape != (self.rm.n_joints,) or not math.isfinite(q.sum()):
+        q = _f64(command.q_target)
+        if q.shape != (self.rm.n_joints,):
             raise BackendError(f"command must be {self.rm.n_joints} finite joint targets")
         if self._stopped_at is not None:
             q = self._stopped_at  # stopped: hold, whatever is commanded
-        q = np.minimum(np.maximum(q, self._ctrl_lo), self._ctrl_hi)  # last line; the controller limits first
+        finite, q = mujoco_kernels.command(q, self._ctrl_lo, self._ctrl_hi)  # last line; the controller limits first
+        if not finite:
+            raise BackendError(f"command must be {self.rm.n_joints} finite joint targets")
         if self.realism.latency_ticks:
             self._pending.append(q)
             q = self._pending.popleft() if len(self._pending) > self.realism.latency_ticks else self._applied
@@ -243,19 +251,29 @@ class MuJoCoBackend(Backend, SimulationExtras):
             q = np.where(np.abs(q - self._applied) < self.realism.deadband, self._applied, q)
         self._applied = q
         m, d = self.model, self.data
-        d.ctrl[self.rm.actuator_ids] = q
-        for k in range(self.n_substeps):
-            if self._push_steps_left > 0 or self._wrench_on:
-                self._apply_push()
-            if self._ball_state != "none":
-                self._hold_or_catch_ball()
+        self._ctrl_view[self._act_index] = q
+        if self._push_steps_left > 0 or self._wrench_on or self._ball_state != "none":
+            # A push or the ball needs its wrench or its catch updated between substeps.
+            for k in range(self.n_substeps):
+                if self._push_steps_left > 0 or self._wrench_on:
+                    self._apply_push()
+                if self._ball_state != "none":
+                    self._hold_or_catch_ball()
+                mujoco.mj_step2(m, d)
+                if k == self.n_substeps - 1:
+                    self._measure_contacts()
+                mujoco.mj_step1(m, d)
+        else:
+            # The same sequence in fewer calls: step2, (step1 + step2) = mj_step n - 1 times,
+            # the contacts of the last substep, then step1 so the sensors see the final state.
             mujoco.mj_step2(m, d)
-            if k == self.n_substeps - 1:
-                self._measure_contacts()
+            if self.n_substeps > 1:
+                mujoco.mj_step(m, d, self.n_substeps - 1)
+            self._measure_contacts()
             mujoco.mj_step1(m, d)
         # MuJoCo resets the data itself on a bad qpos/qvel/qacc and counts a warning: catch both.
-        warnings = int(d.warning.number[self._bad_warnings].sum())
-        if warnings != self._bad_warning_count or not np.abs(d.qvel).max() <= 1e4:  # NaN fails the <=
+        warnings, largest = mujoco_kernels.health(self._qvel_view, self._warning_view, self._bad_warnings)
+        if warnings != self._bad_warning_count or not largest <= 1e4:  # NaN fails the <=
             self._bad_warning_count = warnings
             raise BackendError(f"the simulation became unstable at t = {d.time:.3f} s")
         return self._observe()
@@ -296,19 +314,11 @@ class MuJoCoBackend(Backend, SimulationExtras):
     def ground_truth(self) -> GroundTruth:
         m, d = self.model, self.data
         mujoco.mj_subtreeVel(m, d)
-        root = self.rm.root_body
-        com = d.subtree_com[root].copy()
-        com_vel = d.subtree_linvel[root].copy()
-        cp = com[:2] + com_vel[:2] * (1.0 / self._omega)
-        f = self._grf
-        z_c = com[2] - 0.0
-        cmp = com[:2] - z_c * f[:2] / f[2] if f[2] > 1e-6 else np.full(2, np.nan)
-        tilt = math.acos(max(-1.0, min(1.0, float(d.xmat[root, 8]))))  # z axis . vertical
-        moved = d.xpos[self.rm.foot_body_ids, :2] - self._foot_xy0
-        disp = math.sqrt(float((moved * moved).sum(axis=1).max()))
+        v = self._truth_views
+        com, com_vel, cp, cmp, tilt, disp = mujoco_kernels.truth(*v, self._foot_xy0, self._grf, self._omega)
         return GroundTruth(
-            time=float(d.time), com=com, com_vel=com_vel, cp=cp, cop=self._cop.copy(), cmp=cmp,
-            grf=f.copy(), contact_points=self._contact_xy, fallen=self._fallen(tilt, com), tilt=tilt,
+            time=d.time, com=com, com_vel=com_vel, cp=cp, cop=self._cop, cmp=cmp,
+            grf=self._grf, contact_points=self._contact_xy, fallen=self._fallen(tilt, com), tilt=tilt,
             push_force=self._push_force.copy() if self._push_steps_left > 0 else np.zeros(3),
             feet_displacement=disp,
         )
@@ -359,48 +369,45 @@ class MuJoCoBackend(Backend, SimulationExtras):
         and whether anything but a foot touches the floor."""
         m, d = self.model, self.data
         n = d.ncon
-        self._grf = np.zeros(3)
-        self._cop = np.full(2, np.nan)
-        self._contact_xy = np.zeros((0, 2))
-        self._body_on_floor = False
         if n == 0:
+            self._grf = np.zeros(3)
+            self._cop = np.full(2, np.nan)
+            self._contact_xy = np.zeros((0, 2))
+            self._body_on_floor = False
             return
-        cls = self._geom_class[d.contact.geom[:n]]
-        kind = _PAIR_KIND[cls[:, 0] * 4 + cls[:, 1]]
-        self._body_on_floor = bool((kind == 2).any())
-        sel = np.flatnonzero(kind)
-        if len(sel) == 0:
-            return
-        adr = d.contact.efc_address[sel]
-        if self._pyramidal and (d.contact.dim[sel] == 3).all() and (adr >= 0).all():
-            # mj_contactForce's pyramid decoding, for all contacts at once: the normal force
-            # is the sum of the four edge forces, each tangent the difference of a pair * mu.
-            local = d.efc_force[adr[:, None] + _PYRAMID_EDGES] @ _PYRAMID_DECODE
-            local[:, 1:] *= d.contact.friction[sel, :2]
-        else:
-            local = np.empty((len(sel), 6))
+        c = d.contact
+        geom = c.geom
+        decoded = False
+        if self._pyramidal:
+            decoded, grf, cop, xy, on_floor = mujoco_kernels.floor_contacts(
+                geom, c.efc_address, c.dim, c.frame, c.pos, c.friction, d.efc_force, self._geom_class, _PAIR_KIND)
+        if not decoded:  # elliptic cones (or a contact outside the constraint set): MuJoCo decodes
+            cls = self._geom_class[geom]
+            kind = _PAIR_KIND[cls[:, 0] * 4 + cls[:, 1]]
+            on_floor = bool((kind == 2).any())
+            sel = np.flatnonzero(kind == 1)
+            local = np.zeros((len(sel), 6))
             for k, i in enumerate(sel.tolist()):
                 mujoco.mj_contactForce(m, d, i, local[k])
-        frames = d.contact.frame[sel].reshape(-1, 3, 3)  # rows: normal, tangent1, tangent2
-        forces = np.matmul(local[:, None, :3], frames).reshape(-1, 3)
-        # The force the floor exerts on the robot points up, whichever geom came first.
-        forces *= np.where(forces[:, 2:3] < 0, -1.0, 1.0)
-        pos = d.contact.pos[sel]
-        self._grf = forces.sum(axis=0)
-        if self._grf[2] > 1e-6:
-            self._cop = (forces[:, 2] @ pos[:, :2]) / self._grf[2]
-        self._contact_xy = pos[:, :2]
+            forces = np.matmul(local[:, None, :3], c.frame[sel].reshape(-1, 3, 3)).reshape(-1, 3)
+            forces *= np.where(forces[:, 2:3] < 0, -1.0, 1.0)  # the floor pushes the robot up
+            pos = c.pos[sel]
+            grf = forces.sum(axis=0)
+            cop = (forces[:, 2] @ pos[:, :2]) / grf[2] if grf[2] > 1e-6 else np.full(2, np.nan)
+            xy = pos[:, :2].copy()
+        self._grf, self._cop, self._contact_xy, self._body_on_floor = grf, cop, xy, bool(on_floor)
 
     def _fallen(self, tilt: float, com: np.ndarray) -> bool:
         return tilt > self.config.fall_tilt_rad or com[2] < 0.5 * self._standing_com_z or self._body_on_floor
 
     def _observe(self) -> Observation:
         d, r = self.data, self.realism
-        q = d.qpos[self.rm.qpos_adr].copy()
-        qd = d.qvel[self.rm.dof_adr].copy()
-        quat = d.sensordata[self._s_quat].copy()
-        gyro = d.sensordata[self._s_gyro].copy()
-        acc = d.sensordata[self._s_acc].copy()
+        sensors = self._sensor_view
+        q = self._qpos_view[self._q_index].copy()
+        qd = self._qvel_view[self._qd_index].copy()
+        quat = sensors[self._s_quat].copy()
+        gyro = sensors[self._s_gyro].copy()
+        acc = sensors[self._s_acc].copy()
         if r.encoder_ticks:
             res = 2.0 * math.pi / r.encoder_ticks
             q = np.round(q / res) * res

@@ -16,13 +16,15 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import cached_property
 from types import MappingProxyType
 
 import numpy as np
 
+from controller import kernels
 from controller.config import ALL_STRATEGIES, STEP, STRATEGIES, RobotConfig
 from controller.errors import ConfigError, SafetyError
-from controller.estimator import Estimate, Estimator
+from controller.estimator import Estimate, Estimator, _f64
 from controller.gains import Gains
 from controller.model import RobotModel, signed_distance_to_polygon
 from controller.sensors import SensorCheck
@@ -82,6 +84,7 @@ class CommandLimiter:
         self.q_min = np.asarray(q_min, dtype=float)
         self.q_max = np.asarray(q_max, dtype=float)
         self.max_step = np.broadcast_to(np.asarray(max_step, dtype=float), self.q_min.shape).copy()
+        self._zeros = np.zeros_like(self.q_min)
         self._last: np.ndarray | None = None
 
     def reset(self, q: np.ndarray) -> None:
@@ -89,13 +92,11 @@ class CommandLimiter:
         self._last = np.clip(np.asarray(q, dtype=float), self.q_min, self.q_max)
 
     def __call__(self, q_target: np.ndarray) -> np.ndarray:
-        q = np.asarray(q_target, dtype=float)
-        if not math.isfinite(q.sum()):  # finite exactly when every target is
-            raise SafetyError("refusing a joint target that is not finite")
-        q = np.minimum(np.maximum(q, self.q_min), self.q_max)
         last = self._last
-        if last is not None:
-            q = np.minimum(np.maximum(q, last - self.max_step), last + self.max_step)
+        finite, q = kernels.limit(_f64(q_target), self.q_min, self.q_max, self._zeros if last is None else last,
+                                  self.max_step, last is not None)
+        if not finite:
+            raise SafetyError("refusing a joint target that is not finite")
         self._last = q
         return q
 
@@ -110,7 +111,9 @@ class ControlStep:
         cp_ref: CP reference xi_ref [m], (2,).
         error: e = xi_ref - xi [m], (2,).
         error_rate: Filtered e_dot [m/s], (2,).
-        group_output: Per group key, the law's output kp*e + kd*e_dot [rad] (0 when off).
+        group_u: The laws' outputs kp*e + kd*e_dot [rad] (0 when off), one per group in the
+            configuration's order, (n_groups,).
+        group_keys: The groups' keys, in that order.
         fault: What was wrong with the observation (the command then holds), else None.
         blend: Weight of the hip and arm strategies under strategy priority (1 without it).
         step: The step under way (stepping strategy), else None.
@@ -123,11 +126,17 @@ class ControlStep:
     cp_ref: np.ndarray
     error: np.ndarray
     error_rate: np.ndarray
-    group_output: MappingProxyType
+    group_u: np.ndarray
+    group_keys: tuple[str, ...]
     fault: str | None = None
     blend: float = 1.0
     step: StepPlan | None = None
     support_polygon: np.ndarray | None = None
+
+    @cached_property
+    def group_output(self) -> MappingProxyType:
+        """Per group key, the law's output [rad] (made when first asked)."""
+        return MappingProxyType(dict(zip(self.group_keys, self.group_u.tolist(), strict=True)))
 
 
 class BalanceController:
@@ -164,7 +173,7 @@ class BalanceController:
                          np.array(g.signs)) for g in config.groups]
         # The laws of all groups at once: outputs u (n_groups,) = kp * e[axis] + kd * e_dot[axis],
         # joint offsets = S @ u with S the groups' joints and signs, (n_joints, n_groups).
-        self._group_keys = [g.key for g in config.groups]
+        self._group_keys = tuple(g.key for g in config.groups)
         self._group_axis = np.array([self._plane_axis[g.plane] for g in config.groups])
         self._group_is_ankle = np.array([g.strategy == "ankle" for g in config.groups])
         self._group_is_arm = np.array([g.strategy == "arm" for g in config.groups], dtype=float)
@@ -224,16 +233,14 @@ class BalanceController:
         if not math.isfinite(cp[0] + cp[1] + rate[0] + rate[1]):  # finite exactly when all four are
             return self._hold("the estimate is not finite")
         self._fault_ticks = 0
-        error = self.cp_ref - est.cp
-        error_rate = -est.cp_rate  # xi_ref is constant while standing
         priority = self.priority
         blend = 1.0
         if priority.enabled:
             blend = priority.weight(-signed_distance_to_polygon(est.cp, self._polygon))
         kp, kd, on = self._law_vectors()
-        axis = self._group_axis
         scale = on if blend == 1.0 else np.where(self._group_is_ankle, on, on * blend)
-        u = (kp * error[axis] + kd * error_rate[axis]) * scale
+        error, error_rate, u, target = kernels.laws(kp, kd, scale, self._group_axis, self.cp_ref, cp, rate,
+                                                    self._q_base, self._sign_matrix)
         legs: dict[int, np.ndarray] = {}
         plan = None
         if self.enabled and STEP in self.strategies and self.stepper is not None:
@@ -243,14 +250,15 @@ class BalanceController:
             # The estimator trusts the planner's contact schedule: the swinging foot is no anchor.
             self.estimator.swing_foot = stepper.swing_foot if stepper.phase == "swing" else None
             plan = stepper.plan if legs else None
-            if legs:
-                u = u * self._group_is_arm  # the legs are the step's; the arms keep balancing
+            if legs:  # the legs are the step's; the arms keep balancing
+                u = u * self._group_is_arm
             if new_base is not None:
                 self._q_base = new_base
                 anchors = self.estimator.foot_anchors
                 self._polygon = stepper.support_polygon(anchors)
                 self.cp_ref = anchors.mean(axis=0) + np.asarray(self.config.cp_ref_offset_xy)
-        target = self._q_base + self._sign_matrix @ u
+            if legs or new_base is not None:
+                target = self._q_base + self._sign_matrix @ u
         for foot, q_leg in legs.items():
             target[stepper.ik.joint_index[foot]] = q_leg
         q = self.limiter(target)
@@ -260,7 +268,8 @@ class BalanceController:
             cp_ref=self.cp_ref,
             error=error,
             error_rate=error_rate,
-            group_output=MappingProxyType(dict(zip(self._group_keys, u.tolist(), strict=True))),
+            group_u=u,
+            group_keys=self._group_keys,
             blend=blend,
             step=plan,
             support_polygon=self._polygon,
@@ -288,9 +297,10 @@ class BalanceController:
             q = self.limiter(self._q_base)
         else:
             q = self.limiter(last.command.q_target)
-        zero = MappingProxyType({key: 0.0 for key, *_ in self._groups})
+        zero = np.zeros(len(self._group_keys))
         if last is None:
             return ControlStep(command=Command(q), estimate=None, cp_ref=self.cp_ref.copy(), error=np.zeros(2),
-                               error_rate=np.zeros(2), group_output=zero, fault=fault)
+                               error_rate=np.zeros(2), group_u=zero, group_keys=self._group_keys, fault=fault)
         return ControlStep(command=Command(q), estimate=last.estimate, cp_ref=last.cp_ref, error=last.error,
-                           error_rate=last.error_rate, group_output=zero, fault=fault)
+                           error_rate=last.error_rate, group_u=zero, group_keys=self._group_keys,
+                           fault=fault)

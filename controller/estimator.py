@@ -26,6 +26,7 @@ from functools import cached_property
 import mujoco
 import numpy as np
 
+from controller import kernels
 from controller.config import RobotConfig
 from controller.model import GRAVITY, RobotModel, convex_hull_xy
 from controller.types import Observation
@@ -45,6 +46,13 @@ def _as_slice(index: np.ndarray) -> slice | np.ndarray:
     if len(index) and np.all(np.diff(index) == 1):
         return slice(int(index[0]), int(index[-1]) + 1)
     return index
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    """``a`` as a contiguous float64 array (itself when it already is one: no copy)."""
+    if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def quat_to_mat(quat_wxyz: np.ndarray) -> np.ndarray:
@@ -122,30 +130,35 @@ class Estimator:
         self._qpos[a:a + 3] = 0.0
         self._qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
         self._data.qpos[:] = self._qpos
-        self._qvel = np.zeros(m.nv)
-        nv = m.nv
-        # Buffers the hot path writes into (no per-tick allocation of these).
-        self._jac_com = np.zeros((3, nv))
-        self._jacp = np.zeros((3, nv))
-        self._jacr = np.zeros((3, nv))
-        self._r_world_imu = np.empty(9)
-        self._foot_body = [int(b) for b in self.rm.foot_body_ids]
+        self._qpos_view = self._data.qpos  # a view of the MjData buffer, made once
         # Joint addresses as slices where they are contiguous (a slice copy is cheaper).
         self._qpos_index = _as_slice(self.rm.qpos_adr)
-        self._dof_index = _as_slice(self.rm.dof_adr)
         self._n_feet = len(self.rm.foot_body_ids)
-        n_soles = len(self.rm.sole_geom_ids)
-        # Sole corners in their geom frames as (n_soles, 3, 8), ready for xmat @ local.
-        self._corners_local_t = np.ascontiguousarray(self.rm.sole_corners_local.transpose(0, 2, 1))
-        self._n_corners = 8 * n_soles
         # Per foot, which of the flattened (n_soles * 8) corners are its own.
         corner_foot = np.repeat(self.rm.sole_foot, 8)
         self._foot_corner_mask = [corner_foot == f for f in range(self._n_feet)]
-        # Rows: feet; columns: corners. 0/1 membership, and membership / corners per foot.
-        self._foot_of_corner = np.array(self._foot_corner_mask, dtype=float)
-        self._foot_mean = self._foot_of_corner / self._foot_of_corner.sum(axis=1, keepdims=True)
-        self._root_lin = slice(self.rm.root_dof_adr, self.rm.root_dof_adr + 3)
-        self._root_ang = slice(self.rm.root_dof_adr + 3, self.rm.root_dof_adr + 6)
+        # moves[k, b]: configured joint k lies between the floating base and body b.
+        moves = np.zeros((self.rm.n_joints, m.nbody), dtype=np.bool_)
+        joint_index = {int(j): k for k, j in enumerate(self.rm.joint_ids)}
+        for b in range(m.nbody):
+            a_b = b
+            while a_b > 0:
+                for j in range(m.body_jntadr[a_b], m.body_jntadr[a_b] + m.body_jntnum[a_b]):
+                    if j in joint_index:
+                        moves[joint_index[j], b] = True
+                a_b = int(m.body_parentid[a_b])
+        bodies = self.rm.robot_bodies.astype(np.int64)
+        d = self._data
+        # What kernels.estimate reads, in its order: views of the MjData buffers (valid for the
+        # life of the data), then the model's constants.
+        self._kin_views = (
+            d.site_xmat[self.rm.imu_site], d.geom_xpos, d.geom_xmat, d.xipos, d.xaxis, d.xanchor,
+            d.xanchor[self.rm.root_joint], self.rm.joint_ids.astype(np.int64), moves, bodies,
+            m.body_mass[bodies] / m.body_mass[bodies].sum(), self.rm.sole_geom_ids.astype(np.int64),
+            np.ascontiguousarray(self.rm.sole_corners_local), corner_foot.astype(np.int64),
+            self.rm.foot_body_ids.astype(np.int64), int(self.rm.imu_site), int(m.site_bodyid[self.rm.imu_site]),
+            CONTACT_TOLERANCE_M,
+        )
         # Where each foot's sole centre is in the world frame (xy). Feet on the ground
         # hold the frame; a foot in the air follows the kinematics and is re-anchored
         # where it lands, so the frame survives a step.
@@ -176,9 +189,8 @@ class Estimator:
 
     def reset(self) -> None:
         """Forget filter state (call when the robot is reset)."""
-        self._com_vel: np.ndarray | None = None
-        self._cp_prev: np.ndarray | None = None
-        self._cp_rate = np.zeros(2)
+        # [has velocity, CoM velocity (3), has previous CP, previous CP (2), CP rate (2)]
+        self._filter = np.zeros(9)
         self._foot_anchor = self._foot_anchor0.copy()
         self.swing_foot: int | None = None
         """A foot the stepper has lifted (index into the feet), or None."""
@@ -191,95 +203,25 @@ class Estimator:
 
     def update(self, obs: Observation) -> Estimate:
         """One estimate from one observation."""
-        rm, m, d = self.rm, self.rm.model, self._data
         # The base sits at the origin, unrotated (set once in __init__); only joints change.
-        d.qpos[self._qpos_index] = obs.q
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-
-        # Base orientation from the IMU: R_world_base = R_world_imu * R_base_imu^T.
-        r_base_imu = d.site_xmat[rm.imu_site].reshape(3, 3)
-        mujoco.mju_quat2Mat(self._r_world_imu, obs.imu_quat)
-        r = self._r_world_imu.reshape(3, 3) @ r_base_imu.T
-
-        # Sole corners in the base frame (n_soles * 8, 3), then rotated into the world.
-        sole = rm.sole_geom_ids
-        base_corners = (d.geom_xmat[sole].reshape(-1, 3, 3) @ self._corners_local_t).transpose(0, 2, 1)
-        base_corners = (base_corners + d.geom_xpos[sole][:, None, :]).reshape(-1, 3)
-        corners = base_corners @ r.T
-        z = corners[:, 2]
-        z_ground = z.min()
-        touching = z <= z_ground + CONTACT_TOLERANCE_M
-        touch_w = self._foot_of_corner * touching  # (n_feet, n_corners), 1 where touching
-        n_touch = touch_w.sum(axis=1)
-        feet_in_contact = n_touch > 0
-        feet_touching = feet_in_contact.copy()
-        if self.swing_foot is not None:
-            # The planner lifted this foot: whatever it grazes, it carries no weight and
-            # its contact points are not still; it neither anchors nor constrains.
-            feet_in_contact[self.swing_foot] = False
-            touch_w[self.swing_foot] = 0.0
-            if not feet_in_contact.any():  # never leave the frame without an anchor
-                feet_in_contact[self.swing_foot] = n_touch[self.swing_foot] > 0
-                touch_w[self.swing_foot] = self._foot_of_corner[self.swing_foot] * touching
-        n_contact = int(feet_in_contact.sum())
-        # Anchor: the feet sit where they were put down.
-        anchor = self._foot_anchor
-        centers = self._foot_mean @ corners[:, :2]  # (n_feet, 2)
-        shift = np.empty(3)
-        swing = self.swing_foot
-        if swing is None:
-            # No step planned: every foot stays where it was put down, even one that lifts
-            # for a moment under a sideways push (it comes down where it was).
-            shift[:2] = (anchor - centers).sum(axis=0) / self._n_feet
-        else:
-            # A planned step: the stance foot alone holds the frame; the swing foot follows
-            # the kinematics and is anchored where it lands.
-            shift[:2] = (feet_in_contact / max(n_contact, 1)) @ (anchor - centers)
-            anchor[swing] = centers[swing] + shift[:2]
-        shift[2] = -z_ground
-        com = r @ d.subtree_com[rm.root_body] + shift
-        corners += shift
-
-        # Velocities: qvel with the base's angular velocity from the gyro (in the base
-        # frame, as MuJoCo's free joint holds it) and the joint velocities.
-        qvel = self._qvel
-        qvel[:] = 0.0
-        qvel[self._dof_index] = obs.qd
-        mujoco.mj_jacSite(m, d, None, self._jacr, rm.imu_site)
-        qvel[self._root_ang] = r_base_imu @ obs.gyro - self._jacr @ qvel
-        # Zero velocity at the contact points fixes the base's linear velocity.
-        v_contact = np.zeros(3)
-        points = (touch_w @ base_corners) / np.maximum(n_touch, 1.0)[:, None]  # per foot, base frame
-        for foot in np.flatnonzero(feet_in_contact).tolist():
-            mujoco.mj_jac(m, d, self._jacp, None, points[foot], self._foot_body[foot])
-            v_contact += self._jacp @ qvel
-        qvel[self._root_lin] = v_contact * (-1.0 / max(n_contact, 1))
-        mujoco.mj_jacSubtreeCom(m, d, self._jac_com, rm.root_body)
-        com_vel_raw = r @ (self._jac_com @ qvel)
-
-        if self._com_vel is None:
-            self._com_vel = com_vel_raw
-        else:
-            self._com_vel = self._com_vel + self._alpha_vel * (com_vel_raw - self._com_vel)
-        cp = com[:2] + self._com_vel[:2] * (1.0 / self.omega)
-        if self._cp_prev is not None:
-            raw_rate = (cp - self._cp_prev) * (1.0 / self.dt)
-            self._cp_rate = self._cp_rate + self._alpha_rate * (raw_rate - self._cp_rate)
-        self._cp_prev = cp
-        cmp = cp - self._cp_rate * (1.0 / self.omega)
-
+        self._qpos_view[self._qpos_index] = obs.q
+        mujoco.mj_kinematics(self.rm.model, self._data)
+        swing = -1 if self.swing_foot is None else int(self.swing_foot)
+        r, shift, com, com_vel_raw, corners, touching, feet_in_contact, feet_touching = kernels.estimate(
+            *self._kin_views, _f64(obs.imu_quat), _f64(obs.gyro), _f64(obs.qd), swing, self._foot_anchor)
+        com_vel, cp, cp_rate, cmp = kernels.filter_cp(com, com_vel_raw, self._filter, self._alpha_vel,
+                                                      self._alpha_rate, self.omega, self.dt)
         self._last_rotation, self._last_shift = r, shift
         return Estimate(
             time=obs.time,
             com=com,
-            com_vel=self._com_vel,  # replaced, never written in place: safe to share
+            com_vel=com_vel,
             cp=cp,
-            cp_rate=self._cp_rate,
+            cp_rate=cp_rate,
             cmp=cmp,
             omega=self.omega,
             contact_points=corners[touching, :2],
-            feet_center=anchor.sum(axis=0) / self._n_feet,
+            feet_center=self._foot_anchor.sum(axis=0) / self._n_feet,
             feet_in_contact=feet_in_contact,
             feet_touching=feet_touching,
             tilt=math.acos(max(-1.0, min(1.0, float(r[2, 2])))),

@@ -8,10 +8,10 @@ in one tick than the joint can move, an IMU whose output has stopped changing.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from controller import kernels
+from controller.estimator import _f64
 from controller.types import Observation
 
 
@@ -32,35 +32,29 @@ class SensorCheck:
         self.reset()
 
     def reset(self) -> None:
-        self._q_prev: np.ndarray | None = None
-        self._imu_prev: bytes | None = None
-        self._same = 0
+        self._q_prev = np.zeros(self.n_joints)
+        self._imu_prev = np.zeros(7)
+        self._state = np.zeros(2)  # [have a previous reading, identical IMU readings in a row]
 
     def __call__(self, obs: Observation) -> str | None:
         """None when the observation is usable, else what is wrong with it."""
-        q, qd = np.asarray(obs.q, dtype=float), np.asarray(obs.qd, dtype=float)
-        quat, gyro, accel = (np.asarray(v, dtype=float) for v in (obs.imu_quat, obs.gyro, obs.accel))
+        q, qd = _f64(obs.q), _f64(obs.qd)
+        quat, gyro, accel = _f64(obs.imu_quat), _f64(obs.gyro), _f64(obs.accel)
         if q.shape != (self.n_joints,) or qd.shape != (self.n_joints,):
             return f"expected {self.n_joints} joint readings"
-        # One sum per array: it is finite exactly when every element is (the magnitudes
-        # here are far from overflow); name the culprit only when something is wrong.
-        if not math.isfinite(q.sum() + qd.sum() + sum(quat.tolist()) + sum(gyro.tolist()) + sum(accel.tolist())):
-            for name, value in (("joint angle", q), ("joint velocity", qd), ("IMU orientation", quat),
-                                ("gyro", gyro), ("accelerometer", accel)):
-                if not np.isfinite(value).all():
-                    return f"{name} is not finite"
-        norm = math.sqrt(float(quat.dot(quat)))
-        if abs(norm - 1.0) > 0.1:
-            return f"IMU orientation is not a unit quaternion (norm {norm:.3f})"
-        if self._q_prev is not None:
-            jump = np.abs(q - self._q_prev)
-            if jump.max() > self.max_joint_step:
-                worst = int(np.argmax(jump))
-                return f"encoder jump on joint {worst}: {jump[worst]:.3f} rad in one tick"
-        self._q_prev = q.copy()
-        imu = quat.tobytes() + gyro.tobytes()
-        self._same = self._same + 1 if imu == self._imu_prev else 0
-        self._imu_prev = imu
-        if self._same >= self.frozen_ticks:
-            return f"IMU frozen ({self._same} identical readings)"
-        return None
+        if quat.shape != (4,) or gyro.shape != (3,) or accel.shape != (3,):
+            return "expected a quaternion (4), a gyro (3) and an accelerometer (3) reading"
+        code, index, value = kernels.check_sensors(q, qd, quat, gyro, accel, self._q_prev, self._imu_prev,
+                                                   self._state, self.max_joint_step, self.frozen_ticks)
+        if code == 0:
+            return None
+        if code == 1:
+            return f"{_NAMES[index]} is not finite"
+        if code == 2:
+            return f"IMU orientation is not a unit quaternion (norm {value:.3f})"
+        if code == 3:
+            return f"encoder jump on joint {index}: {value:.3f} rad in one tick"
+        return f"IMU frozen ({int(value)} identical readings)"
+
+
+_NAMES = ("joint angle", "joint velocity", "IMU orientation", "gyro", "accelerometer")

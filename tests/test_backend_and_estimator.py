@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -122,8 +123,25 @@ def test_command_latency_delays_the_target_by_whole_ticks(surena, ticks):
         Realism(latency_ticks=4)
 
 
+def test_substeps_in_one_call_are_the_same_physics(any_robot):
+    """Without a push the backend runs a tick's substeps as step2, mj_step(n - 1), step1; that
+    must be bit for bit the per-substep sequence (step2, step1) * n it stands for."""
+    fast, slow = MuJoCoBackend(any_robot), MuJoCoBackend(any_robot)
+    fast.reset()
+    slow.reset()
+    slow._push_body = slow.rm.push_body  # a push that has ended: zero wrench
+    rng = np.random.default_rng(3)
+    for k in range(60):
+        q = fast.rm.q_nominal + 0.05 * np.sin(0.2 * k) * rng.uniform(-1, 1, fast.rm.n_joints)
+        slow._wrench_on = True  # takes the per-substep loop (and clears itself after one substep)
+        obs_fast, obs_slow = fast.step(Command(q)), slow.step(Command(q))
+    assert np.array_equal(fast.data.qpos, slow.data.qpos) and np.array_equal(fast.data.qvel, slow.data.qvel)
+    assert np.array_equal(obs_fast.imu_quat, obs_slow.imu_quat) and np.array_equal(obs_fast.q, obs_slow.q)
+    assert np.array_equal(fast._cop, slow._cop) and fast.data.time == slow.data.time
+
+
 def test_vectorised_contact_forces_equal_mj_contact_force(any_robot):
-    """The GRF/CoP path decodes the friction pyramids itself; it must agree with MuJoCo's."""
+    """The GRF/CoP path decodes the friction pyramids itself (compiled); it must agree with MuJoCo's."""
     b = MuJoCoBackend(any_robot)
     b.reset()
     b.push(PushRequest(impulse=0.8, duration=0.1))
@@ -145,3 +163,63 @@ def test_vectorised_contact_forces_equal_mj_contact_force(any_robot):
         b.step(Command(b.rm.q_nominal))
     assert checked == 40 and b._grf[2] > 0.5 * 9.81 * b.rm.total_mass
     assert worst < 1e-9
+
+
+def _reference_com_velocity(est: Estimator, obs, swing: int) -> np.ndarray:
+    """The estimator's velocity equations with MuJoCo's own Jacobians (the numpy code the compiled
+    kernel replaced): gyro -> base angular velocity, zero velocity at the standing feet's contact
+    points -> base linear velocity, then the CoM Jacobian. In the estimator's frame."""
+    import mujoco
+
+    rm, m = est.rm, est.rm.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = est._data.qpos
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    r_bi = d.site_xmat[rm.imu_site].reshape(3, 3)
+    r_wi = np.empty(9)
+    mujoco.mju_quat2Mat(r_wi, obs.imu_quat)
+    r = r_wi.reshape(3, 3) @ r_bi.T
+    corners = rm.sole_corners_world_flat(d)  # base frame
+    z = (corners @ r.T)[:, 2]
+    touching = z <= z.min() + 0.003
+    feet = np.repeat(rm.sole_foot, 8)
+    qvel = np.zeros(m.nv)
+    qvel[rm.dof_adr] = obs.qd
+    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    mujoco.mj_jacSite(m, d, None, jacr, rm.imu_site)
+    ang = slice(rm.root_dof_adr + 3, rm.root_dof_adr + 6)
+    qvel[ang] = r_bi @ obs.gyro - jacr @ qvel
+    standing = [f for f in range(len(rm.foot_body_ids)) if f != swing and (touching & (feet == f)).any()]
+    v = np.zeros(3)
+    for f in standing:
+        mujoco.mj_jac(m, d, jacp, None, corners[touching & (feet == f)].mean(axis=0), int(rm.foot_body_ids[f]))
+        v += jacp @ qvel
+    qvel[rm.root_dof_adr:rm.root_dof_adr + 3] = -v / max(len(standing), 1)
+    jac_com = np.zeros((3, m.nv))
+    mujoco.mj_jacSubtreeCom(m, d, jac_com, rm.root_body)
+    return r @ (jac_com @ qvel), r @ d.subtree_com[rm.root_body]
+
+
+@pytest.mark.parametrize("swing", [-1, 0])
+def test_compiled_estimator_equals_mujoco_jacobians(any_robot, swing):
+    """The compiled estimate writes the Jacobian products out by hand; on the states of a real
+    push (and with a foot declared lifted) they must equal MuJoCo's mj_jac / mj_jacSite /
+    mj_jacSubtreeCom products."""
+    from controller import kernels
+
+    b = MuJoCoBackend(any_robot)
+    est = Estimator(any_robot, b.rm)
+    obs = b.reset()
+    b.push(PushRequest(impulse=0.9, duration=0.1, direction_deg=30.0))
+    worst_v = worst_c = 0.0
+    for _ in range(40):
+        obs = b.step(Command(b.rm.q_nominal + 0.02 * np.sin(obs.time * 40)))
+        est._qpos_view[est._qpos_index] = obs.q
+        mujoco.mj_kinematics(est.rm.model, est._data)
+        r, shift, com, com_vel, *_ = kernels.estimate(*est._kin_views, obs.imu_quat, obs.gyro, obs.qd, swing,
+                                                      est._foot_anchor.copy())
+        v_ref, c_ref = _reference_com_velocity(est, obs, swing)
+        worst_v = max(worst_v, float(np.abs(com_vel - v_ref).max()))
+        worst_c = max(worst_c, float(np.abs(com - shift - c_ref).max()))
+    assert worst_v < 1e-9 and worst_c < 1e-9
