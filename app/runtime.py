@@ -12,9 +12,11 @@ up after a late tick and counts late ticks.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
+import os
 import queue
 import threading
 import time
@@ -39,21 +41,74 @@ from controller.types import Command
 log = logging.getLogger("pushlab.runtime")
 
 
+def _locked_sleep_until() -> Callable[[float], None] | None:
+    """A sleep until an absolute ``time.perf_counter()`` time that keeps the interpreter lock
+    (libc's ``clock_nanosleep`` through ``ctypes.PyDLL``; CLOCK_MONOTONIC is perf_counter's
+    clock on Linux). None where that is not available."""
+    import ctypes
+    import ctypes.util
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.PyDLL(ctypes.util.find_library("c") or "libc.so.6")
+        nanosleep = libc.clock_nanosleep
+    except (OSError, AttributeError):
+        return None
+
+    class _Timespec(ctypes.Structure):
+        _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+    clock_monotonic, timer_abstime = 1, 1
+    ts = _Timespec()
+    ref = ctypes.byref(ts)
+
+    def sleep_until(t: float) -> None:
+        ts.tv_sec = int(t)
+        ts.tv_nsec = int((t - int(t)) * 1e9)
+        nanosleep(clock_monotonic, timer_abstime, ref, None)
+
+    return sleep_until
+
+
+def _tighten_timer_slack() -> None:
+    """Let the kernel wake this thread within 1 µs of its timers, not the default 50 µs
+    (Linux ``PR_SET_TIMERSLACK``, per thread); elsewhere nothing."""
+    import ctypes
+    import ctypes.util
+    import sys
+
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK
+
+
 class RateLimiter:
     """Sleeps until the next tick of a fixed period; never bursts after a late tick.
+
+    In a process where other threads run Python, a thread that wakes from a sleep must first
+    win back the interpreter lock, which can take a switch interval or longer; that wait lands
+    on the period. With ``reserve`` > 0 the limiter wakes that much early, takes the lock, and
+    sleeps the rest of the way holding it (the other threads pause for at most ``reserve`` per
+    tick), so the tick starts on time.
 
     Args:
         period: [s].
         clock, sleep: Injected for tests (a fake clock); ``time.perf_counter``/``time.sleep``.
         late_tolerance: A tick that starts more than this after its deadline is late [s].
+        reserve: How early to take the interpreter lock before each deadline [s]; 0 for none.
     """
 
     def __init__(self, period: float, *, clock: Callable[[], float] = time.perf_counter,
-                 sleep: Callable[[float], None] = time.sleep, late_tolerance: float = 0.001) -> None:
+                 sleep: Callable[[float], None] = time.sleep, late_tolerance: float = 0.001,
+                 reserve: float = 0.0) -> None:
         self.period = period
         self._clock = clock
         self._sleep = sleep
         self.late_tolerance = late_tolerance
+        self._sleep_until = _locked_sleep_until() if reserve > 0 else None
+        self.reserve = reserve if self._sleep_until is not None else 0.0
         self._next = clock() + period
         self.late_ticks = 0
         self.lateness = 0.0
@@ -63,7 +118,12 @@ class RateLimiter:
         now = self._clock()
         remaining = self._next - now
         if remaining > 0:
-            self._sleep(remaining)
+            if self.reserve:
+                if remaining > self.reserve:
+                    self._sleep(remaining - self.reserve)  # lets the lock go
+                self._sleep_until(self._next)  # keeps it
+            else:
+                self._sleep(remaining)
             self._next += self.period
             self.lateness = 0.0
         else:
@@ -182,8 +242,13 @@ class Runtime:
 
     def __init__(self, config: RobotConfig, backend_factory: Callable[[], Backend], *,
                  gains: Gains | None = None, telemetry_seconds: float = 60.0, trials: TrialBook | None = None,
-                 realtime: bool = True, backend_name: str = "mujoco") -> None:
+                 realtime: bool = True, backend_name: str = "mujoco", loop_nice: int | None = None,
+                 lock_reserve_s: float = 0.0) -> None:
         self.config = config
+        self.loop_nice = loop_nice
+        self.lock_reserve_s = lock_reserve_s
+        """How early before each tick the control thread takes the interpreter lock [s]."""
+        """Nice value for the control thread (-20..19; lower runs first), None to leave it."""
         self._backend_factory = backend_factory
         self.backend_name = backend_name
         self.rm = RobotModel(config)
@@ -515,6 +580,7 @@ class Runtime:
                                      armed=False, _cache={})
 
     def _run(self) -> None:
+        self._raise_priority()
         try:
             self._open(self._backend_factory)
             self._publish(self.controller.step(self._obs), None, 0.0)
@@ -525,7 +591,8 @@ class Runtime:
             self._running.clear()
             return
         self._started.set()
-        self._limiter = RateLimiter(self.config.control_period_s) if self.realtime else None
+        self._limiter = (RateLimiter(self.config.control_period_s, reserve=self.lock_reserve_s)
+                         if self.realtime else None)
         last = time.perf_counter()
         try:
             while self._running.is_set():
@@ -564,6 +631,19 @@ class Runtime:
                 finally:
                     self.backend.close()
             self._fail_pending()
+
+    def _raise_priority(self) -> None:
+        """Give this (the control) thread a higher CPU priority than the rest of the machine
+        when allowed (root, or CAP_SYS_NICE): on a busy computer the kernel then wakes it first.
+        A nice value, not a real-time class: a real-time thread that busy-waits (the Dynamixel
+        SDK does, for its packet timeouts) starves everything else on its core."""
+        _tighten_timer_slack()
+        if self.loop_nice is None:
+            return
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.loop_nice)
+        except (AttributeError, OSError) as exc:
+            log.info("control loop keeps its priority (could not set nice %d: %s)", self.loop_nice, exc)
 
     def _fail_pending(self) -> None:
         while True:

@@ -30,6 +30,10 @@ def add_serve_parser(sub) -> None:  # noqa: ANN001
     p.add_argument("--cors-origin", action="append", default=[], help="allow this browser origin (repeatable)")
     p.add_argument("--gains", help="initial gains file (TOML or JSON)")
     p.add_argument("--realism", action="store_true", help="simulate encoder quantisation, IMU noise, latency")
+    p.add_argument("--loop-nice", type=int, default=LOOP_NICE,
+                   help=f"nice value of the control thread when allowed (root; default {LOOP_NICE}, lower runs first)")
+    p.add_argument("--lock-reserve-ms", type=float, default=LOCK_RESERVE_MS,
+                   help="take Python's interpreter lock this long before each tick (default %(default)s; 0: off)")
     p.set_defaults(func=cmd_serve)
 
 
@@ -56,14 +60,16 @@ def backend_factory(config, name: str, *, device: str | None = None, realism: bo
 
 
 def build_runtime(config, *, backend: str, realism: bool, gains, data_dir: Path,  # noqa: ANN001, ANN201
-                  device: str | None = None, read_only: bool = False, latency_timer_ms: float | None = None):
+                  device: str | None = None, read_only: bool = False, latency_timer_ms: float | None = None,
+                  loop_nice: int | None = None, lock_reserve_ms: float = 0.0):
     from app.runtime import Runtime
     from app.trials import TrialBook
 
     factory = backend_factory(config, backend, device=device, realism=realism, read_only=read_only,
                               latency_timer_ms=latency_timer_ms)
     runtime = Runtime(config, factory, gains=gains, trials=TrialBook(data_dir / "trials" / config.name),
-                      backend_name=backend)
+                      backend_name=backend, loop_nice=loop_nice,
+                      lock_reserve_s=lock_reserve_ms / 1000.0)
     runtime.set_event_sink(JsonLines(data_dir / "events" / f"{config.name}.jsonl"))
     return runtime
 
@@ -81,6 +87,15 @@ class JsonLines:
         self._file.write(json.dumps(record) + "\n")
 
 
+LOOP_NICE = -10
+"""The control thread's nice value where the process may raise priority (root, CAP_SYS_NICE):
+ahead of the load generators, browsers and compilers that share the computer."""
+
+LOCK_RESERVE_MS = 1.0
+"""The control thread wakes this early, takes the interpreter lock and waits out the rest of
+the period holding it (see app.runtime.RateLimiter). Measured under the server benchmark's
+load: loop period p99 10.6-11.6 ms without, 10.2-10.5 ms with 1 ms; 2 ms was no better."""
+
 SERVER_NICE = 5
 """How much lower than the control loop the web server, the dashboard and the experiment
 workers run (Linux nice). Lowering is always allowed; raising the loop would need root."""
@@ -97,6 +112,17 @@ def _yield_to_the_control_loop() -> None:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), SERVER_NICE)
     except (AttributeError, OSError) as exc:  # not Linux, or not allowed: run as is
         log.info("could not lower the server's priority: %s", exc)
+
+
+def _freeze_start_up_objects() -> None:
+    """Move everything built at start-up (modules, the model, FastAPI's and numba's objects) out
+    of the garbage collector's reach. A full collection otherwise walks all of it, with the
+    interpreter lock held, and the control thread waits: 20-80 ms on this server, a stall of
+    several ticks. What is allocated later is still collected as usual."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -137,7 +163,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
             log.warning("last active preset %r not loaded: %s", active.get(), exc)
     runtime = build_runtime(config, backend=args.backend, realism=args.realism,
                             gains=gains, data_dir=settings.data_dir, device=device,
-                            read_only=args.read_only, latency_timer_ms=args.latency_timer_ms)
+                            read_only=args.read_only, latency_timer_ms=args.latency_timer_ms,
+                            loop_nice=args.loop_nice, lock_reserve_ms=args.lock_reserve_ms)
     try:
         runtime.start()
     except RuntimeError as exc:
@@ -165,6 +192,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
           f"(docs at /docs)", flush=True)
     if token and settings.require_token():
         print(f"pushlab: API token {token}  (send it as 'Authorization: Bearer <token>')", flush=True)
+    _freeze_start_up_objects()
     try:
         uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
     finally:

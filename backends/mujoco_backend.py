@@ -26,6 +26,7 @@ from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequ
 from controller.config import RobotConfig
 from controller.errors import ConfigError
 from controller.estimator import _as_slice, _f64
+from controller.mjcalls import LockedCalls
 from controller.model import RobotModel
 from controller.types import Command, Observation
 
@@ -186,6 +187,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
         self._pyramidal = m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
         # Views of the MjData buffers the tick touches, made once (they live as long as the data).
         d = self.data
+        self._calls = LockedCalls(m, d)
         self._ctrl_view, self._qvel_view, self._warning_view = d.ctrl, d.qvel, d.warning.number
         self._qpos_view, self._sensor_view = d.qpos, d.sensordata
         self._act_index = _as_slice(self.rm.actuator_ids)
@@ -250,7 +252,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
         if self.realism.deadband:
             q = np.where(np.abs(q - self._applied) < self.realism.deadband, self._applied, q)
         self._applied = q
-        m, d = self.model, self.data
+        d = self.data
         self._ctrl_view[self._act_index] = q
         if self._push_steps_left > 0 or self._wrench_on or self._ball_state != "none":
             # A push or the ball needs its wrench or its catch updated between substeps.
@@ -259,18 +261,18 @@ class MuJoCoBackend(Backend, SimulationExtras):
                     self._apply_push()
                 if self._ball_state != "none":
                     self._hold_or_catch_ball()
-                mujoco.mj_step2(m, d)
+                self._calls.step2()
                 if k == self.n_substeps - 1:
                     self._measure_contacts()
-                mujoco.mj_step1(m, d)
+                self._calls.step1()
         else:
             # The same sequence in fewer calls: step2, (step1 + step2) = mj_step n - 1 times,
             # the contacts of the last substep, then step1 so the sensors see the final state.
-            mujoco.mj_step2(m, d)
-            if self.n_substeps > 1:
-                mujoco.mj_step(m, d, self.n_substeps - 1)
+            calls = self._calls
+            calls.step2()
+            calls.step(self.n_substeps - 1)
             self._measure_contacts()
-            mujoco.mj_step1(m, d)
+            calls.step1()
         # MuJoCo resets the data itself on a bad qpos/qvel/qacc and counts a warning: catch both.
         warnings, largest = mujoco_kernels.health(self._qvel_view, self._warning_view, self._bad_warnings)
         if warnings != self._bad_warning_count or not largest <= 1e4:  # NaN fails the <=
@@ -312,8 +314,8 @@ class MuJoCoBackend(Backend, SimulationExtras):
         self._ball_state = "swinging"
 
     def ground_truth(self) -> GroundTruth:
-        m, d = self.model, self.data
-        mujoco.mj_subtreeVel(m, d)
+        d = self.data
+        self._calls.subtree_vel()
         v = self._truth_views
         com, com_vel, cp, cmp, tilt, disp = mujoco_kernels.truth(*v, self._foot_xy0, self._grf, self._omega)
         return GroundTruth(

@@ -7,7 +7,7 @@ import math
 import numpy as np
 from numba import njit
 
-_OPTS = {"cache": True, "nogil": True, "error_model": "numpy"}
+_OPTS = {"cache": True, "error_model": "numpy"}
 
 
 @njit(**_OPTS)

@@ -28,6 +28,7 @@ import numpy as np
 
 from controller import kernels
 from controller.config import RobotConfig
+from controller.mjcalls import LockedCalls
 from controller.model import GRAVITY, RobotModel, convex_hull_xy
 from controller.types import Observation
 
@@ -131,6 +132,7 @@ class Estimator:
         self._qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
         self._data.qpos[:] = self._qpos
         self._qpos_view = self._data.qpos  # a view of the MjData buffer, made once
+        self._calls = LockedCalls(m, self._data)
         # Joint addresses as slices where they are contiguous (a slice copy is cheaper).
         self._qpos_index = _as_slice(self.rm.qpos_adr)
         self._n_feet = len(self.rm.foot_body_ids)
@@ -205,7 +207,7 @@ class Estimator:
         """One estimate from one observation."""
         # The base sits at the origin, unrotated (set once in __init__); only joints change.
         self._qpos_view[self._qpos_index] = obs.q
-        mujoco.mj_kinematics(self.rm.model, self._data)
+        self._calls.kinematics()
         swing = -1 if self.swing_foot is None else int(self.swing_foot)
         r, shift, com, com_vel_raw, corners, touching, feet_in_contact, feet_touching = kernels.estimate(
             *self._kin_views, _f64(obs.imu_quat), _f64(obs.gyro), _f64(obs.qd), swing, self._foot_anchor)

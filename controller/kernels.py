@@ -14,7 +14,10 @@ floating base (``tests/test_backend_and_estimator.py`` checks it against ``mj_ja
 ``mj_jacSite`` and ``mj_jacSubtreeCom``).
 
 Compiled code is cached next to this file (``__pycache__``), so a process pays for
-compilation once per install, not once per start.
+compilation once per install, not once per start. The functions keep the interpreter lock
+(no ``nogil``): they take microseconds, and handing the lock over and back costs the
+control thread more than that when the server's threads are busy (see
+:mod:`controller.mjcalls`).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-_OPTS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
+_OPTS = {"cache": True, "fastmath": False, "error_model": "numpy"}
 
 
 @njit(**_OPTS)

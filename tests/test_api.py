@@ -53,6 +53,21 @@ def test_rate_limiter_does_not_burst_after_a_late_tick():
     assert slept[-1] == pytest.approx(0.01)
 
 
+def test_rate_limiter_with_a_lock_reserve_never_starts_a_tick_early():
+    """With a reserve the limiter wakes early and waits out the rest holding the interpreter
+    lock; each tick must still start at or after its deadline, one period apart."""
+    import time
+
+    lim = RateLimiter(0.01, reserve=0.002)
+    assert lim.reserve == 0.002  # Linux: the locked sleep is available
+    deadline = lim._next
+    for _ in range(20):
+        lim.sleep()
+        assert time.perf_counter() >= deadline
+        deadline += 0.01
+    assert lim._next == pytest.approx(deadline)
+
+
 def test_health_robot_state(server):
     client, runtime = server
     assert client.get("/api/health").json()["status"] == "ok"
