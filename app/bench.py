@@ -257,8 +257,9 @@ def format_server(r: dict) -> str:
 def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noqa: ANN001
     """Headless push-test throughput against raw ``mj_step`` on the same model, and step costs.
 
-    All in this process, in ``rounds`` alternating rounds (raw physics, then the push test,
-    then the step costs; ``seconds`` split between the rounds) so that a slow moment of a
+    All in this process, in ``rounds`` alternating rounds (raw physics standing, the push test,
+    the step costs in a closed loop with the same push, and ``mj_step`` alone replaying that
+    loop's controls and push; ``seconds`` split between the rounds) so that a slow moment of a
     shared machine lands on both sides of a ratio; the medians over the rounds are reported.
     """
     import statistics
@@ -275,7 +276,7 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
     backend = MuJoCoBackend(config)
     m, d = backend.model, backend.data
     ctrl = BalanceController(config, robot_model=backend.rm)
-    raw_rates, test_rates, step_us, est_us = [], [], [], []
+    raw_rates, test_rates, replay_rates, step_us, est_us = [], [], [], [], []
     for _ in range(rounds):
         # (a) raw physics: the same compiled model, standing, mj_step only.
         backend.reset()
@@ -289,19 +290,41 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
         t0 = time.perf_counter()
         run_push_test(config, spec)
         test_rates.append(per_round / (time.perf_counter() - t0))
-        # (b) the controller's step (estimator included), in the loop with the physics.
+        # (b) the controller's step (estimator included), in the loop with the physics, with
+        # the push test's push; the controls it sent are kept for the replay below.
         obs = backend.reset()
         ctrl.reset(obs.q)
-        for _ in range(int(per_round / config.control_period_s)):
+        n_ticks = int(per_round / config.control_period_s)
+        push_tick = round(spec.settle_s / config.control_period_s)
+        sent = np.empty((n_ticks, m.nu))
+        for k in range(n_ticks):
+            if k == push_tick:
+                backend.push(spec.push)
             t0 = time.perf_counter()
             out = ctrl.step(obs)
             step_us.append((time.perf_counter() - t0) * 1e6)
             obs = backend.step(out.command)
+            sent[k] = d.ctrl
         est = ctrl.estimator
-        for _ in range(int(per_round / config.control_period_s)):
+        for _ in range(n_ticks):
             t0 = time.perf_counter()
             est.update(obs)
             est_us.append((time.perf_counter() - t0) * 1e6)
+        # (a) the same motion as physics alone: those controls and that push replayed with
+        # mj_step only (a moving, pushed robot costs the solver more than a standing one).
+        backend.reset()
+        t0 = time.perf_counter()
+        for k in range(n_ticks):
+            if k == push_tick:
+                backend.push(spec.push)
+            d.ctrl[:] = sent[k]
+            if backend._push_steps_left > 0 or backend._wrench_on:
+                for _ in range(backend.n_substeps):
+                    backend._apply_push()
+                    mujoco.mj_step(m, d)
+            else:
+                mujoco.mj_step(m, d, backend.n_substeps)
+        replay_rates.append(n_ticks * config.control_period_s / (time.perf_counter() - t0))
     ratios = [t / r for t, r in zip(test_rates, raw_rates, strict=True)]
     raw = statistics.median(raw_rates)
     return {
@@ -310,6 +333,9 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
         "push_test_sim_s_per_wall_s": round(statistics.median(test_rates), 2),
         "throughput_ratio": round(statistics.median(ratios), 3),
         "throughput_ratio_per_round": [round(x, 3) for x in ratios],
+        "replay_mj_step_sim_s_per_wall_s": round(statistics.median(replay_rates), 2),
+        "throughput_ratio_vs_replay": round(statistics.median(
+            [t / r for t, r in zip(test_rates, replay_rates, strict=True)]), 3),
         "physics_per_control_tick_us": round(1e6 * config.control_period_s / raw, 1),
         "controller_step_p50_us": round(float(np.percentile(step_us, 50)), 1),
         "controller_step_p99_us": round(float(np.percentile(step_us, 99)), 1),
@@ -322,6 +348,8 @@ def format_sim(r: dict) -> str:
     return "\n".join([
         f"{r['robot']}: headless push test {r['push_test_sim_s_per_wall_s']} sim s/wall s, raw mj_step "
         f"{r['raw_mj_step_sim_s_per_wall_s']} sim s/wall s -> ratio {r['throughput_ratio']}",
+        f"  against mj_step replaying the same push and controls ({r['replay_mj_step_sim_s_per_wall_s']} sim s/wall s): "
+        f"ratio {r['throughput_ratio_vs_replay']}",
         f"  physics per 10 ms tick {r['physics_per_control_tick_us']} us; controller step (with estimator) "
         f"p50 {r['controller_step_p50_us']} us, p99 {r['controller_step_p99_us']} us; estimator p50 "
         f"{r['estimator_p50_us']} us, p99 {r['estimator_p99_us']} us",
