@@ -31,6 +31,13 @@ from controller.model import RobotModel
 from controller.types import Command, Observation
 
 IMU_SENSORS = ("pushlab_imu_quat", "pushlab_imu_gyro", "pushlab_imu_accel")
+FLOOR_SENSOR = "pushlab_floor_contacts"
+"""Contacts between the world's geoms and the whole robot (count only)."""
+FOOT_SENSOR = "pushlab_grf_{}"
+"""Per foot body: its floor contacts' count, net force and torque (world frame) and the point
+the torque is about."""
+_CONTACT_FOUND, _CONTACT_FORCE, _CONTACT_TORQUE, _CONTACT_POS = 1, 2, 4, 16  # the contact sensor's data
+_REDUCE_NONE, _REDUCE_NETFORCE = 0, 3
 
 
 _PAIR_KIND = np.zeros(16, dtype=np.intp)
@@ -90,6 +97,20 @@ def build_model(config: RobotConfig, ball: BallPush | None = None) -> mujoco.MjM
     spec.add_sensor(name=IMU_SENSORS[1], type=mujoco.mjtSensor.mjSENS_GYRO, objtype=site_obj, objname=site)
     spec.add_sensor(name=IMU_SENSORS[2], type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, objtype=site_obj,
                     objname=site)
+    # The floor's push on each foot and whether anything else touches it, as MuJoCo's contact
+    # sensors (the compiled push test reads them; the backend decodes the contacts itself).
+    body = mujoco.mjtObj.mjOBJ_BODY
+    for foot in config.foot_bodies:
+        spec.add_sensor(name=FOOT_SENSOR.format(foot), type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=body,
+                        objname="world", reftype=body, refname=foot,
+                        intprm=[_CONTACT_FOUND | _CONTACT_FORCE | _CONTACT_TORQUE | _CONTACT_POS,
+                                _REDUCE_NETFORCE, 1])
+    root = _root_body_name(spec)
+    spec.add_sensor(name=FLOOR_SENSOR, type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=body, objname="world",
+                    reftype=mujoco.mjtObj.mjOBJ_XBODY, refname=root,
+                    # the force makes it an acceleration-stage sensor: counted with the forces,
+                    # after mj_step2, like the foot sensors (found alone is counted in mj_step1)
+                    intprm=[_CONTACT_FOUND | _CONTACT_FORCE, _REDUCE_NONE, 1])
     spec.option.timestep = config.physics_dt_s
     if ball is not None:
         _add_ball(spec, config, ball)
@@ -97,6 +118,14 @@ def build_model(config: RobotConfig, ball: BallPush | None = None) -> mujoco.MjM
         return spec.compile()
     except Exception as exc:
         raise ConfigError(f"cannot compile model {config.model_path}: {exc}") from exc
+
+
+def _root_body_name(spec: mujoco.MjSpec) -> str:
+    """The body with the robot's free joint (the floating base)."""
+    for b in spec.bodies:
+        if any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in b.joints):
+            return b.name
+    raise ConfigError("the model has no free joint (a floating base is needed)")
 
 
 def _add_ball(spec: mujoco.MjSpec, config: RobotConfig, ball: BallPush) -> None:
@@ -197,7 +226,6 @@ class MuJoCoBackend(Backend, SimulationExtras):
         self._qd_index = _as_slice(self.rm.dof_adr)
         self._omega = math.sqrt(9.81 / self.rm.standing_pose().com_height)
         self._bad_warning_count = 0
-        self._wrench = np.zeros(6)
         self._closed = False
         self.reset()
 
@@ -294,7 +322,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
     # -- SimulationExtras ---------------------------------------------------------------------
 
     def push(self, request: PushRequest) -> None:
-        self._push_force = request.direction * request.force_n
+        self._push_force = np.asarray(request.direction * request.force_n, dtype=float)
         self._push_steps_left = max(1, round(request.duration / self.model.opt.timestep))
         body = self.rm.push_body if request.body is None else self._body_id(request.body)
         self._push_body = body
@@ -335,18 +363,10 @@ class MuJoCoBackend(Backend, SimulationExtras):
 
     def _apply_push(self) -> None:
         d = self.data
-        if self._push_steps_left <= 0:
-            d.xfrc_applied[self._push_body] = 0.0
-            self._wrench[:] = 0.0
-            self._wrench_on = False
-            return
-        self._wrench_on = True
-        b = self._push_body
-        point = d.xpos[b] + d.xmat[b].reshape(3, 3) @ self._push_point_local
-        self._wrench[:3] = self._push_force
-        self._wrench[3:] = np.cross(point - d.xipos[b], self._push_force)
-        d.xfrc_applied[b] = self._wrench
-        self._push_steps_left -= 1
+        state = np.array([float(self._push_steps_left), 1.0 if self._wrench_on else 0.0])
+        mujoco_kernels.apply_push(self._push_force, self._push_point_local, int(self._push_body), state,
+                                  d.xfrc_applied, d.xpos, d.xmat, d.xipos)
+        self._push_steps_left, self._wrench_on = int(state[0]), bool(state[1])
 
     def _hold_or_catch_ball(self) -> None:
         if self._ball_state == "none":

@@ -115,3 +115,27 @@ def truth(subtree_com: np.ndarray, subtree_linvel: np.ndarray, xmat: np.ndarray,
         dy = xpos[feet[k], 1] - feet_xy0[k, 1]
         disp = max(disp, math.sqrt(dx * dx + dy * dy))
     return com, com_vel, cp, cmp, tilt, disp
+
+
+@njit(**_OPTS)
+def apply_push(force: np.ndarray, point_local: np.ndarray, body: int, state: np.ndarray, xfrc: np.ndarray,
+               xpos: np.ndarray, xmat: np.ndarray, xipos: np.ndarray) -> None:
+    """The push's wrench on its body for one substep: ``force`` [N] at ``point_local`` (body
+    frame), as a force and a torque about the body's CoM in ``xfrc_applied``.
+    ``state``: [substeps of push left, wrench on (0/1)], updated; with none left the wrench
+    is cleared."""
+    if state[0] <= 0:
+        for i in range(6):
+            xfrc[body, i] = 0.0
+        state[1] = 0.0
+        return
+    state[1] = 1.0
+    p = np.empty(3)
+    for i in range(3):
+        p[i] = xpos[body, i] + (xmat[body, 3 * i] * point_local[0] + xmat[body, 3 * i + 1] * point_local[1]
+                                + xmat[body, 3 * i + 2] * point_local[2]) - xipos[body, i]
+    xfrc[body, 0], xfrc[body, 1], xfrc[body, 2] = force[0], force[1], force[2]
+    xfrc[body, 3] = p[1] * force[2] - p[2] * force[1]
+    xfrc[body, 4] = p[2] * force[0] - p[0] * force[2]
+    xfrc[body, 5] = p[0] * force[1] - p[1] * force[0]
+    state[0] -= 1

@@ -22,7 +22,18 @@ from pathlib import Path
 
 import mujoco
 
-_LIB = ctypes.PyDLL(str(Path(mujoco.__file__).parent / f"libmujoco.so.{mujoco.__version__}"))
+
+def mujoco_library_path() -> str:
+    """The MuJoCo shared library the ``mujoco`` package loaded."""
+    return str(Path(mujoco.__file__).parent / f"libmujoco.so.{mujoco.__version__}")
+
+
+def mujoco_library() -> ctypes.PyDLL:
+    """That library, for calls that keep the interpreter lock."""
+    return _LIB
+
+
+_LIB = ctypes.PyDLL(mujoco_library_path())
 for _name in ("mj_step", "mj_step1", "mj_step2", "mj_kinematics", "mj_subtreeVel"):
     getattr(_LIB, _name).restype = None
 

@@ -223,3 +223,43 @@ def test_compiled_estimator_equals_mujoco_jacobians(any_robot, swing):
         worst_v = max(worst_v, float(np.abs(com_vel - v_ref).max()))
         worst_c = max(worst_c, float(np.abs(com - shift - c_ref).max()))
     assert worst_v < 1e-9 and worst_c < 1e-9
+
+
+@pytest.mark.parametrize(("impulse", "direction", "controller"), [(1.0, 0.0, True), (1.3, 120.0, False),
+                                                                  (2.2, 0.0, True)])
+def test_compiled_push_test_equals_the_python_loop(any_robot, tmp_path, impulse, direction, controller):
+    """The compiled closed loop (backends.mujoco_loop) runs the controller's kernels and MuJoCo
+    without the interpreter; it must give the Python loop's trace bit for bit, recovered or
+    fallen. The ground reaction force and the CoP are read another way (MuJoCo's contact sensors
+    instead of decoding the contacts), so the CoP and the true CMP agree to within a tenth of a
+    millimetre, not to the bit; they are scored, not fed back."""
+    from app.pushtest import PushTestSpec, compilable, run_push_test
+
+    spec = PushTestSpec(push=PushRequest(impulse=impulse, direction_deg=direction, duration=0.1),
+                        controller=controller, seconds=3.0)
+    assert compilable(spec)
+    fast = run_push_test(any_robot, spec, trace=tmp_path / "fast.csv")
+    slow = run_push_test(any_robot, spec, trace=tmp_path / "slow.csv", compiled=False)
+    a = np.genfromtxt(tmp_path / "fast.csv", delimiter=",", names=True)
+    b = np.genfromtxt(tmp_path / "slow.csv", delimiter=",", names=True)
+    assert len(a) == len(b) > 100
+    for name in a.dtype.names:
+        if name.startswith(("cop_", "cmp_true")):
+            assert np.nanmax(np.abs(a[name] - b[name])) < 1e-4, name
+        else:
+            assert np.array_equal(a[name], b[name], equal_nan=True), name
+    for key, value in slow.items():
+        if key.startswith(("cop_", "cmp_")):
+            assert fast[key] == pytest.approx(value, abs=1e-4), key
+        else:
+            assert fast[key] == value, key
+
+
+def test_pushes_the_compiled_loop_leaves_to_python(surena):
+    from app.pushtest import PushTestSpec, compilable
+
+    push = PushRequest(impulse=1.0)
+    assert not compilable(PushTestSpec(push=push, realism=Realism.typical()))
+    assert not compilable(PushTestSpec(push=push, priority=True))
+    assert not compilable(PushTestSpec(push=push, strategies=frozenset({"ankle", "hip", "arm", "step"})))
+    assert compilable(PushTestSpec(push=push, controller=False, strategies=frozenset({"ankle", "step"})))

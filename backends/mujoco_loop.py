@@ -1,0 +1,148 @@
+"""The headless push test's closed loop, compiled: controller and MuJoCo with no interpreter
+between the ticks.
+
+A push test in Python costs about twice its physics: between two ``mj_step`` calls the
+interpreter runs the glue of the controller, the backend and the scoring, and it evicts
+the physics' working set from the caches on the way. This module runs the same ticks in
+one compiled call: the controller's own kernels (:mod:`controller.kernels`: sensor checks,
+estimator, CP filter, group laws, limiter) and MuJoCo's C functions, called through
+function pointers (so the compiled code is cacheable and keeps the interpreter lock).
+
+It covers the common case: a force push, no realism, no strategy priority, no stepping.
+Anything else, and anything unusual on the way (a sensor fault, a non-finite value, an
+unstable simulation), is left to the Python loop of :func:`app.pushtest.run_push_test`,
+which reruns the test from the start. ``tests/test_backend_and_estimator.py`` checks that
+both loops produce the same trace, bit for bit.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+
+import numpy as np
+from numba import njit
+
+from backends import mujoco_kernels
+from controller import kernels
+from controller.mjcalls import mujoco_library
+
+_MJ = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)
+_LIB = mujoco_library()
+MJ_STEP, MJ_STEP1, MJ_STEP2 = _MJ(("mj_step", _LIB)), _MJ(("mj_step1", _LIB)), _MJ(("mj_step2", _LIB))
+MJ_KINEMATICS, MJ_SUBTREE_VEL = _MJ(("mj_kinematics", _LIB)), _MJ(("mj_subtreeVel", _LIB))
+
+DONE, FALLEN, GAVE_UP = 0, 1, 2
+"""How :func:`run_ticks` ended: all ticks done; fallen for good; something for the Python loop."""
+
+
+@njit(cache=True, error_model="numpy")
+def run_ticks(k0: int, k1: int, push_tick: int, fns, sim, est, ctrl, push, truth, rows: np.ndarray):
+    """Ticks ``k0 .. k1 - 1`` of a push test; returns (status, ticks done up to).
+
+    ``fns``: the MuJoCo function pointers (step, step1, step2, kinematics, subtreeVel).
+    ``sim``: the simulation's pointers, views and indices; ``est``: the estimator's; ``ctrl``:
+    the controller's gains, limits and state; ``push``: the push and its state (updated in
+    place); ``truth``: what the scoring needs. Each row of ``rows`` is the push test's trace
+    row of that tick.
+    """
+    step, step1, step2, kinematics, subtree_vel = fns
+    (m, d, clock, n_substeps, qpos, qvel, sensordata, ctrl_view, xfrc, xpos, xmat, xipos, subtree_com, subtree_linvel,
+     warning_number, bad_warnings, q_adr, qd_adr, act_adr, s_quat, s_gyro, s_acc, ctrl_lo, ctrl_hi) = sim
+    m_est, d_est, est_qpos, est_q_adr, kin, alpha_vel, alpha_rate, omega, dt, foot_anchor, filt = est
+    (kp, kd, scale, axis, cp_ref, q_base, sign_matrix, q_min, q_max, last, max_step, sensor_state, q_prev,
+     imu_prev, max_joint_step, frozen_ticks) = ctrl
+    push_force, push_point, push_body, push_state = push
+    (root, feet, feet_xy0, truth_omega, fall_tilt, min_com_z, foot_sensors, floor_sensor) = truth
+    n_feet = feet.shape[0]
+    for k in range(k0, k1):
+        # -- the controller (BalanceController.step) ------------------------------------------
+        q = qpos[q_adr]
+        qd = qvel[qd_adr]
+        quat = sensordata[s_quat:s_quat + 4].copy()
+        gyro = sensordata[s_gyro:s_gyro + 3].copy()
+        accel = sensordata[s_acc:s_acc + 3].copy()
+        code, _i, _v = kernels.check_sensors(q, qd, quat, gyro, accel, q_prev, imu_prev, sensor_state,
+                                             max_joint_step, frozen_ticks)
+        if code != 0:
+            return GAVE_UP, k
+        for i in range(q_adr.shape[0]):
+            est_qpos[est_q_adr[i]] = q[i]
+        kinematics(m_est, d_est)
+        r, shift, com_e, com_vel_raw, corners, touching, fic, ftouch = kernels.estimate(
+            kin[0], kin[1], kin[2], kin[3], kin[4], kin[5], kin[6], kin[7], kin[8], kin[9], kin[10], kin[11],
+            kin[12], kin[13], kin[14], kin[15], kin[16], kin[17], quat, gyro, qd, -1, foot_anchor)
+        com_vel, cp, rate, cmp_e = kernels.filter_cp(com_e, com_vel_raw, filt, alpha_vel, alpha_rate, omega, dt)
+        if not (math.isfinite(cp[0] + cp[1] + rate[0] + rate[1])):
+            return GAVE_UP, k
+        _e, _ed, u, target = kernels.laws(kp, kd, scale, axis, cp_ref, cp, rate, q_base, sign_matrix)
+        finite, q_cmd = kernels.limit(target, q_min, q_max, last, max_step, True)  # reset() set `last`
+        if not finite:
+            return GAVE_UP, k
+        last[:] = q_cmd
+        # -- the backend (MuJoCoBackend.step) -------------------------------------------------
+        finite, q_act = mujoco_kernels.command(q_cmd, ctrl_lo, ctrl_hi)
+        if not finite:
+            return GAVE_UP, k
+        for i in range(act_adr.shape[0]):
+            ctrl_view[act_adr[i]] = q_act[i]
+        if push_state[0] > 0 or push_state[1] != 0.0:
+            for _s in range(n_substeps):
+                mujoco_kernels.apply_push(push_force, push_point, push_body, push_state, xfrc, xpos, xmat, xipos)
+                step2(m, d)
+                step1(m, d)
+        else:
+            step2(m, d)
+            for _s in range(n_substeps - 1):
+                step(m, d)
+            step1(m, d)
+        for _s in range(n_substeps):  # d.time, added up the way MuJoCo does
+            clock[0] += clock[1]
+        count, largest = mujoco_kernels.health(qvel, warning_number, bad_warnings)
+        if count != 0 or not largest <= 1e4:
+            return GAVE_UP, k
+        # -- the simulation's truth (MuJoCoBackend.ground_truth) ------------------------------
+        subtree_vel(m, d)
+        grf = np.zeros(3)
+        cop = np.full(2, np.nan)
+        moment_x = 0.0
+        moment_y = 0.0
+        n_foot_contacts = 0.0
+        for f in range(n_feet):
+            a = foot_sensors[f]
+            n_foot_contacts += sensordata[a]
+            # found, net force (3), net torque about pos (3), pos (3); the contacts lie in the
+            # floor, so the foot's centre of pressure is pos + (-T_y, T_x) / F_z.
+            fz = sensordata[a + 3]
+            for i in range(3):
+                grf[i] += sensordata[a + 1 + i]
+            moment_x += fz * sensordata[a + 7] - sensordata[a + 5]
+            moment_y += fz * sensordata[a + 8] + sensordata[a + 4]
+        if grf[2] > 1e-6:
+            cop[0] = moment_x / grf[2]
+            cop[1] = moment_y / grf[2]
+        body_on_floor = sensordata[floor_sensor] > n_foot_contacts
+        com, cvel, cp_true, cmp_true, tilt, _disp = mujoco_kernels.truth(
+            subtree_com, subtree_linvel, xmat, xpos, root, feet, feet_xy0, grf, truth_omega)
+        fallen = tilt > fall_tilt or com[2] < min_com_z or body_on_floor
+        # -- the trace row (run_push_test) ----------------------------------------------------
+        row = rows[k]
+        row[0] = clock[0]
+        for i in range(3):
+            row[1 + i] = com[i]
+        for i in range(2):
+            row[4 + i] = cp[i]
+            row[6 + i] = cp_true[i]
+            row[8 + i] = cp_ref[i]
+            row[10 + i] = cop[i]
+            row[12 + i] = cmp_e[i]
+            row[14 + i] = cmp_true[i]
+        row[16] = tilt
+        row[17] = 1.0 if fallen else 0.0
+        row[18] = push_force[0] if push_state[0] > 0 else 0.0
+        row[19] = push_force[1] if push_state[0] > 0 else 0.0
+        for g in range(u.shape[0]):
+            row[20 + g] = u[g]
+        if fallen and k > push_tick + 50:
+            return FALLEN, k + 1
+    return DONE, k1
