@@ -15,8 +15,10 @@ instant at the cost of exactly one ``mj_step`` per physics step.
 from __future__ import annotations
 
 import collections
+import copy
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -85,8 +87,31 @@ class Realism:
                    gyro_bias=0.005, latency_ticks=1, deadband=0.002, seed=seed)
 
 
+_COMPILED: dict[tuple, mujoco.MjModel] = {}
+
+
 def build_model(config: RobotConfig, ball: BallPush | None = None) -> mujoco.MjModel:
-    """Compile the robot's model with pushlab's IMU sensors (and a push ball)."""
+    """Compile the robot's model with pushlab's IMU sensors (and a push ball).
+
+    Without a ball, a copy of a model compiled before from the same file (unchanged on disk)
+    with the same IMU site, feet and time step: push tests build one simulation each, and
+    compiling took a tenth of a short test's time."""
+    if ball is not None:
+        return _compile_model(config, ball)
+    path = Path(config.model_path)
+    try:
+        stat = path.stat()
+    except OSError as exc:
+        raise ConfigError(f"cannot load model {config.model_path}: {exc}") from exc
+    key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size, config.imu_site, tuple(config.foot_bodies),
+           config.physics_dt_s)
+    model = _COMPILED.get(key)
+    if model is None:
+        model = _COMPILED[key] = _compile_model(config, ball)
+    return copy.copy(model)
+
+
+def _compile_model(config: RobotConfig, ball: BallPush | None) -> mujoco.MjModel:
     try:
         spec = mujoco.MjSpec.from_file(str(config.model_path))
     except Exception as exc:
