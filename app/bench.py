@@ -273,6 +273,11 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
     from controller.balance import BalanceController
 
     per_round = seconds / rounds
+    # The first push test of a process loads the compiled loop and kernels (numba's cache; the
+    # first ever run compiles them): timed apart, not in the rounds.
+    t0 = time.perf_counter()
+    run_push_test(config, PushTestSpec(push=PushRequest(impulse=1.0), seconds=1.0))
+    first_s = time.perf_counter() - t0
     backend = MuJoCoBackend(config)
     m, d = backend.model, backend.data
     ctrl = BalanceController(config, robot_model=backend.rm)
@@ -333,6 +338,7 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
         "push_test_sim_s_per_wall_s": round(statistics.median(test_rates), 2),
         "throughput_ratio": round(statistics.median(ratios), 3),
         "throughput_ratio_per_round": [round(x, 3) for x in ratios],
+        "first_push_test_in_process_s": round(first_s, 3),
         "replay_mj_step_sim_s_per_wall_s": round(statistics.median(replay_rates), 2),
         "throughput_ratio_vs_replay": round(statistics.median(
             [t / r for t, r in zip(test_rates, replay_rates, strict=True)]), 3),
@@ -350,6 +356,7 @@ def format_sim(r: dict) -> str:
         f"{r['raw_mj_step_sim_s_per_wall_s']} sim s/wall s -> ratio {r['throughput_ratio']}",
         f"  against mj_step replaying the same push and controls ({r['replay_mj_step_sim_s_per_wall_s']} sim s/wall s): "
         f"ratio {r['throughput_ratio_vs_replay']}",
+        f"  the first push test of a process (1 s, loading the compiled code): {r['first_push_test_in_process_s']} s",
         f"  physics per 10 ms tick {r['physics_per_control_tick_us']} us; controller step (with estimator) "
         f"p50 {r['controller_step_p50_us']} us, p99 {r['controller_step_p99_us']} us; estimator p50 "
         f"{r['estimator_p50_us']} us, p99 {r['estimator_p99_us']} us",
