@@ -362,3 +362,19 @@ def test_capture_region_and_planned_footstep_in_the_state(surena):
         assert client.post("/api/controller", json={"strategies": ["ankle", "leap"]}).status_code == 422
     finally:
         runtime.stop()
+
+
+def test_streamed_telemetry_json_is_the_same_document():
+    """The JSON export is streamed a few rows at a time (one json.dumps of it would hold the
+    interpreter lock, and the control loop, for milliseconds); it must be the same document."""
+    import json
+
+    import numpy as np
+
+    from app.telemetry import iter_json, to_json
+
+    rows = np.random.default_rng(0).normal(size=(23, 4))
+    rows[3, 2], rows[7, 0] = np.nan, np.inf
+    cols = ("t", "a", "b", "c")
+    for n in (0, 1, 10, 23):
+        assert json.loads("".join(iter_json(cols, rows[:n]))) == to_json(cols, rows[:n])

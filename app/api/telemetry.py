@@ -5,10 +5,10 @@ from __future__ import annotations
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, status
-from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
+from fastapi.responses import FileResponse, PlainTextResponse, Response, StreamingResponse
 
 from app.api.deps import RuntimeDep
-from app.telemetry import to_csv, to_json, to_mcap
+from app.telemetry import iter_json, to_csv, to_mcap
 
 router = APIRouter(prefix="/api", tags=["telemetry"])
 
@@ -26,7 +26,9 @@ def telemetry(runtime: RuntimeDep, seconds: float = Query(10.0, gt=0, le=600, al
     if format == "mcap":
         return Response(to_mcap(cols, rows, robot=runtime.config.name), media_type="application/octet-stream",
                         headers={"Content-Disposition": f'attachment; filename="{name}.mcap"'})
-    return JSONResponse(to_json(cols, rows))
+    # Streamed in chunks: one big json.dumps would hold the interpreter lock (and the control
+    # loop) for milliseconds.
+    return StreamingResponse(iter_json(cols, rows), media_type="application/json")
 
 
 @router.get("/recordings")
