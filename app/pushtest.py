@@ -18,7 +18,7 @@ import numpy as np
 
 from app.metrics import feet_tolerance_m, score_recovery
 from backends.base import BackendError, BallPush, PushRequest
-from backends.mujoco_backend import FLOOR_SENSOR, FOOT_SENSOR, MuJoCoBackend, Realism
+from backends.mujoco_backend import MuJoCoBackend, Realism
 from controller.balance import BalanceController, parse_strategies
 from controller.config import STEP, STRATEGIES, RobotConfig
 from controller.gains import Gains
@@ -89,7 +89,9 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
     n_done = None
     if compiled and compilable(spec):
         backend, ctrl, obs = _build(config, spec)
-        n_done = _run_compiled(backend, ctrl, spec, rows, push_tick)
+        from backends.mujoco_loop import run_push_ticks
+
+        n_done = run_push_ticks(backend, ctrl, spec.push, rows, push_tick)
     if n_done is None:
         rows[:] = np.nan
         backend, ctrl, obs = _build(config, spec)
@@ -172,48 +174,6 @@ def _run_python(backend: MuJoCoBackend, ctrl: BalanceController, obs, spec: Push
         if gt.fallen and k > push_tick + 50:
             break  # fallen for good; no need to watch it lie there
     return n_done, None
-
-
-def _run_compiled(backend: MuJoCoBackend, ctrl: BalanceController, spec: PushTestSpec, rows: np.ndarray,
-                  push_tick: int) -> int | None:
-    """The same ticks in :func:`backends.mujoco_loop.run_ticks`. Returns the ticks done, or None
-    when the compiled loop gave up (the caller then runs the Python loop from the start)."""
-    from backends import mujoco_loop as ml
-
-    m, d, rm, est, lim = backend.model, backend.data, backend.rm, ctrl.estimator, ctrl.limiter
-    i64 = np.int64
-    sim = (m._address, d._address, np.array([d.time, m.opt.timestep]), backend.n_substeps, d.qpos, d.qvel,
-           d.sensordata, d.ctrl, d.xfrc_applied, d.xpos, d.xmat, d.xipos, d.subtree_com, d.subtree_linvel,
-           d.warning.number, backend._bad_warnings.astype(i64), rm.qpos_adr.astype(i64), rm.dof_adr.astype(i64),
-           rm.actuator_ids.astype(i64), backend._s_quat.start, backend._s_gyro.start, backend._s_acc.start,
-           backend._ctrl_lo, backend._ctrl_hi)
-    est_t = (est.rm.model._address, est._data._address, est._data.qpos, rm.qpos_adr.astype(i64), est._kin_views,
-             est._alpha_vel, est._alpha_rate, est.omega, est.dt, est._foot_anchor, est._filter)
-    kp, kd, on = ctrl._law_vectors()
-    sc = ctrl.sensors
-    ctrl_t = (kp, kd, on, ctrl._group_axis.astype(i64), ctrl.cp_ref, ctrl._q_base, ctrl._sign_matrix, lim.q_min,
-              lim.q_max, lim._last, lim.max_step, sc._state, sc._q_prev, sc._imu_prev, float(sc.max_joint_step),
-              int(sc.frozen_ticks))
-    truth = (int(rm.root_body), rm.foot_body_ids.astype(i64), backend._foot_xy0, backend._omega,
-             float(backend.config.fall_tilt_rad), 0.5 * backend._standing_com_z,
-             np.array([m.sensor(FOOT_SENSOR.format(f)).adr[0] for f in backend.config.foot_bodies], dtype=i64),
-             int(m.sensor(FLOOR_SENSOR).adr[0]))
-    fns = (ml.MJ_STEP, ml.MJ_STEP1, ml.MJ_STEP2, ml.MJ_KINEMATICS, ml.MJ_SUBTREE_VEL)
-    idle = (np.zeros(3), np.zeros(3), int(rm.push_body), np.zeros(2))
-    status, k = ml.run_ticks(0, min(push_tick, len(rows)), push_tick, fns, sim, est_t, ctrl_t, idle, truth, rows)
-    if status == ml.GAVE_UP:
-        return None
-    if status == ml.FALLEN or k >= len(rows):
-        return k
-    backend.push(spec.push)
-    push = (backend._push_force.astype(float), backend._push_point_local.astype(float), int(backend._push_body),
-            np.array([float(backend._push_steps_left), 0.0]))
-    status, k = ml.run_ticks(push_tick, len(rows), push_tick, fns, sim, est_t, ctrl_t, push, truth, rows)
-    if status == ml.GAVE_UP:
-        return None
-    # Leave the backend as the Python loop would (the scoring reads the final state).
-    backend._push_steps_left, backend._wrench_on = int(push[3][0]), bool(push[3][1])
-    return k
 
 
 def write_trace(path: str | Path, columns: Iterable[str], rows: np.ndarray) -> None:

@@ -24,7 +24,10 @@ import numpy as np
 from numba import njit
 
 from backends import mujoco_kernels
+from backends.base import PushRequest
+from backends.mujoco_backend import FLOOR_SENSOR, FOOT_SENSOR, MuJoCoBackend
 from controller import kernels
+from controller.balance import BalanceController
 from controller.mjcalls import mujoco_library
 
 _MJ = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)
@@ -146,3 +149,47 @@ def run_ticks(k0: int, k1: int, push_tick: int, fns, sim, est, ctrl, push, truth
         if fallen and k > push_tick + 50:
             return FALLEN, k + 1
     return DONE, k1
+
+
+def run_push_ticks(backend: MuJoCoBackend, ctrl: BalanceController, push: PushRequest, rows: np.ndarray,
+                   push_tick: int) -> int | None:
+    """A push test's ticks in :func:`run_ticks`, on a backend and controller just reset; the
+    push starts at ``push_tick``. Fills ``rows`` (the trace) and returns the ticks done, or None
+    when the compiled loop gave up (the caller then runs the Python loop from the start).
+
+    The tuples are views of the objects' own state (the kernels update it in place), in the
+    order :func:`run_ticks` unpacks them."""
+    m, d, rm, est, lim, sc = backend.model, backend.data, backend.rm, ctrl.estimator, ctrl.limiter, ctrl.sensors
+    i64 = np.int64
+    sim = (m._address, d._address, np.array([d.time, m.opt.timestep]), backend.n_substeps, d.qpos, d.qvel,
+           d.sensordata, d.ctrl, d.xfrc_applied, d.xpos, d.xmat, d.xipos, d.subtree_com, d.subtree_linvel,
+           d.warning.number, backend._bad_warnings.astype(i64), rm.qpos_adr.astype(i64), rm.dof_adr.astype(i64),
+           rm.actuator_ids.astype(i64), backend._s_quat.start, backend._s_gyro.start, backend._s_acc.start,
+           backend._ctrl_lo, backend._ctrl_hi)
+    est_t = (est.rm.model._address, est._data._address, est._data.qpos, rm.qpos_adr.astype(i64), est._kin_views,
+             est._alpha_vel, est._alpha_rate, est.omega, est.dt, est._foot_anchor, est._filter)
+    kp, kd, on = ctrl._law_vectors()
+    ctrl_t = (kp, kd, on, ctrl._group_axis.astype(i64), ctrl.cp_ref, ctrl._q_base, ctrl._sign_matrix, lim.q_min,
+              lim.q_max, lim._last, lim.max_step, sc._state, sc._q_prev, sc._imu_prev, float(sc.max_joint_step),
+              int(sc.frozen_ticks))
+    truth = (int(rm.root_body), rm.foot_body_ids.astype(i64), backend._foot_xy0, backend._omega,
+             float(backend.config.fall_tilt_rad), 0.5 * backend._standing_com_z,
+             np.array([m.sensor(FOOT_SENSOR.format(f)).adr[0] for f in backend.config.foot_bodies], dtype=i64),
+             int(m.sensor(FLOOR_SENSOR).adr[0]))
+    fns = (MJ_STEP, MJ_STEP1, MJ_STEP2, MJ_KINEMATICS, MJ_SUBTREE_VEL)
+    idle = (np.zeros(3), np.zeros(3), int(rm.push_body), np.zeros(2))
+    status, k = run_ticks(0, min(push_tick, len(rows)), push_tick, fns, sim, est_t, ctrl_t, idle, truth, rows)
+    if status == GAVE_UP:
+        return None
+    if status == FALLEN or k >= len(rows):
+        return k
+    backend.push(push)
+    state = np.array([float(backend._push_steps_left), 0.0])
+    pushing = (backend._push_force.astype(float), backend._push_point_local.astype(float), int(backend._push_body),
+               state)
+    status, k = run_ticks(push_tick, len(rows), push_tick, fns, sim, est_t, ctrl_t, pushing, truth, rows)
+    if status == GAVE_UP:
+        return None
+    # Leave the backend as the Python loop would (the scoring reads the final state).
+    backend._push_steps_left, backend._wrench_on = int(state[0]), bool(state[1])
+    return k

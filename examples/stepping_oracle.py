@@ -36,13 +36,30 @@ from controller.balance import BalanceController  # noqa: E402
 from robots import resolve_robot  # noqa: E402
 
 
-def run(config, impulse: float, *, shift_s: float, target_dx: float | None, trigger_tick: int,  # noqa: ANN001
-        push_tick: int = 100, ticks: int = 400) -> str:
+def _stand(config, shift_s: float):  # noqa: ANN001, ANN202
+    """A standing robot with the stepping strategy on (and this weight shift before a step)."""
     config = dataclasses.replace(config, stepping=dataclasses.replace(config.stepping, shift_s=shift_s))
     backend = MuJoCoBackend(config)
     obs = backend.reset()
     ctrl = BalanceController(config, robot_model=backend.rm, strategies="ankle,hip,arm,step")
     ctrl.reset(obs.q)
+    return config, backend, ctrl, obs
+
+
+def _force_one_step(stepper, k: int, trigger_tick: int, planned_trigger) -> None:  # noqa: ANN001
+    """The stepper's trigger for tick ``k``: a step at ``trigger_tick``, no other for 0.6 s,
+    then the planned trigger again."""
+    if trigger_tick <= k < trigger_tick + 2:
+        stepper.outside_region = lambda cp, polygon: 1.0  # step now
+    elif k < trigger_tick + 60:
+        stepper.outside_region = lambda cp, polygon: -1.0  # and only this one step
+    else:
+        stepper.outside_region = planned_trigger
+
+
+def run(config, impulse: float, *, shift_s: float, target_dx: float | None, trigger_tick: int,  # noqa: ANN001
+        push_tick: int = 100, ticks: int = 400) -> str:
+    config, backend, ctrl, obs = _stand(config, shift_s)
     stepper = ctrl.stepper
     if target_dx is not None:
         stepper._plan_target = lambda est, anchors: anchors[stepper.swing_foot] + np.array([target_dx, 0.0])
@@ -52,12 +69,7 @@ def run(config, impulse: float, *, shift_s: float, target_dx: float | None, trig
     for k in range(ticks):
         if k == push_tick:
             backend.push(PushRequest(impulse=impulse, duration=0.1, direction_deg=0.0))
-        if trigger_tick <= k < trigger_tick + 2:
-            stepper.outside_region = lambda cp, polygon: 1.0  # step now
-        elif k < trigger_tick + 60:
-            stepper.outside_region = lambda cp, polygon: -1.0  # and only this one step
-        else:
-            stepper.outside_region = planned_trigger
+        _force_one_step(stepper, k, trigger_tick, planned_trigger)
         step = ctrl.step(obs)
         obs = backend.step(step.command)
         truth = backend.ground_truth()
@@ -75,12 +87,8 @@ def run(config, impulse: float, *, shift_s: float, target_dx: float | None, trig
 def trace(config, impulse: float, push_tick: int = 100) -> None:  # noqa: ANN001
     from backends.mujoco_backend import FOOT_SENSOR
 
-    config = dataclasses.replace(config, stepping=dataclasses.replace(config.stepping, shift_s=0.0))
-    backend = MuJoCoBackend(config)
-    obs = backend.reset()
+    config, backend, ctrl, obs = _stand(config, 0.0)
     m, d = backend.model, backend.data
-    ctrl = BalanceController(config, robot_model=backend.rm, strategies="ankle,hip,arm,step")
-    ctrl.reset(obs.q)
     stepper = ctrl.stepper
     planned_trigger = stepper.outside_region
     sole = backend.rm.sole_geom_ids
@@ -88,12 +96,7 @@ def trace(config, impulse: float, push_tick: int = 100) -> None:  # noqa: ANN001
     for k in range(push_tick + 100):
         if k == push_tick:
             backend.push(PushRequest(impulse=impulse, duration=0.1, direction_deg=0.0))
-        if push_tick + 1 <= k < push_tick + 3:
-            stepper.outside_region = lambda cp, polygon: 1.0  # step now
-        elif k < push_tick + 60:
-            stepper.outside_region = lambda cp, polygon: -1.0  # and only this one step
-        else:
-            stepper.outside_region = planned_trigger
+        _force_one_step(stepper, k, push_tick + 1, planned_trigger)
         step = ctrl.step(obs)
         obs = backend.step(step.command)
         truth = backend.ground_truth()
