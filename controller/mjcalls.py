@@ -5,8 +5,8 @@ threads (the web server, the dashboard) each release is a hand-over: the control
 then waits for the lock again, up to a switch interval (``sys.setswitchinterval``) per
 call, and a tick makes several calls. Measured with one busy thread and a 0.2 ms interval
 (``python examples/interpreter_lock.py``): ``mj_step`` through the bindings 321-396 µs a
-call, through this module 57-66 µs (alone both about 25 µs). These calls take microseconds; holding the lock through them is
-cheaper than giving it away.
+call, through this module 57-66 µs (alone both about 25 µs). These calls take
+microseconds; holding the lock through them is cheaper than giving it away.
 
 The functions are the same library the bindings load (``ctypes.PyDLL`` keeps the lock).
 An ``mju_error`` inside one of them (MuJoCo's fatal errors: an exhausted arena, a corrupt
