@@ -28,7 +28,7 @@ from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequ
 from controller.config import RobotConfig
 from controller.errors import ConfigError
 from controller.estimator import _as_slice, _f64
-from controller.mjcalls import LockedCalls
+from controller.mjcalls import LockedCalls, ReleasingCalls
 from controller.model import RobotModel
 from controller.types import Command, Observation
 
@@ -198,7 +198,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
     """
 
     def __init__(self, config: RobotConfig, *, realism: Realism | None = None,
-                 ball: BallPush | None = None) -> None:
+                 ball: BallPush | None = None, keep_lock: bool = True) -> None:
         self.config = config
         self.realism = realism or Realism()
         self.ball = ball
@@ -241,7 +241,9 @@ class MuJoCoBackend(Backend, SimulationExtras):
         self._pyramidal = m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
         # Views of the MjData buffers the tick touches, made once (they live as long as the data).
         d = self.data
-        self._calls = LockedCalls(m, d)
+        # The control loop keeps the interpreter lock through MuJoCo's calls (controller.mjcalls);
+        # a simulation whose process must answer from another thread meanwhile lets it go.
+        self._calls = LockedCalls(m, d) if keep_lock else ReleasingCalls(m, d)
         self._ctrl_view, self._qvel_view, self._warning_view = d.ctrl, d.qvel, d.warning.number
         self._qpos_view, self._sensor_view = d.qpos, d.sensordata
         self._act_index = _as_slice(self.rm.actuator_ids)

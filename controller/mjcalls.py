@@ -64,3 +64,28 @@ class LockedCalls:
 
     def subtree_vel(self) -> None:
         self._subtree_vel(self._m, self._d)
+
+
+class ReleasingCalls:
+    """The same functions through the ``mujoco`` bindings, which let the lock go during each
+    call: for a process whose other threads must answer while the physics runs (the virtual
+    Dynamixel robot serves its bus from another thread)."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self._m, self._d = model, data
+
+    def step(self, nstep: int = 1) -> None:
+        if nstep > 0:
+            mujoco.mj_step(self._m, self._d, nstep)
+
+    def step1(self) -> None:
+        mujoco.mj_step1(self._m, self._d)
+
+    def step2(self) -> None:
+        mujoco.mj_step2(self._m, self._d)
+
+    def kinematics(self) -> None:
+        mujoco.mj_kinematics(self._m, self._d)
+
+    def subtree_vel(self) -> None:
+        mujoco.mj_subtreeVel(self._m, self._d)

@@ -113,7 +113,11 @@ class VirtualRobot:
         # values every step: servos act on a goal within a millisecond, not at the next 10 ms.
         from dataclasses import replace
 
-        self.sim = MuJoCoBackend(replace(config, control_period_s=config.physics_dt_s))
+        # keep_lock=False: the bus thread answers the SDK while the physics steps.
+        self.sim = MuJoCoBackend(replace(config, control_period_s=config.physics_dt_s), keep_lock=False)
+        # One step before the bus opens: the first loads the backend's compiled kernels (a few
+        # hundred ms with the interpreter lock held), which would time out the first packets.
+        self.sim.step(Command(self.sim.rm.q_nominal))
         self._obs = self.sim.reset()
         self.servos: dict[int, tuple[ServoConfig, VirtualDevice]] = {}
         for s in self.dx.servos:
