@@ -27,8 +27,8 @@ from backends import mujoco_kernels
 from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequest, SimulationExtras
 from controller.config import RobotConfig
 from controller.errors import ConfigError
-from controller.estimator import _as_slice, _f64
-from controller.mjcalls import LockedCalls, ReleasingCalls
+from controller.kernels import as_f64, as_slice
+from controller.mjcalls import MjCalls
 from controller.model import RobotModel
 from controller.types import Command, Observation
 
@@ -243,14 +243,14 @@ class MuJoCoBackend(Backend, SimulationExtras):
         d = self.data
         # The control loop keeps the interpreter lock through MuJoCo's calls (controller.mjcalls);
         # a simulation whose process must answer from another thread meanwhile lets it go.
-        self._calls = LockedCalls(m, d) if keep_lock else ReleasingCalls(m, d)
+        self._calls = MjCalls(m, d, keep_lock=keep_lock)
         self._ctrl_view, self._qvel_view, self._warning_view = d.ctrl, d.qvel, d.warning.number
         self._qpos_view, self._sensor_view = d.qpos, d.sensordata
-        self._act_index = _as_slice(self.rm.actuator_ids)
+        self._act_index = as_slice(self.rm.actuator_ids)
         self._truth_views = (d.subtree_com, d.subtree_linvel, d.xmat, d.xpos, int(self.rm.root_body),
                              self.rm.foot_body_ids.astype(np.int64))
-        self._q_index = _as_slice(self.rm.qpos_adr)
-        self._qd_index = _as_slice(self.rm.dof_adr)
+        self._q_index = as_slice(self.rm.qpos_adr)
+        self._qd_index = as_slice(self.rm.dof_adr)
         self._omega = math.sqrt(9.81 / self.rm.standing_pose().com_height)
         self._bad_warning_count = 0
         self._closed = False
@@ -293,7 +293,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
     def step(self, command: Command) -> Observation:
         if self._closed:
             raise BackendError("the simulation is closed")
-        q = _f64(command.q_target)
+        q = as_f64(command.q_target)
         if q.shape != (self.rm.n_joints,):
             raise BackendError(f"command must be {self.rm.n_joints} finite joint targets")
         if self._stopped_at is not None:

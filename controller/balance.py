@@ -24,8 +24,9 @@ import numpy as np
 from controller import kernels
 from controller.config import ALL_STRATEGIES, STEP, STRATEGIES, RobotConfig
 from controller.errors import ConfigError, SafetyError
-from controller.estimator import Estimate, Estimator, _f64
+from controller.estimator import Estimate, Estimator
 from controller.gains import Gains
+from controller.kernels import as_f64
 from controller.model import RobotModel, signed_distance_to_polygon
 from controller.sensors import SensorCheck
 from controller.stepping import Stepper, StepPlan
@@ -93,7 +94,7 @@ class CommandLimiter:
 
     def __call__(self, q_target: np.ndarray) -> np.ndarray:
         last = self._last
-        finite, q = kernels.limit(_f64(q_target), self.q_min, self.q_max, self._zeros if last is None else last,
+        finite, q = kernels.limit(as_f64(q_target), self.q_min, self.q_max, self._zeros if last is None else last,
                                   self.max_step, last is not None)
         if not finite:
             raise SafetyError("refusing a joint target that is not finite")

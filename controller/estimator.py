@@ -28,7 +28,8 @@ import numpy as np
 
 from controller import kernels
 from controller.config import RobotConfig
-from controller.mjcalls import LockedCalls
+from controller.kernels import as_f64, as_slice
+from controller.mjcalls import MjCalls
 from controller.model import GRAVITY, RobotModel, convex_hull_xy
 from controller.types import Observation
 
@@ -40,20 +41,6 @@ def lowpass_alpha(cutoff_hz: float, dt: float) -> float:
     """Smoothing factor of a first-order low-pass filter sampled every ``dt`` [s]."""
     tau = 1.0 / (2.0 * math.pi * cutoff_hz)
     return dt / (dt + tau)
-
-
-def _as_slice(index: np.ndarray) -> slice | np.ndarray:
-    """``index`` as a slice when it is a run of consecutive integers, else unchanged."""
-    if len(index) and np.all(np.diff(index) == 1):
-        return slice(int(index[0]), int(index[-1]) + 1)
-    return index
-
-
-def _f64(a: np.ndarray) -> np.ndarray:
-    """``a`` as a contiguous float64 array (itself when it already is one: no copy)."""
-    if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous:
-        return a
-    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def quat_to_mat(quat_wxyz: np.ndarray) -> np.ndarray:
@@ -132,9 +119,9 @@ class Estimator:
         self._qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
         self._data.qpos[:] = self._qpos
         self._qpos_view = self._data.qpos  # a view of the MjData buffer, made once
-        self._calls = LockedCalls(m, self._data)
+        self._calls = MjCalls(m, self._data)
         # Joint addresses as slices where they are contiguous (a slice copy is cheaper).
-        self._qpos_index = _as_slice(self.rm.qpos_adr)
+        self._qpos_index = as_slice(self.rm.qpos_adr)
         self._n_feet = len(self.rm.foot_body_ids)
         # Per foot, which of the flattened (n_soles * 8) corners are its own.
         corner_foot = np.repeat(self.rm.sole_foot, 8)
@@ -210,7 +197,7 @@ class Estimator:
         self._calls.kinematics()
         swing = -1 if self.swing_foot is None else int(self.swing_foot)
         r, shift, com, com_vel_raw, corners, touching, feet_in_contact, feet_touching = kernels.estimate(
-            *self._kin_views, _f64(obs.imu_quat), _f64(obs.gyro), _f64(obs.qd), swing, self._foot_anchor)
+            *self._kin_views, as_f64(obs.imu_quat), as_f64(obs.gyro), as_f64(obs.qd), swing, self._foot_anchor)
         com_vel, cp, cp_rate, cmp = kernels.filter_cp(com, com_vel_raw, self._filter, self._alpha_vel,
                                                       self._alpha_rate, self.omega, self.dt)
         self._last_rotation, self._last_shift = r, shift

@@ -30,6 +30,22 @@ from numba import njit
 _OPTS = {"cache": True, "fastmath": False, "error_model": "numpy"}
 
 
+def as_f64(a: np.ndarray) -> np.ndarray:
+    """``a`` as a contiguous float64 array, what the kernels are compiled for (itself when it
+    already is one: no copy)."""
+    if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` as a slice when it is a run of consecutive integers, else unchanged (a slice
+    copy is cheaper than a gather)."""
+    if len(index) and np.all(np.diff(index) == 1):
+        return slice(int(index[0]), int(index[-1]) + 1)
+    return index
+
+
 @njit(**_OPTS)
 def quat_to_mat(q: np.ndarray, out: np.ndarray) -> None:
     """Rotation matrix (3, 3) of a quaternion (wxyz), normalised first."""

@@ -38,17 +38,32 @@ for _name in ("mj_step", "mj_step1", "mj_step2", "mj_kinematics", "mj_subtreeVel
     getattr(_LIB, _name).restype = None
 
 
-class LockedCalls:
-    """The per-tick MuJoCo functions bound to one model and data."""
+class MjCalls:
+    """The per-tick MuJoCo functions bound to one model and data.
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    Args:
+        keep_lock: Through ``ctypes.PyDLL``, keeping the interpreter lock (the control loop).
+            False: through the ``mujoco`` bindings, which let it go during each call, for a
+            process whose other threads must answer while the physics runs (the virtual
+            Dynamixel robot serves its bus from another thread).
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, *, keep_lock: bool = True) -> None:
+        self.keep_lock = keep_lock
         self._objects = (model, data)  # the pointers below live as long as these do
-        self._m = ctypes.c_void_p(model._address)
-        self._d = ctypes.c_void_p(data._address)
-        self._step, self._step1, self._step2 = _LIB.mj_step, _LIB.mj_step1, _LIB.mj_step2
-        self._kinematics, self._subtree_vel = _LIB.mj_kinematics, _LIB.mj_subtreeVel
+        if keep_lock:
+            self._m, self._d, lib = ctypes.c_void_p(model._address), ctypes.c_void_p(data._address), _LIB
+        else:
+            self._m, self._d, lib = model, data, mujoco  # the bindings have the same names
+        self._step, self._step1, self._step2 = lib.mj_step, lib.mj_step1, lib.mj_step2
+        self._kinematics, self._subtree_vel = lib.mj_kinematics, lib.mj_subtreeVel
 
     def step(self, nstep: int = 1) -> None:
+        if nstep <= 0:
+            return
+        if not self.keep_lock:
+            self._step(self._m, self._d, nstep)
+            return
         m, d, f = self._m, self._d, self._step
         for _ in range(nstep):
             f(m, d)
@@ -64,28 +79,3 @@ class LockedCalls:
 
     def subtree_vel(self) -> None:
         self._subtree_vel(self._m, self._d)
-
-
-class ReleasingCalls:
-    """The same functions through the ``mujoco`` bindings, which let the lock go during each
-    call: for a process whose other threads must answer while the physics runs (the virtual
-    Dynamixel robot serves its bus from another thread)."""
-
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        self._m, self._d = model, data
-
-    def step(self, nstep: int = 1) -> None:
-        if nstep > 0:
-            mujoco.mj_step(self._m, self._d, nstep)
-
-    def step1(self) -> None:
-        mujoco.mj_step1(self._m, self._d)
-
-    def step2(self) -> None:
-        mujoco.mj_step2(self._m, self._d)
-
-    def kinematics(self) -> None:
-        mujoco.mj_kinematics(self._m, self._d)
-
-    def subtree_vel(self) -> None:
-        mujoco.mj_subtreeVel(self._m, self._d)

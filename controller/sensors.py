@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from controller import kernels
-from controller.estimator import _f64
+from controller.kernels import as_f64
 from controller.types import Observation
 
 
@@ -38,8 +38,8 @@ class SensorCheck:
 
     def __call__(self, obs: Observation) -> str | None:
         """None when the observation is usable, else what is wrong with it."""
-        q, qd = _f64(obs.q), _f64(obs.qd)
-        quat, gyro, accel = _f64(obs.imu_quat), _f64(obs.gyro), _f64(obs.accel)
+        q, qd = as_f64(obs.q), as_f64(obs.qd)
+        quat, gyro, accel = as_f64(obs.imu_quat), as_f64(obs.gyro), as_f64(obs.accel)
         if q.shape != (self.n_joints,) or qd.shape != (self.n_joints,):
             return f"expected {self.n_joints} joint readings"
         if quat.shape != (4,) or gyro.shape != (3,) or accel.shape != (3,):

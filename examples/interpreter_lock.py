@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.telemetry import iter_json, to_json  # noqa: E402
 from backends.mujoco_backend import MuJoCoBackend  # noqa: E402
-from controller.mjcalls import LockedCalls  # noqa: E402
+from controller.mjcalls import MjCalls  # noqa: E402
 from robots import resolve_robot  # noqa: E402
 
 
@@ -39,7 +39,7 @@ def main() -> int:
     sys.setswitchinterval(0.0002)  # as pushlab serve sets it
     backend = MuJoCoBackend(resolve_robot("surena_mini"))
     m, d = backend.model, backend.data
-    locked = LockedCalls(m, d)
+    locked = MjCalls(m, d)
     print(f"mj_step alone: bindings {per_call_us(lambda: mujoco.mj_step(m, d)):.1f} us, "
           f"kept lock {per_call_us(locked.step):.1f} us")
     stop = threading.Event()
