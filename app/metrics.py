@@ -39,11 +39,14 @@ class RecoveryScore:
         return {k: clean(v) for k, v in self.__dict__.items()}
 
 
-def feet_tolerance_m(config, strategies) -> float:  # noqa: ANN001 - RobotConfig, a set of names
+def feet_tolerance_m(config, strategies, steps: int | None = None) -> float:  # noqa: ANN001 - RobotConfig, names
     """How far a foot may move in a recovery: the configured slip tolerance, or any distance
-    when the stepping strategy is on (a step moves a foot on purpose; then recovering means
-    standing, settled on the new feet)."""
-    return math.inf if "step" in strategies else config.feet_tolerance_m
+    when the stepping strategy is on and stepped (a step moves a foot on purpose; then
+    recovering means standing, settled on the new feet). ``steps`` None: not known, and a
+    robot that may step is given the benefit of the doubt. A foot that slid with no step
+    taken is a slip, stepping strategy or not."""
+    stepped = "step" in strategies and (steps is None or steps > 0)
+    return math.inf if stepped else config.feet_tolerance_m
 
 
 def _outside(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
@@ -53,7 +56,8 @@ def _outside(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
 def score_recovery(*, t: np.ndarray, cp: np.ndarray, cp_ref: np.ndarray, tilt: np.ndarray,
                    fallen: np.ndarray, onset_s: float, polygon: np.ndarray,
                    settle_radius_m: float, feet_displacement_m: float, feet_tolerance_m: float,
-                   cop: np.ndarray | None = None, cmp: np.ndarray | None = None) -> RecoveryScore:
+                   cop: np.ndarray | None = None, cmp: np.ndarray | None = None,
+                   cp_est: np.ndarray | None = None) -> RecoveryScore:
     """Score one push from per-tick arrays.
 
     Args:
@@ -65,14 +69,22 @@ def score_recovery(*, t: np.ndarray, cp: np.ndarray, cp_ref: np.ndarray, tilt: n
         settle_radius_m: The CP is settled within this distance of the reference.
         feet_displacement_m: Largest horizontal displacement of a foot [m].
         cop, cmp: Optional (n, 2) [m], for their excursions from the reference and polygon.
+        cp_est: The controller's own CP estimate, (n, 2), for a run in which the feet moved
+            (a step): the reference then lives in the estimate's frame, which the step has
+            shifted by centimetres against the world's. Settled then means the estimate is
+            within the radius of the reference *and* the true CP within the radius of where
+            it ends (it came to rest).
     """
     after = t >= onset_s - 1e-9
     err = np.linalg.norm(cp - cp_ref, axis=1)
+    settle_err = err
+    if cp_est is not None and len(cp):
+        settle_err = np.maximum(np.linalg.norm(cp_est - cp_ref, axis=1), np.linalg.norm(cp - cp[-1], axis=1))
     fell_idx = np.flatnonzero(fallen & after)
     fell_at = float(t[fell_idx[0]]) if len(fell_idx) else None
     settle: float | None = None
     if fell_at is None:
-        outside = np.flatnonzero(after & (err > settle_radius_m))
+        outside = np.flatnonzero(after & (settle_err > settle_radius_m))
         if len(outside) == 0:
             settle = 0.0
         elif outside[-1] < len(t) - 1:

@@ -115,8 +115,10 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
         tilt=rows[:, c["tilt"]], fallen=fallen, onset_s=onset,
         polygon=stand_polygon, settle_radius_m=config.settle_radius_m,
         feet_displacement_m=backend.ground_truth().feet_displacement,
-        feet_tolerance_m=feet_tolerance_m(config, spec.strategies if spec.controller else ()),
+        feet_tolerance_m=feet_tolerance_m(config, spec.strategies if spec.controller else (),
+                                          ctrl.stepper.steps if stepping and ctrl.stepper is not None else 0),
         cop=xy("cop"), cmp=xy("cmp_true"),
+        cp_est=xy("cp_est") if stepping and ctrl.stepper is not None and ctrl.stepper.steps else None,
     )
     est_err = np.linalg.norm(xy("cp_est") - xy("cp_true"), axis=1)
     before = t < onset

@@ -161,7 +161,8 @@ class TrialBook:
             t=t, cp=cp, cp_ref=cp_ref, tilt=rows[:, c["tilt"]], fallen=rows[:, c["fallen"]] > 0.5,
             onset_s=onset if onset is not None else float(t[0]), polygon=runtime.standing_polygon(),
             settle_radius_m=runtime.config.settle_radius_m, feet_displacement_m=max(feet, 0.0),
-            feet_tolerance_m=feet_tolerance_m(runtime.config, trial.strategies if trial.enabled else ()),
+            feet_tolerance_m=feet_tolerance_m(runtime.config, trial.strategies if trial.enabled else (),
+                                              runtime.controller.stepper.steps if runtime.controller.stepper else 0),
             cop=rows[:, [c["cop_x"], c["cop_y"]]], cmp=cmp,
         )
         trial.onset_s = onset

@@ -247,18 +247,21 @@ class BalanceController:
         if self.enabled and STEP in self.strategies and self.stepper is not None:
             stepper = self._stepper
             legs, new_base = stepper.update(est, self.estimator.foot_anchors, self._polygon, self._q_base,
-                                            self.config.control_period_s)
+                                            self.config.control_period_s, obs.q)
             # The estimator trusts the planner's contact schedule: the swinging foot is no anchor.
-            self.estimator.swing_foot = stepper.swing_foot if stepper.phase == "swing" else None
+            self.estimator.swing_foot = stepper.unanchored_foot
             plan = stepper.plan if legs else None
             if legs:  # the legs are the step's; the arms keep balancing
                 u = u * self._group_is_arm
+            elif stepper.steps:  # after a step the leg laws come back by this share
+                u = u * (self._group_is_arm + (1.0 - self._group_is_arm) * stepper.sc.legs_after_step)
             if new_base is not None:
                 self._q_base = new_base
                 anchors = self.estimator.foot_anchors
                 self._polygon = stepper.support_polygon(anchors)
-                self.cp_ref = anchors.mean(axis=0) + np.asarray(self.config.cp_ref_offset_xy)
-            if legs or new_base is not None:
+                rest = stepper.rest_xy if stepper.rest_xy is not None else anchors.mean(axis=0)
+                self.cp_ref = rest + np.asarray(self.config.cp_ref_offset_xy)
+            if legs or new_base is not None or stepper.steps:
                 target = self._q_base + self._sign_matrix @ u
         for foot, q_leg in legs.items():
             target[stepper.ik.joint_index[foot]] = q_leg

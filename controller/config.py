@@ -85,15 +85,35 @@ class SteppingConfig:
         max_forward_m, max_backward_m: Reach of the swing foot ahead of / behind the
             stance foot [m] (sole centre to sole centre).
         max_outward_m: How much wider than the standing stance a step may be [m].
+        min_outward_m: How much wider it is at least [m].
         landing_s: After touch-down, the time to bring the pelvis over the new support
             polygon before the balance laws take over again [s].
         crouch_m: How far the stance leg lowers the pelvis during the swing [m] (0: the
             stance leg holds its angles).
-        shift_s: Before lift-off, the time to move the pelvis over the stance foot [s] (0: lift
-            at once).
-        shift_fraction: How far, as a fraction of the way to the stance foot's centre.
         lookahead_s: The step is triggered by the CP this far ahead on its current rate
             (a push still acting keeps the CP moving; waiting for it costs the step).
+        lift_fraction: The swing foot reaches its apex this fraction into the swing.
+        lower_fraction: It comes down over this last fraction of the swing.
+        travel_start: Its travel along the floor starts this fraction into the swing (lift
+            first: a foot still loaded drags on the floor).
+        lead_s: The swing leg's joint targets run ahead of the planned angles by this many
+            seconds of their rate (a position servo lags its target).
+        lean_rad: During the swing the stance leg holds the pelvis pitched this far toward
+            the step (negative: away from it).
+        landing_mix: After touch-down the pelvis goes from over the middle of the feet (0)
+            toward over the CP seen at touch-down (1), between the feet.
+        landing_drop_m: And this much lower than at touch-down [m].
+        max_steps: Steps it takes at most until the next reset.
+        lateral_steps: Whether it steps for a CP that leaves the capture region sideways
+            (``max_backward_m`` 0: it never steps back).
+        legs_after_step: The share of the ankle and hip laws on the legs once a step has
+            landed, until the next reset (0: the legs hold the landing pose; the arms keep
+            balancing). Not used with ``landing_kp``/``landing_kd``.
+        yaw_hold: How firmly the legs hold the pelvis to its heading at the first step, 0..1
+            (0: to the heading it has, which the swing's twist then turns).
+        landing_kp, landing_kd: From touch-down on, the legs move the pelvis against the CP
+            error [m per m] and its rate [m*s per m] (the ankle strategy, for any stance);
+            both 0: the landing pose is held.
     """
 
     legs: tuple[tuple[str, ...], ...]
@@ -105,8 +125,20 @@ class SteppingConfig:
     landing_s: float = 0.3
     lookahead_s: float = 0.1
     crouch_m: float = 0.0
-    shift_s: float = 0.0
-    shift_fraction: float = 0.7
+    min_outward_m: float = 0.0
+    lift_fraction: float = 0.5
+    lower_fraction: float = 0.5
+    travel_start: float = 0.0
+    lead_s: float = 0.0
+    lean_rad: float = 0.0
+    landing_mix: float = 0.0
+    landing_drop_m: float = 0.0
+    legs_after_step: float = 1.0
+    landing_kp: float = 0.0
+    yaw_hold: float = 1.0
+    landing_kd: float = 0.0
+    max_steps: int = 100
+    lateral_steps: bool = True
 
 
 @dataclass(frozen=True)
@@ -191,6 +223,13 @@ def _num(table: Mapping[str, Any], key: str, where: str, default: float | None =
         bracket = "(" if lo_open else "["
         raise ConfigError(f"{where}.{key} = {value} is outside {bracket}{lo}, {hi}]")
     return value
+
+
+def _int(table: Mapping[str, Any], key: str, where: str, default: int, lo: int, hi: int) -> int:
+    value = _num(table, key, where, default, lo=lo, hi=hi)
+    if value != int(value):
+        raise ConfigError(f"{where}.{key} = {value} is not a whole number")
+    return int(value)
 
 
 def _check_keys(table: Mapping[str, Any], allowed: set[str], where: str) -> None:
@@ -350,7 +389,10 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
     if table is None:
         return None
     _check_keys(table, {"legs", "swing_time_s", "step_height_m", "max_forward_m", "max_backward_m",
-                        "max_outward_m", "landing_s", "lookahead_s", "crouch_m", "shift_s", "shift_fraction"},
+                        "max_outward_m", "landing_s", "lookahead_s", "crouch_m",
+                        "min_outward_m", "lift_fraction", "lower_fraction", "travel_start", "lead_s", "lean_rad",
+                        "landing_mix", "landing_drop_m", "legs_after_step", "max_steps", "lateral_steps",
+                        "landing_kp", "landing_kd", "yaw_hold"},
                 where)
     legs = _need(table, "legs", list, where)
     if len(legs) != len(feet) or len(feet) != 2:
@@ -366,7 +408,7 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
             if j in seen:
                 raise ConfigError(f"{where}.legs: {j!r} is in both legs")
             seen.add(j)
-    return SteppingConfig(
+    out = SteppingConfig(
         legs=tuple(tuple(leg) for leg in legs),
         swing_time_s=_num(table, "swing_time_s", where, 0.2, lo=0.08, hi=1.0),
         step_height_m=_num(table, "step_height_m", where, 0.02, lo=0.005, hi=0.1),
@@ -376,9 +418,25 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
         landing_s=_num(table, "landing_s", where, 0.3, lo=0.05, hi=2.0),
         lookahead_s=_num(table, "lookahead_s", where, 0.1, lo=0.0, hi=0.5),
         crouch_m=_num(table, "crouch_m", where, 0.0, lo=0.0, hi=0.15),
-        shift_s=_num(table, "shift_s", where, 0.0, lo=0.0, hi=0.5),
-        shift_fraction=_num(table, "shift_fraction", where, 0.7, lo=0.0, hi=1.5),
+        min_outward_m=_num(table, "min_outward_m", where, 0.0, lo=0.0, hi=0.3),
+        lift_fraction=_num(table, "lift_fraction", where, 0.5, lo=0.05, hi=0.95),
+        lower_fraction=_num(table, "lower_fraction", where, 0.5, lo=0.05, hi=0.95),
+        travel_start=_num(table, "travel_start", where, 0.0, lo=0.0, hi=0.8),
+        lead_s=_num(table, "lead_s", where, 0.0, lo=0.0, hi=0.1),
+        lean_rad=_num(table, "lean_rad", where, 0.0, lo=-0.5, hi=0.5),
+        landing_mix=_num(table, "landing_mix", where, 0.0, lo=0.0, hi=1.0),
+        landing_drop_m=_num(table, "landing_drop_m", where, 0.0, lo=0.0, hi=0.1),
+        legs_after_step=_num(table, "legs_after_step", where, 1.0, lo=0.0, hi=1.0),
+        landing_kp=_num(table, "landing_kp", where, 0.0, lo=0.0, hi=10.0),
+        landing_kd=_num(table, "landing_kd", where, 0.0, lo=0.0, hi=2.0),
+        yaw_hold=_num(table, "yaw_hold", where, 1.0, lo=0.0, hi=1.0),
+        max_steps=_int(table, "max_steps", where, 100, lo=1, hi=100),
+        lateral_steps=bool(_need(table, "lateral_steps", bool, where)) if "lateral_steps" in table else True,
     )
+    if out.min_outward_m > out.max_outward_m:
+        raise ConfigError(f"{where}.min_outward_m ({out.min_outward_m}) is more than max_outward_m "
+                          f"({out.max_outward_m})")
+    return out
 
 
 def load_robot_config(path: str | Path, *, model: str | Path | None = None) -> RobotConfig:

@@ -1,29 +1,39 @@
 """The stepping strategy: when the ankle, hip and arms cannot stop the robot, take a step.
 
 The paper names stepping as its future work; this is ours, in the same spirit
-(the capture point decides, the joints are position controlled):
+(the capture point decides, the joints are position controlled, the robot has
+encoders and an IMU):
 
-* **When**: the estimated CP leaves the 0-step capture region, the support
-  polygon grown by what the hip and arm flywheels can add in that plane
-  (:func:`controller.limits.capture_limits`), two ticks in a row.
+* **When**: the estimated CP, ``lookahead_s`` ahead on its rate, leaves the
+  0-step capture region (the support polygon grown by what the hip and arm
+  flywheels can add in that plane, :func:`controller.limits.capture_limits`),
+  two ticks in a row; only in the directions the robot's ``[stepping]`` table
+  allows (``max_backward_m`` 0: never back; ``lateral_steps``).
 * **Where**: the LIPM says the CP runs away from the CoP as
   ``xi(t) = p + (xi0 - p) exp(omega t)``; with the CoP ``p`` on the stance
   foot's edge nearest the CP, the swing foot's sole centre goes where the CP
-  will be at touch-down, clamped to the leg's reach. The target is re-planned
-  every tick during the first half of the swing, while the push may still act.
-* **How**: a minimum-jerk swing with a sine height profile, the foot kept flat
-  in the world; the leg's six joint angles come from a damped least-squares
-  IK on the robot model's own kinematics (mujoco as a kinematics library,
-  warm-started every tick). The stance leg holds its joints.
-* **After**: on touch-down (the swing foot's sole corners reach the ground
-  in the estimate, or the swing time is up) both legs move, over
-  ``landing_s``, to a pose with the pelvis upright over the middle of the new
-  support polygon, lowered as far as the longer stride needs. That pose
-  becomes the balance controller's new nominal pose and the middle of the
-  new polygon its CP reference.
+  will be at touch-down, clamped to the leg's reach. Re-planned every tick
+  during the first half of the swing, while the push may still act.
+* **How**: the swing foot follows a path laid out in the world from where it
+  is at lift-off (up first, then across, then down, the sole as it was); every
+  tick its leg's six angles come from a damped least-squares IK on the robot
+  model's own kinematics (mujoco as a kinematics library), seen from where the
+  estimator puts the pelvis, and run ``lead_s`` ahead of their rate (a
+  position servo lags). The stance leg keeps its foot where it is and holds the
+  pelvis upright (``lean_rad``) at a planned height (``crouch_m`` below where it
+  stood) and heading (``yaw_hold``): targets taken from the pose as it is would
+  let a loaded leg sag and the swing's twist turn the pelvis, tick by tick.
+* **After**: both feet stay where they came down; the legs bring the upright
+  pelvis between them (``landing_mix`` of the way toward over the CP seen at
+  touch-down, as high as both legs reach) and, with ``landing_kp`` /
+  ``landing_kd``, keep balancing: the CP error moves the pelvis against it,
+  the ankle strategy in Cartesian form, which holds for feet apart as for feet
+  together. The new polygon and a CP reference over it become the balance
+  controller's; the arms keep their laws throughout. With ``max_steps`` above 1
+  the other foot steps too when the CP still leaves the new capture region.
 
-The estimator re-anchors each foot where it lands (see
-:class:`controller.estimator.Estimator`), so the frame follows the step.
+The estimator holds its frame by the stance foot during the swing and re-anchors
+the landed foot once its sole is down flat (:attr:`Stepper.unanchored_foot`).
 """
 
 from __future__ import annotations
@@ -85,6 +95,7 @@ class LegIK:
         self._lo = [rm.q_min[idx].copy() for idx in self.joint_index]
         self._hi = [rm.q_max[idx].copy() for idx in self.joint_index]
         self.foot_body = [int(b) for b in rm.foot_body_ids]
+        self._knee_sign: list[float] = []
         # The knee (4th joint, hip to ankle) bends only the human way, which is the sign that
         # moves the ankle backwards: no solution through the straight knee into hyperextension.
         for f, idx in enumerate(self.joint_index):
@@ -96,6 +107,7 @@ class LegIK:
                 self._lo[f][3] = max(self._lo[f][3], 0.0)
             else:
                 self._hi[f][3] = min(self._hi[f][3], 0.0)
+            self._knee_sign.append(1.0 if backwards else -1.0)
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
         self._damping2 = damping * damping
@@ -113,6 +125,12 @@ class LegIK:
         ``q_leg``; and the remaining error norm (position [m] + orientation [rad])."""
         m, d, b = self.m, self.d, self.foot_body[foot]
         q = np.minimum(np.maximum(np.asarray(q_leg, dtype=float), self._lo[foot]), self._hi[foot])
+        # A straight knee is a singularity: there the knee moves the foot only along the leg's
+        # normal, the way it may not bend, so the solver would keep it straight. Start from a
+        # knee bent a little its own way (the OP3 stands on straight knees).
+        bend = self._knee_sign[foot] * _KNEE_START_RAD
+        if abs(q[3]) < _KNEE_START_RAD:
+            q[3] = bend
         dof = self._dof[foot]
         err = np.inf
         for _ in range(iterations):
@@ -138,13 +156,33 @@ class LegIK:
 
 
 _MAX_IK_STEP_RAD = 0.2
-TOUCHDOWN_TAU = 0.6
+_KNEE_START_RAD = 0.05
+_FLAT_RAD = 0.05  # a landed sole tilted less than this is down flat
+_MAX_BALANCE_SHIFT_M = 0.04  # how far the landed pelvis moves off its path against the CP error
 
 
 def min_jerk(s: float) -> float:
     """The minimum-jerk profile 10 s^3 - 15 s^4 + 6 s^5 on s clamped to [0, 1]."""
     s = min(1.0, max(0.0, s))
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+def _ramp(a: float, b: float, s: float) -> float:
+    """0 until ``s`` reaches ``a``, then minimum-jerk to 1 at ``b``."""
+    if b <= a:
+        return 1.0 if s >= a else 0.0
+    return min_jerk((s - a) / (b - a))
+
+
+def _yaw_of(r: np.ndarray) -> float:
+    return math.atan2(r[1, 0], r[0, 0])
+
+
+def _yaw_pitch(yaw: float, pitch: float) -> np.ndarray:
+    """The rotation with this yaw, no roll, and this pitch (about the yawed y axis)."""
+    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    return np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]) @ np.array(
+        [[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
 
 
 class Stepper:
@@ -182,18 +220,22 @@ class Stepper:
         self._body_offset = [d.xpos[b] - np.array([*self._sole_center0[f], 0.0])
                              for f, b in enumerate(self.ik.foot_body)]
         self._body_rot = [d.xmat[b].reshape(3, 3).copy() for b in self.ik.foot_body]
+        # Per foot: the rotation from its body frame to its sole's (flat when standing).
+        self._flat_from_body = [r.T for r in self._body_rot]
         self._stance_width = float(abs(self._sole_center0[0, 1] - self._sole_center0[1, 1]))
         self._left_is_positive_y = self._sole_center0[0, 1] > self._sole_center0[1, 1]
-        # Leg length, hip pitch to ankle pitch at full stretch, and the standing hip height.
+        # Leg length, hip pitch to ankle pitch at full stretch; per leg the hip pitch axis'
+        # anchor in the upright pelvis frame and the ankle pitch anchor from the foot body.
         self._leg_reach = self._max_leg_length(d)
-        # Per leg, the joint offsets that lift the foot straight up by the step height from
-        # the nominal pose (the swing adds them on a sine).
-        self._lift_dq = []
+        self._hip_in_pelvis, self._ankle_from_foot = [], []
         for f, idx in enumerate(self.ik.joint_index):
-            q0 = rm.q_nominal[idx]
-            p0, r0 = self.ik.foot_pose(f, q0)
-            q_up, _ = self.ik.solve(f, q0, p0 + np.array([0.0, 0.0, self.sc.step_height_m]), r0, iterations=20)
-            self._lift_dq.append(q_up - q0)
+            jids = self.rm.joint_ids[idx]
+            self._hip_in_pelvis.append(d.xanchor[jids[2]] - self._pelvis0)
+            self._ankle_from_foot.append(d.xanchor[jids[4]] - d.xpos[self.ik.foot_body[f]])
+        # Where the CoM stands relative to the pelvis, horizontally, in the nominal pose.
+        self._com_from_pelvis = stand.com[:2] - self._pelvis0[:2]
+        # How high the pelvis stands above each foot body, upright at the nominal pose.
+        self._stand_height = [float(self._pelvis0[2] - d.xpos[b][2]) for b in self.ik.foot_body]
         self.reset()
 
     def _max_leg_length(self, d: mujoco.MjData) -> float:
@@ -211,13 +253,25 @@ class Stepper:
         """The foot in the air (or on its way), while a step is under way."""
         return self._swing_foot if self.phase != "idle" else None
 
+    @property
+    def unanchored_foot(self) -> int | None:
+        """The foot the estimator must not hold the frame by: the swing foot in the air, and
+        after touch-down until its sole is flat (a foot set down heel first, or still
+        sliding, is not yet where it will stand)."""
+        if self.phase == "swing" or (self.phase == "landing" and not self._flat):
+            return self._swing_foot
+        return None
+
     def reset(self) -> None:
         self._swing_foot = 0
+        self._flat = True
         self.phase = "idle"
         self.plan: StepPlan | None = None
         self.steps = 0
         self._outside_ticks = 0
         self._t = 0.0
+        self._dt = 0.01
+        self.rest_xy: np.ndarray | None = None
 
     # -- the capture region --------------------------------------------------------------------
 
@@ -231,23 +285,40 @@ class Stepper:
         return polygon + np.sign(rel) * self.margins  # each vertex out by the margin of each axis
 
     def outside_region(self, cp: np.ndarray, polygon: np.ndarray) -> float:
-        """How far [m] the CP is beyond the 0-step capture region (negative: inside)."""
+        """How far [m] the CP is beyond the 0-step capture region (negative: inside, or gone
+        a way this robot does not step)."""
         d = signed_distance_to_polygon(cp, polygon)
         if d <= 0.0:
             return d
+        if not self._steps_toward(cp, polygon):
+            return -d
         direction = cp - polygon.mean(axis=0)
         n = float(np.linalg.norm(direction))
         u = direction / n if n > 1e-9 else np.array([1.0, 0.0])
         margin = abs(u[0]) * self.margins[0] + abs(u[1]) * self.margins[1]
         return d - margin
 
+    def _steps_toward(self, cp: np.ndarray, polygon: np.ndarray) -> bool:
+        """Whether this robot steps for a CP gone that way: not back with ``max_backward_m`` 0,
+        not sideways (more across than along) without ``lateral_steps``."""
+        away = cp - polygon.mean(axis=0)
+        if abs(away[1]) > abs(away[0]):
+            return self.sc.lateral_steps
+        return away[0] >= 0.0 or self.sc.max_backward_m > 0.0
+
     # -- the step ------------------------------------------------------------------------------
 
     def update(self, est: Estimate, anchors: np.ndarray, polygon: np.ndarray, q_base: np.ndarray,
-               dt: float) -> tuple[dict[int, np.ndarray], np.ndarray | None]:
-        """One tick. Returns the leg joint targets to impose {foot: (6,)} (empty when idle) and,
-        when a step has just finished, the new nominal pose (else None)."""
+               dt: float, q_measured: np.ndarray | None = None) -> tuple[dict[int, np.ndarray], np.ndarray | None]:
+        """One tick. ``q_base`` is the nominal pose, ``q_measured`` the joint angles read this
+        tick (``q_base`` when not given). Returns the leg joint targets to impose
+        {foot: (6,)} (empty when idle) and, when a step has just finished, the new nominal
+        pose (else None)."""
+        if q_measured is None:
+            q_measured = q_base
         if self.phase == "idle":
+            if self.steps >= self.sc.max_steps:
+                return {}, None
             predicted = est.cp + est.cp_rate * self.sc.lookahead_s
             if self.outside_region(predicted, polygon) > 0.0:
                 self._outside_ticks += 1
@@ -255,34 +326,62 @@ class Stepper:
                 self._outside_ticks = 0
             if self._outside_ticks < 2:
                 return {}, None
-            self._begin(est, anchors, q_base)
+            self._begin(est, anchors, q_measured)
+        elif self.phase in ("landing", "balance") and self.steps < self.sc.max_steps:
+            # Landed with the CP still running out of the new polygon: the other foot steps
+            # at once, from where the landing has got to.
+            predicted = est.cp + est.cp_rate * self.sc.lookahead_s
+            if self.outside_region(predicted, self.support_polygon(anchors)) > 0.0:
+                self._outside_ticks += 1
+            else:
+                self._outside_ticks = 0
+            if self._outside_ticks >= 2:
+                self._begin(est, anchors, q_measured, follow_up=True)
         self._t += dt
+        self._dt = dt
         if self.phase == "swing":
-            return self._swing(est, anchors, q_base), None
-        return self._land(est, anchors)
+            return self._swing(est, anchors, q_measured), None
+        if not self._flat:
+            at, r = self._foot_now(self._swing_foot, est, q_measured)
+            self._flat = float((r @ self._flat_from_body[self._swing_foot])[2, 2]) > math.cos(_FLAT_RAD)
+            if self._flat:  # down: the legs hold it where it came to rest, not where it touched
+                self._feet_at[self._swing_foot] = np.array([at[0], at[1], self._stance_z])
+        return self._land(est)
 
-    def _begin(self, est: Estimate, anchors: np.ndarray, q_base: np.ndarray) -> None:
+    def _begin(self, est: Estimate, anchors: np.ndarray, q_measured: np.ndarray, follow_up: bool = False) -> None:
         center = anchors.mean(axis=0)
         lateral = float(est.cp[1] - center[1])
-        # Step with the foot on the side the CP went (or the left for a straight push).
+        # Step with the foot on the side the CP went (or the left for a straight push); a
+        # follow-up step with the foot that stood: it is the one behind.
         left, right = (0, 1) if self._left_is_positive_y else (1, 0)
-        self._swing_foot = left if lateral >= -1e-3 else right
-        if abs(lateral) < 1e-3 and self.steps % 2 == 1:
-            self._swing_foot = right  # alternate feet on a second straight step
+        if follow_up:
+            self._swing_foot = 1 - self._swing_foot
+        else:
+            self._swing_foot = left if lateral >= -1e-3 else right
         self._stance_foot = 1 - self._swing_foot
         self._start = anchors[self._swing_foot].copy()
         self._target = self._start.copy()
-        self._q_leg0 = [q_base[idx].copy() for idx in self.ik.joint_index]
-        self._q_leg = [q.copy() for q in self._q_leg0]
-        self._q_land = self._q_leg[self._swing_foot].copy()
-        self._pelvis_begin = est.base_position.copy()
-        self._rot_begin = est.base_rotation.copy()
-        stance_y = float(anchors[self._stance_foot][1] - center[1])
-        self._shift_y = self.sc.shift_fraction * stance_y
-        self._lifted = False
+        self._q_leg = [q_measured[idx].copy() for idx in self.ik.joint_index]
+        # The heading the legs hold the pelvis to, from the first step on (``yaw_hold``): a
+        # target taken from the pelvis as it is lets the swing's twist turn it, tick by tick.
+        if not follow_up:
+            self._yaw = _yaw_of(est.base_rotation)
+        self._lift_from = None  # the swing foot's pose as the swing starts
+        self._q_plan = None
         self.phase = "swing"
         self._t = 0.0
         self.steps += 1
+
+    def _held_yaw(self, rot: np.ndarray) -> float:
+        """The pelvis heading the legs aim for: the heading at the first step, or (``yaw_hold``
+        below 1) part of the way to the heading it has now."""
+        turned = math.remainder(_yaw_of(rot) - self._yaw, math.tau)
+        return self._yaw + (1.0 - self.sc.yaw_hold) * turned
+
+    def _foot_now(self, foot: int, est: Estimate, q_measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where a foot body is (the estimate's frame) and how it is turned, from the encoders."""
+        rel, r = self.ik.foot_pose(foot, q_measured[self.ik.joint_index[foot]])
+        return est.base_rotation @ rel + est.base_position, est.base_rotation @ r
 
     def _plan_target(self, est: Estimate, anchors: np.ndarray) -> np.ndarray:
         """Where the CP will be at touch-down, clamped to the swing leg's reach."""
@@ -291,126 +390,155 @@ class Stepper:
         outline = self._foot_outline[self._stance_foot] + stance
         lo, hi = outline.min(axis=0), outline.max(axis=0)
         p = np.minimum(np.maximum(est.cp, lo), hi)  # the CoP at the stance foot's edge
-        remaining = max(0.0, sc.shift_s + sc.swing_time_s - self._t)
+        remaining = max(0.0, sc.swing_time_s - self._t)
         xi = p + (est.cp - p) * math.exp(est.omega * remaining)
         # Relative to the stance foot: forward/back reach, and a stance no narrower than
         # standing and at most max_outward_m wider.
         side = 1.0 if (self._swing_foot == 0) == self._left_is_positive_y else -1.0
         dx = min(sc.max_forward_m, max(-sc.max_backward_m, float(xi[0] - stance[0])))
-        width = min(self._stance_width + sc.max_outward_m, max(self._stance_width, side * float(xi[1] - stance[1])))
+        width = min(self._stance_width + sc.max_outward_m,
+                    max(self._stance_width + sc.min_outward_m, side * float(xi[1] - stance[1])))
         return np.array([stance[0] + dx, stance[1] + side * width])
 
-    def _foot_target_in_pelvis(self, foot: int, xy: np.ndarray, z: float, pelvis_rot: np.ndarray,
-                               pelvis_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        world = np.array([xy[0], xy[1], 0.0]) + self._body_offset[foot]
-        world[2] += z
-        return pelvis_rot.T @ (world - pelvis_pos), pelvis_rot.T @ self._body_rot[foot]
-
-    def _swing(self, est: Estimate, anchors: np.ndarray, q_base: np.ndarray) -> dict[int, np.ndarray]:
-        """Joint space: from lift-off angles to the landing angles on a minimum-jerk profile,
-        plus a knee-and-hip lift on a sine. The landing angles are the IK solution for the
-        target seen from where the pelvis will be at touch-down (re-solved every tick)."""
+    def _swing(self, est: Estimate, anchors: np.ndarray, q_measured: np.ndarray) -> dict[int, np.ndarray]:
+        """The swing foot on a path in the world, from where it is at lift-off: up first, then
+        across, then down onto the floor, the sole as it was; its leg's angles from the IK seen
+        from where the estimator puts the pelvis now, ahead by ``lead_s`` of their rate. The
+        stance foot stays where it is while its leg turns the pelvis upright (``lean_rad``
+        toward the step), lowered by ``crouch_m``."""
         sc = self.sc
         f = self._swing_foot
-        if self._t < sc.shift_s:
-            # Weight onto the stance foot first: the pelvis moves over it, both feet planted.
-            s_shift = min_jerk(self._t / sc.shift_s)
-            pelvis = self._pelvis_begin.copy()
-            pelvis[1] += self._shift_y * s_shift
-            for foot in (0, 1):
-                p, r = self._foot_target_in_pelvis(foot, anchors[foot], 0.0, self._rot_begin, pelvis)
-                self._q_leg[foot], _ = self.ik.solve(foot, self._q_leg[foot], p, r)
-            self._q_leg0 = [q.copy() for q in self._q_leg]  # the swing starts from here
-            self._q_land = self._q_leg[f].copy()
-            self._target = self._plan_target(est, anchors)
-            self._publish("swing", 0.0)
-            return {0: self._q_leg[0], 1: self._q_leg[1]}
-        tau = (self._t - sc.shift_s) / sc.swing_time_s
+        stance = self._stance_foot
+        if self._lift_from is None:
+            self._lift_from, self._sole_rot = self._foot_now(f, est, q_measured)
+            self._stance_z = float(self._foot_now(stance, est, q_measured)[0][2])
+            self._height_at_liftoff = min(self._stand_height[stance],
+                                          float(est.base_position[2]) - self._stance_z)
+        tau = self._t / sc.swing_time_s
         if tau < 0.5:
             self._target = self._plan_target(est, anchors)
-        remaining = max(0.0, sc.shift_s + sc.swing_time_s - self._t)
-        pelvis = est.base_position.copy()
-        pelvis[:2] += est.com_vel[:2] * remaining
-        if sc.crouch_m > 0.0:
-            pelvis[2] = min(pelvis[2], self._pelvis0[2] - sc.crouch_m)
-        p, r = self._foot_target_in_pelvis(f, self._target, -0.003, est.base_rotation, pelvis)
-        self._q_land, _ = self.ik.solve(f, self._q_land, p, r)
-        s = min_jerk(tau)
-        lift = math.sin(math.pi * min(1.0, tau)) if tau < 1.0 else 0.0
-        self._q_leg[f] = self._q_leg0[f] + (self._q_land - self._q_leg0[f]) * s + self._lift_dq[f] * lift
-        # The stance leg bends: a nearly straight leg under a high hip has no reach forward.
-        # Its foot stays flat at the anchor under an upright pelvis lowered by crouch_m.
-        stance = self._stance_foot
-        if sc.crouch_m > 0.0:
-            crouched = est.base_position.copy()
-            crouched[2] = self._pelvis0[2] - sc.crouch_m * min_jerk(2.0 * tau)
-            p, r = self._foot_target_in_pelvis(stance, anchors[stance], 0.0, np.eye(3), crouched)
-            self._q_leg[stance], _ = self.ik.solve(stance, self._q_leg[stance], p, r)
-        self._publish("swing", min(1.0, tau))
-        in_contact = bool(est.feet_touching[f])
-        self._lifted |= not in_contact
-        # Touch-down: the foot is seen on the ground again after it left it; or, if it never
-        # lifted, the swing time is up; at the latest, half a swing time late.
-        if (tau > TOUCHDOWN_TAU and self._lifted and in_contact) or (tau >= 1.0 and not self._lifted) or tau >= 1.5:
-            self._touchdown(est)
+        s = min(1.0, tau)
+        pelvis, rot = est.base_position, est.base_rotation
+        down = _ramp(1.0 - sc.lower_fraction, 1.0, s)
+        height = sc.step_height_m * min(_ramp(0.0, sc.lift_fraction, s), 1.0 - down) - 0.004 * s
+        across = self._target + self._body_offset[f][:2] - self._lift_from[:2]
+        goal = self._lift_from + np.array([across[0] * _ramp(sc.travel_start, 1.0, s), across[1] * min_jerk(s),
+                                           height])
+        goal = self._within_reach(f, goal, pelvis, rot)
+        q_plan, _ = self.ik.solve(f, self._q_leg[f] if self._q_plan is None else self._q_plan, rot.T @ (goal - pelvis),
+                                  rot.T @ self._sole_rot, iterations=10)
+        # The lead runs on the planned rate, no faster than a servo turns: a re-planned target
+        # makes the IK jump, and a lead on the jump would be a spike past the joint limits.
+        rate = self.config.rate_limit_rad_s
+        lead = 0.0 if self._q_plan is None or s >= 1.0 else sc.lead_s * np.clip(
+            (q_plan - self._q_plan) / self._dt, -rate, rate)
+        self._q_plan = q_plan
+        self._q_leg[f] = q_plan + lead
+        toward = 1.0 if self._target[0] >= self._start[0] else -1.0
+        upright = _yaw_pitch(self._held_yaw(rot), toward * sc.lean_rad)
+        # Horizontally the stance foot stays where it is under the pelvis (the body rolls over
+        # it); vertically the pelvis is held at a planned height, not where the loaded leg
+        # has sagged to (a target taken from the sagged pose would let it sag on, tick by tick).
+        at = self._foot_now(stance, est, q_measured)[0] - pelvis
+        at[2] = -(self._height_at_liftoff - sc.crouch_m * min_jerk(s))
+        self._q_leg[stance], _ = self.ik.solve(stance, self._q_leg[stance], upright.T @ at,
+                                               upright.T @ self._sole_rot, iterations=10)
+        self._publish("swing", s)
+        if s >= 1.0:
+            self._touchdown(est, q_measured)
         return {f: self._q_leg[f], stance: self._q_leg[stance]}
 
-    def _touchdown(self, est: Estimate) -> None:
-        self.phase = "landing"
-        self._t = 0.0
-        self._pelvis_from = est.base_position.copy()
-        self._rot_from = est.base_rotation.copy()
+    def _within_reach(self, foot: int, goal: np.ndarray, pelvis: np.ndarray, rot: np.ndarray) -> np.ndarray:
+        """The swing goal (foot body, world) moved along the floor toward under the hip until
+        the leg reaches it with the knee still bent a little: a pelvis carried on by the push
+        leaves a foot that has not yet travelled behind, out of reach, where the IK has no
+        answer and a best effort throws the leg about."""
+        hip = pelvis + rot @ self._hip_in_pelvis[foot]
+        ankle = goal + self._ankle_from_foot[foot]
+        reach = 0.97 * self._leg_reach
+        dz = float(hip[2] - ankle[2])
+        if abs(dz) >= reach:
+            return goal
+        across = ankle[:2] - hip[:2]
+        n = float(np.linalg.norm(across))
+        most = math.sqrt(reach * reach - dz * dz)
+        if n <= most:
+            return goal
+        out = goal.copy()
+        out[:2] -= across * (1.0 - most / n)
+        return out
 
-    def _land(self, est: Estimate, anchors: np.ndarray) -> tuple[dict[int, np.ndarray], np.ndarray | None]:
+    def _touchdown(self, est: Estimate, q_measured: np.ndarray) -> None:
+        self.phase = "landing"
+        self._flat = False
+        self._t = 0.0
+        self._outside_ticks = 0
+        self._pelvis_from = est.base_position.copy()
+        self._feet_at = [self._foot_now(f, est, q_measured)[0] for f in (0, 1)]
+        for at in self._feet_at:
+            at[2] = self._stance_z  # both on the floor, as the stance foot stood
+        self._cp_touchdown = est.cp.copy()
+        self._upright = _yaw_pitch(self._held_yaw(est.base_rotation), 0.0)
+
+    def _land(self, est: Estimate) -> tuple[dict[int, np.ndarray], np.ndarray | None]:
+        """Both feet where they came down; the pelvis, upright, to between them: over their
+        middle across the step, ``landing_mix`` of the way toward over the CP seen at
+        touch-down along it, ``landing_drop_m`` lower. With ``landing_kp``/``landing_kd`` the
+        legs then keep balancing: the CP error moves the pelvis against it (the ankle
+        strategy in Cartesian form, which holds for feet apart as well as together), from
+        touch-down on and after the landing time, until the next reset or step."""
         sc = self.sc
         tau = min(1.0, self._t / sc.landing_s)
         s = min_jerk(tau)
-        # Final pelvis: over the middle of the feet as it stood over the middle of its stance,
-        # upright, low enough that the longer leg keeps 3% of its length in reserve.
-        mid = anchors.mean(axis=0)
-        half = float(np.linalg.norm(anchors[0] - anchors[1])) / 2.0
-        standing_half = self._stance_width / 2.0
-        hip_above_ankle = self._pelvis0[2] - self._body_offset[0][2]
-        reach = 0.97 * self._leg_reach
-        spread = max(0.0, half * half - standing_half * standing_half)
-        z_goal = min(hip_above_ankle, math.sqrt(max(reach * reach - spread, 0.01))) + self._body_offset[0][2]
-        goal = np.array([mid[0] + self._pelvis0[0], mid[1] + self._pelvis0[1], z_goal])
+        a, b = self._feet_at
+        mid = 0.5 * (a + b)
+        x = min(max(mid[0] + sc.landing_mix * (self._cp_touchdown[0] - mid[0]), min(a[0], b[0])), max(a[0], b[0]))
+        goal = np.array([x, mid[1], self._landing_height(np.array([x, mid[1]])) - sc.landing_drop_m])
         pelvis = self._pelvis_from + (goal - self._pelvis_from) * s
-        rot = _slerp_to_identity(self._rot_from, s)
+        balancing = sc.landing_kp > 0.0 or sc.landing_kd > 0.0
+        cp_goal = goal[:2] + self._com_from_pelvis
+        if balancing:
+            push = -(sc.landing_kp * (est.cp - cp_goal) + sc.landing_kd * est.cp_rate)
+            pelvis = pelvis.copy()
+            pelvis[:2] += np.clip(push, -_MAX_BALANCE_SHIFT_M, _MAX_BALANCE_SHIFT_M)
         out = {}
         for f in range(2):
-            p, r = self._foot_target_in_pelvis(f, anchors[f], 0.0, rot, pelvis)
-            self._q_leg[f], _ = self.ik.solve(f, self._q_leg[f], p, r)
+            target = self._upright.T @ (self._feet_at[f] - pelvis)
+            self._q_leg[f], _ = self.ik.solve(f, self._q_leg[f], target, self._upright.T @ self._sole_rot, iterations=10)
             out[f] = self._q_leg[f]
+        if self.phase == "balance":
+            return out, None
         self._publish("landing", tau)
         if tau < 1.0:
             return out, None
-        self.phase = "idle"
         self._outside_ticks = 0
+        if balancing:
+            self.phase = "balance"
+            self.plan = None
+            self.rest_xy = cp_goal.copy()
+        else:
+            self.phase = "idle"
+            self.rest_xy = est.com[:2].copy()  # the CP reference from here: where the CoM stands
         q_new = np.array(self.rm.q_nominal, dtype=float)
         for f, idx in enumerate(self.ik.joint_index):
             q_new[idx] = self._q_leg[f]
         return out, q_new
+
+    def _landing_height(self, pelvis_xy: np.ndarray) -> float:
+        """The pelvis height (the estimate's frame) over the landed feet: as standing, or as high as
+        both legs reach from an upright pelvis at ``pelvis_xy`` with the knees still bent a little."""
+        z = self._stance_z + min(self._stand_height)
+        for f in range(2):
+            ankle = self._feet_at[f] + self._ankle_from_foot[f]
+            hip_xy = pelvis_xy + self._upright[:2, :] @ self._hip_in_pelvis[f]
+            across = float(np.linalg.norm(hip_xy - ankle[:2]))
+            reach = 0.97 * self._leg_reach
+            if across < reach:
+                z = min(z, float(ankle[2]) + math.sqrt(reach * reach - across * across) - self._hip_in_pelvis[f][2])
+        return z
 
     def _publish(self, phase: str, progress: float) -> None:
         f = self._swing_foot
         self.plan = StepPlan(phase=phase, swing_foot=f, start_xy=self._start.copy(), target_xy=self._target.copy(),
                              foot_polygon=self._foot_outline[f] + self._target, progress=float(progress),
                              steps=self.steps)
-
-
-def _slerp_to_identity(r: np.ndarray, s: float) -> np.ndarray:
-    """Rotation a fraction ``s`` of the way from ``r`` to the identity (the standing pelvis)."""
-    quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, r.reshape(-1))
-    axis = np.empty(3)
-    # Rotation vector of r, scaled by (1 - s).
-    mujoco.mju_quat2Vel(axis, quat, 1.0)
-    angle = float(np.linalg.norm(axis))
-    out = np.empty(9)
-    if angle < 1e-9:
-        return np.eye(3)
-    q = np.empty(4)
-    mujoco.mju_axisAngle2Quat(q, axis / angle, angle * (1.0 - s))
-    mujoco.mju_quat2Mat(out, q)
-    return out.reshape(3, 3)

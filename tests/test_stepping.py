@@ -33,6 +33,10 @@ def test_stepping_config_is_validated(surena):
         parse_robot_config(shared, base_dir=base)
     with pytest.raises(ConfigError, match="swing_time_s"):
         parse_robot_config({**raw, "stepping": {**raw["stepping"], "swing_time_s": 0.0}}, base_dir=base)
+    for key, value, message in (("max_steps", 1.5, "not a whole number"), ("yaw_hold", 1.2, "yaw_hold"),
+                                ("landing_kp", -1.0, "landing_kp"), ("min_outward_m", 0.2, "more than max_outward_m")):
+        with pytest.raises(ConfigError, match=message):
+            parse_robot_config({**raw, "stepping": {**raw["stepping"], key: value}}, base_dir=base)
     with pytest.raises(ConfigError, match="unknown strategy"):
         parse_strategies("ankle,leap")
     assert parse_strategies("ankle,hip,arm,step") == {"ankle", "hip", "arm", "step"}
@@ -56,40 +60,65 @@ def test_leg_ik_reaches_reachable_foot_poses(any_robot):
         assert np.all(q <= rm.q_max[ik.joint_index[foot]] + 1e-12)
 
 
-@pytest.mark.parametrize(("forward", "shift_s"), [(0.06, 0.0), (0.07, 0.1)])
-def test_a_commanded_step_lands_and_the_estimator_follows_the_foot(any_robot, forward, shift_s):
-    """From standing, make the stepper take one step forward with the left foot (the plan is
-    fixed, the trigger forced): the foot lifts, moves, lands; the estimator re-anchors it where
-    it landed; the controller then balances on the new support polygon. With shift_s, the
-    pelvis first moves over the stance foot."""
-    surena = dataclasses.replace(any_robot, stepping=dataclasses.replace(any_robot.stepping, shift_s=shift_s))
-    b = MuJoCoBackend(surena)
+RECOVERY_STEP_NS = {"surena_mini": 1.9, "robotis_op3": 1.8}  # forward pushes neither stands without a step
+
+
+def test_a_recovery_step_lands_where_the_estimator_puts_it(any_robot):
+    """A forward push the ankle, hip and arms cannot stop: the stepper lifts the left foot,
+    swings it forward and sets it down; once its sole is flat the estimator re-anchors it;
+    the support polygon and the CP reference move with the feet and the legs balance the
+    robot on them. The estimated step (one foot from the other) is the true one to within
+    3 cm when the landing ends (0.8-2.6 cm at 1.7-2.0 N*s on both robots): the feet slide
+    under such a push, and the estimator assumes they do not."""
+    from backends.base import PushRequest
+
+    b = MuJoCoBackend(any_robot)
     obs = b.reset()
-    ctrl = BalanceController(surena, robot_model=b.rm, strategies="ankle,hip,arm,step")
+    ctrl = BalanceController(any_robot, robot_model=b.rm, strategies="ankle,hip,arm,step")
     ctrl.reset(obs.q)
     stepper = ctrl.stepper
-    stepper._plan_target = lambda est, anchors: anchors[0] + np.array([forward, 0.0])
-    real_outside = stepper.outside_region
-    sole_id = int(b.rm.sole_geom_ids[0])
-    stand_z = float(b.data.geom_xpos[sole_id, 2])
-    lifted, phases = 0.0, set()
-    for k in range(300):
-        stepper.outside_region = (lambda cp, poly: 1.0) if 50 <= k < 52 else real_outside
+    standing = b.rm.standing_pose().support_polygon
+    soles = [b.rm.sole_geom_ids[b.rm.sole_foot == f] for f in (0, 1)]
+
+    def sole_xy(f: int) -> np.ndarray:
+        return b.data.geom_xpos[soles[f], :2].mean(axis=0)
+
+    stand_z = float(b.data.geom_xpos[soles[0], 2].mean())
+    lifted, phases, landed = 0.0, [], None
+    for k in range(350):
+        if k == 50:
+            b.push(PushRequest(impulse=RECOVERY_STEP_NS[any_robot.name], duration=0.1, direction_deg=0.0))
         step = ctrl.step(obs)
         obs = b.step(step.command)
-        truth = b.ground_truth()
-        lifted = max(lifted, float(b.data.geom_xpos[sole_id, 2] - stand_z))
-        phases.add(stepper.phase)
-        assert not truth.fallen, k
-    assert {"swing", "landing", "idle"} <= phases and stepper.steps == 1
+        assert not b.ground_truth().fallen, k
+        lifted = max(lifted, float(b.data.geom_xpos[soles[0], 2].mean()) - stand_z)
+        if not phases or phases[-1] != stepper.phase:
+            phases.append(stepper.phase)
+            if stepper.phase == "balance":  # the landing has ended
+                anchors = ctrl.estimator.foot_anchors
+                landed = (anchors[0] - anchors[1], sole_xy(0) - sole_xy(1), ctrl.cp_ref.copy(),
+                          step.support_polygon)
+    assert phases == ["idle", "swing", "landing", "balance"] and stepper.steps == 1, phases
     assert lifted > 0.005  # the foot left the ground
-    anchors = ctrl.estimator.foot_anchors
-    sole = b.data.geom_xpos[b.rm.sole_geom_ids[b.rm.sole_foot == 0], :2].mean(axis=0)  # the left foot's soles
-    assert anchors[0][0] > 0.02  # it went forward
-    assert np.linalg.norm(anchors[0] - sole) < 0.015  # and the estimate knows where it is
-    assert ctrl.cp_ref[0] > 0.005  # the reference moved with the feet
-    polygon = step.support_polygon
-    assert polygon[:, 0].max() > b.rm.standing_pose().support_polygon[:, 0].max() + 0.02
+    estimated, true, cp_ref, polygon = landed
+    assert true[0] > 0.05  # it went forward
+    assert np.linalg.norm(estimated - true) < 0.03, (estimated, true)
+    assert cp_ref[0] > 0.03  # the reference moved with the feet
+    assert polygon[:, 0].max() > standing[:, 0].max() + 0.04
+    final = b.ground_truth()
+    assert np.linalg.norm(final.com_vel[:2]) < 0.05  # and the robot came to rest on them
+
+
+def test_a_foot_that_slides_without_a_step_is_a_slip_with_stepping_on(surena):
+    """Scoring: with the stepping strategy on, a foot may move only if a step moved it."""
+    import math
+
+    from app.metrics import feet_tolerance_m
+
+    strategies = {"ankle", "hip", "arm", "step"}
+    assert feet_tolerance_m(surena, strategies, steps=0) == surena.feet_tolerance_m
+    assert feet_tolerance_m(surena, strategies, steps=1) == math.inf
+    assert feet_tolerance_m(surena, {"ankle", "hip", "arm"}, steps=1) == surena.feet_tolerance_m
 
 
 def test_stepping_is_off_unless_asked_and_the_paper_controller_is_unchanged(surena):
@@ -104,29 +133,36 @@ def test_stepping_is_off_unless_asked_and_the_paper_controller_is_unchanged(sure
 
 
 def test_one_step_saves_pushes_the_paper_controller_cannot(surena):
-    """examples/step_capability.py (README, "Stepping"). With the simulation's own pelvis pose
-    for the swing's IK, one step stands a 2.2 N*s forward push, 17 cm ahead. Closed loop (the
-    estimator, told which foot swings; the step started when the CP leaves the 0-step capture
-    region), the fwd_2.0 profile stands 2.0 N*s with a step and 1.5 N*s without one. The
-    paper's controller (ankle, hip, arms) falls from 2.0 and 2.2 N*s."""
+    """The stepping strategy, as ``pushlab push-test --strategies ankle,hip,arm,step`` runs it
+    (the estimator, encoders and IMU; its own trigger): no step for a 1.5 N*s forward push,
+    which the paper's controller stands alone; one step, and the robot recovers, at 1.8 and
+    2.0 N*s, from which the paper's controller (ankle, hip, arms) falls. And the experiment
+    behind it (examples/step_capability.py, README "Stepping"): with the simulation's own
+    pelvis pose for the swing's IK, one step stands 2.2 N*s, the foot 15+ cm ahead."""
     import importlib.util
     from pathlib import Path
 
     from app.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
 
+    def push(impulse: float, strategies: frozenset[str]) -> dict:
+        return run_push_test(surena, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=0.0),
+                                                  strategies=strategies))
+
+    step, paper = frozenset({"ankle", "hip", "arm", "step"}), frozenset({"ankle", "hip", "arm"})
+    small = push(1.5, step)
+    assert small["recovered"] and small["steps"] == 0, small
+    for impulse in (1.8, 2.0):
+        stepped = push(impulse, step)
+        assert stepped["recovered"] and stepped["steps"] == 1, (impulse, stepped)
+        assert stepped["feet_displacement_m"] > 0.1, stepped  # a real step, not a shuffle
+        alone = push(impulse, paper)
+        assert not alone["recovered"] and alone["fell_at_s"] is not None, impulse
+
     path = Path(__file__).resolve().parents[1] / "examples" / "step_capability.py"
     spec = importlib.util.spec_from_file_location("step_capability", path)
     cap = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(cap)
-    sets = cap.SETS["surena_mini"]
-    oracle = cap.run(surena, 2.2, sets["fwd_2.2"][0])
+    oracle = cap.run(surena, 2.2, cap.SETS["surena_mini"]["fwd_2.2"][0])
     assert oracle["stood"], oracle
     assert oracle["landed"][0][0] > 0.15  # the foot came down 15+ cm ahead
-    closed = cap.run(surena, 2.0, sets["fwd_2.0"][0], closed_loop=True)
-    assert closed["stood"] and closed["step_at"] is not None and closed["landed"][0][0] > 0.15, closed
-    small = cap.run(surena, 1.5, sets["fwd_2.0"][0], closed_loop=True)
-    assert small["stood"] and small["step_at"] is None, small  # the paper's controller handles it alone
-    for impulse in (2.0, 2.2):
-        paper = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=0.0)))
-        assert not paper["recovered"] and paper["fell_at_s"] is not None, impulse

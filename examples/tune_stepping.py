@@ -1,0 +1,126 @@
+"""Search a robot's ``[stepping]`` profile on the product's own push test.
+
+Every trial is the stepping strategy as ``pushlab push-test --strategies ankle,hip,arm,step``
+runs it (the estimator, encoders and IMU; the strategy's own trigger): a set of 0.1 s pushes
+in one direction, scored 3 per push recovered, 1 for one that stood but did not settle, and
+the time it lasted (out of 4 s) for one that fell; each push once in the perfect simulation
+and once with a typical robot's imperfections (``--no-realism``: only the first). Pushes the controller recovers without a
+step count double: a step must not lose what ankle, hip and arms already save.
+
+    python examples/tune_stepping.py --trials 400 --workers 2 --impulses 1.6,1.9,2.1,2.3,2.5
+
+Prints the best profile as ``[stepping]`` TOML lines (paste them into the robot's
+``robot.toml``) and its outcome per push. The study lives in ``--storage`` (SQLite by
+default), so a second run with the same ``--study`` goes on where the first stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import multiprocessing as mp
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.pushtest import PushTestSpec, run_push_test  # noqa: E402
+from backends.base import PushRequest  # noqa: E402
+from backends.mujoco_backend import Realism  # noqa: E402
+from robots import resolve_robot  # noqa: E402
+
+SPACE = {  # [stepping] key: (low, high)
+    "swing_time_s": (0.18, 0.34), "step_height_m": (0.015, 0.06), "lift_fraction": (0.1, 0.6),
+    "lower_fraction": (0.1, 0.6), "travel_start": (0.0, 0.4), "lead_s": (0.0, 0.05),
+    "lean_rad": (-0.2, 0.2), "crouch_m": (0.0, 0.06), "max_forward_m": (0.08, 0.2),
+    "min_outward_m": (0.0, 0.04), "landing_s": (0.15, 0.5), "landing_mix": (0.0, 1.0),
+    "landing_drop_m": (0.0, 0.03), "legs_after_step": (0.0, 1.0), "lookahead_s": (0.0, 0.15),
+    "landing_kp": (0.0, 5.0), "landing_kd": (0.0, 0.5), "yaw_hold": (0.0, 1.0),
+}
+STEP = frozenset({"ankle", "hip", "arm", "step"})
+# Each push runs in a perfect simulation and, with --realism (the default), once more with a
+# typical robot's imperfections (encoder steps, IMU noise and bias, a tick of latency, servo
+# deadband): a profile that only works on a knife edge of one of them scores half.
+VARIANTS = (Realism(), Realism.typical(seed=1))
+
+
+def outcome(config, impulse: float, direction: float, realism: Realism | None = None) -> tuple[float, str]:  # noqa: ANN001
+    r = run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=direction),
+                                           strategies=STEP, realism=realism or Realism()))
+    if r["recovered"]:
+        return 3.0, f"recovered ({r['steps']} step{'s' if r['steps'] != 1 else ''})"
+    if r["fell_at_s"] is None:
+        return 1.0, "stood, not settled"
+    return r["fell_at_s"] / 4.0, f"fell at {r['fell_at_s']:.2f} s"
+
+
+def profile(base, params: dict):  # noqa: ANN001, ANN201 - the configuration with these [stepping] values
+    return dataclasses.replace(base, stepping=dataclasses.replace(base.stepping, **params))
+
+
+def _worker(args: argparse.Namespace, trials: int, seed: int) -> None:
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    base = resolve_robot(args.robot, model=args.model)
+    plain = {j: run_push_test(base, PushTestSpec(push=PushRequest(impulse=j, duration=0.1,
+                                                                  direction_deg=args.direction)))["recovered"]
+             for j in args.impulses}
+    study = optuna.load_study(study_name=args.study, storage=args.storage,
+                              sampler=optuna.samplers.TPESampler(seed=seed, n_startup_trials=40))
+
+    def objective(trial: optuna.Trial) -> float:
+        params = {k: trial.suggest_float(k, *v) for k, v in SPACE.items()}
+        params["max_steps"] = trial.suggest_int("max_steps", 1, args.max_steps)
+        config = profile(base, params)
+        return sum(outcome(config, j, args.direction, realism)[0] * (2.0 if plain[j] else 1.0)
+                   for j in args.impulses for realism in VARIANTS[:2 if args.realism else 1])
+
+    study.optimize(objective, n_trials=trials)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robot", default="surena_mini")
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--impulses", default="1.6,1.9,2.1,2.3,2.5", type=lambda s: [float(x) for x in s.split(",")])
+    ap.add_argument("--direction", type=float, default=0.0)
+    ap.add_argument("--trials", type=int, default=200)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--no-realism", dest="realism", action="store_false",
+                    help="score each push in the perfect simulation only")
+    ap.add_argument("--max-steps", type=int, default=2, help="largest max_steps tried")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--storage", default="sqlite:///tune_stepping.db")
+    ap.add_argument("--study", default=None, help="study name (default: robot and direction)")
+    args = ap.parse_args()
+    args.study = args.study or f"{args.robot}-{args.direction:g}"
+    import optuna
+
+    study = optuna.create_study(study_name=args.study, storage=args.storage, direction="maximize",
+                                load_if_exists=True)
+    if not study.trials:  # the robot's own profile first: the search starts from what ships
+        sc = resolve_robot(args.robot, model=args.model).stepping
+        study.enqueue_trial({**{k: min(max(getattr(sc, k), lo), hi) for k, (lo, hi) in SPACE.items()},
+                             "max_steps": min(sc.max_steps, args.max_steps)})
+    share = [args.trials // args.workers + (1 if i < args.trials % args.workers else 0) for i in range(args.workers)]
+    procs = [mp.Process(target=_worker, args=(args, n, args.seed + i)) for i, n in enumerate(share)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join()
+    study = optuna.load_study(study_name=args.study, storage=args.storage)
+    best = study.best_trial
+    print(f"best of {len(study.trials)} trials: score {best.value:.2f} (trial {best.number})")
+    print("[stepping]")
+    for k, v in best.params.items():
+        print(f"{k} = {v:.6g}")
+    config = profile(resolve_robot(args.robot, model=args.model), best.params)
+    for j in args.impulses:
+        print(f"  {j:.2f} N*s at {args.direction:g} deg: "
+              + "; with realism: ".join(outcome(config, j, args.direction, r)[1] for r in VARIANTS))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
