@@ -1,4 +1,4 @@
-"""Can one step save the robot? A world-frame swing on the true pelvis, or closed loop.
+"""Can one step save the robot? A world-frame swing on the simulation's true pelvis.
 
 The stepping strategy (``controller/stepping.py``) does not yet recover pushes that the
 ankle, hip and arms cannot (README, "Stepping"). This experiment separates the robot from
@@ -12,15 +12,14 @@ feet, ``mix`` of the way toward over the CP seen at touch-down, ``drop`` lower. 
 step, and for the arms throughout, the paper's controller (ankle, hip, arms) runs as usual.
 
 The step starts ``delay`` ticks after the push begins, to ``dx`` ahead (``dy`` out) of the
-swing foot. ``--closed-loop`` gives it only what the robot has: the estimator (told which
-foot swings), the encoders and the IMU, and the stepping strategy's own trigger (the CP,
-``lookahead_s`` ahead on its rate, out of the 0-step capture region) instead of the delay.
-The stored parameter sets were found with ``--search`` (Optuna, TPE); with them::
+swing foot. This is the experiment that showed what one step can do; the stepping strategy
+(``controller/stepping.py``) is the same swing closed loop (the estimator, encoders and IMU,
+its own trigger), and ``examples/tune_stepping.py`` searches its profile. The stored
+parameter sets were found with ``--search`` (Optuna, TPE); with them::
 
     python examples/step_capability.py            # every stored set at its impulses
     python examples/step_capability.py --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml
     python examples/step_capability.py --set fwd_2.4 --impulses 2.4 --trace
-    python examples/step_capability.py --closed-loop --set fwd_2.0 --impulses 1.5,1.8,2.0,2.2
     python examples/step_capability.py --search 300 --impulses 2.4,2.6 [--direction 180] [--seed 0]
 
 Prints, per run, whether the robot stood 2.5 s after the push or when it fell, where the
@@ -83,16 +82,8 @@ def _ramp(a: float, b: float, s: float) -> float:
     return (1.0 if s >= a else 0.0) if b <= a else min_jerk((s - a) / (b - a))
 
 
-def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool = False,  # noqa: ANN001
-        closed_loop: bool = False) -> dict:
-    """One push and one step with parameters ``p``; the outcome as a dict.
-
-    ``closed_loop``: the step sees only what the robot has (the estimator, told which foot
-    swings; encoders; IMU) instead of the simulation's poses, and starts when the stepping
-    strategy's trigger would (the estimated CP, ``lookahead_s`` ahead on its rate, out of the
-    0-step capture region two ticks in a row), not ``delay`` ticks after the push begins
-    (which a robot cannot know).
-    """
+def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool = False) -> dict:  # noqa: ANN001
+    """One push and one step with parameters ``p``; the outcome as a dict."""
     backend = MuJoCoBackend(config)
     obs = backend.reset()
     ctrl = BalanceController(config, robot_model=backend.rm, strategies="ankle,hip,arm")
@@ -104,41 +95,26 @@ def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool
     sign = math.cos(math.radians(direction_deg))
     limiter = CommandLimiter(rm.q_min, rm.q_max, config.rate_limit_rad_s * config.control_period_s)
     limiter.reset(obs.q)
-    trigger = ctrl.stepper  # the strategy's trigger; this controller does not step itself
-    polygon = rm.standing_pose().support_polygon
-    phase, landed, outside, triggered_at = "stand", None, 0, None
+    phase, landed, triggered_at = "stand", None, None
 
-    def pose(est):  # noqa: ANN001, ANN202 - the pelvis position and rotation the step works with
-        if closed_loop:
-            return est.base_position.copy(), est.base_rotation.copy()
+    def pose():  # noqa: ANN202 - the pelvis position and rotation the step works with
         return d.xpos[root].copy(), d.xmat[root].reshape(3, 3).copy()
 
-    def foot(f: int, est, q):  # noqa: ANN001, ANN202 - a foot body's position and rotation
-        if closed_loop:
-            rel, r = ik.foot_pose(f, q[ik.joint_index[f]])
-            return est.base_rotation @ rel + est.base_position, est.base_rotation @ r
+    def foot(f: int):  # noqa: ANN202 - a foot body's position and rotation
         return d.xpos[feet[f]].copy(), d.xmat[feet[f]].reshape(3, 3).copy()
 
     for k in range(TICKS):
         if k == PUSH_TICK:
             backend.push(PushRequest(impulse=impulse, duration=0.1, direction_deg=direction_deg))
-        ctrl.estimator.swing_foot = sw if closed_loop and phase == "swing" else None
         step = ctrl.step(obs)
-        est = step.estimate
         q = step.command.q_target.copy()
-        if not closed_loop:
-            start = k == PUSH_TICK + int(p["delay"])
-        else:
-            ahead = est.cp + est.cp_rate * trigger.sc.lookahead_s
-            outside = outside + 1 if trigger.outside_region(ahead, polygon) > 0.0 else 0
-            start = outside >= 2
-        if start and phase == "stand":
+        if k == PUSH_TICK + int(p["delay"]) and phase == "stand":
             phase, t0, triggered_at = "swing", k, k - PUSH_TICK
-            (sw0, flat), (st0, _) = foot(sw, est, obs.q), foot(st, est, obs.q)
+            (sw0, flat), (st0, _) = foot(sw), foot(st)
             q_leg = [obs.q[ik.joint_index[f]].copy() for f in (0, 1)]
-            pelvis0, planned = pose(est)[0], None
+            pelvis0, planned = pose()[0], None
         if phase != "stand":
-            pelvis, rot = pose(est)
+            pelvis, rot = pose()
             if phase == "swing":
                 s = min(1.0, (k + 1 - t0) * config.control_period_s / p["T"])
                 z = p["h"] * min(_ramp(0.0, p["up"], s), 1.0 - _ramp(1.0 - p["down"], 1.0, s)) - 0.004 * s
@@ -150,13 +126,13 @@ def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool
                 lean = sign * p["lean"]
                 upright = np.array([[math.cos(lean), 0, math.sin(lean)], [0, 1, 0], [-math.sin(lean), 0, math.cos(lean)]])
                 drop = max(0.0, pelvis[2] - (pelvis0[2] - p["crouch"] * min_jerk(s)))
-                stance = foot(st, est, obs.q)[0] - pelvis + np.array([0.0, 0.0, drop])
+                stance = foot(st)[0] - pelvis + np.array([0.0, 0.0, drop])
                 q_leg[st], _ = ik.solve(st, q_leg[st], upright.T @ stance, upright.T @ flat, iterations=10)
                 q[ik.joint_index[st]] = q_leg[st]
                 if s >= 1.0:
                     phase, t1, pelvis1 = "land", k, pelvis.copy()
-                    sw1, st1 = foot(sw, est, obs.q)[0], foot(st, est, obs.q)[0]
-                    cp1 = est.cp.copy() if closed_loop else backend.ground_truth().cp.copy()
+                    sw1, st1 = foot(sw)[0], foot(st)[0]
+                    cp1 = backend.ground_truth().cp.copy()
                     landed = (d.xpos[feet[sw]][:2].round(3).tolist(), backend.ground_truth().cp.round(3).tolist(),
                               round((k - PUSH_TICK) * 0.01, 2))
             else:
@@ -180,8 +156,7 @@ def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool
     return {"stood": True, "fell_after_s": None, "landed": landed, "step_at": triggered_at}
 
 
-def search(config, impulses: list[float], direction_deg: float, trials: int, seed: int,  # noqa: ANN001
-           closed_loop: bool = False) -> None:
+def search(config, impulses: list[float], direction_deg: float, trials: int, seed: int) -> None:  # noqa: ANN001
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -190,7 +165,7 @@ def search(config, impulses: list[float], direction_deg: float, trials: int, see
         p = {k: (trial.suggest_int(k, *v) if k == "delay" else trial.suggest_float(k, *v)) for k, v in SPACE.items()}
         score = 0.0
         for impulse in impulses:  # 3 for standing, else how long it lasted (out of 2.5 s)
-            r = run(config, impulse, p, direction_deg, closed_loop=closed_loop)
+            r = run(config, impulse, p, direction_deg)
             score += 3.0 if r["stood"] else r["fell_after_s"] / 2.5
         return score
 
@@ -209,16 +184,13 @@ def main() -> int:
     ap.add_argument("--impulses", help="comma-separated [N*s] (default: each set's own)")
     ap.add_argument("--direction", type=float, default=0.0, help="push direction [deg]: 0 forward, 180 back")
     ap.add_argument("--trace", action="store_true", help="follow the run every 30 ms")
-    ap.add_argument("--closed-loop", action="store_true",
-                    help="the step sees only the estimator, encoders and IMU, and starts when the stepping "
-                         "strategy's trigger would, not a set time after the push")
     ap.add_argument("--search", type=int, default=0, metavar="TRIALS", help="search parameters instead")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     config = resolve_robot(args.robot, model=args.model)
     impulses = [float(x) for x in args.impulses.split(",")] if args.impulses else None
     if args.search:
-        search(config, impulses or [2.4, 2.6], args.direction, args.search, args.seed, args.closed_loop)
+        search(config, impulses or [2.4, 2.6], args.direction, args.search, args.seed)
         return 0
     stored = SETS.get(config.name, {})
     if args.set is not None and args.set not in stored:
@@ -227,12 +199,8 @@ def main() -> int:
         {args.set: stored[args.set]} if args.set else stored)
     for name, (p, own) in sets.items():
         for impulse in impulses or own:
-            r = run(config, impulse, p, args.direction, trace=args.trace, closed_loop=args.closed_loop)
+            r = run(config, impulse, p, args.direction, trace=args.trace)
             outcome = "STOOD" if r["stood"] else f"fell {r['fell_after_s']:.2f} s after the push"
-            if r["step_at"] is None:
-                outcome += "; no step"
-            elif args.closed_loop:
-                outcome += f"; step {r['step_at']} ticks after the push began"
             where = "" if r["landed"] is None else (f"; foot down at {r['landed'][0]} at {r['landed'][2]:.2f} s, "
                                                     f"true CP then {r['landed'][1]}")
             print(f"{name}: {impulse:.2f} N*s at {args.direction:.0f} deg: {outcome}{where}", flush=True)
