@@ -44,6 +44,11 @@ STEP = frozenset({"ankle", "hip", "arm", "step"})
 VARIANTS = (Realism(), Realism.typical(seed=1))
 
 
+def space(args: argparse.Namespace) -> dict:
+    """The searched keys and their ranges (with backward pushes, the backward reach too)."""
+    return {**SPACE, "max_backward_m": (0.05, 0.2)} if args.back_impulses else SPACE
+
+
 def outcome(config, impulse: float, direction: float, realism: Realism | None = None) -> tuple[float, str]:  # noqa: ANN001
     r = run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=direction),
                                            strategies=STEP, realism=realism or Realism()))
@@ -63,18 +68,18 @@ def _worker(args: argparse.Namespace, trials: int, seed: int) -> None:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     base = resolve_robot(args.robot, model=args.model)
-    plain = {j: run_push_test(base, PushTestSpec(push=PushRequest(impulse=j, duration=0.1,
-                                                                  direction_deg=args.direction)))["recovered"]
-             for j in args.impulses}
+    plain = {(d, j): run_push_test(base, PushTestSpec(push=PushRequest(impulse=j, duration=0.1,
+                                                                       direction_deg=d)))["recovered"]
+             for d, j in args.pushes}
     study = optuna.load_study(study_name=args.study, storage=args.storage,
                               sampler=optuna.samplers.TPESampler(seed=seed, n_startup_trials=40))
 
     def objective(trial: optuna.Trial) -> float:
-        params = {k: trial.suggest_float(k, *v) for k, v in SPACE.items()}
+        params = {k: trial.suggest_float(k, *v) for k, v in space(args).items()}
         params["max_steps"] = trial.suggest_int("max_steps", 1, args.max_steps)
         config = profile(base, params)
-        return sum(outcome(config, j, args.direction, realism)[0] * (2.0 if plain[j] else 1.0)
-                   for j in args.impulses for realism in VARIANTS[:2 if args.realism else 1])
+        return sum(outcome(config, j, d, realism)[0] * (2.0 if plain[(d, j)] else 1.0)
+                   for d, j in args.pushes for realism in VARIANTS[:2 if args.realism else 1])
 
     study.optimize(objective, n_trials=trials)
 
@@ -85,6 +90,8 @@ def main() -> int:
     ap.add_argument("--model", default=None)
     ap.add_argument("--impulses", default="1.6,1.9,2.1,2.3,2.5", type=lambda s: [float(x) for x in s.split(",")])
     ap.add_argument("--direction", type=float, default=0.0)
+    ap.add_argument("--back-impulses", default="", type=lambda s: [float(x) for x in s.split(",") if x],
+                    help="also these pushes backward (180 deg), and search max_backward_m")
     ap.add_argument("--trials", type=int, default=200)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--no-realism", dest="realism", action="store_false",
@@ -94,14 +101,15 @@ def main() -> int:
     ap.add_argument("--storage", default="sqlite:///tune_stepping.db")
     ap.add_argument("--study", default=None, help="study name (default: robot and direction)")
     args = ap.parse_args()
-    args.study = args.study or f"{args.robot}-{args.direction:g}"
+    args.study = args.study or f"{args.robot}-{args.direction:g}" + ("-back" if args.back_impulses else "")
+    args.pushes = [(args.direction, j) for j in args.impulses] + [(180.0, j) for j in args.back_impulses]
     import optuna
 
     study = optuna.create_study(study_name=args.study, storage=args.storage, direction="maximize",
                                 load_if_exists=True)
     if not study.trials:  # the robot's own profile first: the search starts from what ships
         sc = resolve_robot(args.robot, model=args.model).stepping
-        study.enqueue_trial({**{k: min(max(getattr(sc, k), lo), hi) for k, (lo, hi) in SPACE.items()},
+        study.enqueue_trial({**{k: min(max(getattr(sc, k), lo), hi) for k, (lo, hi) in space(args).items()},
                              "max_steps": min(sc.max_steps, args.max_steps)})
     share = [args.trials // args.workers + (1 if i < args.trials % args.workers else 0) for i in range(args.workers)]
     procs = [mp.Process(target=_worker, args=(args, n, args.seed + i)) for i, n in enumerate(share)]
@@ -116,9 +124,8 @@ def main() -> int:
     for k, v in best.params.items():
         print(f"{k} = {v:.6g}")
     config = profile(resolve_robot(args.robot, model=args.model), best.params)
-    for j in args.impulses:
-        print(f"  {j:.2f} N*s at {args.direction:g} deg: "
-              + "; with realism: ".join(outcome(config, j, args.direction, r)[1] for r in VARIANTS))
+    for d, j in args.pushes:
+        print(f"  {j:.2f} N*s at {d:g} deg: " + "; with realism: ".join(outcome(config, j, d, r)[1] for r in VARIANTS))
     return 0
 
 
