@@ -157,13 +157,18 @@ class TrialBook:
         cmp_true = rows[:, [c["cmp_true_x"], c["cmp_true_y"]]]
         cmp = cmp_true if np.isfinite(cmp_true).any() else rows[:, [c["cmp_est_x"], c["cmp_est_y"]]]
         feet = (truth.feet_displacement - trial.feet_displacement_start) if truth is not None else 0.0
+        # Steps since the controller's last reset: after one, the CP reference moves with the
+        # feet and lives in the estimate's frame, which the step has shifted against the world's
+        # (as in pushlab push-test).
+        stepper = runtime.controller.stepper
+        steps = stepper.steps if stepper is not None and trial.enabled and "step" in trial.strategies else 0
         score = score_recovery(
-            t=t, cp=cp, cp_ref=cp_ref, tilt=rows[:, c["tilt"]], fallen=rows[:, c["fallen"]] > 0.5,
+            t=t, cp=cp, cp_ref=rows[:, [c["cp_ref_x"], c["cp_ref_y"]]] if steps else cp_ref,
+            tilt=rows[:, c["tilt"]], fallen=rows[:, c["fallen"]] > 0.5,
             onset_s=onset if onset is not None else float(t[0]), polygon=runtime.standing_polygon(),
             settle_radius_m=runtime.config.settle_radius_m, feet_displacement_m=max(feet, 0.0),
-            feet_tolerance_m=feet_tolerance_m(runtime.config, trial.strategies if trial.enabled else (),
-                                              runtime.controller.stepper.steps if runtime.controller.stepper else 0),
-            cop=rows[:, [c["cop_x"], c["cop_y"]]], cmp=cmp,
+            feet_tolerance_m=feet_tolerance_m(runtime.config, trial.strategies if trial.enabled else (), steps),
+            cop=rows[:, [c["cop_x"], c["cop_y"]]], cmp=cmp, cp_est=cp_est if steps else None,
         )
         trial.onset_s = onset
         trial.metrics = {**score.to_dict(), "push_detected": onset is not None}

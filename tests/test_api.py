@@ -254,6 +254,33 @@ def test_trial_verdict_matches_the_headless_push_test(server, surena, impulse):
     assert client.get("/api/trials/9999").status_code == 404
 
 
+@pytest.mark.slow
+def test_a_trial_that_steps_is_scored_on_the_new_feet(server, surena):
+    """With the step strategy on, a 1.9 N*s push over HTTP during a trial: the robot steps and
+    stands, and the trial, like the headless push test, counts it recovered (settled on the
+    feet where they now are, in the estimate's frame the step has moved)."""
+    from app.pushtest import PushTestSpec, run_push_test
+    from backends.base import PushRequest
+
+    client, runtime = server
+    step = ["ankle", "hip", "arm", "step"]
+    assert client.post("/api/controller", json={"strategies": step}).status_code == 200
+    try:
+        client.post("/api/reset")
+        time.sleep(0.6)
+        trial_id = client.post("/api/trials", json={"seconds": 4.0, "label": "step"}).json()["id"]
+        time.sleep(0.3)
+        assert client.post("/api/push", json={"impulse_Ns": 1.9}).status_code == 200
+        done = wait_until(lambda: (t := client.get(f"/api/trials/{trial_id}").json())["status"] == "done" and t,
+                          timeout=12)
+    finally:
+        client.post("/api/controller", json={"strategies": ["ankle", "hip", "arm"]})
+        client.post("/api/reset")
+    headless = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=1.9), strategies=frozenset(step)))
+    assert headless["recovered"] and headless["steps"] == 1
+    assert done["recovered"] and done["fell_at_s"] is None and done["feet_displacement_m"] > 0.1, done
+
+
 def test_experiment_runs_apart_from_the_live_robot(server):
     client, runtime = server
     t0 = client.get("/api/state").json()["time"]
