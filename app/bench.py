@@ -281,7 +281,9 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
     backend = MuJoCoBackend(config)
     m, d = backend.model, backend.data
     ctrl = BalanceController(config, robot_model=backend.rm)
-    raw_rates, test_rates, replay_rates, step_us, est_us = [], [], [], [], []
+    stepping = None if config.stepping is None else BalanceController(
+        config, robot_model=backend.rm, strategies="ankle,hip,arm,step")
+    raw_rates, test_rates, replay_rates, step_us, est_us, stepping_us = [], [], [], [], [], []
     for _ in range(rounds):
         # (a) raw physics: the same compiled model, standing, mj_step only.
         backend.reset()
@@ -330,6 +332,20 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
             else:
                 mujoco.mj_step(m, d, backend.n_substeps)
         replay_rates.append(n_ticks * config.control_period_s / (time.perf_counter() - t0))
+        # (c) the controller's step while the stepping strategy steps and then balances on the
+        # new feet (a 0.1 s, 1.9 N*s push forward, which both shipped robots step for).
+        if stepping is not None:
+            obs = backend.reset()
+            stepping.reset(obs.q)
+            for k in range(max(n_ticks, 300)):
+                if k == push_tick:
+                    backend.push(PushRequest(impulse=1.9, duration=0.1))
+                t0 = time.perf_counter()
+                out = stepping.step(obs)
+                dt_us = (time.perf_counter() - t0) * 1e6
+                if stepping.stepper.phase != "idle":
+                    stepping_us.append(dt_us)
+                obs = backend.step(out.command)
     ratios = [t / r for t, r in zip(test_rates, raw_rates, strict=True)]
     raw = statistics.median(raw_rates)
     return {
@@ -347,6 +363,11 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
         "controller_step_p99_us": round(float(np.percentile(step_us, 99)), 1),
         "estimator_p50_us": round(float(np.percentile(est_us, 50)), 1),
         "estimator_p99_us": round(float(np.percentile(est_us, 99)), 1),
+        **({} if not stepping_us else {
+            "stepping_controller_step_p50_us": round(float(np.percentile(stepping_us, 50)), 1),
+            "stepping_controller_step_p99_us": round(float(np.percentile(stepping_us, 99)), 1),
+            "stepping_over_plain_p50": round(float(np.percentile(stepping_us, 50) / np.percentile(step_us, 50)), 1),
+        }),
     }
 
 
@@ -360,6 +381,10 @@ def format_sim(r: dict) -> str:
         f"  physics per 10 ms tick {r['physics_per_control_tick_us']} us; controller step (with estimator) "
         f"p50 {r['controller_step_p50_us']} us, p99 {r['controller_step_p99_us']} us; estimator p50 "
         f"{r['estimator_p50_us']} us, p99 {r['estimator_p99_us']} us",
+        *([] if "stepping_controller_step_p50_us" not in r else [
+            f"  controller step while stepping (swing, landing, balancing on the new feet) p50 "
+            f"{r['stepping_controller_step_p50_us']} us, p99 {r['stepping_controller_step_p99_us']} us "
+            f"({r['stepping_over_plain_p50']}x the plain step's p50)"]),
     ])
 
 
