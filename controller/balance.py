@@ -253,15 +253,13 @@ class BalanceController:
             plan = stepper.plan if legs else None
             if legs:  # the legs are the step's; the arms keep balancing
                 u = u * self._group_is_arm
-            elif stepper.steps:  # after a step the leg laws come back by this share
-                u = u * (self._group_is_arm + (1.0 - self._group_is_arm) * stepper.sc.legs_after_step)
             if new_base is not None:
                 self._q_base = new_base
                 anchors = self.estimator.foot_anchors
                 self._polygon = stepper.support_polygon(anchors)
                 rest = stepper.rest_xy if stepper.rest_xy is not None else anchors.mean(axis=0)
                 self.cp_ref = rest + np.asarray(self.config.cp_ref_offset_xy)
-            if legs or new_base is not None or stepper.steps:
+            if legs or new_base is not None:
                 target = self._q_base + self._sign_matrix @ u
         for foot, q_leg in legs.items():
             target[stepper.ik.joint_index[foot]] = q_leg

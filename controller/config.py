@@ -106,14 +106,9 @@ class SteppingConfig:
         max_steps: Steps it takes at most until the next reset.
         lateral_steps: Whether it steps for a CP that leaves the capture region sideways
             (``max_backward_m`` 0: it never steps back).
-        legs_after_step: The share of the ankle and hip laws on the legs once a step has
-            landed, until the next reset (0: the legs hold the landing pose; the arms keep
-            balancing). Not used with ``landing_kp``/``landing_kd``.
-        yaw_hold: How firmly the legs hold the pelvis to its heading at the first step, 0..1
-            (0: to the heading it has, which the swing's twist then turns).
         landing_kp, landing_kd: From touch-down on, the legs move the pelvis against the CP
             error [m per m] and its rate [m*s per m] (the ankle strategy, for any stance);
-            both 0: the landing pose is held.
+            both 0: the landing pose is held, then the balance laws take the legs back.
     """
 
     legs: tuple[tuple[str, ...], ...]
@@ -133,7 +128,6 @@ class SteppingConfig:
     lean_rad: float = 0.0
     landing_mix: float = 0.0
     landing_drop_m: float = 0.0
-    legs_after_step: float = 1.0
     landing_kp: float = 0.0
     yaw_hold: float = 1.0
     landing_kd: float = 0.0
@@ -391,7 +385,7 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
     _check_keys(table, {"legs", "swing_time_s", "step_height_m", "max_forward_m", "max_backward_m",
                         "max_outward_m", "landing_s", "lookahead_s", "crouch_m",
                         "min_outward_m", "lift_fraction", "lower_fraction", "travel_start", "lead_s", "lean_rad",
-                        "landing_mix", "landing_drop_m", "legs_after_step", "max_steps", "lateral_steps",
+                        "landing_mix", "landing_drop_m", "max_steps", "lateral_steps",
                         "landing_kp", "landing_kd", "yaw_hold"},
                 where)
     legs = _need(table, "legs", list, where)
@@ -426,7 +420,6 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
         lean_rad=_num(table, "lean_rad", where, 0.0, lo=-0.5, hi=0.5),
         landing_mix=_num(table, "landing_mix", where, 0.0, lo=0.0, hi=1.0),
         landing_drop_m=_num(table, "landing_drop_m", where, 0.0, lo=0.0, hi=0.1),
-        legs_after_step=_num(table, "legs_after_step", where, 1.0, lo=0.0, hi=1.0),
         landing_kp=_num(table, "landing_kp", where, 0.0, lo=0.0, hi=10.0),
         landing_kd=_num(table, "landing_kd", where, 0.0, lo=0.0, hi=2.0),
         yaw_hold=_num(table, "yaw_hold", where, 1.0, lo=0.0, hi=1.0),

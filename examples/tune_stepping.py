@@ -34,7 +34,7 @@ SPACE = {  # [stepping] key: (low, high)
     "lower_fraction": (0.1, 0.6), "travel_start": (0.0, 0.4), "lead_s": (0.0, 0.05),
     "lean_rad": (-0.2, 0.2), "crouch_m": (0.0, 0.06), "max_forward_m": (0.08, 0.2),
     "min_outward_m": (0.0, 0.04), "landing_s": (0.15, 0.5), "landing_mix": (0.0, 1.0),
-    "landing_drop_m": (0.0, 0.03), "legs_after_step": (0.0, 1.0), "lookahead_s": (0.0, 0.15),
+    "landing_drop_m": (0.0, 0.03), "lookahead_s": (0.0, 0.15),
     "landing_kp": (0.0, 5.0), "landing_kd": (0.0, 0.5), "yaw_hold": (0.0, 1.0),
 }
 STEP = frozenset({"ankle", "hip", "arm", "step"})
