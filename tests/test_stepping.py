@@ -109,6 +109,32 @@ def test_a_recovery_step_lands_where_the_estimator_puts_it(any_robot):
     assert np.linalg.norm(final.com_vel[:2]) < 0.05  # and the robot came to rest on them
 
 
+def test_a_held_landing_hands_the_legs_back_to_the_balance_laws(surena):
+    """With landing_kp = landing_kd = 0 the landed pose is held for landing_s, then it becomes
+    the balance controller's nominal pose and the legs are the laws' again (phase idle)."""
+    from backends.base import PushRequest
+
+    held = dataclasses.replace(surena, stepping=dataclasses.replace(surena.stepping, landing_kp=0.0, landing_kd=0.0))
+    b = MuJoCoBackend(held)
+    obs = b.reset()
+    ctrl = BalanceController(held, robot_model=b.rm, strategies="ankle,hip,arm,step")
+    ctrl.reset(obs.q)
+    phases, nominal = [], ctrl._q_base.copy()
+    for k in range(200):
+        if k == 50:
+            b.push(PushRequest(impulse=1.9, duration=0.1))
+        step = ctrl.step(obs)
+        obs = b.step(step.command)
+        if not phases or phases[-1] != ctrl.stepper.phase:
+            phases.append(ctrl.stepper.phase)
+        if phases[-2:] == ["landing", "idle"]:
+            break
+    assert phases == ["idle", "swing", "landing", "idle"], phases
+    legs = np.concatenate(ctrl.stepper.ik.joint_index)
+    assert np.abs(ctrl._q_base[legs] - nominal[legs]).max() > 0.1  # the landed pose is the new nominal
+    assert ctrl.stepper.unanchored_foot is None and ctrl.cp_ref[0] > 0.03
+
+
 def test_a_foot_that_slides_without_a_step_is_a_slip_with_stepping_on(surena):
     """Scoring: with the stepping strategy on, a foot may move only if a step moved it."""
     import math
