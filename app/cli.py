@@ -113,8 +113,10 @@ def cmd_push_test(args: argparse.Namespace) -> int:
         imp = result["impulse_Ns"]
         print(f"{config.name}: push {imp if imp is None else f'{imp:.3f}'} N*s at {result['direction_deg']:g} deg, "
               f"controller {result['controller']} {','.join(result['strategies'])}: {verdict}")
+        settle = result["settle_time_s"]
+        steps = f", {result['steps']} step{'s' if result['steps'] != 1 else ''}" if "step" in result["strategies"] else ""
         print(f"  max CP error {result['max_cp_error_m']:.3f} m, max tilt {math.degrees(result['max_tilt_rad']):.1f} deg,"
-              f" settle {result['settle_time_s']} s")
+              f" settled {'never' if settle is None else f'after {settle:.2f} s'}{steps}")
     return 0
 
 
