@@ -39,14 +39,12 @@ class RecoveryScore:
         return {k: clean(v) for k, v in self.__dict__.items()}
 
 
-def feet_tolerance_m(config, strategies, steps: int | None = None) -> float:  # noqa: ANN001 - RobotConfig, names
+def feet_tolerance_m(config, strategies, steps: int) -> float:  # noqa: ANN001 - RobotConfig, names
     """How far a foot may move in a recovery: the configured slip tolerance, or any distance
-    when the stepping strategy is on and stepped (a step moves a foot on purpose; then
-    recovering means standing, settled on the new feet). ``steps`` None: not known, and a
-    robot that may step is given the benefit of the doubt. A foot that slid with no step
+    when the stepping strategy is on and took ``steps`` > 0 (a step moves a foot on purpose;
+    then recovering means standing, settled on the new feet). A foot that slid with no step
     taken is a slip, stepping strategy or not."""
-    stepped = "step" in strategies and (steps is None or steps > 0)
-    return math.inf if stepped else config.feet_tolerance_m
+    return math.inf if "step" in strategies and steps > 0 else config.feet_tolerance_m
 
 
 def _outside(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:

@@ -128,9 +128,8 @@ class LegIK:
         # A straight knee is a singularity: there the knee moves the foot only along the leg's
         # normal, the way it may not bend, so the solver would keep it straight. Start from a
         # knee bent a little its own way (the OP3 stands on straight knees).
-        bend = self._knee_sign[foot] * _KNEE_START_RAD
         if abs(q[3]) < _KNEE_START_RAD:
-            q[3] = bend
+            q[3] = self._knee_sign[foot] * _KNEE_START_RAD
         dof = self._dof[foot]
         err = np.inf
         for _ in range(iterations):
@@ -157,6 +156,7 @@ class LegIK:
 
 _MAX_IK_STEP_RAD = 0.2
 _KNEE_START_RAD = 0.05
+_REACH_SHARE = 0.97  # of the leg's full stretch, for swing goals and the landed pelvis
 _FLAT_RAD = 0.05  # a landed sole tilted less than this is down flat
 _MAX_BALANCE_SHIFT_M = 0.04  # how far the landed pelvis moves off its path against the CP error
 
@@ -167,7 +167,7 @@ def min_jerk(s: float) -> float:
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
 
 
-def _ramp(a: float, b: float, s: float) -> float:
+def ramp(a: float, b: float, s: float) -> float:
     """0 until ``s`` reaches ``a``, then minimum-jerk to 1 at ``b``."""
     if b <= a:
         return 1.0 if s >= a else 0.0
@@ -227,6 +227,7 @@ class Stepper:
         # Leg length, hip pitch to ankle pitch at full stretch; per leg the hip pitch axis'
         # anchor in the upright pelvis frame and the ankle pitch anchor from the foot body.
         self._leg_reach = self._max_leg_length(d)
+        self._reach = _REACH_SHARE * self._leg_reach  # with the knee still bent a little
         self._hip_in_pelvis, self._ankle_from_foot = [], []
         for f, idx in enumerate(self.ik.joint_index):
             jids = self.rm.joint_ids[idx]
@@ -317,26 +318,14 @@ class Stepper:
         if q_measured is None:
             q_measured = q_base
         if self.phase == "idle":
-            if self.steps >= self.sc.max_steps:
-                return {}, None
-            predicted = est.cp + est.cp_rate * self.sc.lookahead_s
-            if self.outside_region(predicted, polygon) > 0.0:
-                self._outside_ticks += 1
-            else:
-                self._outside_ticks = 0
-            if self._outside_ticks < 2:
+            if self.steps >= self.sc.max_steps or not self._triggered(est, polygon):
                 return {}, None
             self._begin(est, anchors, q_measured)
-        elif self.phase in ("landing", "balance") and self.steps < self.sc.max_steps:
+        elif (self.phase in ("landing", "balance") and self.steps < self.sc.max_steps
+              and self._triggered(est, self.support_polygon(anchors))):
             # Landed with the CP still running out of the new polygon: the other foot steps
             # at once, from where the landing has got to.
-            predicted = est.cp + est.cp_rate * self.sc.lookahead_s
-            if self.outside_region(predicted, self.support_polygon(anchors)) > 0.0:
-                self._outside_ticks += 1
-            else:
-                self._outside_ticks = 0
-            if self._outside_ticks >= 2:
-                self._begin(est, anchors, q_measured, follow_up=True)
+            self._begin(est, anchors, q_measured, follow_up=True)
         self._t += dt
         self._dt = dt
         if self.phase == "swing":
@@ -347,6 +336,13 @@ class Stepper:
             if self._flat:  # down: the legs hold it where it came to rest, not where it touched
                 self._feet_at[self._swing_foot] = np.array([at[0], at[1], self._stance_z])
         return self._land(est)
+
+    def _triggered(self, est: Estimate, polygon: np.ndarray) -> bool:
+        """The CP, ``lookahead_s`` ahead on its rate, out of the 0-step capture region of this
+        polygon two ticks in a row."""
+        predicted = est.cp + est.cp_rate * self.sc.lookahead_s
+        self._outside_ticks = self._outside_ticks + 1 if self.outside_region(predicted, polygon) > 0.0 else 0
+        return self._outside_ticks >= 2
 
     def _begin(self, est: Estimate, anchors: np.ndarray, q_measured: np.ndarray, follow_up: bool = False) -> None:
         center = anchors.mean(axis=0)
@@ -419,10 +415,10 @@ class Stepper:
             self._target = self._plan_target(est, anchors)
         s = min(1.0, tau)
         pelvis, rot = est.base_position, est.base_rotation
-        down = _ramp(1.0 - sc.lower_fraction, 1.0, s)
-        height = sc.step_height_m * min(_ramp(0.0, sc.lift_fraction, s), 1.0 - down) - 0.004 * s
+        down = ramp(1.0 - sc.lower_fraction, 1.0, s)
+        height = sc.step_height_m * min(ramp(0.0, sc.lift_fraction, s), 1.0 - down) - 0.004 * s
         across = self._target + self._body_offset[f][:2] - self._lift_from[:2]
-        goal = self._lift_from + np.array([across[0] * _ramp(sc.travel_start, 1.0, s), across[1] * min_jerk(s),
+        goal = self._lift_from + np.array([across[0] * ramp(sc.travel_start, 1.0, s), across[1] * min_jerk(s),
                                            height])
         goal = self._within_reach(f, goal, pelvis, rot)
         q_plan, _ = self.ik.solve(f, self._q_leg[f] if self._q_plan is None else self._q_plan, rot.T @ (goal - pelvis),
@@ -455,7 +451,7 @@ class Stepper:
         answer and a best effort throws the leg about."""
         hip = pelvis + rot @ self._hip_in_pelvis[foot]
         ankle = goal + self._ankle_from_foot[foot]
-        reach = 0.97 * self._leg_reach
+        reach = self._reach
         dz = float(hip[2] - ankle[2])
         if abs(dz) >= reach:
             return goal
@@ -532,7 +528,7 @@ class Stepper:
             ankle = self._feet_at[f] + self._ankle_from_foot[f]
             hip_xy = pelvis_xy + self._upright[:2, :] @ self._hip_in_pelvis[f]
             across = float(np.linalg.norm(hip_xy - ankle[:2]))
-            reach = 0.97 * self._leg_reach
+            reach = self._reach
             if across < reach:
                 z = min(z, float(ankle[2]) + math.sqrt(reach * reach - across * across) - self._hip_in_pelvis[f][2])
         return z

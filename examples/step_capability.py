@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from backends.base import Command, PushRequest  # noqa: E402
 from backends.mujoco_backend import MuJoCoBackend  # noqa: E402
 from controller.balance import BalanceController, CommandLimiter  # noqa: E402
-from controller.stepping import LegIK, min_jerk  # noqa: E402
+from controller.stepping import LegIK, min_jerk, ramp  # noqa: E402
 from robots import resolve_robot  # noqa: E402
 
 # Found by --search (0.1 s pushes forward), per robot, each with the impulses it is shown at.
@@ -75,11 +75,6 @@ SPACE = {"delay": (1, 12), "T": (0.15, 0.35), "dx": (0.08, 0.24), "dy": (-0.02, 
          "crouch": (0.0, 0.04), "land": (0.15, 0.5), "mix": (0.0, 1.0), "drop": (0.0, 0.04)}
 PUSH_TICK = 50
 TICKS = 300
-
-
-def _ramp(a: float, b: float, s: float) -> float:
-    """0 until ``s`` reaches ``a``, then minimum-jerk to 1 at ``b``."""
-    return (1.0 if s >= a else 0.0) if b <= a else min_jerk((s - a) / (b - a))
 
 
 def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool = False) -> dict:  # noqa: ANN001
@@ -117,8 +112,8 @@ def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool
             pelvis, rot = pose()
             if phase == "swing":
                 s = min(1.0, (k + 1 - t0) * config.control_period_s / p["T"])
-                z = p["h"] * min(_ramp(0.0, p["up"], s), 1.0 - _ramp(1.0 - p["down"], 1.0, s)) - 0.004 * s
-                goal = sw0 + np.array([sign * p["dx"] * _ramp(p["x0"], 1.0, s), p["dy"] * _ramp(0.0, 1.0, s), z])
+                z = p["h"] * min(ramp(0.0, p["up"], s), 1.0 - ramp(1.0 - p["down"], 1.0, s)) - 0.004 * s
+                goal = sw0 + np.array([sign * p["dx"] * ramp(p["x0"], 1.0, s), p["dy"] * ramp(0.0, 1.0, s), z])
                 q_leg[sw], _ = ik.solve(sw, q_leg[sw], rot.T @ (goal - pelvis), rot.T @ flat, iterations=10)
                 lead = 0.0 if planned is None or s >= 1.0 else p["lead"] * (q_leg[sw] - planned) / config.control_period_s
                 planned = q_leg[sw].copy()
