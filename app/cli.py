@@ -132,7 +132,8 @@ def cmd_limits(args: argparse.Namespace) -> int:
     print(f"{config.name}: m = {limits.mass_kg:.3f} kg, z_c = {limits.com_height_m:.4f} m, "
           f"omega = {limits.omega:.3f} 1/s")
     for name, fw in {**limits.hip, **limits.arm}.items():
-        print(f"  flywheel {name:<18} I {fw.inertia:.4f} kg*m^2, tau {fw.tau_max:.2f} N*m, theta {fw.theta_max:.2f} rad,"
+        print(f"  flywheel {name:<18} I {fw.inertia:.4f} kg*m^2 (centroidal {fw.centroidal_inertia:.4f}),"
+              f" tau {fw.tau_max:.2f} N*m, theta {fw.theta_max:.2f} rad,"
               f" speed {fw.omega_max:.2f} rad/s -> margin {1000 * fw.margin_m:.1f} mm")
     print(f"  largest impulses [N*s] for {'instantaneous pushes' if not args.duration else f'{args.duration:g} s pushes'}:")
     print(f"  {'direction':>9} {'edge [m]':>9} {'ankle':>8} {'+hip':>8} {'+arms':>8} {'1 step':>8}")

@@ -23,12 +23,17 @@ from controller.model import GRAVITY, RobotModel
 class FlywheelLimit:
     """A hip or arm flywheel in one plane.
 
-    inertia [kg*m^2] about the joint axis, tau_max [N*m] (all joints of the group),
-    theta_max [rad] usable range, omega_max [rad/s] joint speed limit,
-    margin_m [m] the CP margin it adds, ceiling_m [m] the bound I*theta/(m*z_c).
+    inertia [kg*m^2] of what the joints turn, about the joint axis (sets how fast the torque
+    turns it); centroidal_inertia [kg*m^2] the centroidal angular momentum per rad/s of that
+    turn, the rest of the robot still (the momentum that moves the CMP off the CoP; less than
+    ``inertia`` when what turns swings its mass about a pivot away from the CoM);
+    tau_max [N*m] (all joints of the group), theta_max [rad] usable range, omega_max [rad/s]
+    joint speed limit, margin_m [m] the CP margin it adds, ceiling_m [m] the bound
+    I_c*theta/(m*z_c) with I_c the centroidal inertia.
     """
 
     inertia: float
+    centroidal_inertia: float
     tau_max: float
     theta_max: float
     omega_max: float
@@ -90,16 +95,25 @@ def flywheel_margin(*, tau_max: float, inertia: float, theta_max: float, omega_m
     return omega / (mass * GRAVITY) * total
 
 
-def _subtree_inertia_about_axis(m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int],
-                                point: np.ndarray, axis: np.ndarray) -> float:
-    total = 0.0
+def _turn_inertias(m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int], point: np.ndarray,
+                   axis: np.ndarray, com: np.ndarray) -> tuple[float, float]:
+    """For ``bodies`` turning together at 1 rad/s about ``axis`` through ``point``, the rest still:
+    their inertia about that axis, and the robot's angular momentum about its CoM ``com`` along it.
+
+    A body's CoM moves at ``axis x (r - point)``, so its share of the centroidal momentum along
+    the axis is ``axis.I.axis + m (r - com)_perp . (r - point)_perp`` (perp: across the axis);
+    about the pivot it is ``axis.I.axis + m |(r - point)_perp|^2``.
+    """
+    about_pivot = centroidal = 0.0
     for b in bodies:
-        r = d.xipos[b] - point
         rot = d.ximat[b].reshape(3, 3)
-        inertia_world = rot @ np.diag(m.body_inertia[b]) @ rot.T
-        r_perp = r - axis * (r @ axis)
-        total += float(axis @ inertia_world @ axis) + m.body_mass[b] * float(r_perp @ r_perp)
-    return total
+        own = float(axis @ (rot @ np.diag(m.body_inertia[b]) @ rot.T) @ axis)
+        r = d.xipos[b] - point
+        c = d.xipos[b] - com
+        r_perp, c_perp = r - axis * (r @ axis), c - axis * (c @ axis)
+        about_pivot += own + m.body_mass[b] * float(r_perp @ r_perp)
+        centroidal += own + m.body_mass[b] * float(c_perp @ r_perp)
+    return about_pivot, centroidal
 
 
 def _descendants(m: mujoco.MjModel, root: int) -> list[int]:
@@ -131,9 +145,13 @@ def _group_flywheel(rm: RobotModel, d: mujoco.MjData, config: RobotConfig, key: 
         for j in jids:
             bodies += _descendants(m, int(m.jnt_bodyid[j]))
         point = d.xanchor[jids[0]]
-    inertia = _subtree_inertia_about_axis(m, d, bodies, point, axis) if legs else sum(
-        _subtree_inertia_about_axis(m, d, _descendants(m, int(m.jnt_bodyid[j])), d.xanchor[j],
-                                    d.xaxis[j] / np.linalg.norm(d.xaxis[j])) for j in jids)
+    com = d.subtree_com[rm.root_body]
+    if legs:
+        inertia, centroidal = _turn_inertias(m, d, bodies, point, axis, com)
+    else:
+        per_joint = [_turn_inertias(m, d, _descendants(m, int(m.jnt_bodyid[j])), d.xanchor[j],
+                                    d.xaxis[j] / np.linalg.norm(d.xaxis[j]), com) for j in jids]
+        inertia, centroidal = (float(sum(x)) for x in zip(*per_joint, strict=True))
     acts = rm.actuator_ids[idx]
     tau = float(np.sum(np.where(m.actuator_forcelimited[acts].astype(bool),
                                 np.abs(m.actuator_forcerange[acts, 1]), 10.0)))
@@ -145,7 +163,7 @@ def _group_flywheel(rm: RobotModel, d: mujoco.MjData, config: RobotConfig, key: 
     room = np.minimum(np.where(signs > 0, rm.q_max[idx] - q0, q0 - rm.q_min[idx]),
                       np.where(signs > 0, q0 - rm.q_min[idx], rm.q_max[idx] - q0))
     theta_max = float(min(np.min(room), math.pi / 2))
-    return FlywheelLimit(inertia=float(inertia), tau_max=tau, theta_max=theta_max, omega_max=omega_max,
+    return FlywheelLimit(inertia=float(inertia), centroidal_inertia=abs(float(centroidal)), tau_max=tau, theta_max=theta_max, omega_max=omega_max,
                          margin_m=0.0, ceiling_m=0.0)
 
 
@@ -186,9 +204,12 @@ def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *
                 fw = _group_flywheel(rm, d, config, f"{plane}.{name}", legs)
                 if fw is None:
                     continue
-                margin = flywheel_margin(tau_max=fw.tau_max, inertia=fw.inertia, theta_max=fw.theta_max,
-                                         omega_max=fw.omega_max, mass=mass, omega=omega)
-                ceiling = fw.inertia * fw.theta_max / (mass * z_c)
+                # The torque turns the flywheel at the rate its inertia about the joints allows;
+                # of the momentum that turn carries, the centroidal share moves the CMP.
+                share = fw.centroidal_inertia / fw.inertia if fw.inertia > 0 else 0.0
+                margin = share * flywheel_margin(tau_max=fw.tau_max, inertia=fw.inertia, theta_max=fw.theta_max,
+                                                 omega_max=fw.omega_max, mass=mass, omega=omega)
+                ceiling = fw.centroidal_inertia * fw.theta_max / (mass * z_c)
                 table[f"{plane}.{name}"] = FlywheelLimit(**{**asdict(fw), "margin_m": float(min(margin, ceiling)),
                                                             "ceiling_m": float(ceiling)})
 

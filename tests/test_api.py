@@ -371,7 +371,13 @@ def test_capture_region_and_planned_footstep_in_the_state(surena):
         state = client.get("/api/state").json()
         region, polygon = np.array(state["capture_region"]), np.array(state["support_polygon"])
         assert state["step"] is None and len(region) >= 4
-        assert region[:, 0].max() > polygon[:, 0].max() + 0.02  # grown by the flywheel margins
+        # Grown ahead by the sagittal hip and arm flywheel margins of ``pushlab limits``.
+        from controller.limits import capture_limits
+
+        lim = capture_limits(surena)
+        margin = sum(f.margin_m for k, f in {**lim.hip, **lim.arm}.items() if k.startswith("sagittal"))
+        assert margin > 0.01
+        assert region[:, 0].max() == pytest.approx(polygon[:, 0].max() + margin, abs=1e-6)
         r = client.post("/api/controller", json={"strategies": ["ankle", "hip", "arm", "step"]})
         assert r.status_code == 200 and "step" in client.get("/api/state").json()["strategies"]
         assert client.post("/api/push", json={"impulse_Ns": 2.0, "direction_deg": 0}).status_code == 200

@@ -55,3 +55,63 @@ def test_envelope_bisection_and_plot(surena, tmp_path):
     assert "ankle+hip+arm" in format_envelope(env) and by["priority"]["recovered_Ns"] > 0.8
     plot_envelope(env, tmp_path / "env.png")
     assert (tmp_path / "env.png").stat().st_size > 5000
+
+
+def _momentum_of_turn(config, group: str, legs_still: bool) -> float:
+    """MuJoCo's own centroidal angular momentum (``mj_subtreeVel``) along the joints' axis when
+    the group's joints turn at 1 rad/s with the feet still: for the hips the floating base
+    turns the upper body about the hip axis and the hip joints turn back, so the legs stay."""
+    import mujoco
+
+    from controller.model import RobotModel
+
+    rm = RobotModel(config)
+    m, d = rm.model, mujoco.MjData(rm.model)
+    d.qpos[:] = rm.standing_pose().qpos
+    mujoco.mj_forward(m, d)
+    jids = rm.joint_ids[rm.group_joint_index[group]]
+    axis = d.xaxis[jids[0]] / np.linalg.norm(d.xaxis[jids[0]])
+    qvel = np.zeros(m.nv)
+    root = rm.root_body
+    for j in jids:
+        qvel[m.jnt_dofadr[j]] = 1.0 if axis @ d.xaxis[j] > 0 else -1.0
+    if legs_still:
+        pivot = d.xanchor[jids].mean(axis=0)
+        a = rm.root_dof_adr  # free joint: linear velocity (world), then angular (body frame)
+        qvel[a:a + 3] = -np.cross(axis, pivot - d.xpos[root])
+        qvel[a + 3:a + 6] = d.xmat[root].reshape(3, 3).T @ axis
+        qvel[m.jnt_dofadr[jids]] *= -1.0
+    d.qvel[:] = qvel
+    mujoco.mj_forward(m, d)
+    mujoco.mj_subtreeVel(m, d)
+    if legs_still:  # the feet do stay still
+        v = np.zeros(6)
+        for b in rm.foot_body_ids:
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, int(b), v, 0)
+            assert np.abs(v).max() < 1e-9
+    return abs(float(d.subtree_angmom[root] @ axis))
+
+
+def test_flywheel_momentum_is_the_centroidal_one(any_robot):
+    """The flywheel margin comes from the centroidal angular momentum a turn carries (only it
+    moves the CMP off the CoP), not the inertia about the joint axis: the upper body turning
+    about the hips also swings its mass about a pivot below the CoM."""
+    config = any_robot
+    lim = capture_limits(config)
+    hip, shoulder = lim.hip["sagittal.hip"], lim.arm["sagittal.shoulder"]
+    assert hip.centroidal_inertia == pytest.approx(_momentum_of_turn(config, "sagittal.hip", True), rel=1e-6)
+    assert shoulder.centroidal_inertia == pytest.approx(_momentum_of_turn(config, "sagittal.shoulder", False),
+                                                        rel=1e-6)
+    for fw in (hip, shoulder):
+        assert 0 < fw.centroidal_inertia < fw.inertia
+        assert fw.ceiling_m == pytest.approx(fw.centroidal_inertia * fw.theta_max / (lim.mass_kg * lim.com_height_m))
+        assert fw.margin_m <= fw.ceiling_m + 1e-12
+
+
+def test_surena_limits_match_control_md(surena):
+    """CONTROL.md's figures for a SURENA-Mini-like robot, instantaneous pushes: ankle 1.43,
+    ankle+hip ~1.57, ankle+hip+arms ~1.71 N*s (its hip servo and upper body are rough guesses,
+    ours come from the model)."""
+    forward = capture_limits(surena).directions[0]
+    assert forward.ankle_hip_Ns == pytest.approx(1.57, rel=0.08)
+    assert forward.ankle_hip_arm_Ns == pytest.approx(1.71, rel=0.05)
