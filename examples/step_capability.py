@@ -56,8 +56,7 @@ SURENA_SETS = {
     "fwd_2.4": ({"delay": 4, "T": 0.2940, "dx": 0.2167, "dy": -0.0191, "h": 0.0595, "up": 0.1080, "down": 0.2914,
                  "x0": 0.3276, "lead": 0.0287, "lean": -0.0254, "crouch": 0.0047, "land": 0.3952, "mix": 0.3753,
                  "drop": 0.0295}, (2.4, 2.5)),
-    # A knife edge, not a capability: stands at 2.55 N*s (beyond the ankle+hip+arm capture
-    # limit, 2.54), falls at 2.5 and 2.6.
+    # A knife edge, not a capability: stands at 2.55 N*s, falls at 2.5 and 2.6.
     "edge_2.55": ({"delay": 1, "T": 0.2197, "dx": 0.2188, "dy": -0.0199, "h": 0.06, "up": 0.1369,
                    "down": 0.1026, "x0": 0.3903, "lead": 0.0494, "lean": -0.0853, "crouch": 0.008, "land": 0.4932,
                    "mix": 0.5646, "drop": 0.0175}, (2.5, 2.55, 2.6)),
