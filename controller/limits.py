@@ -5,6 +5,12 @@ support polygon, the upper body's and the arms' inertia about the hip and
 shoulder pitch/roll axes, and those servos' torque and speed limits (speed from
 the torque-speed line: ``forcerange / damping``). The numbers say how close a
 controller gets to what physics allows.
+
+A flywheel here is a real joint, not a wheel at the CoM: the hips turn the upper
+body about an axis below the CoM. The torque turns it at the rate its inertia
+about that axis allows, but only the centroidal angular momentum the turn carries
+moves the CMP off the CoP (CONTROL.md's ``Delta`` integrates its rate), so each
+flywheel's margin and ceiling use the centroidal share of the momentum.
 """
 
 from __future__ import annotations
