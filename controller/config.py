@@ -90,6 +90,10 @@ class SteppingConfig:
             polygon before the balance laws take over again [s].
         crouch_m: How far the stance leg lowers the pelvis during the swing [m] (0: the
             stance leg holds its angles).
+        sink_m: How far the stance leg lets the pelvis sink below that planned height
+            during the swing, without pushing it back up [m] (0: it holds the planned
+            height). A pelvis carried forward and down by the push lowers the hips, and
+            lower hips let the swing foot reach further ahead.
         lookahead_s: The step is triggered by the CP this far ahead on its current rate
             (a push still acting keeps the CP moving; waiting for it costs the step).
         lift_fraction: The swing foot reaches its apex this fraction into the swing.
@@ -120,6 +124,7 @@ class SteppingConfig:
     landing_s: float = 0.3
     lookahead_s: float = 0.1
     crouch_m: float = 0.0
+    sink_m: float = 0.0
     min_outward_m: float = 0.0
     lift_fraction: float = 0.5
     lower_fraction: float = 0.5
@@ -383,7 +388,7 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
     if table is None:
         return None
     _check_keys(table, {"legs", "swing_time_s", "step_height_m", "max_forward_m", "max_backward_m",
-                        "max_outward_m", "landing_s", "lookahead_s", "crouch_m",
+                        "max_outward_m", "landing_s", "lookahead_s", "crouch_m", "sink_m",
                         "min_outward_m", "lift_fraction", "lower_fraction", "travel_start", "lead_s", "lean_rad",
                         "landing_mix", "landing_drop_m", "max_steps", "lateral_steps",
                         "landing_kp", "landing_kd", "yaw_hold"},
@@ -412,6 +417,7 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
         landing_s=_num(table, "landing_s", where, 0.3, lo=0.05, hi=2.0),
         lookahead_s=_num(table, "lookahead_s", where, 0.1, lo=0.0, hi=0.5),
         crouch_m=_num(table, "crouch_m", where, 0.0, lo=0.0, hi=0.15),
+        sink_m=_num(table, "sink_m", where, 0.0, lo=0.0, hi=0.15),
         min_outward_m=_num(table, "min_outward_m", where, 0.0, lo=0.0, hi=0.3),
         lift_fraction=_num(table, "lift_fraction", where, 0.5, lo=0.05, hi=0.95),
         lower_fraction=_num(table, "lower_fraction", where, 0.5, lo=0.05, hi=0.95),

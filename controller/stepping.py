@@ -21,8 +21,9 @@ encoders and an IMU):
   estimator puts the pelvis, and run ``lead_s`` ahead of their rate (a
   position servo lags). The stance leg keeps its foot where it is and holds the
   pelvis upright (``lean_rad``) at a planned height (``crouch_m`` below where it
-  stood) and heading (``yaw_hold``): targets taken from the pose as it is would
-  let a loaded leg sag and the swing's twist turn the pelvis, tick by tick.
+  stood, or up to ``sink_m`` lower where the push has carried it down) and heading
+  (``yaw_hold``): targets taken from the pose as it is would let a loaded leg sag
+  without bound and the swing's twist turn the pelvis, tick by tick.
 * **After**: both feet stay where they came down; the legs bring the upright
   pelvis between them (``landing_mix`` of the way toward over the CP seen at
   touch-down, as high as both legs reach) and, with ``landing_kp`` /
@@ -436,7 +437,10 @@ class Stepper:
         # it); vertically the pelvis is held at a planned height, not where the loaded leg
         # has sagged to (a target taken from the sagged pose would let it sag on, tick by tick).
         at = self._foot_now(stance, est, q_measured)[0] - pelvis
-        at[2] = -(self._height_at_liftoff - sc.crouch_m * min_jerk(s))
+        planned = -(self._height_at_liftoff - sc.crouch_m * min_jerk(s))
+        # Sunk below the plan (the push carries the pelvis forward and down): up to sink_m of
+        # it is let be, not pushed back up; lower hips let the swing foot reach further.
+        at[2] = planned + min(max(float(at[2]) - planned, 0.0), sc.sink_m)
         self._q_leg[stance], _ = self.ik.solve(stance, self._q_leg[stance], upright.T @ at,
                                                upright.T @ self._sole_rot, iterations=10)
         self._publish("swing", s)

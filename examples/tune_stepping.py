@@ -32,10 +32,10 @@ from robots import resolve_robot  # noqa: E402
 SPACE = {  # [stepping] key: (low, high)
     "swing_time_s": (0.18, 0.34), "step_height_m": (0.015, 0.06), "lift_fraction": (0.1, 0.6),
     "lower_fraction": (0.1, 0.6), "travel_start": (0.0, 0.4), "lead_s": (0.0, 0.05),
-    "lean_rad": (-0.2, 0.2), "crouch_m": (0.0, 0.06), "max_forward_m": (0.08, 0.2),
+    "lean_rad": (-0.2, 0.2), "crouch_m": (0.0, 0.06), "max_forward_m": (0.08, 0.26),
     "min_outward_m": (0.0, 0.04), "landing_s": (0.15, 0.5), "landing_mix": (0.0, 1.0),
-    "landing_drop_m": (0.0, 0.03), "lookahead_s": (0.0, 0.15),
-    "landing_kp": (0.0, 5.0), "landing_kd": (0.0, 0.5), "yaw_hold": (0.0, 1.0),
+    "landing_drop_m": (0.0, 0.03), "lookahead_s": (0.0, 0.25),
+    "landing_kp": (0.0, 5.0), "landing_kd": (0.0, 0.5), "yaw_hold": (0.0, 1.0), "sink_m": (0.0, 0.12),
 }
 STEP = frozenset({"ankle", "hip", "arm", "step"})
 # Each push runs in a perfect simulation and, with --realism (the default), once more with a
@@ -100,6 +100,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--storage", default="sqlite:///tune_stepping.db")
     ap.add_argument("--study", default=None, help="study name (default: robot and direction)")
+    ap.add_argument("--also", default="", type=lambda s: dict((k, float(v)) for k, v in (kv.split("=") for kv in s.split(",") if kv)),
+                    help="a second profile to try first, as KEY=VALUE,... over the robot's own")
     args = ap.parse_args()
     args.study = args.study or f"{args.robot}-{args.direction:g}" + ("-back" if args.back_impulses else "")
     args.pushes = [(args.direction, j) for j in args.impulses] + [(180.0, j) for j in args.back_impulses]
@@ -109,8 +111,11 @@ def main() -> int:
                                 load_if_exists=True)
     if not study.trials:  # the robot's own profile first: the search starts from what ships
         sc = resolve_robot(args.robot, model=args.model).stepping
-        study.enqueue_trial({**{k: min(max(getattr(sc, k), lo), hi) for k, (lo, hi) in space(args).items()},
-                             "max_steps": min(sc.max_steps, args.max_steps)})
+        own = {**{k: min(max(getattr(sc, k), lo), hi) for k, (lo, hi) in space(args).items()},
+               "max_steps": min(sc.max_steps, args.max_steps)}
+        study.enqueue_trial(own)
+        if args.also:
+            study.enqueue_trial({**own, **{k: v for k, v in args.also.items() if k in own}})
     share = [args.trials // args.workers + (1 if i < args.trials % args.workers else 0) for i in range(args.workers)]
     procs = [mp.Process(target=_worker, args=(args, n, args.seed + i)) for i, n in enumerate(share)]
     for p in procs:

@@ -162,28 +162,36 @@ def test_one_step_saves_pushes_the_paper_controller_cannot(surena):
     """The stepping strategy, as ``pushlab push-test --strategies ankle,hip,arm,step`` runs it
     (the estimator, encoders and IMU; its own trigger): no step for a 1.5 N*s forward push,
     which the paper's controller stands alone; one step, and the robot recovers, at 1.8 and
-    2.0 N*s, from which the paper's controller (ankle, hip, arms) falls. And the experiment
-    behind it (examples/step_capability.py, README "Stepping"): with the simulation's own
-    pelvis pose for the swing's IK, one step stands 2.2 N*s, the foot 15+ cm ahead."""
+    2.1 N*s (95 % of the ankle+hip+arm capture limit of ``pushlab limits``), from which the
+    paper's controller (ankle, hip, arms) falls; and at 1.8 N*s also with a typical robot's
+    imperfections (``--realism``). And the experiment behind it (examples/step_capability.py,
+    README "Stepping"): with the simulation's own pelvis pose for the swing's IK, one step
+    stands 2.2 N*s, the foot 15+ cm ahead."""
     import importlib.util
     from pathlib import Path
 
     from app.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
+    from backends.mujoco_backend import Realism
+    from controller.limits import capture_limits
 
-    def push(impulse: float, strategies: frozenset[str]) -> dict:
+    def push(impulse: float, strategies: frozenset[str], realism: Realism | None = None) -> dict:
         return run_push_test(surena, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=0.0),
-                                                  strategies=strategies))
+                                                  strategies=strategies, realism=realism or Realism()))
 
     step, paper = frozenset({"ankle", "hip", "arm", "step"}), frozenset({"ankle", "hip", "arm"})
     small = push(1.5, step)
     assert small["recovered"] and small["steps"] == 0, small
-    for impulse in (1.8, 2.0):
+    limit = capture_limits(surena, duration_s=0.1).directions[0].ankle_hip_arm_Ns
+    assert 2.1 > 0.94 * limit
+    for impulse in (1.8, 2.1):
         stepped = push(impulse, step)
         assert stepped["recovered"] and stepped["steps"] == 1, (impulse, stepped)
         assert stepped["feet_displacement_m"] > 0.1, stepped  # a real step, not a shuffle
         alone = push(impulse, paper)
         assert not alone["recovered"] and alone["fell_at_s"] is not None, impulse
+    rough = push(1.8, step, Realism.typical(seed=1))
+    assert rough["recovered"] and rough["steps"] == 1, rough
 
     path = Path(__file__).resolve().parents[1] / "examples" / "step_capability.py"
     spec = importlib.util.spec_from_file_location("step_capability", path)
