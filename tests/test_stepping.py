@@ -183,7 +183,7 @@ def test_one_step_saves_pushes_the_paper_controller_cannot(surena):
     small = push(1.5, step)
     assert small["recovered"] and small["steps"] == 0, small
     limit = capture_limits(surena, duration_s=0.1).directions[0].ankle_hip_arm_Ns
-    assert 2.1 > 0.94 * limit
+    assert 0.94 * limit < 2.1  # 95 % of the limit
     for impulse in (1.8, 2.1):
         stepped = push(impulse, step)
         assert stepped["recovered"] and stepped["steps"] == 1, (impulse, stepped)
