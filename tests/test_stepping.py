@@ -200,3 +200,26 @@ def test_one_step_saves_pushes_the_paper_controller_cannot(surena):
     oracle = cap.run(surena, 2.2, cap.SETS["surena_mini"]["fwd_2.2"][0])
     assert oracle["stood"], oracle
     assert oracle["landed"][0][0] > 0.15  # the foot came down 15+ cm ahead
+
+
+def test_one_step_saves_the_op3_too(op3):
+    """The OP3's own profile: no step at 1.5 N*s forward (its controller stands it alone); one
+    step recovers 1.8 and 2.05 N*s (98 % of its ankle+hip+arm capture limit), from which its
+    controller falls."""
+    from app.pushtest import PushTestSpec, run_push_test
+    from backends.base import PushRequest
+    from controller.limits import capture_limits
+
+    def push(impulse: float, strategies: frozenset[str]) -> dict:
+        return run_push_test(op3, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=0.0),
+                                               strategies=strategies))
+
+    step, paper = frozenset({"ankle", "hip", "arm", "step"}), frozenset({"ankle", "hip", "arm"})
+    small = push(1.5, step)
+    assert small["recovered"] and small["steps"] == 0, small
+    assert 0.97 * capture_limits(op3, duration_s=0.1).directions[0].ankle_hip_arm_Ns < 2.05
+    for impulse in (1.8, 2.05):
+        stepped = push(impulse, step)
+        assert stepped["recovered"] and stepped["steps"] == 1, (impulse, stepped)
+        alone = push(impulse, paper)
+        assert not alone["recovered"], impulse
