@@ -318,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="0 = pushed forward, 90 = pushed to its left")
     p.add_argument("--ball", help="swinging-ball push MASS,LENGTH,ANGLE_DEG (kg, m, deg)")
     p.add_argument("--controller", choices=("on", "off"), default="on")
-    p.add_argument("--strategies", default="ankle,hip,arm", help="comma list of ankle, hip, arm")
+    p.add_argument("--strategies", default="ankle,hip,arm", help="comma list of ankle, hip, arm, step")
     p.add_argument("--gains", help="gains file (TOML or JSON: group -> {kp, kd})")
     p.add_argument("--seconds", type=_finite("--seconds", 1, 120), default=4.0, help="run length [s]")
     p.add_argument("--realism", action="store_true", help="encoder quantisation, IMU noise, latency, deadband")
