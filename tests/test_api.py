@@ -377,7 +377,9 @@ def test_capture_region_and_planned_footstep_in_the_state(surena):
         lim = capture_limits(surena)
         margin = sum(f.margin_m for k, f in {**lim.hip, **lim.arm}.items() if k.startswith("sagittal"))
         assert margin > 0.01
-        assert region[:, 0].max() == pytest.approx(polygon[:, 0].max() + margin, abs=1e-6)
+        # (to a millimetre: the state's polygon is the estimated contacts', the region grows the
+        # controller's standing polygon)
+        assert region[:, 0].max() == pytest.approx(polygon[:, 0].max() + margin, abs=1e-3)
         r = client.post("/api/controller", json={"strategies": ["ankle", "hip", "arm", "step"]})
         assert r.status_code == 200 and "step" in client.get("/api/state").json()["strategies"]
         assert client.post("/api/push", json={"impulse_Ns": 2.0, "direction_deg": 0}).status_code == 200
