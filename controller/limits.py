@@ -169,8 +169,10 @@ def _group_flywheel(rm: RobotModel, d: mujoco.MjData, config: RobotConfig, key: 
     room = np.minimum(np.where(signs > 0, rm.q_max[idx] - q0, q0 - rm.q_min[idx]),
                       np.where(signs > 0, q0 - rm.q_min[idx], rm.q_max[idx] - q0))
     theta_max = float(min(np.min(room), math.pi / 2))
-    return FlywheelLimit(inertia=float(inertia), centroidal_inertia=abs(float(centroidal)), tau_max=tau, theta_max=theta_max, omega_max=omega_max,
-                         margin_m=0.0, ceiling_m=0.0)
+    # The centroidal momentum can point against the turn (an arm hanging below its shoulder
+    # but above the CoM); the joint turns either way within its range, so its size counts.
+    return FlywheelLimit(inertia=float(inertia), centroidal_inertia=abs(float(centroidal)), tau_max=tau,
+                         theta_max=theta_max, omega_max=omega_max, margin_m=0.0, ceiling_m=0.0)
 
 
 def duration_factor(omega: float, duration_s: float) -> float:

@@ -115,7 +115,10 @@ def main() -> int:
                "max_steps": min(sc.max_steps, args.max_steps)}
         study.enqueue_trial(own)
         if args.also:
-            study.enqueue_trial({**own, **{k: v for k, v in args.also.items() if k in own}})
+            unknown = sorted(set(args.also) - set(own))
+            if unknown:
+                ap.error(f"--also: not searched here: {', '.join(unknown)} (searched: {', '.join(own)})")
+            study.enqueue_trial({**own, **args.also})
     share = [args.trials // args.workers + (1 if i < args.trials % args.workers else 0) for i in range(args.workers)]
     procs = [mp.Process(target=_worker, args=(args, n, args.seed + i)) for i, n in enumerate(share)]
     for p in procs:
