@@ -118,7 +118,8 @@ def main() -> int:
             unknown = sorted(set(args.also) - set(own))
             if unknown:
                 ap.error(f"--also: not searched here: {', '.join(unknown)} (searched: {', '.join(own)})")
-            study.enqueue_trial({**own, **args.also})
+            study.enqueue_trial({**own, **args.also, **({"max_steps": int(args.also["max_steps"])}
+                                                         if "max_steps" in args.also else {})})
     share = [args.trials // args.workers + (1 if i < args.trials % args.workers else 0) for i in range(args.workers)]
     procs = [mp.Process(target=_worker, args=(args, n, args.seed + i)) for i, n in enumerate(share)]
     for p in procs:
