@@ -12,6 +12,7 @@ used without copying it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from collections.abc import Mapping
@@ -113,6 +114,14 @@ class SteppingConfig:
         landing_kp, landing_kd: From touch-down on, the legs move the pelvis against the CP
             error [m per m] and its rate [m*s per m] (the ankle strategy, for any stance);
             both 0: the landing pose is held, then the balance laws take the legs back.
+        swing_pitch_rad: During the swing the sole turns this far about its own lateral axis,
+            toe down on a step back (heel up), toe up on a step forward, and flat again at
+            touch-down (0: the sole keeps its lift-off pitch). A lagging ankle otherwise
+            leaves the trailing edge of the sole loaded on the floor.
+        backward: The profile for steps back (``[stepping.backward]``: these same keys over
+            this table's), or None: this one profile serves both ways. A backward push
+            tips the robot over its heels, where the hip extends least; its step is another
+            motion than a step forward.
     """
 
     legs: tuple[tuple[str, ...], ...]
@@ -136,8 +145,14 @@ class SteppingConfig:
     landing_kp: float = 0.0
     yaw_hold: float = 1.0
     landing_kd: float = 0.0
+    swing_pitch_rad: float = 0.0
     max_steps: int = 100
     lateral_steps: bool = True
+    backward: SteppingConfig | None = None
+
+    def toward(self, back: bool) -> SteppingConfig:
+        """The profile for a step back (``back``) or forward (and sideways)."""
+        return self.backward if back and self.backward is not None else self
 
 
 @dataclass(frozen=True)
@@ -383,16 +398,26 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
     )
 
 
+# [stepping] numbers: key -> (default, low, high). A [stepping.backward] table takes these
+# too, less the ones that are not a step's motion.
+_STEPPING_NUMBERS = {
+    "swing_time_s": (0.2, 0.08, 1.0), "step_height_m": (0.02, 0.005, 0.1),
+    "max_forward_m": (0.12, 0.0, 0.5), "max_backward_m": (0.10, 0.0, 0.5),
+    "max_outward_m": (0.05, 0.0, 0.3), "landing_s": (0.3, 0.05, 2.0), "lookahead_s": (0.1, 0.0, 0.5),
+    "crouch_m": (0.0, 0.0, 0.15), "sink_m": (0.0, 0.0, 0.15), "min_outward_m": (0.0, 0.0, 0.3),
+    "lift_fraction": (0.5, 0.05, 0.95), "lower_fraction": (0.5, 0.05, 0.95), "travel_start": (0.0, 0.0, 0.8),
+    "lead_s": (0.0, 0.0, 0.1), "lean_rad": (0.0, -0.5, 0.5), "landing_mix": (0.0, 0.0, 1.0),
+    "landing_drop_m": (0.0, 0.0, 0.1), "landing_kp": (0.0, 0.0, 10.0), "landing_kd": (0.0, 0.0, 2.0),
+    "yaw_hold": (1.0, 0.0, 1.0), "swing_pitch_rad": (0.0, -0.6, 0.6),
+}
+_BACKWARD_NUMBERS = tuple(k for k in _STEPPING_NUMBERS if k != "max_forward_m")
+
+
 def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tuple[str, ...],
               where: str) -> SteppingConfig | None:
     if table is None:
         return None
-    _check_keys(table, {"legs", "swing_time_s", "step_height_m", "max_forward_m", "max_backward_m",
-                        "max_outward_m", "landing_s", "lookahead_s", "crouch_m", "sink_m",
-                        "min_outward_m", "lift_fraction", "lower_fraction", "travel_start", "lead_s", "lean_rad",
-                        "landing_mix", "landing_drop_m", "max_steps", "lateral_steps",
-                        "landing_kp", "landing_kd", "yaw_hold"},
-                where)
+    _check_keys(table, {"legs", "max_steps", "lateral_steps", "backward", *_STEPPING_NUMBERS}, where)
     legs = _need(table, "legs", list, where)
     if len(legs) != len(feet) or len(feet) != 2:
         raise ConfigError(f"{where}.legs: one joint list per foot ({len(feet)} feet), got {len(legs)}; "
@@ -409,33 +434,28 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
             seen.add(j)
     out = SteppingConfig(
         legs=tuple(tuple(leg) for leg in legs),
-        swing_time_s=_num(table, "swing_time_s", where, 0.2, lo=0.08, hi=1.0),
-        step_height_m=_num(table, "step_height_m", where, 0.02, lo=0.005, hi=0.1),
-        max_forward_m=_num(table, "max_forward_m", where, 0.12, lo=0.0, hi=0.5),
-        max_backward_m=_num(table, "max_backward_m", where, 0.10, lo=0.0, hi=0.5),
-        max_outward_m=_num(table, "max_outward_m", where, 0.05, lo=0.0, hi=0.3),
-        landing_s=_num(table, "landing_s", where, 0.3, lo=0.05, hi=2.0),
-        lookahead_s=_num(table, "lookahead_s", where, 0.1, lo=0.0, hi=0.5),
-        crouch_m=_num(table, "crouch_m", where, 0.0, lo=0.0, hi=0.15),
-        sink_m=_num(table, "sink_m", where, 0.0, lo=0.0, hi=0.15),
-        min_outward_m=_num(table, "min_outward_m", where, 0.0, lo=0.0, hi=0.3),
-        lift_fraction=_num(table, "lift_fraction", where, 0.5, lo=0.05, hi=0.95),
-        lower_fraction=_num(table, "lower_fraction", where, 0.5, lo=0.05, hi=0.95),
-        travel_start=_num(table, "travel_start", where, 0.0, lo=0.0, hi=0.8),
-        lead_s=_num(table, "lead_s", where, 0.0, lo=0.0, hi=0.1),
-        lean_rad=_num(table, "lean_rad", where, 0.0, lo=-0.5, hi=0.5),
-        landing_mix=_num(table, "landing_mix", where, 0.0, lo=0.0, hi=1.0),
-        landing_drop_m=_num(table, "landing_drop_m", where, 0.0, lo=0.0, hi=0.1),
-        landing_kp=_num(table, "landing_kp", where, 0.0, lo=0.0, hi=10.0),
-        landing_kd=_num(table, "landing_kd", where, 0.0, lo=0.0, hi=2.0),
-        yaw_hold=_num(table, "yaw_hold", where, 1.0, lo=0.0, hi=1.0),
+        **{k: _num(table, k, where, d, lo=lo, hi=hi) for k, (d, lo, hi) in _STEPPING_NUMBERS.items()},
         max_steps=_int(table, "max_steps", where, 100, lo=1, hi=100),
         lateral_steps=bool(_need(table, "lateral_steps", bool, where)) if "lateral_steps" in table else True,
     )
-    if out.min_outward_m > out.max_outward_m:
-        raise ConfigError(f"{where}.min_outward_m ({out.min_outward_m}) is more than max_outward_m "
-                          f"({out.max_outward_m})")
-    return out
+    _check_outward(out, where)
+    if "backward" not in table:
+        return out
+    back_where = f"{where}.backward"
+    back_table = _need(table, "backward", dict, where)
+    _check_keys(back_table, set(_BACKWARD_NUMBERS), back_where)
+    back = dataclasses.replace(out, **{k: _num(back_table, k, back_where, getattr(out, k), lo=_STEPPING_NUMBERS[k][1],
+                                                 hi=_STEPPING_NUMBERS[k][2]) for k in _BACKWARD_NUMBERS})
+    if back.max_backward_m <= 0.0:
+        raise ConfigError(f"{back_where}.max_backward_m: a backward profile needs a reach back above 0")
+    _check_outward(back, back_where)
+    return dataclasses.replace(out, backward=back)
+
+
+def _check_outward(sc: SteppingConfig, where: str) -> None:
+    if sc.min_outward_m > sc.max_outward_m:
+        raise ConfigError(f"{where}.min_outward_m ({sc.min_outward_m}) is more than max_outward_m "
+                          f"({sc.max_outward_m})")
 
 
 def load_robot_config(path: str | Path, *, model: str | Path | None = None) -> RobotConfig:

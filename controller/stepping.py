@@ -175,6 +175,12 @@ def ramp(a: float, b: float, s: float) -> float:
     return min_jerk((s - a) / (b - a))
 
 
+def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """The rotation by ``angle`` about the unit ``axis`` (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+
+
 def _yaw_of(r: np.ndarray) -> float:
     return math.atan2(r[1, 0], r[0, 0])
 
@@ -201,6 +207,7 @@ class Stepper:
             raise ValueError(f"{config.name} has no [stepping] section")
         self.config = config
         self.sc: SteppingConfig = config.stepping
+        self.p: SteppingConfig = self.sc  # the profile of the step under way (forward or backward)
         self.rm = rm
         self.ik = LegIK(rm, self.sc.legs)
         self.margins = np.asarray(margins_xy, dtype=float)
@@ -270,6 +277,7 @@ class Stepper:
         self.phase = "idle"
         self.plan: StepPlan | None = None
         self.steps = 0
+        self.p = self.sc
         self._outside_ticks = 0
         self._t = 0.0
         self._dt = 0.01
@@ -306,7 +314,7 @@ class Stepper:
         away = cp - polygon.mean(axis=0)
         if abs(away[1]) > abs(away[0]):
             return self.sc.lateral_steps
-        return away[0] >= 0.0 or self.sc.max_backward_m > 0.0
+        return away[0] >= 0.0 or self.sc.toward(back=True).max_backward_m > 0.0
 
     # -- the step ------------------------------------------------------------------------------
 
@@ -341,7 +349,8 @@ class Stepper:
     def _triggered(self, est: Estimate, polygon: np.ndarray) -> bool:
         """The CP, ``lookahead_s`` ahead on its rate, out of the 0-step capture region of this
         polygon two ticks in a row."""
-        predicted = est.cp + est.cp_rate * self.sc.lookahead_s
+        back = float(est.cp[0] - polygon[:, 0].mean()) < 0.0
+        predicted = est.cp + est.cp_rate * self.sc.toward(back).lookahead_s
         self._outside_ticks = self._outside_ticks + 1 if self.outside_region(predicted, polygon) > 0.0 else 0
         return self._outside_ticks >= 2
 
@@ -356,6 +365,8 @@ class Stepper:
         else:
             self._swing_foot = left if lateral >= -1e-3 else right
         self._stance_foot = 1 - self._swing_foot
+        # The profile: a step back is another motion than a step forward ([stepping.backward]).
+        self.p = self.sc.toward(back=float(est.cp[0] - center[0]) < 0.0)
         self._start = anchors[self._swing_foot].copy()
         self._target = self._start.copy()
         self._q_leg = [q_measured[idx].copy() for idx in self.ik.joint_index]
@@ -373,7 +384,7 @@ class Stepper:
         """The pelvis heading the legs aim for: the heading at the first step, or (``yaw_hold``
         below 1) part of the way to the heading it has now."""
         turned = math.remainder(_yaw_of(rot) - self._yaw, math.tau)
-        return self._yaw + (1.0 - self.sc.yaw_hold) * turned
+        return self._yaw + (1.0 - self.p.yaw_hold) * turned
 
     def _foot_now(self, foot: int, est: Estimate, q_measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where a foot body is (the estimate's frame) and how it is turned, from the encoders."""
@@ -382,7 +393,7 @@ class Stepper:
 
     def _plan_target(self, est: Estimate, anchors: np.ndarray) -> np.ndarray:
         """Where the CP will be at touch-down, clamped to the swing leg's reach."""
-        sc = self.sc
+        sc = self.p
         stance = anchors[self._stance_foot]
         outline = self._foot_outline[self._stance_foot] + stance
         lo, hi = outline.min(axis=0), outline.max(axis=0)
@@ -403,7 +414,7 @@ class Stepper:
         from where the estimator puts the pelvis now, ahead by ``lead_s`` of their rate. The
         stance foot stays where it is while its leg turns the pelvis upright (``lean_rad``
         toward the step), lowered by ``crouch_m``."""
-        sc = self.sc
+        sc = self.p
         f = self._swing_foot
         stance = self._stance_foot
         if self._lift_from is None:
@@ -422,8 +433,15 @@ class Stepper:
         goal = self._lift_from + np.array([across[0] * ramp(sc.travel_start, 1.0, s), across[1] * min_jerk(s),
                                            height])
         goal = self._within_reach(f, goal, pelvis, rot)
+        sole = self._sole_rot
+        if sc.swing_pitch_rad:
+            # Toe down on the way back (heel up), toe up on the way forward, flat again at
+            # touch-down: a lagging ankle leaves the trailing edge of the sole on the floor.
+            toward_x = 1.0 if self._target[0] >= self._start[0] else -1.0
+            a = -toward_x * sc.swing_pitch_rad * min(ramp(0.0, sc.lift_fraction, s), 1.0 - down)
+            sole = _axis_rotation(sole[:, 1], a) @ sole
         q_plan, _ = self.ik.solve(f, self._q_leg[f] if self._q_plan is None else self._q_plan, rot.T @ (goal - pelvis),
-                                  rot.T @ self._sole_rot, iterations=10)
+                                  rot.T @ sole, iterations=10)
         # The lead runs on the planned rate, no faster than a servo turns: a re-planned target
         # makes the IK jump, and a lead on the jump would be a spike past the joint limits.
         rate = self.config.rate_limit_rad_s
@@ -487,7 +505,7 @@ class Stepper:
         legs then keep balancing: the CP error moves the pelvis against it (the ankle
         strategy in Cartesian form, which holds for feet apart as well as together), from
         touch-down on and after the landing time, until the next reset or step."""
-        sc = self.sc
+        sc = self.p
         tau = min(1.0, self._t / sc.landing_s)
         s = min_jerk(tau)
         a, b = self._feet_at
