@@ -21,8 +21,10 @@ parameter sets were found with ``--search`` (Optuna, TPE); with them::
     python examples/step_capability.py --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml
     python examples/step_capability.py --set fwd_2.4 --impulses 2.4 --trace
     python examples/step_capability.py --search 300 --impulses 2.4,2.6 [--direction 180] [--seed 0]
+    python examples/step_capability.py --set fwd_2.2 --direction 180 --strategies ankle,arm --trace
 
-Prints, per run, whether the robot stood 2.5 s after the push or when it fell, where the
+``--strategies`` picks the balance strategies that run before and beside the step (without
+``hip`` the torso is not bowed with the push). Prints, per run, whether the robot stood 2.5 s after the push or when it fell, where the
 swing foot came down and where the true CP was then.
 """
 
@@ -76,11 +78,12 @@ PUSH_TICK = 50
 TICKS = 300
 
 
-def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool = False) -> dict:  # noqa: ANN001
+def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool = False,  # noqa: ANN001
+        strategies: str = "ankle,hip,arm") -> dict:
     """One push and one step with parameters ``p``; the outcome as a dict."""
     backend = MuJoCoBackend(config)
     obs = backend.reset()
-    ctrl = BalanceController(config, robot_model=backend.rm, strategies="ankle,hip,arm")
+    ctrl = BalanceController(config, robot_model=backend.rm, strategies=strategies)
     ctrl.reset(obs.q)
     rm, d = backend.rm, backend.data
     ik = LegIK(rm, config.stepping.legs)
@@ -143,14 +146,15 @@ def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool
         if trace and k >= PUSH_TICK and (k - PUSH_TICK) % 3 == 0:
             pitch = math.degrees(math.asin(-d.xmat[root][6]))
             print(f"t {0.01 * (k - PUSH_TICK):.2f} s  {phase:5s}  pelvis pitch {pitch:5.1f} deg  true CP "
-                  f"{truth.cp.round(3)}  swing foot {d.xpos[feet[sw]].round(3)}  stance foot {d.xpos[feet[st]].round(3)}")
+                  f"{truth.cp.round(3)}  CoP {truth.cop.round(3)}  swing foot {d.xpos[feet[sw]].round(3)}  stance foot {d.xpos[feet[st]].round(3)}")
         if truth.fallen:
             return {"stood": False, "fell_after_s": round((k - PUSH_TICK) * 0.01, 2), "landed": landed,
                     "step_at": triggered_at}
     return {"stood": True, "fell_after_s": None, "landed": landed, "step_at": triggered_at}
 
 
-def search(config, impulses: list[float], direction_deg: float, trials: int, seed: int) -> None:  # noqa: ANN001
+def search(config, impulses: list[float], direction_deg: float, trials: int, seed: int,  # noqa: ANN001
+           strategies: str = "ankle,hip,arm") -> None:
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -159,7 +163,7 @@ def search(config, impulses: list[float], direction_deg: float, trials: int, see
         p = {k: (trial.suggest_int(k, *v) if k == "delay" else trial.suggest_float(k, *v)) for k, v in SPACE.items()}
         score = 0.0
         for impulse in impulses:  # 3 for standing, else how long it lasted (out of 2.5 s)
-            r = run(config, impulse, p, direction_deg)
+            r = run(config, impulse, p, direction_deg, strategies=strategies)
             score += 3.0 if r["stood"] else r["fell_after_s"] / 2.5
         return score
 
@@ -180,11 +184,13 @@ def main() -> int:
     ap.add_argument("--trace", action="store_true", help="follow the run every 30 ms")
     ap.add_argument("--search", type=int, default=0, metavar="TRIALS", help="search parameters instead")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--strategies", default="ankle,hip,arm",
+                    help="the balance strategies before and beside the step (default ankle,hip,arm)")
     args = ap.parse_args()
     config = resolve_robot(args.robot, model=args.model)
     impulses = [float(x) for x in args.impulses.split(",")] if args.impulses else None
     if args.search:
-        search(config, impulses or [2.4, 2.6], args.direction, args.search, args.seed)
+        search(config, impulses or [2.4, 2.6], args.direction, args.search, args.seed, args.strategies)
         return 0
     stored = SETS.get(config.name, {})
     if args.set is not None and args.set not in stored:
@@ -193,7 +199,7 @@ def main() -> int:
         {args.set: stored[args.set]} if args.set else stored)
     for name, (p, own) in sets.items():
         for impulse in impulses or own:
-            r = run(config, impulse, p, args.direction, trace=args.trace)
+            r = run(config, impulse, p, args.direction, trace=args.trace, strategies=args.strategies)
             outcome = "STOOD" if r["stood"] else f"fell {r['fell_after_s']:.2f} s after the push"
             where = "" if r["landed"] is None else (f"; foot down at {r['landed'][0]} at {r['landed'][2]:.2f} s, "
                                                     f"true CP then {r['landed'][1]}")

@@ -8,6 +8,9 @@ and once with a typical robot's imperfections (``--no-realism``: only the first)
 step count double: a step must not lose what ankle, hip and arms already save.
 
     python examples/tune_stepping.py --trials 400 --workers 2 --impulses 1.6,1.9,2.1,2.3,2.5
+    python examples/tune_stepping.py --backward --trials 600 --workers 2 --impulses 1.6,1.8,2.0,2.2,2.4
+
+(``--backward``: the ``[stepping.backward]`` profile, on pushes back, the forward one fixed.)
 
 Prints the best profile as ``[stepping]`` TOML lines (paste them into the robot's
 ``robot.toml``) and its outcome per push. The study lives in ``--storage`` (SQLite by
@@ -44,8 +47,15 @@ STEP = frozenset({"ankle", "hip", "arm", "step"})
 VARIANTS = (Realism(), Realism.typical(seed=1))
 
 
+# --backward: the [stepping.backward] profile, searched on pushes back with the forward one as it is.
+BACK_SPACE = {**{k: v for k, v in SPACE.items() if k != "max_forward_m"},
+              "max_backward_m": (0.05, 0.25), "swing_pitch_rad": (0.0, 0.6)}
+
+
 def space(args: argparse.Namespace) -> dict:
     """The searched keys and their ranges (with backward pushes, the backward reach too)."""
+    if args.backward:
+        return BACK_SPACE
     return {**SPACE, "max_backward_m": (0.05, 0.2)} if args.back_impulses else SPACE
 
 
@@ -59,8 +69,14 @@ def outcome(config, impulse: float, direction: float, realism: Realism | None = 
     return r["fell_at_s"] / 4.0, f"fell at {r['fell_at_s']:.2f} s"
 
 
-def profile(base, params: dict):  # noqa: ANN001, ANN201 - the configuration with these [stepping] values
-    return dataclasses.replace(base, stepping=dataclasses.replace(base.stepping, **params))
+def profile(base, params: dict, backward: bool = False):  # noqa: ANN001, ANN201 - the configuration with these values
+    """``base`` with these ``[stepping]`` values, or (``backward``) these ``[stepping.backward]`` ones."""
+    sc = base.stepping
+    if not backward:
+        return dataclasses.replace(base, stepping=dataclasses.replace(sc, **params))
+    params = {k: v for k, v in params.items() if k != "max_steps"}
+    back = dataclasses.replace(sc.toward(back=True), backward=None, **params)
+    return dataclasses.replace(base, stepping=dataclasses.replace(sc, backward=back))
 
 
 def _worker(args: argparse.Namespace, trials: int, seed: int) -> None:
@@ -76,8 +92,9 @@ def _worker(args: argparse.Namespace, trials: int, seed: int) -> None:
 
     def objective(trial: optuna.Trial) -> float:
         params = {k: trial.suggest_float(k, *v) for k, v in space(args).items()}
-        params["max_steps"] = trial.suggest_int("max_steps", 1, args.max_steps)
-        config = profile(base, params)
+        if not args.backward:
+            params["max_steps"] = trial.suggest_int("max_steps", 1, args.max_steps)
+        config = profile(base, params, args.backward)
         return sum(outcome(config, j, d, realism)[0] * (2.0 if plain[(d, j)] else 1.0)
                    for d, j in args.pushes for realism in VARIANTS[:2 if args.realism else 1])
 
@@ -92,6 +109,9 @@ def main() -> int:
     ap.add_argument("--direction", type=float, default=0.0)
     ap.add_argument("--back-impulses", default="", type=lambda s: [float(x) for x in s.split(",") if x],
                     help="also these pushes backward (180 deg), and search max_backward_m")
+    ap.add_argument("--backward", action="store_true",
+                    help="search the [stepping.backward] profile on --impulses pushed back (180 deg); "
+                         "the forward profile stays the robot's")
     ap.add_argument("--trials", type=int, default=200)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--no-realism", dest="realism", action="store_false",
@@ -103,6 +123,10 @@ def main() -> int:
     ap.add_argument("--also", default="", type=lambda s: dict((k, float(v)) for k, v in (kv.split("=") for kv in s.split(",") if kv)),
                     help="a second profile to try first, as KEY=VALUE,... over the robot's own")
     args = ap.parse_args()
+    if args.backward and args.back_impulses:
+        ap.error("--backward takes the pushes back from --impulses; leave out --back-impulses")
+    if args.backward:
+        args.direction = 180.0
     args.study = args.study or f"{args.robot}-{args.direction:g}" + ("-back" if args.back_impulses else "")
     args.pushes = [(args.direction, j) for j in args.impulses] + [(180.0, j) for j in args.back_impulses]
     import optuna
@@ -110,9 +134,10 @@ def main() -> int:
     study = optuna.create_study(study_name=args.study, storage=args.storage, direction="maximize",
                                 load_if_exists=True)
     if not study.trials:  # the robot's own profile first: the search starts from what ships
-        sc = resolve_robot(args.robot, model=args.model).stepping
-        own = {**{k: min(max(getattr(sc, k), lo), hi) for k, (lo, hi) in space(args).items()},
-               "max_steps": min(sc.max_steps, args.max_steps)}
+        sc = resolve_robot(args.robot, model=args.model).stepping.toward(back=args.backward)
+        own = {k: min(max(getattr(sc, k), lo), hi) for k, (lo, hi) in space(args).items()}
+        if not args.backward:
+            own["max_steps"] = min(sc.max_steps, args.max_steps)
         study.enqueue_trial(own)
         if args.also:
             unknown = sorted(set(args.also) - set(own))
@@ -129,10 +154,10 @@ def main() -> int:
     study = optuna.load_study(study_name=args.study, storage=args.storage)
     best = study.best_trial
     print(f"best of {len(study.trials)} trials: score {best.value:.2f} (trial {best.number})")
-    print("[stepping]")
+    print("[stepping.backward]" if args.backward else "[stepping]")
     for k, v in best.params.items():
         print(f"{k} = {v:.6g}")
-    config = profile(resolve_robot(args.robot, model=args.model), best.params)
+    config = profile(resolve_robot(args.robot, model=args.model), best.params, args.backward)
     for d, j in args.pushes:
         print(f"  {j:.2f} N*s at {d:g} deg: " + "; with realism: ".join(outcome(config, j, d, r)[1] for r in VARIANTS))
     return 0
