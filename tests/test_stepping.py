@@ -42,6 +42,32 @@ def test_stepping_config_is_validated(surena):
     assert parse_strategies("ankle,hip,arm,step") == {"ankle", "hip", "arm", "step"}
 
 
+def test_a_backward_profile_overrides_the_forward_one_for_steps_back(surena):
+    import tomllib
+
+    raw = tomllib.loads(surena.config_path.read_text())
+    base = surena.config_path.parent
+    forward = {k: v for k, v in raw["stepping"].items() if k != "backward"}
+    back = {"max_backward_m": 0.14, "swing_time_s": 0.3, "swing_pitch_rad": 0.3, "sink_m": 0.0}
+    sc = parse_robot_config({**raw, "stepping": {**forward, "backward": back}}, base_dir=base).stepping
+    b = sc.toward(back=True)
+    assert (b.max_backward_m, b.swing_time_s, b.swing_pitch_rad, b.sink_m) == (0.14, 0.3, 0.3, 0.0)
+    # Every other key is the forward profile's; forward steps do not see the backward one.
+    assert b.step_height_m == sc.step_height_m and b.landing_kp == sc.landing_kp and b.legs == sc.legs
+    assert sc.toward(back=False) is sc and sc.swing_time_s == forward["swing_time_s"]
+    # Without a backward table, one profile serves both ways.
+    one = parse_robot_config({**raw, "stepping": forward}, base_dir=base).stepping
+    assert one.backward is None and one.toward(back=True) is one
+    for table, message in (({**back, "max_forward_m": 0.2}, r"stepping.backward: unknown key"),
+                           ({**back, "legs": forward["legs"]}, r"stepping.backward: unknown key"),
+                           ({**back, "max_backward_m": 0.0}, r"stepping.backward.max_backward_m"),
+                           ({**back, "swing_pitch_rad": 2.0}, r"stepping.backward.swing_pitch_rad")):
+        with pytest.raises(ConfigError, match=message):
+            parse_robot_config({**raw, "stepping": {**forward, "backward": table}}, base_dir=base)
+    with pytest.raises(ConfigError, match=r"stepping.backward: expected dict"):
+        parse_robot_config({**raw, "stepping": {**forward, "backward": 1.0}}, base_dir=base)
+
+
 def test_leg_ik_reaches_reachable_foot_poses(any_robot):
     rm = RobotModel(any_robot)
     ik = LegIK(rm, any_robot.stepping.legs)
@@ -223,3 +249,48 @@ def test_one_step_saves_the_op3_too(op3):
         assert stepped["recovered"] and stepped["steps"] == 1, (impulse, stepped)
         alone = push(impulse, paper)
         assert not alone["recovered"], impulse
+
+
+# A [stepping.backward] profile over surena_mini's forward one (README, "Stepping"): the swing
+# foot travels back from lift-off, toe down (swing_pitch_rad), the stance leg holds the height.
+BACKWARD = {"sink_m": 0.0, "swing_pitch_rad": 0.4, "max_backward_m": 0.16, "travel_start": 0.0,
+            "step_height_m": 0.03, "lead_s": 0.05, "lookahead_s": 0.2, "landing_mix": 0.4}
+
+
+def test_a_backward_profile_steps_back_and_stronger_knees_land_it(surena, tmp_path):
+    """With a backward profile a 2.0 N*s push back (ankle, hip and arms fall from 1.8) makes a
+    step back, 13+ cm; the forward profile alone takes none. On surena_mini's 2.5 N*m servos
+    the robot still falls: the rear leg lands deeply bent at the knee, and its knee servo
+    gives way. The same model with 5 N*m knees (nothing else changed; the controller
+    alone falls just the same) stands the push on that step."""
+    import shutil
+
+    from app.pushtest import PushTestSpec, run_push_test
+    from backends.base import PushRequest
+
+    sc = surena.stepping
+    profiled = dataclasses.replace(surena, stepping=dataclasses.replace(
+        sc, backward=dataclasses.replace(sc, backward=None, **BACKWARD)))
+    for name in ("scene.xml", "surena_mini.xml"):
+        shutil.copy(surena.model_path.parent / name, tmp_path / name)
+    robot_xml = tmp_path / "surena_mini.xml"
+    text = robot_xml.read_text()
+    for side in "lr":
+        knee = f'<position name="{side}_knee" joint="{side}_knee"/>'
+        assert knee in text
+        text = text.replace(knee, f'<position name="{side}_knee" joint="{side}_knee" forcerange="-5 5"/>')
+    robot_xml.write_text(text)
+    strong = dataclasses.replace(profiled, model_path=tmp_path / "scene.xml")
+
+    def back(config, strategies: str) -> dict:  # noqa: ANN001
+        return run_push_test(config, PushTestSpec(push=PushRequest(impulse=2.0, duration=0.1, direction_deg=180.0),
+                                                  strategies=frozenset(strategies.split(","))))
+
+    stepped = back(profiled, "ankle,hip,arm,step")
+    assert stepped["steps"] == 1 and stepped["feet_displacement_m"] > 0.13, stepped
+    assert not stepped["recovered"], stepped
+    assert back(surena, "ankle,hip,arm,step")["steps"] == 0  # the shipped profile never steps back
+    landed = back(strong, "ankle,hip,arm,step")
+    assert landed["recovered"] and landed["steps"] == 1 and landed["feet_displacement_m"] > 0.15, landed
+    alone = back(strong, "ankle,hip,arm")
+    assert not alone["recovered"] and alone["fell_at_s"] is not None, alone
