@@ -118,6 +118,10 @@ class SteppingConfig:
             toe down on a step back (heel up), toe up on a step forward, and flat again at
             touch-down (0: the sole keeps its lift-off pitch). A lagging ankle otherwise
             leaves the trailing edge of the sole loaded on the floor.
+        landing_lean_rad: From touch-down on, the legs hold the pelvis pitched this far toward
+            the step (negative: away from it, over the foot that stood); 0: upright. After
+            a step back the rear hip holds the torso against its own weight, and a
+            2.5 N*m servo cannot hold it upright.
         backward: The profile for steps back (``[stepping.backward]``: these same keys over
             this table's), or None: this one profile serves both ways. A backward push
             tips the robot over its heels, where the hip extends least; its step is another
@@ -146,6 +150,7 @@ class SteppingConfig:
     yaw_hold: float = 1.0
     landing_kd: float = 0.0
     swing_pitch_rad: float = 0.0
+    landing_lean_rad: float = 0.0
     max_steps: int = 100
     lateral_steps: bool = True
     backward: SteppingConfig | None = None
@@ -409,6 +414,7 @@ _STEPPING_NUMBERS = {
     "lead_s": (0.0, 0.0, 0.1), "lean_rad": (0.0, -0.5, 0.5), "landing_mix": (0.0, 0.0, 1.0),
     "landing_drop_m": (0.0, 0.0, 0.1), "landing_kp": (0.0, 0.0, 10.0), "landing_kd": (0.0, 0.0, 2.0),
     "yaw_hold": (1.0, 0.0, 1.0), "swing_pitch_rad": (0.0, -0.6, 0.6),
+    "landing_lean_rad": (0.0, -0.8, 0.8),
 }
 _BACKWARD_NUMBERS = tuple(k for k in _STEPPING_NUMBERS if k != "max_forward_m")
 

@@ -24,9 +24,9 @@ encoders and an IMU):
   stood, or up to ``sink_m`` lower where the push has carried it down) and heading
   (``yaw_hold``): targets taken from the pose as it is would let a loaded leg sag
   without bound and the swing's twist turn the pelvis, tick by tick.
-* **After**: both feet stay where they came down; the legs bring the upright
-  pelvis between them (``landing_mix`` of the way toward over the CP seen at
-  touch-down, as high as both legs reach) and, with ``landing_kp`` /
+* **After**: both feet stay where they came down; the legs bring the upright pelvis
+  (pitched by ``landing_lean_rad``) between them (``landing_mix`` of the way toward
+  over the CP seen at touch-down, as high as both legs reach) and, with ``landing_kp`` /
   ``landing_kd``, keep balancing: the CP error moves the pelvis against it,
   the ankle strategy in Cartesian form, which holds for feet apart as for feet
   together. The new polygon and a CP reference over it become the balance
@@ -496,7 +496,8 @@ class Stepper:
         for at in self._feet_at:
             at[2] = self._stance_z  # both on the floor, as the stance foot stood
         self._cp_touchdown = est.cp.copy()
-        self._upright = _yaw_pitch(self._held_yaw(est.base_rotation), 0.0)
+        toward = 1.0 if self._target[0] >= self._start[0] else -1.0
+        self._upright = _yaw_pitch(self._held_yaw(est.base_rotation), toward * self.p.landing_lean_rad)
 
     def _land(self, est: Estimate) -> tuple[dict[int, np.ndarray], np.ndarray | None]:
         """Both feet where they came down; the pelvis, upright, to between them: over their
