@@ -294,3 +294,38 @@ def test_a_backward_profile_steps_back_and_stronger_knees_land_it(surena, tmp_pa
     assert landed["recovered"] and landed["steps"] == 1 and landed["feet_displacement_m"] > 0.15, landed
     alone = back(strong, "ankle,hip,arm")
     assert not alone["recovered"] and alone["fell_at_s"] is not None, alone
+
+
+# The best backward profile found so far (README, "Stepping"): over BACKWARD, the pelvis
+# pitched forward after touch-down (landing_lean_rad) and a longer, higher, earlier swing.
+BACKWARD_LEANING = {**BACKWARD, "lookahead_s": 0.156766, "max_backward_m": 0.218809, "landing_lean_rad": -0.272246,
+                    "lean_rad": -0.240566, "landing_mix": 0.0523381, "landing_s": 0.182835, "landing_kp": 4.4665,
+                    "landing_kd": 0.0094404, "swing_time_s": 0.231839, "step_height_m": 0.0483485,
+                    "swing_pitch_rad": 0.516366, "sink_m": 0.000383286, "landing_drop_m": 0.0227952,
+                    "lead_s": 0.0589888, "lift_fraction": 0.328668, "travel_start": 0.0708048,
+                    "lower_fraction": 0.210644}
+
+
+def test_a_forward_leaning_landing_saves_backward_pushes_on_the_robots_own_servos(surena):
+    """With the pelvis pitched forward after touch-down (landing_lean_rad), the backward
+    profile saves pushes back that ankle, hip and arms cannot, on surena_mini's own 2.5 N*m
+    servos: 1.9 and 2.15 N*s with one step. It is not shipped: it also steps, and falls, at
+    1.5-1.7 N*s, which the controller stands alone, and loses every push with realism on."""
+    from app.pushtest import PushTestSpec, run_push_test
+    from backends.base import PushRequest
+
+    sc = surena.stepping
+    profiled = dataclasses.replace(surena, stepping=dataclasses.replace(
+        sc, backward=dataclasses.replace(sc, backward=None, **BACKWARD_LEANING)))
+
+    def back(config, impulse: float, strategies: str) -> dict:  # noqa: ANN001
+        return run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=180.0),
+                                                  strategies=frozenset(strategies.split(","))))
+
+    for impulse in (1.9, 2.15):
+        stepped = back(profiled, impulse, "ankle,hip,arm,step")
+        assert stepped["recovered"] and stepped["steps"] == 1 and stepped["feet_displacement_m"] > 0.15, (impulse, stepped)
+        alone = back(surena, impulse, "ankle,hip,arm")
+        assert not alone["recovered"] and alone["fell_at_s"] is not None, impulse
+    small = back(profiled, 1.6, "ankle,hip,arm,step")
+    assert small["steps"] == 1 and not small["recovered"]  # why it is not shipped
