@@ -61,7 +61,8 @@ def test_a_backward_profile_overrides_the_forward_one_for_steps_back(surena):
     for table, message in (({**back, "max_forward_m": 0.2}, r"stepping.backward: unknown key"),
                            ({**back, "legs": forward["legs"]}, r"stepping.backward: unknown key"),
                            ({**back, "max_backward_m": 0.0}, r"stepping.backward.max_backward_m"),
-                           ({**back, "swing_pitch_rad": 2.0}, r"stepping.backward.swing_pitch_rad")):
+                           ({**back, "swing_pitch_rad": 2.0}, r"stepping.backward.swing_pitch_rad"),
+                           ({**back, "landing_lean_rad": -1.0}, r"stepping.backward.landing_lean_rad")):
         with pytest.raises(ConfigError, match=message):
             parse_robot_config({**raw, "stepping": {**forward, "backward": table}}, base_dir=base)
     with pytest.raises(ConfigError, match=r"stepping.backward: expected dict"):
