@@ -386,6 +386,10 @@ class Stepper:
         turned = math.remainder(_yaw_of(rot) - self._yaw, math.tau)
         return self._yaw + (1.0 - self.p.yaw_hold) * turned
 
+    def _step_sign(self) -> float:
+        """+1 for a step forward (or across), -1 for a step back."""
+        return 1.0 if self._target[0] >= self._start[0] else -1.0
+
     def _foot_now(self, foot: int, est: Estimate, q_measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where a foot body is (the estimate's frame) and how it is turned, from the encoders."""
         rel, r = self.ik.foot_pose(foot, q_measured[self.ik.joint_index[foot]])
@@ -437,8 +441,7 @@ class Stepper:
         if sc.swing_pitch_rad:
             # Toe down on the way back (heel up), toe up on the way forward, flat again at
             # touch-down: a lagging ankle leaves the trailing edge of the sole on the floor.
-            toward_x = 1.0 if self._target[0] >= self._start[0] else -1.0
-            a = -toward_x * sc.swing_pitch_rad * min(ramp(0.0, sc.lift_fraction, s), 1.0 - down)
+            a = -self._step_sign() * sc.swing_pitch_rad * min(ramp(0.0, sc.lift_fraction, s), 1.0 - down)
             sole = _axis_rotation(sole[:, 1], a) @ sole
         q_plan, _ = self.ik.solve(f, self._q_leg[f] if self._q_plan is None else self._q_plan, rot.T @ (goal - pelvis),
                                   rot.T @ sole, iterations=10)
@@ -449,8 +452,7 @@ class Stepper:
             (q_plan - self._q_plan) / self._dt, -rate, rate)
         self._q_plan = q_plan
         self._q_leg[f] = q_plan + lead
-        toward = 1.0 if self._target[0] >= self._start[0] else -1.0
-        upright = _yaw_pitch(self._held_yaw(rot), toward * sc.lean_rad)
+        upright = _yaw_pitch(self._held_yaw(rot), self._step_sign() * sc.lean_rad)
         # Horizontally the stance foot stays where it is under the pelvis (the body rolls over
         # it); vertically the pelvis is held at a planned height, not where the loaded leg
         # has sagged to (a target taken from the sagged pose would let it sag on, tick by tick).
@@ -496,8 +498,7 @@ class Stepper:
         for at in self._feet_at:
             at[2] = self._stance_z  # both on the floor, as the stance foot stood
         self._cp_touchdown = est.cp.copy()
-        toward = 1.0 if self._target[0] >= self._start[0] else -1.0
-        self._upright = _yaw_pitch(self._held_yaw(est.base_rotation), toward * self.p.landing_lean_rad)
+        self._upright = _yaw_pitch(self._held_yaw(est.base_rotation), self._step_sign() * self.p.landing_lean_rad)
 
     def _land(self, est: Estimate) -> tuple[dict[int, np.ndarray], np.ndarray | None]:
         """Both feet where they came down; the pelvis, upright, to between them: over their
