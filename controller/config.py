@@ -122,6 +122,10 @@ class SteppingConfig:
             the step (negative: away from it, over the foot that stood); 0: upright. After
             a step back the rear hip holds the torso against its own weight, and a
             2.5 N*m servo cannot hold it upright.
+        trigger_pitch_rad: A step starts only while the pelvis leans less than this toward
+            it (0: however far it leans). The hip extends 0.6 rad on surena_mini: a pelvis
+            already pitched back with the push leaves the swing leg no reach behind, and a
+            push that slow to trigger is one the ankle, hip and arms may still stand.
         backward: The profile for steps back (``[stepping.backward]``: these same keys over
             this table's), or None: this one profile serves both ways. A backward push
             tips the robot over its heels, where the hip extends least; its step is another
@@ -151,6 +155,7 @@ class SteppingConfig:
     landing_kd: float = 0.0
     swing_pitch_rad: float = 0.0
     landing_lean_rad: float = 0.0
+    trigger_pitch_rad: float = 0.0
     max_steps: int = 100
     lateral_steps: bool = True
     backward: SteppingConfig | None = None
@@ -414,7 +419,7 @@ _STEPPING_NUMBERS = {
     "lead_s": (0.0, 0.0, 0.1), "lean_rad": (0.0, -0.5, 0.5), "landing_mix": (0.0, 0.0, 1.0),
     "landing_drop_m": (0.0, 0.0, 0.1), "landing_kp": (0.0, 0.0, 10.0), "landing_kd": (0.0, 0.0, 2.0),
     "yaw_hold": (1.0, 0.0, 1.0), "swing_pitch_rad": (0.0, -0.6, 0.6),
-    "landing_lean_rad": (0.0, -0.8, 0.8),
+    "landing_lean_rad": (0.0, -0.8, 0.8), "trigger_pitch_rad": (0.0, 0.0, 1.5),
 }
 _BACKWARD_NUMBERS = tuple(k for k in _STEPPING_NUMBERS if k != "max_forward_m")
 

@@ -350,8 +350,14 @@ class Stepper:
         """The CP, ``lookahead_s`` ahead on its rate, out of the 0-step capture region of this
         polygon two ticks in a row."""
         back = float(est.cp[0] - polygon[:, 0].mean()) < 0.0
-        predicted = est.cp + est.cp_rate * self.sc.toward(back).lookahead_s
+        profile = self.sc.toward(back)
+        predicted = est.cp + est.cp_rate * profile.lookahead_s
         self._outside_ticks = self._outside_ticks + 1 if self.outside_region(predicted, polygon) > 0.0 else 0
+        if profile.trigger_pitch_rad > 0.0:
+            r = est.base_rotation
+            lean = (-1.0 if back else 1.0) * math.atan2(-r[2, 0], r[2, 2])  # toward the step
+            if lean > profile.trigger_pitch_rad:
+                return False
         return self._outside_ticks >= 2
 
     def _begin(self, est: Estimate, anchors: np.ndarray, q_measured: np.ndarray, follow_up: bool = False) -> None:

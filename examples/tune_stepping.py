@@ -49,7 +49,8 @@ VARIANTS = (Realism(), Realism.typical(seed=1))
 
 # --backward: the [stepping.backward] profile, searched on pushes back with the forward one as it is.
 BACK_SPACE = {**{k: v for k, v in SPACE.items() if k != "max_forward_m"},
-              "max_backward_m": (0.05, 0.25), "swing_pitch_rad": (0.0, 0.6), "landing_lean_rad": (-0.7, 0.1)}
+              "max_backward_m": (0.05, 0.25), "swing_pitch_rad": (0.0, 0.6), "landing_lean_rad": (-0.7, 0.1),
+              "trigger_pitch_rad": (0.0, 0.3)}
 
 
 def space(args: argparse.Namespace) -> dict:
