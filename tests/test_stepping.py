@@ -62,7 +62,8 @@ def test_a_backward_profile_overrides_the_forward_one_for_steps_back(surena):
                            ({**back, "legs": forward["legs"]}, r"stepping.backward: unknown key"),
                            ({**back, "max_backward_m": 0.0}, r"stepping.backward.max_backward_m"),
                            ({**back, "swing_pitch_rad": 2.0}, r"stepping.backward.swing_pitch_rad"),
-                           ({**back, "landing_lean_rad": -1.0}, r"stepping.backward.landing_lean_rad")):
+                           ({**back, "landing_lean_rad": -1.0}, r"stepping.backward.landing_lean_rad"),
+                           ({**back, "trigger_pitch_rad": -0.1}, r"stepping.backward.trigger_pitch_rad")):
         with pytest.raises(ConfigError, match=message):
             parse_robot_config({**raw, "stepping": {**forward, "backward": table}}, base_dir=base)
     with pytest.raises(ConfigError, match=r"stepping.backward: expected dict"):
@@ -304,24 +305,28 @@ BACKWARD_LEANING = {**BACKWARD, "lookahead_s": 0.156766, "max_backward_m": 0.218
                     "landing_kd": 0.0094404, "swing_time_s": 0.231839, "step_height_m": 0.0483485,
                     "swing_pitch_rad": 0.516366, "sink_m": 0.000383286, "landing_drop_m": 0.0227952,
                     "lead_s": 0.0589888, "lift_fraction": 0.328668, "travel_start": 0.0708048,
-                    "lower_fraction": 0.210644}
+                    "lower_fraction": 0.210644, "trigger_pitch_rad": 0.2}
 
 
 def test_a_forward_leaning_landing_saves_backward_pushes_on_the_robots_own_servos(surena):
     """With the pelvis pitched forward after touch-down (landing_lean_rad), the backward
     profile saves pushes back that ankle, hip and arms cannot, on surena_mini's own 2.5 N*m
-    servos: 1.9 and 2.15 N*s with one step. It is not shipped: it also steps, and falls, at
-    1.5-1.7 N*s, which the controller stands alone, and loses every push with realism on."""
+    servos: 1.9 and 2.15 N*s with one step. A push slow enough to leave the pelvis pitched
+    back past trigger_pitch_rad gets no step, and 1.6 N*s stands as without stepping. It is
+    not shipped: with a typical robot's imperfections its early trigger fires at pushes the
+    controller stands alone, and the step falls."""
     from app.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
+    from backends.mujoco_backend import Realism
 
     sc = surena.stepping
     profiled = dataclasses.replace(surena, stepping=dataclasses.replace(
         sc, backward=dataclasses.replace(sc, backward=None, **BACKWARD_LEANING)))
 
-    def back(config, impulse: float, strategies: str) -> dict:  # noqa: ANN001
+    def back(config, impulse: float, strategies: str, realism: Realism | None = None) -> dict:  # noqa: ANN001
         return run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=180.0),
-                                                  strategies=frozenset(strategies.split(","))))
+                                                  strategies=frozenset(strategies.split(",")),
+                                                  realism=realism or Realism()))
 
     for impulse in (1.9, 2.15):
         stepped = back(profiled, impulse, "ankle,hip,arm,step")
@@ -329,4 +334,8 @@ def test_a_forward_leaning_landing_saves_backward_pushes_on_the_robots_own_servo
         alone = back(surena, impulse, "ankle,hip,arm")
         assert not alone["recovered"] and alone["fell_at_s"] is not None, impulse
     small = back(profiled, 1.6, "ankle,hip,arm,step")
-    assert small["steps"] == 1 and not small["recovered"]  # why it is not shipped
+    assert small["recovered"] and small["steps"] == 0, small
+    rough = Realism.typical(seed=2)
+    assert back(surena, 1.4, "ankle,hip,arm", rough)["recovered"]
+    noisy = back(profiled, 1.4, "ankle,hip,arm,step", rough)
+    assert noisy["steps"] == 1 and not noisy["recovered"], noisy  # why it is not shipped
