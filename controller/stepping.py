@@ -181,6 +181,11 @@ def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
 
 
+def _runs_back(cp: np.ndarray, center: np.ndarray) -> bool:
+    """Whether a CP is behind this centre: a step for it takes the backward profile."""
+    return float(cp[0] - center[0]) < 0.0
+
+
 def _yaw_of(r: np.ndarray) -> float:
     return math.atan2(r[1, 0], r[0, 0])
 
@@ -311,10 +316,11 @@ class Stepper:
     def _steps_toward(self, cp: np.ndarray, polygon: np.ndarray) -> bool:
         """Whether this robot steps for a CP gone that way: not back with ``max_backward_m`` 0,
         not sideways (more across than along) without ``lateral_steps``."""
-        away = cp - polygon.mean(axis=0)
+        center = polygon.mean(axis=0)
+        away = cp - center
         if abs(away[1]) > abs(away[0]):
             return self.sc.lateral_steps
-        return away[0] >= 0.0 or self.sc.toward(back=True).max_backward_m > 0.0
+        return not _runs_back(cp, center) or self.sc.toward(back=True).max_backward_m > 0.0
 
     # -- the step ------------------------------------------------------------------------------
 
@@ -348,8 +354,9 @@ class Stepper:
 
     def _triggered(self, est: Estimate, polygon: np.ndarray) -> bool:
         """The CP, ``lookahead_s`` ahead on its rate, out of the 0-step capture region of this
-        polygon two ticks in a row."""
-        back = float(est.cp[0] - polygon[:, 0].mean()) < 0.0
+        polygon two ticks in a row, and (``trigger_pitch_rad``) the pelvis not leaning far toward
+        the step already."""
+        back = _runs_back(est.cp, polygon.mean(axis=0))
         profile = self.sc.toward(back)
         predicted = est.cp + est.cp_rate * profile.lookahead_s
         self._outside_ticks = self._outside_ticks + 1 if self.outside_region(predicted, polygon) > 0.0 else 0
@@ -372,7 +379,7 @@ class Stepper:
             self._swing_foot = left if lateral >= -1e-3 else right
         self._stance_foot = 1 - self._swing_foot
         # The profile: a step back is another motion than a step forward ([stepping.backward]).
-        self.p = self.sc.toward(back=float(est.cp[0] - center[0]) < 0.0)
+        self.p = self.sc.toward(back=_runs_back(est.cp, center))
         self._start = anchors[self._swing_foot].copy()
         self._target = self._start.copy()
         self._q_leg = [q_measured[idx].copy() for idx in self.ik.joint_index]
