@@ -29,6 +29,9 @@ def _add_robot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default=None, help="shipped robot name (default surena_mini)")
     p.add_argument("--model", default=None, help="MJCF model file replacing the configuration's")
     p.add_argument("--robot-config", default=None, help="robot configuration TOML file")
+    p.add_argument("--stepping", default=None, metavar="FILE",
+                   help="stepping values over the robot's own ([stepping], [stepping.backward]), "
+                        "e.g. robots/surena_mini/stepping-backward.toml")
 
 
 def _robot(args: argparse.Namespace):  # noqa: ANN202
@@ -36,7 +39,7 @@ def _robot(args: argparse.Namespace):  # noqa: ANN202
 
     if args.robot and args.robot_config:
         raise UsageError("give --robot or --robot-config, not both")
-    return resolve_robot(args.robot, model=args.model, robot_config=args.robot_config)
+    return resolve_robot(args.robot, model=args.model, robot_config=args.robot_config, stepping=args.stepping)
 
 
 def _realism(args: argparse.Namespace):  # noqa: ANN202 - mujoco is imported late, for a fast --help
@@ -190,7 +193,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from app.bench import bench_server, bench_sim, format_server, format_sim
 
     robot_args = []
-    for flag in ("robot", "model", "robot_config"):
+    for flag in ("robot", "model", "robot_config", "stepping"):
         value = getattr(args, flag)
         if value:
             robot_args += [f"--{flag.replace('_', '-')}", value]

@@ -195,6 +195,7 @@ class RobotConfig:
     feet_tolerance_m: float = 0.01
     description: str = ""
     stepping: SteppingConfig | None = None
+    stepping_path: Path | None = None  # the --stepping file over the robot's own, if any
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     def group(self, key: str) -> JointGroup:
@@ -265,8 +266,9 @@ def _check_keys(table: Mapping[str, Any], allowed: set[str], where: str) -> None
 
 
 def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: Path | None = None,
-                       model_override: str | Path | None = None) -> RobotConfig:
-    """Validate a parsed TOML table into a :class:`RobotConfig`."""
+                       model_override: str | Path | None = None, stepping_where: str | None = None) -> RobotConfig:
+    """Validate a parsed TOML table into a :class:`RobotConfig` (``stepping_where``: what errors
+    in its ``[stepping]`` table name, when they came from another file)."""
     where = str(config_path) if config_path else "robot config"
     _check_keys(data, _TOP_KEYS, where)
     name = _need(data, "name", str, where)
@@ -403,7 +405,7 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
                              lo_open=True),
         feet_tolerance_m=_num(recovery, "feet_tolerance_m", f"{where}.recovery", 0.01, lo=0.0,
                               lo_open=True),
-        stepping=_stepping(data.get("stepping"), joints, foot_bodies, f"{where}.stepping"),
+        stepping=_stepping(data.get("stepping"), joints, foot_bodies, stepping_where or f"{where}.stepping"),
         extra={k: data[k] for k in ("dynamixel",) if k in data},
     )
 
@@ -469,18 +471,54 @@ def _check_outward(sc: SteppingConfig, where: str) -> None:
                           f"({sc.max_outward_m})")
 
 
-def load_robot_config(path: str | Path, *, model: str | Path | None = None) -> RobotConfig:
+def load_robot_config(path: str | Path, *, model: str | Path | None = None,
+                      stepping: str | Path | None = None) -> RobotConfig:
     """Load and validate a robot configuration TOML file.
 
     Args:
         path: The TOML file.
         model: Optional model file that replaces the one the file names.
+        stepping: Optional TOML file of stepping values over the robot's own (see
+            :func:`overlay_stepping`).
     """
     path = Path(path).expanduser().resolve()
+    data = _read_toml(path, "robot config")
+    stepping_where = None
+    if stepping is not None:
+        stepping = Path(stepping).expanduser().resolve()
+        data = {**data, "stepping": overlay_stepping(data.get("stepping"), _read_toml(stepping, "stepping file"),
+                                                     str(stepping), str(path))}
+        stepping_where = f"{stepping}: stepping"
+    config = parse_robot_config(data, base_dir=path.parent, config_path=path, model_override=model,
+                                stepping_where=stepping_where)
+    return config if stepping is None else dataclasses.replace(config, stepping_path=stepping)
+
+
+def overlay_stepping(own: Mapping[str, Any] | None, overlay: Mapping[str, Any], where: str,
+                     robot_where: str) -> dict:
+    """A robot's ``[stepping]`` table with a stepping file's over it, key by key.
+
+    The file holds a ``[stepping]`` table, a ``[stepping.backward]`` one, or both; its keys
+    replace the robot's (those of ``[stepping.backward]`` the robot's backward ones), and
+    the result is validated as the robot's own would be. A profile that works in the
+    simulation but is not one to ship on the robot (a step back on ``surena_mini``) lives in
+    such a file, and ``--stepping FILE`` loads it."""
+    _check_keys(overlay, {"stepping"}, where)
+    table = _need(overlay, "stepping", dict, where)
+    if own is None:
+        raise ConfigError(f"{where}: robot config {robot_where} has no [stepping] table to apply it to")
+    merged = {**own, **{k: v for k, v in table.items() if k != "backward"}}
+    if "backward" in table:
+        back = _need(table, "backward", dict, f"{where}: stepping")
+        own_back = own.get("backward", {})
+        merged["backward"] = {**(own_back if isinstance(own_back, dict) else {}), **back}
+    return merged
+
+
+def _read_toml(path: Path, what: str) -> dict:
     if not path.is_file():
-        raise ConfigError(f"robot config not found: {path}")
+        raise ConfigError(f"{what} not found: {path}")
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
-    return parse_robot_config(data, base_dir=path.parent, config_path=path, model_override=model)

@@ -28,9 +28,10 @@ def config_path(name: str) -> Path:
 
 
 def resolve_robot(robot: str | None = None, *, model: str | Path | None = None,
-                  robot_config: str | Path | None = None) -> RobotConfig:
+                  robot_config: str | Path | None = None, stepping: str | Path | None = None) -> RobotConfig:
     """The robot a command line names: ``--robot NAME`` or ``--robot-config PATH``,
-    each optionally with ``--model PATH`` replacing the model file."""
+    each optionally with ``--model PATH`` replacing the model file and ``--stepping FILE``
+    stepping values over its own."""
     if robot_config is not None:
-        return load_robot_config(robot_config, model=model)
-    return load_robot_config(config_path(robot or DEFAULT_ROBOT), model=model)
+        return load_robot_config(robot_config, model=model, stepping=stepping)
+    return load_robot_config(config_path(robot or DEFAULT_ROBOT), model=model, stepping=stepping)

@@ -35,6 +35,17 @@ def loop(runtime: RuntimeDep, seconds: float = Query(10.0, gt=0, le=20)) -> dict
     return {"seconds": seconds, **runtime.loop_stats(ticks).__dict__}
 
 
+def _stepping_view(config) -> dict | None:  # noqa: ANN001
+    """Where the stepping strategy may put a foot, and which file's profile it runs."""
+    sc = config.stepping
+    if sc is None:
+        return None
+    back = sc.toward(back=True)
+    return {"max_forward_m": sc.max_forward_m, "max_backward_m": back.max_backward_m,
+            "lateral_steps": sc.lateral_steps, "max_steps": sc.max_steps, "backward_profile": sc.backward is not None,
+            "file": str(config.stepping_path) if config.stepping_path else None}
+
+
 @router.get("/robot")
 def robot(runtime: RuntimeDep) -> dict:
     """Name, joints (limits, nominal), joint groups (signs, gain bounds), foot polygon, capture limits."""
@@ -56,6 +67,7 @@ def robot(runtime: RuntimeDep) -> dict:
                         "kd": {"default": g.kd_default, "min": 0.0, "max": g.kd_max}} for g in config.groups],
             "foot_polygon": runtime.standing_polygon().tolist(),
             "capture_limits": limits.to_dict(),
+            "stepping": _stepping_view(config),
         }
         runtime._robot_view = cached  # noqa: SLF001 - computed once
     return cached
