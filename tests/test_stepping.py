@@ -42,6 +42,43 @@ def test_stepping_config_is_validated(surena):
     assert parse_strategies("ankle,hip,arm,step") == {"ankle", "hip", "arm", "step"}
 
 
+def test_a_stepping_file_lays_its_values_over_the_robots_own(surena, tmp_path):
+    """--stepping FILE: a [stepping] and/or [stepping.backward] table over the robot's own,
+    validated as the robot's would be; a bad value or key is an error naming the file."""
+    import tomllib
+
+    from controller.config import load_robot_config
+
+    sim = surena.config_path.parent / "stepping-sim.toml"
+    tables = tomllib.loads(sim.read_text())["stepping"]
+    forward = {k: v for k, v in tables.items() if k != "backward"}
+    loaded = load_robot_config(surena.config_path, stepping=sim)
+    sc, back = loaded.stepping, loaded.stepping.toward(back=True)
+    assert loaded.stepping_path == sim and back is not sc
+    assert {k: getattr(sc, k) for k in forward} == forward
+    assert {k: getattr(back, k) for k in tables["backward"]} == tables["backward"]
+    # A key the file leaves out is the robot's; the backward table's are over the file's [stepping].
+    assert sc.max_steps == surena.stepping.max_steps and sc.legs == surena.stepping.legs
+    assert back.lateral_steps == surena.stepping.lateral_steps
+    assert surena.stepping.backward is None and surena.stepping_path is None
+
+    over = tmp_path / "over.toml"
+    over.write_text("[stepping]\nswing_time_s = 0.3\n")
+    sc = load_robot_config(surena.config_path, stepping=over).stepping
+    assert sc.swing_time_s == 0.3 and sc.max_forward_m == surena.stepping.max_forward_m and sc.backward is None
+    for text, message in (("[stepping]\nswing_time_s = 9.0\n", r"over.toml: stepping.swing_time_s = 9.0 is outside"),
+                          ("[stepping]\nwobble = 1\n", r"over.toml: stepping: unknown key\(s\) wobble"),
+                          ("[stepping.backward]\nmax_backward_m = 0.0\n", r"over.toml: stepping.backward.max_backward_m"),
+                          ("[stepping.backward]\nmax_forward_m = 0.2\n", r"over.toml: stepping.backward: unknown key"),
+                          ("[gains]\nkp = 1\n", r"over.toml: unknown key\(s\) gains"),
+                          ("[stepping\n", r"over.toml: not valid TOML")):
+        over.write_text(text)
+        with pytest.raises(ConfigError, match=message):
+            load_robot_config(surena.config_path, stepping=over)
+    with pytest.raises(ConfigError, match="stepping file not found"):
+        load_robot_config(surena.config_path, stepping=tmp_path / "none.toml")
+
+
 def test_a_backward_profile_overrides_the_forward_one_for_steps_back(surena):
     import tomllib
 
@@ -298,44 +335,65 @@ def test_a_backward_profile_steps_back_and_stronger_knees_land_it(surena, tmp_pa
     assert not alone["recovered"] and alone["fell_at_s"] is not None, alone
 
 
-# The best backward profile found so far (README, "Stepping"): over BACKWARD, the pelvis
-# pitched forward after touch-down (landing_lean_rad) and a longer, higher, earlier swing.
-BACKWARD_LEANING = {**BACKWARD, "lookahead_s": 0.156766, "max_backward_m": 0.218809, "landing_lean_rad": -0.272246,
-                    "lean_rad": -0.240566, "landing_mix": 0.0523381, "landing_s": 0.182835, "landing_kp": 4.4665,
-                    "landing_kd": 0.0094404, "swing_time_s": 0.231839, "step_height_m": 0.0483485,
-                    "swing_pitch_rad": 0.516366, "sink_m": 0.000383286, "landing_drop_m": 0.0227952,
-                    "lead_s": 0.0589888, "lift_fraction": 0.328668, "travel_start": 0.0708048,
-                    "lower_fraction": 0.210644, "trigger_pitch_rad": 0.2}
+def test_the_simulation_profiles_step_past_the_ankle_hip_arm_limit_both_ways(surena):
+    """robots/surena_mini/stepping-sim.toml: one step saves 0.1 s pushes past the
+    ankle+hip+arms capture limit of `pushlab limits`, forward and back, in the perfect
+    simulation, where ankle, hip and arms fall and robot.toml's profile falls (forward) or
+    takes no step (back). A push back that ankle, hip and arms stand takes no step. With a
+    real robot's imperfections and its gains the step back loses a push the robot stands
+    without it: why these are not robot.toml's."""
+    import tomllib
 
-
-def test_a_forward_leaning_landing_saves_backward_pushes_on_the_robots_own_servos(surena):
-    """With the pelvis pitched forward after touch-down (landing_lean_rad), the backward
-    profile saves pushes back that ankle, hip and arms cannot, on surena_mini's own 2.5 N*m
-    servos: 1.9 and 2.15 N*s with one step. A push slow enough to leave the pelvis pitched
-    back past trigger_pitch_rad gets no step, and 1.6 N*s stands as without stepping. It is
-    not shipped: with a typical robot's imperfections its early trigger fires at pushes the
-    controller stands alone, and the step falls."""
     from app.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
     from backends.mujoco_backend import Realism
+    from controller.config import load_robot_config
+    from controller.gains import Gains
+    from controller.limits import capture_limits
 
-    sc = surena.stepping
-    profiled = dataclasses.replace(surena, stepping=dataclasses.replace(
-        sc, backward=dataclasses.replace(sc, backward=None, **BACKWARD_LEANING)))
+    folder = surena.config_path.parent
+    sim = load_robot_config(surena.config_path, stepping=folder / "stepping-sim.toml")
 
-    def back(config, impulse: float, strategies: str, realism: Realism | None = None) -> dict:  # noqa: ANN001
-        return run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=180.0),
-                                                  strategies=frozenset(strategies.split(",")),
-                                                  realism=realism or Realism()))
+    def push(config, impulse: float, direction: float, strategies: str, **kw) -> dict:  # noqa: ANN001, ANN003
+        return run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=direction),
+                                                  strategies=frozenset(strategies.split(",")), **kw))
 
-    for impulse in (1.9, 2.15):
-        stepped = back(profiled, impulse, "ankle,hip,arm,step")
-        assert stepped["recovered"] and stepped["steps"] == 1 and stepped["feet_displacement_m"] > 0.15, (impulse, stepped)
-        alone = back(surena, impulse, "ankle,hip,arm")
-        assert not alone["recovered"] and alone["fell_at_s"] is not None, impulse
-    small = back(profiled, 1.6, "ankle,hip,arm,step")
+    limits = {lim.direction_deg: lim.ankle_hip_arm_Ns for lim in capture_limits(
+        surena, directions_deg=(0.0, 180.0), duration_s=0.1).directions}
+    impulse = 2.25
+    for direction in (0.0, 180.0):
+        assert impulse > limits[direction], limits
+        stepped = push(sim, impulse, direction, "ankle,hip,arm,step")
+        assert stepped["recovered"] and stepped["steps"] == 1 and stepped["feet_displacement_m"] > 0.15, stepped
+        shipped = push(surena, impulse, direction, "ankle,hip,arm,step")
+        assert not shipped["recovered"] and shipped["steps"] == (1 if direction == 0.0 else 0), shipped
+        assert not push(surena, impulse, direction, "ankle,hip,arm")["recovered"], direction
+    inside = push(sim, 1.93, 180.0, "ankle,hip,arm,step")  # a push back inside the limit that needs the step
+    assert inside["recovered"] and inside["steps"] == 1, inside
+    assert not push(surena, 1.93, 180.0, "ankle,hip,arm")["recovered"]
+    small = push(sim, 1.6, 180.0, "ankle,hip,arm,step")
     assert small["recovered"] and small["steps"] == 0, small
-    rough = Realism.typical(seed=2)
-    assert back(surena, 1.4, "ankle,hip,arm", rough)["recovered"]
-    noisy = back(profiled, 1.4, "ankle,hip,arm,step", rough)
-    assert noisy["steps"] == 1 and not noisy["recovered"], noisy  # why it is not shipped
+    hardware = Gains.from_dict(surena, tomllib.loads((folder / "gains-hardware.toml").read_text()))
+    rough = {"gains": hardware, "realism": Realism.typical(seed=1)}
+    assert push(surena, 1.4, 180.0, "ankle,hip,arm", **rough)["recovered"]
+    lost = push(sim, 1.4, 180.0, "ankle,hip,arm,step", **rough)
+    assert lost["steps"] == 1 and not lost["recovered"], lost  # why it is not robot.toml's
+
+
+def test_the_cli_takes_a_stepping_file(surena):
+    import json
+    import subprocess
+    import sys
+
+    def cli(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "app.cli", "push-test", *args], capture_output=True, text=True,
+                              timeout=300)
+
+    folder = surena.config_path.parent
+    out = cli("--stepping", str(folder / "stepping-sim.toml"), "--direction-deg", "180", "--impulse", "2.25",
+              "--strategies", "ankle,hip,arm,step", "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["recovered"] and result["steps"] == 1, result
+    bad = cli("--stepping", str(folder / "gains-hardware.toml"), "--impulse", "1")
+    assert bad.returncode == 2 and "gains-hardware.toml: unknown key(s)" in bad.stderr, bad.stderr
