@@ -31,7 +31,7 @@ def _add_robot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot-config", default=None, help="robot configuration TOML file")
     p.add_argument("--stepping", default=None, metavar="FILE",
                    help="stepping values over the robot's own ([stepping], [stepping.backward]), "
-                        "e.g. robots/surena_mini/stepping-backward.toml")
+                        "e.g. robots/surena_mini/stepping-sim.toml")
 
 
 def _robot(args: argparse.Namespace):  # noqa: ANN202

@@ -500,9 +500,9 @@ def overlay_stepping(own: Mapping[str, Any] | None, overlay: Mapping[str, Any], 
 
     The file holds a ``[stepping]`` table, a ``[stepping.backward]`` one, or both; its keys
     replace the robot's (those of ``[stepping.backward]`` the robot's backward ones), and
-    the result is validated as the robot's own would be. A profile that works in the
-    simulation but is not one to ship on the robot (a step back on ``surena_mini``) lives in
-    such a file, and ``--stepping FILE`` loads it."""
+    the result is validated as the robot's own would be. Profiles that work in the
+    simulation but are not ones to run on the real robot live in such a file
+    (``robots/surena_mini/stepping-sim.toml``), and ``--stepping FILE`` loads it."""
     _check_keys(overlay, {"stepping"}, where)
     table = _need(overlay, "stepping", dict, where)
     if own is None:
