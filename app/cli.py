@@ -158,9 +158,18 @@ def cmd_envelope(args: argparse.Namespace) -> int:
     unknown = [s for s in sets if s not in STRATEGY_SETS]
     if unknown:
         raise UsageError(f"--strategy-sets: unknown {', '.join(unknown)}; valid: {', '.join(STRATEGY_SETS)}")
+    scan: tuple[float, ...] = ()
+    if args.scan:
+        from app.envelope import scan_grid
+
+        try:
+            lo, hi, step = (float(x) for x in args.scan.split(":"))
+            scan = scan_grid(lo, hi, step)
+        except ValueError as exc:
+            raise UsageError(f"--scan expects LO:HI:STEP in N*s (e.g. 1.6:2.4:0.01): {exc}") from None
     env = compute_envelope(config, directions=directions, duration_s=args.duration, tolerance_Ns=args.tolerance,
                            workers=args.workers, strategy_sets=sets, gains=_load_gains(config, args.gains),
-                           progress=None if args.json else print_progress)
+                           progress=None if args.json else print_progress, scan=scan)
     if args.plot:
         from app.plots import plot_envelope
 
@@ -351,6 +360,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--gains")
     p.add_argument("--plot", help="write a bar chart PNG here")
+    p.add_argument("--scan", metavar="LO:HI:STEP",
+                   help="also push at every impulse of this grid [N*s] and list the recovered ranges "
+                        "(the bisection assumes none falls below the largest it finds)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_envelope)
 

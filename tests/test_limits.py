@@ -57,6 +57,29 @@ def test_envelope_bisection_and_plot(surena, tmp_path):
     assert (tmp_path / "env.png").stat().st_size > 5000
 
 
+def test_an_envelope_scan_lists_the_recovered_ranges(surena):
+    """--scan: every impulse of a grid as well as the bisection; each row lists its outcomes
+    and the runs of recovered impulses (a push that falls below a saved one shows)."""
+    from app.envelope import compute_envelope, format_envelope, recovered_ranges, scan_grid
+
+    grid = scan_grid(0.4, 1.6, 0.6)
+    assert grid == (0.4, 1.0, 1.6)
+    env = compute_envelope(surena, directions=(0.0,), strategy_sets=("off",), tolerance_Ns=0.2, seconds=2.5,
+                           scan=grid)
+    (row,) = env["rows"]
+    scan = row["scan"]
+    assert scan["impulses_Ns"] == list(grid) and len(scan["outcomes"]) == 3
+    assert scan["outcomes"][0] == "recovered" and scan["outcomes"][-1] == "fell"  # the passive robot: 1.25 N*s
+    assert scan["recovered_ranges_Ns"][0][0] == 0.4 and scan["recovered"] >= 1
+    assert "scan of 3 impulses, 0.4-1.6 N*s" in format_envelope(env)
+    assert recovered_ranges((1.0, 1.1, 1.2, 1.3, 1.4), ["recovered", "recovered", "fell", "stood", "recovered"]) == \
+        [[1.0, 1.1], [1.4, 1.4]]
+    with pytest.raises(ValueError, match="LO < HI"):
+        scan_grid(2.0, 1.0, 0.1)
+    with pytest.raises(ValueError, match="too many"):
+        scan_grid(0.0, 100.0, 0.001)
+
+
 def _momentum_of_turn(config, group: str, legs_still: bool) -> float:
     """MuJoCo's own centroidal angular momentum (``mj_subtreeVel``) along the joints' axis when
     the group's joints turn at 1 rad/s with the feet still: for the hips the floating base
