@@ -44,7 +44,7 @@ from backends.mujoco_backend import Realism  # noqa: E402
 from controller.gains import Gains  # noqa: E402
 from robots import resolve_robot  # noqa: E402
 
-SPACE = {  # key: (low, high); a step changes a key by a tenth of its range (Gaussian)
+SPACE = {  # key: (low, high), widened to take in the start; a step changes a key by a tenth of it (Gaussian)
     "max_backward_m": (0.12, 0.26), "max_forward_m": (0.08, 0.26), "landing_lean_rad": (-0.8, -0.1),
     "lean_rad": (-0.4, 0.1), "landing_mix": (0.0, 1.0), "landing_s": (0.12, 0.5), "landing_kp": (0.0, 6.0),
     "landing_kd": (0.0, 0.5), "swing_time_s": (0.16, 0.32), "step_height_m": (0.015, 0.07),
@@ -144,6 +144,8 @@ def main() -> int:
     own = resolve_robot(args.robot, model=args.model, stepping=args.stepping).stepping.toward(back=args.backward)
     keys = [k for k in SPACE if k != ("max_forward_m" if args.backward else "max_backward_m")]
     best = {k: given.get(k, getattr(own, k)) for k in keys}
+    # A start outside a range widens it: a local search must not jump there on the first change.
+    bounds = {k: (min(SPACE[k][0], best[k]), max(SPACE[k][1], best[k])) for k in keys}
     rng = random.Random(args.seed)
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         best_score, best_marks = score(job, best)
@@ -153,7 +155,7 @@ def main() -> int:
             for _ in range(4):
                 c = dict(best)
                 for k in rng.sample(keys, rng.choice((2, 3, 4))):
-                    lo, hi = SPACE[k]
+                    lo, hi = bounds[k]
                     c[k] = min(hi, max(lo, c[k] + rng.gauss(0.0, 0.1 * (hi - lo))))
                 candidates.append(c)
             for s, marks, c in pool.map(_score, [(job, c) for c in candidates]):
