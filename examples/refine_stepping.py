@@ -38,6 +38,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tune_stepping import profile  # noqa: E402 - the stepping values over a robot's, as tune_stepping lays them
+
 from app.pushtest import PushTestSpec, run_push_test  # noqa: E402
 from backends.base import PushRequest  # noqa: E402
 from backends.mujoco_backend import Realism  # noqa: E402
@@ -69,15 +71,6 @@ class Job:
     gains: dict | None
 
 
-def configured(job: Job, params: dict):  # noqa: ANN201 - the robot with these stepping values
-    base = resolve_robot(job.robot, model=job.model, stepping=job.stepping)
-    sc = base.stepping
-    if not job.backward:
-        return dataclasses.replace(base, stepping=dataclasses.replace(sc, **params))
-    back = dataclasses.replace(sc.toward(back=True), backward=None, **params)
-    return dataclasses.replace(base, stepping=dataclasses.replace(sc, backward=back))
-
-
 def _points(r: dict) -> float:
     if r["recovered"]:
         return 1.0
@@ -86,7 +79,7 @@ def _points(r: dict) -> float:
 
 def score(job: Job, params: dict) -> tuple[float, str]:
     """The score and a line of what each push did (1 recovered, 0 not; R: with realism)."""
-    config = configured(job, params)
+    config = profile(resolve_robot(job.robot, model=job.model, stepping=job.stepping), params, job.backward)
     total, marks = 0.0, []
     for j in job.impulses:
         weight = 2.0 if j > job.limit else 1.0

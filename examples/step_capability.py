@@ -24,8 +24,9 @@ parameter sets were found with ``--search`` (Optuna, TPE); with them::
     python examples/step_capability.py --set fwd_2.2 --direction 180 --strategies ankle,arm --trace
 
 ``--strategies`` picks the balance strategies that run before and beside the step (without
-``hip`` the torso is not bowed with the push). Prints, per run, whether the robot stood 2.5 s after the push or when it fell, where the
-swing foot came down and where the true CP was then.
+``hip`` the torso is not bowed with the push). Prints, per run, whether the robot stood
+2.5 s after the push or when it fell, where the swing foot came down and where the true CP
+was then.
 """
 
 from __future__ import annotations
