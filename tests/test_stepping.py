@@ -267,6 +267,31 @@ def test_one_step_saves_pushes_the_paper_controller_cannot(surena):
     assert oracle["landed"][0][0] > 0.15  # the foot came down 15+ cm ahead
 
 
+def test_the_op3_gets_no_foot_clear_in_the_time_a_step_has(op3, surena):
+    """Why the OP3 takes no step back (README, "Stepping"; examples/single_support.py): standing
+    still, both legs lift the left foot 3 cm over 0.2 s with no weight shift first. On its
+    straight knees the OP3's sole is not 5 mm clear at the end; ``surena_mini``'s, knees bent,
+    is over 10 mm. Lifting over 0.4 s gets the OP3's clear; a 0.12 s weight shift first
+    takes its load off the swing foot within 0.25 s of the start."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "single_support.py"
+    spec = importlib.util.spec_from_file_location("single_support", path)
+    support = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(support)
+
+    def lift(config, shift_s: float, lift_s: float) -> dict:  # noqa: ANN001
+        return support.run(config, shift_s=shift_s, shift_share=1.0, lift_s=lift_s, height=0.03, hold_s=0.0,
+                           quiet=True)
+
+    op3_fast, surena_fast = lift(op3, 0.0, 0.2), lift(surena, 0.0, 0.2)
+    assert op3_fast["clearance_m"] < 0.005 < 0.010 < surena_fast["clearance_m"], (op3_fast, surena_fast)
+    assert lift(op3, 0.0, 0.4)["clearance_m"] > 0.005
+    shifted = lift(op3, 0.12, 0.2)
+    assert shifted["unloaded_at_s"] is not None and shifted["unloaded_at_s"] < 0.25, shifted
+
+
 def test_one_step_saves_the_op3_too(op3):
     """The OP3's own profile: no step at 1.5 N*s forward (its controller stands it alone); one
     step recovers 1.8 and 2.05 N*s (98 % of its ankle+hip+arm capture limit), from which its
