@@ -95,13 +95,23 @@ class VirtualDevice:
         return self.mem[70]
 
 
+# White noise (std) on every IMU sample: gyro [rad/s], accelerometer [m/s^2], orientation [rad].
+# About a MEMS IMU's at 100 Hz (0.005 deg/s/sqrt(Hz), 150 ug/sqrt(Hz)); the fused orientation
+# jitters by a tenth of a milliradian.
+IMU_NOISE = (0.001, 0.015, 1e-4)
+
+
 class VirtualRobot:
     """The simulated robot and its bus.
 
     Args:
         config: The robot configuration (with its ``[dynamixel]`` table).
         dx: The bus configuration (parsed from ``config`` when omitted).
-        seed: Seed of the fault injection's random numbers.
+        seed: Seed of the fault injection's random numbers and of the IMU's noise.
+
+    The IMU reads as a MEMS one does, with white noise on every sample (``IMU_NOISE``): a
+    simulated IMU would otherwise repeat its registers bit for bit while the robot is held
+    still on its stand, which is how a frozen sensor looks, and the controller refuses that.
     """
 
     def __init__(self, config: RobotConfig, dx: DynamixelConfig | None = None, *, seed: int = 0) -> None:
@@ -109,6 +119,7 @@ class VirtualRobot:
         self.dx = dx or dynamixel_config(config)
         self.faults = Faults()
         self._rng = random.Random(seed)
+        self._imu_rng = np.random.default_rng(seed)
         # The simulation steps at the physics rate (2 ms), reading goals and writing present
         # values every step: servos act on a goal within a millisecond, not at the next 10 ms.
         from dataclasses import replace
@@ -255,7 +266,16 @@ class VirtualRobot:
                 from controller.estimator import quat_to_mat
 
                 accel = quat_to_mat(obs.imu_quat).T @ np.array([0.0, 0.0, 9.81])
-            for field, values in ((cfg.gyro, obs.gyro), (cfg.accel, accel), (cfg.quat, obs.imu_quat)):
+            gyro_std, accel_std, tilt_std = IMU_NOISE
+            rng = self._imu_rng
+            gyro = obs.gyro + rng.normal(0.0, gyro_std, 3)
+            accel = accel + rng.normal(0.0, accel_std, 3)
+            w, x, y, z = obs.imu_quat  # turned by a small random rotation, (1, v/2) to first order
+            hx, hy, hz = 0.5 * rng.normal(0.0, tilt_std, 3)
+            quat = np.array([w - hx * x - hy * y - hz * z, x + hx * w + hy * z - hz * y,
+                             y - hx * z + hy * w + hz * x, z + hx * y - hy * x + hz * w])
+            quat /= np.linalg.norm(quat)
+            for field, values in ((cfg.gyro, gyro), (cfg.accel, accel), (cfg.quat, quat)):
                 fmt = "<i" if field.size == 4 else "<h"
                 for k, v in enumerate(values):
                     raw = int(round(float(v) / field.scale))
