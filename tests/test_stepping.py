@@ -278,15 +278,16 @@ def test_the_op3_gets_no_foot_clear_in_the_time_a_step_has(op3, surena):
 
     path = Path(__file__).resolve().parents[1] / "examples" / "single_support.py"
     spec = importlib.util.spec_from_file_location("single_support", path)
-    support = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(support)
+    single = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(single)
 
     def lift(config, shift_s: float, lift_s: float) -> dict:  # noqa: ANN001
-        return support.run(config, shift_s=shift_s, shift_share=1.0, lift_s=lift_s, height=0.03, hold_s=0.0,
+        return single.run(config, shift_s=shift_s, shift_share=1.0, lift_s=lift_s, height=0.03, hold_s=0.0,
                            quiet=True)
 
     op3_fast, surena_fast = lift(op3, 0.0, 0.2), lift(surena, 0.0, 0.2)
-    assert op3_fast["clearance_m"] < 0.005 < 0.010 < surena_fast["clearance_m"], (op3_fast, surena_fast)
+    assert op3_fast["clearance_m"] < 0.005, op3_fast
+    assert surena_fast["clearance_m"] > 0.010, surena_fast
     assert lift(op3, 0.0, 0.4)["clearance_m"] > 0.005
     shifted = lift(op3, 0.12, 0.2)
     assert shifted["unloaded_at_s"] is not None and shifted["unloaded_at_s"] < 0.25, shifted
