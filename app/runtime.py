@@ -611,8 +611,14 @@ class Runtime:
                 except BackendError as exc:
                     if isinstance(self.backend, SimulationExtras):
                         self._error = str(exc)
-                        self._event("sim_reset", f"{exc}; the simulation was reset")
+                        stopped = self._estop
+                        self._event("sim_reset", f"{exc}; the simulation was reset"
+                                    + ("; the e-stop stays engaged" if stopped else ""))
                         self._reset_backend()  # a blown-up simulation starts over
+                        if stopped:  # an e-stop is the user's to release, not a blow-up's
+                            self._estop = True
+                            self._hold = self._obs.q.copy()
+                            self.backend.stop()
                     else:
                         self._halt(str(exc))
                     continue

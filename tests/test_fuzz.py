@@ -56,12 +56,13 @@ def test_schemathesis_against_the_live_server(live):
             calls += 1
             assert response.status_code < 500, (case.method, case.path, response.text[:300])
             after = _state(live)
-            # The live robot may fall meanwhile from an earlier accepted push; a fall turns the
-            # controller off by itself. That is the runtime acting, not the rejected request.
-            fell = any(e["kind"] == "fall" for e in httpx.get(live + "/api/events", timeout=5).json()
-                       if e["wall_time"] > t_before)
+            # The live robot may fall meanwhile from an earlier accepted push (a fall turns the
+            # controller off), or its simulation blow up and start over (which turns a controller
+            # stopped by a fall back on): the runtime acting, not the rejected request.
+            acted = any(e["kind"] in ("fall", "sim_reset") for e in httpx.get(live + "/api/events", timeout=5).json()
+                        if e["wall_time"] > t_before - 0.5)
             if (400 <= response.status_code < 500 and case.method.upper() in ("POST", "PUT", "PATCH", "DELETE")
-                    and not fell):
+                    and not acted):
                 assert after == before, f"a rejected {case.method} {case.path} changed state"
             state = httpx.get(live + "/api/state", timeout=5).json()
             assert all(math.isfinite(v) for v in state["group_output"].values())

@@ -19,6 +19,7 @@ from app.runtime import Runtime
 from backends.base import PushRequest
 from backends.mujoco_backend import MuJoCoBackend
 from controller.balance import BalanceController
+from controller.errors import SafetyError
 from controller.gains import Gains
 from controller.types import Command
 
@@ -97,6 +98,25 @@ def test_a_simulation_blow_up_resets_and_is_recorded(runtime):
     t = runtime.snapshot.time
     wait_until(lambda: runtime.snapshot.time > t + 0.1)  # still running
     assert not runtime.snapshot.fallen
+
+
+def test_a_blow_up_under_e_stop_leaves_the_e_stop_engaged(runtime):
+    """The simulation starting over is no release: the e-stop is the user's to release."""
+    runtime.estop().result(timeout=2)
+
+    def blow_up():
+        runtime.backend.data.qvel[:] = 1e7
+
+    runtime.submit(blow_up).result(timeout=2)
+    event = wait_until(lambda: next((e for e in runtime.events if e["kind"] == "sim_reset"), None))
+    assert "e-stop stays engaged" in event["message"]
+    t = runtime.snapshot.time
+    wait_until(lambda: runtime.snapshot.time > t + 0.1)
+    assert runtime.snapshot.estop
+    with pytest.raises(SafetyError):
+        runtime.push(PushRequest(impulse=0.5)).result(timeout=2)
+    runtime.estop_release().result(timeout=2)
+    wait_until(lambda: not runtime.snapshot.estop)
 
 
 def test_a_fall_stops_recovery_and_says_so(runtime):
