@@ -18,6 +18,7 @@ import logging
 import math
 import os
 import queue
+import re
 import threading
 import time
 from collections import deque
@@ -226,6 +227,13 @@ class GainsChange:
     wall_time: float
     source: str
     gains: dict
+
+
+def fault_kind(fault: str | None) -> str | None:
+    """A sensor fault without its measured values: "encoder jump on joint 4: 0.371 rad in one
+    tick" and the same joint's 0.398 rad next tick are one fault, logged once, and so are the
+    counts of a frozen IMU (a new event each tick would flush the event log in seconds)."""
+    return None if fault is None else re.sub(r"[-+]?\d+\.\d+|\d+ identical", "#", fault)
 
 
 class Runtime:
@@ -691,12 +699,12 @@ class Runtime:
 
     def _publish(self, step, command: Command | None, lateness: float) -> None:  # noqa: ANN001
         self._ticks += 1
-        if step.fault != self._fault:
+        if fault_kind(step.fault) != fault_kind(self._fault):
             if step.fault is not None:
                 self._event("sensor_fault", f"{step.fault}: holding the last safe command")
             else:
                 self._event("sensor_ok", "sensor data is usable again")
-            self._fault = step.fault
+        self._fault = step.fault
         est = step.estimate
         if est is None:
             return  # no good reading yet: nothing to show

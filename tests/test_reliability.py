@@ -119,6 +119,38 @@ def test_a_blow_up_under_e_stop_leaves_the_e_stop_engaged(runtime):
     wait_until(lambda: not runtime.snapshot.estop)
 
 
+def test_a_lasting_sensor_fault_is_one_event(surena):
+    """A frozen IMU reads as a fault every tick, with a count that grows: one sensor_fault
+    event for it, not one a tick (the log keeps 500 and would lose the rest in seconds), and
+    one sensor_ok when it is over."""
+    freeze = {"on": False, "imu": None}
+
+    class FreezingBackend(MuJoCoBackend):
+        def step(self, command):  # noqa: ANN001, ANN202
+            obs = super().step(command)
+            if not freeze["on"]:
+                freeze["imu"] = (obs.imu_quat.copy(), obs.gyro.copy())
+                return obs
+            return replace(obs, imu_quat=freeze["imu"][0], gyro=freeze["imu"][1])
+
+    rt = Runtime(surena, lambda: FreezingBackend(surena))
+    rt.start()
+    try:
+        t = rt.snapshot.time
+        wait_until(lambda: rt.snapshot.time > t + 0.2)
+        freeze["on"] = True
+        wait_until(lambda: rt.snapshot.status == "sensor fault")
+        t = rt.snapshot.time
+        wait_until(lambda: rt.snapshot.time > t + 0.5)  # 50 more ticks of it
+        freeze["on"] = False
+        wait_until(lambda: any(e["kind"] == "sensor_ok" for e in rt.events))
+        kinds = [e["kind"] for e in rt.events]
+        assert kinds.count("sensor_fault") == 1 and kinds.count("sensor_ok") == 1, kinds
+        assert "IMU frozen" in next(e["message"] for e in rt.events if e["kind"] == "sensor_fault")
+    finally:
+        rt.stop()
+
+
 def test_a_fall_stops_recovery_and_says_so(runtime):
     runtime.push(PushRequest(impulse=4.0)).result(timeout=2)
     wait_until(lambda: runtime.snapshot.status == "fell")
