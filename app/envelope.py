@@ -12,6 +12,7 @@ impulse of a grid as well, and each row then lists the ranges it recovered.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 from collections.abc import Callable
@@ -138,24 +139,14 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
     total = len(jobs) + len(scans)
     results: dict[tuple[str, float], float] = {}
     scanned: dict[tuple[str, float], list[str]] = {(job.strategy_set, job.direction_deg): [] for job in jobs}
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for i, (s, d, v) in enumerate(pool.map(_run, jobs), 1):
-                results[(s, d)] = v
-                if progress:
-                    progress(i, total)
-            for i, (sj, o) in enumerate(zip(scans, pool.map(_scan_one, scans), strict=True), len(jobs) + 1):
-                scanned[(sj.job.strategy_set, sj.job.direction_deg)].append(o)
-                if progress:
-                    progress(i, total)
-    else:
-        for i, job in enumerate(jobs, 1):
-            s, d, v = _run(job)
+    with ProcessPoolExecutor(max_workers=workers) if workers > 1 else contextlib.nullcontext() as pool:
+        run = map if pool is None else pool.map
+        for i, (s, d, v) in enumerate(run(_run, jobs), 1):
             results[(s, d)] = v
             if progress:
                 progress(i, total)
-        for i, sj in enumerate(scans, len(jobs) + 1):
-            scanned[(sj.job.strategy_set, sj.job.direction_deg)].append(_scan_one(sj))
+        for i, (sj, o) in enumerate(zip(scans, run(_scan_one, scans), strict=True), len(jobs) + 1):
+            scanned[(sj.job.strategy_set, sj.job.direction_deg)].append(o)
             if progress:
                 progress(i, total)
     limits = capture_limits(config, directions_deg=directions, duration_s=duration_s)

@@ -286,7 +286,7 @@ class Runtime:
         self.events: deque[dict] = deque(maxlen=500)
         """What happened: falls, sensor faults, simulation resets, halts, backend switches."""
         self._event_sink: Callable[[dict], None] | None = None
-        self._fault: str | None = None
+        self._fault_kind: str | None = None  # the sensor fault now, without its values
         self._fallen = False
         self._enabled_before_fall: bool | None = None
         self.on_fall_hardware = config.fall_on_hardware
@@ -699,12 +699,13 @@ class Runtime:
 
     def _publish(self, step, command: Command | None, lateness: float) -> None:  # noqa: ANN001
         self._ticks += 1
-        if fault_kind(step.fault) != fault_kind(self._fault):
+        kind = fault_kind(step.fault)
+        if kind != self._fault_kind:
             if step.fault is not None:
                 self._event("sensor_fault", f"{step.fault}: holding the last safe command")
             else:
                 self._event("sensor_ok", "sensor data is usable again")
-        self._fault = step.fault
+            self._fault_kind = kind
         est = step.estimate
         if est is None:
             return  # no good reading yet: nothing to show

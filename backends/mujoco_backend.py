@@ -87,6 +87,17 @@ class Realism:
                    gyro_bias=0.005, latency_ticks=1, deadband=0.002, seed=seed)
 
 
+def tilted(quat: np.ndarray, rng: np.random.Generator, std: float) -> np.ndarray:
+    """An orientation (wxyz) turned by a small random rotation: about a random axis, by an
+    angle of ``std`` [rad] standard deviation (an IMU's orientation noise)."""
+    axis = rng.normal(0.0, 1.0, 3)
+    dq = np.empty(4)
+    mujoco.mju_axisAngle2Quat(dq, axis / np.linalg.norm(axis), rng.normal(0.0, std))
+    out = np.empty(4)
+    mujoco.mju_mulQuat(out, quat, dq)
+    return out
+
+
 _COMPILED: dict[tuple, mujoco.MjModel] = {}
 
 
@@ -466,10 +477,5 @@ class MuJoCoBackend(Backend, SimulationExtras):
         if r.accel_noise:
             acc = acc + self._rng.normal(0.0, r.accel_noise, 3)
         if r.tilt_noise:
-            axis = self._rng.normal(0.0, 1.0, 3)
-            dq = np.empty(4)
-            mujoco.mju_axisAngle2Quat(dq, axis / np.linalg.norm(axis), self._rng.normal(0.0, r.tilt_noise))
-            out = np.empty(4)
-            mujoco.mju_mulQuat(out, quat, dq)
-            quat = out
+            quat = tilted(quat, self._rng, r.tilt_noise)
         return Observation(time=float(d.time), q=q, qd=qd, imu_quat=quat, gyro=gyro, accel=acc)

@@ -14,8 +14,9 @@ servos through the configured joint-limit and rate clamp:
 
 It prints, every 20 ms, the floor's normal load on each foot, the swing sole's clearance
 (its lowest corner above the floor) and the CoM across; then when the swing foot's load
-first stayed zero, the clearance it had at the end of the lift, and whether the robot
-stood (it need not: nothing balances it)::
+first stayed zero, the clearance it had at the end of the lift, whether the robot stood
+(it need not: nothing balances it), and how far the lift bends the knee from the nominal
+pose, and how long that takes at the configured servo speed::
 
     python examples/single_support.py --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml --shift-s 0
     python examples/single_support.py --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml --lift-s 0.4
@@ -110,7 +111,14 @@ def run(config, shift_s: float, shift_share: float, lift_s: float, height: float
         if truth.fallen:
             fell_at = t
             break
-    return {"unloaded_at_s": unloaded_at, "clearance_m": clearance, "fell_at_s": fell_at}
+    # What the lift asks of the knee: from the nominal pose to the foot ``height`` up, flat.
+    idx = ik.joint_index[swing]
+    q0 = rm.q_nominal[idx]
+    p0, r0 = ik.foot_pose(swing, q0)
+    q1, _ = ik.solve(swing, q0, p0 + np.array([0.0, 0.0, height]), r0, iterations=60)
+    knee = abs(float(q1[3] - q0[3]))
+    return {"unloaded_at_s": unloaded_at, "clearance_m": clearance, "fell_at_s": fell_at,
+            "knee_rad": knee, "knee_s": knee / config.rate_limit_rad_s}
 
 
 def main() -> int:
@@ -130,7 +138,8 @@ def main() -> int:
     end = "stood" if r["fell_at_s"] is None else f"fell at {r['fell_at_s']:.2f} s"
     print(f"{config.name}: shift {args.shift_s:.2f} s ({args.shift_share:.0%}), lift {1000 * args.height:.0f} mm "
           f"in {args.lift_s:.2f} s: swing foot unloaded {unloaded}, {1000 * r['clearance_m']:.1f} mm clear at the "
-          f"end of the lift; {end}")
+          f"end of the lift; {end}. The lift bends the knee {r['knee_rad']:.2f} rad from the nominal pose, "
+          f"{r['knee_s']:.2f} s at {config.rate_limit_rad_s:g} rad/s")
     return 0
 
 

@@ -88,30 +88,30 @@ def runtime(surena):
     rt.stop()
 
 
-def test_a_simulation_blow_up_resets_and_is_recorded(runtime):
+def _blow_up(runtime) -> dict:  # noqa: ANN001
+    """Throw the simulation's velocities out of range; the sim_reset event once it has started
+    over and run on 0.1 s."""
+
     def blow_up():
         runtime.backend.data.qvel[:] = 1e7
 
     runtime.submit(blow_up).result(timeout=2)
     event = wait_until(lambda: next((e for e in runtime.events if e["kind"] == "sim_reset"), None))
-    assert "unstable" in event["message"]
     t = runtime.snapshot.time
     wait_until(lambda: runtime.snapshot.time > t + 0.1)  # still running
+    return event
+
+
+def test_a_simulation_blow_up_resets_and_is_recorded(runtime):
+    event = _blow_up(runtime)
+    assert "unstable" in event["message"]
     assert not runtime.snapshot.fallen
 
 
 def test_a_blow_up_under_e_stop_leaves_the_e_stop_engaged(runtime):
     """The simulation starting over is no release: the e-stop is the user's to release."""
     runtime.estop().result(timeout=2)
-
-    def blow_up():
-        runtime.backend.data.qvel[:] = 1e7
-
-    runtime.submit(blow_up).result(timeout=2)
-    event = wait_until(lambda: next((e for e in runtime.events if e["kind"] == "sim_reset"), None))
-    assert "e-stop stays engaged" in event["message"]
-    t = runtime.snapshot.time
-    wait_until(lambda: runtime.snapshot.time > t + 0.1)
+    assert "e-stop stays engaged" in _blow_up(runtime)["message"]
     assert runtime.snapshot.estop
     with pytest.raises(SafetyError):
         runtime.push(PushRequest(impulse=0.5)).result(timeout=2)

@@ -48,7 +48,7 @@ from backends.dynamixel.protocol2 import (
     crc16,
     status_packet,
 )
-from backends.mujoco_backend import MuJoCoBackend
+from backends.mujoco_backend import MuJoCoBackend, tilted
 from controller.config import RobotConfig
 from controller.types import Command
 
@@ -270,11 +270,7 @@ class VirtualRobot:
             rng = self._imu_rng
             gyro = obs.gyro + rng.normal(0.0, gyro_std, 3)
             accel = accel + rng.normal(0.0, accel_std, 3)
-            w, x, y, z = obs.imu_quat  # turned by a small random rotation, (1, v/2) to first order
-            hx, hy, hz = 0.5 * rng.normal(0.0, tilt_std, 3)
-            quat = np.array([w - hx * x - hy * y - hz * z, x + hx * w + hy * z - hz * y,
-                             y - hx * z + hy * w + hz * x, z + hx * y - hy * x + hz * w])
-            quat /= np.linalg.norm(quat)
+            quat = tilted(obs.imu_quat, rng, tilt_std)
             for field, values in ((cfg.gyro, gyro), (cfg.accel, accel), (cfg.quat, quat)):
                 fmt = "<i" if field.size == 4 else "<h"
                 for k, v in enumerate(values):
