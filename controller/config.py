@@ -126,6 +126,30 @@ class SteppingConfig:
             it (0: however far it leans). The hip extends 0.6 rad on surena_mini: a pelvis
             already pitched back with the push leaves the swing leg no reach behind, and a
             push that slow to trigger is one the ankle, hip and arms may still stand.
+        trigger_margin_m: A step starts only once the looked-ahead CP is this far beyond the
+            0-step capture region (0: as soon as it leaves it). A profile that looks far ahead
+            to start early for hard pushes would otherwise step for soft ones that ankle, hip
+            and arms stand.
+        keyframes: A step played from keyframes instead of planned (empty: planned), one row
+            of :data:`KEYFRAME_COLUMNS` each ``keyframe_s`` apart from the trigger on, all
+            relative to the nominal pose with the stance foot where it stands: the pelvis moved
+            toward the stance foot (``pelvis_in_m``) and up, rolled (positive: the stance-side
+            hip up) and pitched (positive: forward), the swing foot moved forward and up and
+            its sole pitched (positive: toe down). The leg angles come from the leg IK once,
+            and are interpolated from the angles at the trigger; the swing foot is in the air
+            for ``swing_time_s``, then the foot that stood may shuffle until the last row, and
+            that pose becomes the new nominal. A step back on a robot whose straight knees
+            lift a foot too slowly for the planned swing (the OP3) is one such motion, found
+            by trajectory search (``examples/search_keyframes.py``).
+        keyframe_s: The time between keyframes [s].
+        keyframes_soft: The rows for the softest push that steps (empty: the nominal pose,
+            so the motion is ``keyframes`` scaled), as many as ``keyframes``. A keyframed step
+            goes as far as the CP needs: the CP ``keyframe_horizon_s`` ahead on its rate at the
+            trigger, ``keyframe_soft_m`` or less toward the step from the stance foot, plays
+            these; ``keyframe_hard_m`` or more plays ``keyframes``; between, a blend of the two
+            sets' leg angles (``keyframe_hard_m`` not above ``keyframe_soft_m``: always
+            ``keyframes``).
+        keyframe_horizon_s, keyframe_soft_m, keyframe_hard_m: As above [s, m, m].
         backward: The profile for steps back (``[stepping.backward]``: these same keys over
             this table's), or None: this one profile serves both ways. A backward push
             tips the robot over its heels, where the hip extends least; its step is another
@@ -158,6 +182,13 @@ class SteppingConfig:
     trigger_pitch_rad: float = 0.0
     max_steps: int = 100
     lateral_steps: bool = True
+    trigger_margin_m: float = 0.0
+    keyframes: tuple[tuple[float, ...], ...] = ()
+    keyframe_s: float = 0.08
+    keyframes_soft: tuple[tuple[float, ...], ...] = ()
+    keyframe_horizon_s: float = 0.3
+    keyframe_soft_m: float = 0.0
+    keyframe_hard_m: float = 0.0
     backward: SteppingConfig | None = None
 
     def toward(self, back: bool) -> SteppingConfig:
@@ -410,6 +441,39 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
     )
 
 
+KEYFRAME_COLUMNS = ("pelvis_in_m", "pelvis_up_m", "pelvis_roll_rad", "pelvis_pitch_rad",
+                    "swing_forward_m", "swing_up_m", "swing_pitch_rad")
+"""The columns of a ``keyframes`` row (:class:`SteppingConfig`)."""
+_KEYFRAME_BOUNDS = (0.15, 0.15, 1.0, 1.0, 0.4, 0.15, 1.0)  # |value| at most, per column
+_MAX_KEYFRAMES = 20
+
+
+def _keyframes(table: Mapping[str, Any], key: str, where: str, default: tuple[tuple[float, ...], ...]
+               ) -> tuple[tuple[float, ...], ...]:
+    if key not in table:
+        return default
+    rows = _need(table, key, list, where)
+    if len(rows) > _MAX_KEYFRAMES:
+        raise ConfigError(f"{where}.{key}: at most {_MAX_KEYFRAMES} rows, got {len(rows)}")
+    out = []
+    for i, row in enumerate(rows):
+        if (not isinstance(row, list) or len(row) != len(KEYFRAME_COLUMNS)
+                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in row)):
+            raise ConfigError(f"{where}.{key}[{i}]: {len(KEYFRAME_COLUMNS)} numbers, "
+                              f"{', '.join(KEYFRAME_COLUMNS)}")
+        for v, bound, name in zip(row, _KEYFRAME_BOUNDS, KEYFRAME_COLUMNS, strict=True):
+            if not math.isfinite(v) or abs(v) > bound:
+                raise ConfigError(f"{where}.{key}[{i}]: {name} = {v} is outside [-{bound}, {bound}]")
+        out.append(tuple(float(v) for v in row))
+    return tuple(out)
+
+
+def _check_keyframes(sc: SteppingConfig, where: str) -> None:
+    if sc.keyframes_soft and len(sc.keyframes_soft) != len(sc.keyframes):
+        raise ConfigError(f"{where}.keyframes_soft: as many rows as keyframes ({len(sc.keyframes)}), "
+                          f"got {len(sc.keyframes_soft)}")
+
+
 # [stepping] numbers: key -> (default, low, high). A [stepping.backward] table takes these
 # too, less the ones that are not a step's motion.
 _STEPPING_NUMBERS = {
@@ -422,6 +486,8 @@ _STEPPING_NUMBERS = {
     "landing_drop_m": (0.0, 0.0, 0.1), "landing_kp": (0.0, 0.0, 10.0), "landing_kd": (0.0, 0.0, 2.0),
     "yaw_hold": (1.0, 0.0, 1.0), "swing_pitch_rad": (0.0, -0.6, 0.6),
     "landing_lean_rad": (0.0, -0.8, 0.8), "trigger_pitch_rad": (0.0, 0.0, 1.5),
+    "keyframe_s": (0.08, 0.02, 0.3), "keyframe_horizon_s": (0.3, 0.0, 1.0), "keyframe_soft_m": (0.0, 0.0, 0.5),
+    "keyframe_hard_m": (0.0, 0.0, 0.5), "trigger_margin_m": (0.0, 0.0, 0.3),
 }
 _BACKWARD_NUMBERS = tuple(k for k in _STEPPING_NUMBERS if k != "max_forward_m")
 
@@ -430,7 +496,8 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
               where: str) -> SteppingConfig | None:
     if table is None:
         return None
-    _check_keys(table, {"legs", "max_steps", "lateral_steps", "backward", *_STEPPING_NUMBERS}, where)
+    _check_keys(table, {"legs", "max_steps", "lateral_steps", "backward", "keyframes", "keyframes_soft",
+                        *_STEPPING_NUMBERS}, where)
     legs = _need(table, "legs", list, where)
     if len(legs) != len(feet) or len(feet) != 2:
         raise ConfigError(f"{where}.legs: one joint list per foot ({len(feet)} feet), got {len(legs)}; "
@@ -450,18 +517,24 @@ def _stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], feet: tu
         **{k: _num(table, k, where, d, lo=lo, hi=hi) for k, (d, lo, hi) in _STEPPING_NUMBERS.items()},
         max_steps=_int(table, "max_steps", where, 100, lo=1, hi=100),
         lateral_steps=bool(_need(table, "lateral_steps", bool, where)) if "lateral_steps" in table else True,
+        keyframes=_keyframes(table, "keyframes", where, ()),
+        keyframes_soft=_keyframes(table, "keyframes_soft", where, ()),
     )
     _check_outward(out, where)
+    _check_keyframes(out, where)
     if "backward" not in table:
         return out
     back_where = f"{where}.backward"
     back_table = _need(table, "backward", dict, where)
-    _check_keys(back_table, set(_BACKWARD_NUMBERS), back_where)
+    _check_keys(back_table, {"keyframes", "keyframes_soft", *_BACKWARD_NUMBERS}, back_where)
     back = dataclasses.replace(out, **{k: _num(back_table, k, back_where, getattr(out, k), lo=_STEPPING_NUMBERS[k][1],
-                                                 hi=_STEPPING_NUMBERS[k][2]) for k in _BACKWARD_NUMBERS})
+                                                 hi=_STEPPING_NUMBERS[k][2]) for k in _BACKWARD_NUMBERS},
+                               keyframes=_keyframes(back_table, "keyframes", back_where, out.keyframes),
+                               keyframes_soft=_keyframes(back_table, "keyframes_soft", back_where, out.keyframes_soft))
     if back.max_backward_m <= 0.0:
         raise ConfigError(f"{back_where}.max_backward_m: a backward profile needs a reach back above 0")
     _check_outward(back, back_where)
+    _check_keyframes(back, back_where)
     return dataclasses.replace(out, backward=back)
 
 

@@ -33,6 +33,16 @@ encoders and an IMU):
   controller's; the arms keep their laws throughout. With ``max_steps`` above 1
   the other foot steps too when the CP still leaves the new capture region.
 
+A profile with ``keyframes`` (the OP3's step back) plays a searched motion instead of
+planning one: every ``keyframe_s`` a pelvis pose and a swing foot pose relative to the stance
+foot, turned into leg angles by the same IK (once, when the stepper is built), interpolated
+from the angles at the trigger, and scaled toward the nominal pose when the CP, looked
+ahead on its rate, needs less than the full step (toward a second, softer set of rows, or
+the nominal pose). On straight knees a planned swing cannot
+get the foot off the floor in time; a motion that drops and rolls the pelvis as it swings
+the leg back can. After the swing the foot that stood may shuffle (it is then the foot the
+estimator does not hold the frame by) until the last row, whose pose becomes the nominal.
+
 The estimator holds its frame by the stance foot during the swing and re-anchors
 the landed foot once its sole is down flat (:attr:`Stepper.unanchored_foot`).
 """
@@ -250,6 +260,12 @@ class Stepper:
         self._com_from_pelvis = stand.com[:2] - self._pelvis0[:2]
         # How high the pelvis stands above each foot body, upright at the nominal pose.
         self._stand_height = [float(self._pelvis0[2] - d.xpos[b][2]) for b in self.ik.foot_body]
+        self._knot_cache: dict[tuple[int, int, bool], np.ndarray] = {}
+        for profile in {id(p): p for p in (self.sc, self.sc.toward(back=True))}.values():
+            for foot in (0, 1) if profile.keyframes else ():  # solved now, not in the tick that steps
+                self.keyframe_knots(profile, foot)
+                if profile.keyframes_soft:
+                    self.keyframe_knots(profile, foot, soft=True)
         self.reset()
 
     def _max_leg_length(self, d: mujoco.MjData) -> float:
@@ -273,11 +289,14 @@ class Stepper:
         after touch-down until its sole is flat (a foot set down heel first, or still
         sliding, is not yet where it will stand)."""
         if self.phase == "swing" or (self.phase == "landing" and not self._flat):
-            return self._swing_foot
+            # After a keyframed step's swing, the foot that stood is the one that may shuffle.
+            return self._stance_foot if self._knots is not None and self.phase == "landing" else self._swing_foot
         return None
 
     def reset(self) -> None:
         self._swing_foot = 0
+        self._stance_foot = 1
+        self._knots: np.ndarray | None = None
         self._flat = True
         self.phase = "idle"
         self.plan: StepPlan | None = None
@@ -343,6 +362,8 @@ class Stepper:
             self._begin(est, anchors, q_measured, follow_up=True)
         self._t += dt
         self._dt = dt
+        if self._knots is not None:
+            return self._play(est, q_measured)
         if self.phase == "swing":
             return self._swing(est, anchors, q_measured), None
         if not self._flat:
@@ -359,7 +380,8 @@ class Stepper:
         back = _runs_back(est.cp, polygon.mean(axis=0))
         profile = self.sc.toward(back)
         predicted = est.cp + est.cp_rate * profile.lookahead_s
-        self._outside_ticks = self._outside_ticks + 1 if self.outside_region(predicted, polygon) > 0.0 else 0
+        beyond = self.outside_region(predicted, polygon) > profile.trigger_margin_m
+        self._outside_ticks = self._outside_ticks + 1 if beyond else 0
         if profile.trigger_pitch_rad > 0.0:
             r = est.base_rotation
             lean = (-1.0 if back else 1.0) * math.atan2(-r[2, 0], r[2, 2])  # toward the step
@@ -389,6 +411,22 @@ class Stepper:
             self._yaw = _yaw_of(est.base_rotation)
         self._lift_from = None  # the swing foot's pose as the swing starts
         self._q_plan = None
+        self._knots = None
+        if self.p.keyframes:
+            # As far as the CP needs: between the soft rows' leg angles and the hard ones' by
+            # how far the CP will be (keyframe_horizon_s on, on its rate) toward the step.
+            self._q_from = [q.copy() for q in self._q_leg]
+            hard = self.keyframe_knots(self.p, self._swing_foot)
+            soft = (self.keyframe_knots(self.p, self._swing_foot, soft=True) if self.p.keyframes_soft
+                    else np.array([self.rm.q_nominal[idx] for idx in self.ik.joint_index]))
+            reach = self.p.keyframes[-1][4]
+            toward = math.copysign(1.0, reach) * self._cp_ahead(est, anchors, self.p.keyframe_horizon_s)
+            lo, hi = self.p.keyframe_soft_m, self.p.keyframe_hard_m
+            w = 1.0 if hi <= lo else min(1.0, max(0.0, (toward - lo) / (hi - lo)))
+            self._knots = soft + w * (hard - soft)
+            soft_reach = self.p.keyframes_soft[-1][4] if self.p.keyframes_soft else 0.0
+            heading = _yaw_pitch(_yaw_of(est.base_rotation), 0.0)[:2, :2]
+            self._target = self._start + heading @ np.array([soft_reach + w * (reach - soft_reach), 0.0])
         self.phase = "swing"
         self._t = 0.0
         self.steps += 1
@@ -407,6 +445,13 @@ class Stepper:
         """Where a foot body is (the estimate's frame) and how it is turned, from the encoders."""
         rel, r = self.ik.foot_pose(foot, q_measured[self.ik.joint_index[foot]])
         return est.base_rotation @ rel + est.base_position, est.base_rotation @ r
+
+    def _cp_ahead(self, est: Estimate, anchors: np.ndarray, horizon_s: float) -> float:
+        """How far ahead of the stance foot [m] (negative: behind) the CP will be this long from
+        now on its rate (as the trigger looks ahead: early in a push the CP is still over the
+        foot, and only its rate tells a hard push from a soft one), within the profile's reach."""
+        ahead = float(est.cp[0] + est.cp_rate[0] * horizon_s - anchors[self._stance_foot][0])
+        return min(self.p.max_forward_m, max(-self.p.max_backward_m, ahead))
 
     def _plan_target(self, est: Estimate, anchors: np.ndarray) -> np.ndarray:
         """Where the CP will be at touch-down, clamped to the swing leg's reach."""
@@ -480,6 +525,73 @@ class Stepper:
         if s >= 1.0:
             self._touchdown(est, q_measured)
         return {f: self._q_leg[f], stance: self._q_leg[stance]}
+
+    def keyframe_knots(self, profile: SteppingConfig, swing: int, soft: bool = False, cache: bool = True) -> np.ndarray:
+        """The leg angles (k, 2, 6) of a profile's keyframes (``soft``: its ``keyframes_soft``) for
+        this swing foot: from the leg IK on the nominal pose, the stance foot kept where it is
+        (once per profile, set and foot; ``cache`` False: solved afresh and not kept, for a
+        profile that lives only as long as the call)."""
+        key = (id(profile), swing, soft)
+        cached = self._knot_cache.get(key) if cache else None
+        if cached is not None:
+            return cached
+        stance = 1 - swing
+        q_leg = [self.rm.q_nominal[idx].copy() for idx in self.ik.joint_index]
+        feet = [self.ik.foot_pose(f, q_leg[f]) for f in (0, 1)]
+        side = 1.0 if feet[stance][0][1] > feet[swing][0][1] else -1.0  # +1: the stance foot at +y
+        knots = []
+        for dy, dz, roll, pitch, dx, up, toe in profile.keyframes_soft if soft else profile.keyframes:
+            rot = _axis_rotation(np.array([1.0, 0.0, 0.0]), side * roll) @ _axis_rotation(np.array([0.0, 1.0, 0.0]),
+                                                                                         pitch)
+            pelvis = np.array([0.0, side * dy, dz])
+            for f, goal, sole in ((stance, feet[stance][0], feet[stance][1]),
+                                  (swing, feet[swing][0] + np.array([dx, 0.0, up]),
+                                   _axis_rotation(np.array([0.0, 1.0, 0.0]), toe) @ feet[swing][1])):
+                q_leg[f], _ = self.ik.solve(f, q_leg[f], rot.T @ (goal - pelvis), rot.T @ sole, iterations=30)
+            knots.append(np.array([q.copy() for q in q_leg]))
+        out = np.array(knots)
+        if cache:
+            self._knot_cache[key] = out
+        return out
+
+    def _play(self, est: Estimate, q_measured: np.ndarray) -> tuple[dict[int, np.ndarray], np.ndarray | None]:
+        """A keyframed step: the leg angles interpolated from those at the trigger through the
+        keyframes; the swing for ``swing_time_s``, then the landing while the foot that stood
+        may shuffle, until the last keyframe and that foot's sole flat; then that pose is the
+        new nominal."""
+        sc = self.p
+        knots = self._knots
+        u = self._t / sc.keyframe_s
+        i = int(u)
+        if i >= len(knots):
+            q = knots[-1]
+        else:
+            a = self._q_from if i == 0 else knots[i - 1]
+            q = [a[f] + (u - i) * (knots[i][f] - a[f]) for f in (0, 1)]
+        self._q_leg = [np.array(q[f], dtype=float) for f in (0, 1)]
+        out = {f: self._q_leg[f] for f in (0, 1)}
+        end = len(knots) * sc.keyframe_s
+        if self.phase == "swing":
+            self._publish("swing", min(1.0, self._t / sc.swing_time_s))
+            if self._t >= sc.swing_time_s:
+                self.phase = "landing"
+                self._flat = False
+            return out, None
+        self._publish("landing", min(1.0, self._t / end))
+        if not self._flat:
+            r = self._foot_now(self._stance_foot, est, q_measured)[1]
+            self._flat = self._t >= end and float((r @ self._flat_from_body[self._stance_foot])[2, 2]) > math.cos(_FLAT_RAD)
+        if self._t < end or (not self._flat and self._t < end + sc.landing_s):
+            return out, None
+        self.phase = "idle"
+        self._knots = None
+        self._flat = True
+        self._outside_ticks = 0
+        self.rest_xy = est.com[:2].copy()
+        q_new = np.array(self.rm.q_nominal, dtype=float)
+        for f, idx in enumerate(self.ik.joint_index):
+            q_new[idx] = self._q_leg[f]
+        return out, q_new
 
     def _within_reach(self, foot: int, goal: np.ndarray, pelvis: np.ndarray, rot: np.ndarray) -> np.ndarray:
         """The swing goal (foot body, world) moved along the floor toward under the hip until

@@ -79,6 +79,7 @@ def test_health_robot_state(server):
     # The shipped profile steps forward only, and no --stepping file is loaded.
     assert robot["stepping"]["max_backward_m"] == 0.0 and robot["stepping"]["max_forward_m"] > 0.1
     assert robot["stepping"]["file"] is None and not robot["stepping"]["backward_profile"]
+    assert robot["stepping"]["keyframed"] == {"forward": False, "backward": False}
     state = client.get("/api/state").json()
     for key in ("time", "com", "cp_est", "cp_true", "cp_ref", "cop", "cmp_est", "cmp_true", "support_polygon",
                 "fallen", "controller_enabled", "strategies", "gains_version", "loop"):

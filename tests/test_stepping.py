@@ -107,6 +107,33 @@ def test_a_backward_profile_overrides_the_forward_one_for_steps_back(surena):
         parse_robot_config({**raw, "stepping": {**forward, "backward": 1.0}}, base_dir=base)
 
 
+def test_keyframes_are_validated_row_by_row(surena):
+    """A keyframed step's rows: seven numbers each, every one within its bound, and as many
+    soft rows as rows; a bad row is an error naming the set, the row and the column."""
+    import tomllib
+
+    raw = tomllib.loads(surena.config_path.read_text())
+    base = surena.config_path.parent
+    forward = {k: v for k, v in raw["stepping"].items() if k != "backward"}
+    rows = [[0.01, -0.02, 0.1, -0.1, -0.05, 0.02, 0.3], [0.0, 0.0, 0.0, 0.0, -0.12, 0.0, 0.0]]
+    back = {"max_backward_m": 0.15, "keyframes": rows, "keyframe_s": 0.06}
+    b = parse_robot_config({**raw, "stepping": {**forward, "backward": back}}, base_dir=base).stepping.toward(True)
+    assert b.keyframes == tuple(tuple(r) for r in rows) and b.keyframe_s == 0.06 and b.keyframes_soft == ()
+    assert parse_robot_config({**raw, "stepping": forward}, base_dir=base).stepping.keyframes == ()
+    for table, message in (({**back, "keyframes": [rows[0][:6]]}, r"keyframes\[0\]: 7 numbers, pelvis_in_m"),
+                           ({**back, "keyframes": [rows[0], [*rows[1][:4], -0.5, 0.0, 0.0]]},
+                            r"keyframes\[1\]: swing_forward_m = -0.5 is outside \[-0.4, 0.4\]"),
+                           ({**back, "keyframes": [[True, *rows[0][1:]]]}, r"keyframes\[0\]: 7 numbers"),
+                           ({**back, "keyframes": [rows[0]] * 21}, r"keyframes: at most 20 rows"),
+                           ({**back, "keyframes": 1.0}, r"stepping.backward.keyframes: expected list"),
+                           ({**back, "keyframe_s": 0.0}, r"stepping.backward.keyframe_s"),
+                           ({**back, "keyframes_soft": rows[:1]}, r"keyframes_soft: as many rows as keyframes \(2\)"),
+                           ({**back, "keyframes_soft": [rows[0], [0.5, *rows[1][1:]]]},
+                            r"keyframes_soft\[1\]: pelvis_in_m = 0.5")):
+        with pytest.raises(ConfigError, match=message):
+            parse_robot_config({**raw, "stepping": {**forward, "backward": table}}, base_dir=base)
+
+
 def test_leg_ik_reaches_reachable_foot_poses(any_robot):
     rm = RobotModel(any_robot)
     ik = LegIK(rm, any_robot.stepping.legs)
@@ -316,6 +343,36 @@ def test_one_step_saves_the_op3_too(op3):
         assert not alone["recovered"], impulse
 
 
+def test_a_keyframed_step_back_saves_the_op3_past_its_limit(op3):
+    """The OP3's [stepping.backward], a searched keyframed motion: a 0.1 s push back of 2.15 N*s,
+    past the ankle+hip+arms capture limit of ``pushlab limits`` (2.09), is recovered with one
+    step, the feet 10+ cm apart from where they stood, where ankle, hip and arms fall; so is
+    1.8 N*s, and 1.9 N*s with a typical robot's imperfections; a 1.0 N*s push, which the
+    controller stands, takes no step."""
+    from app.pushtest import PushTestSpec, run_push_test
+    from backends.base import PushRequest
+    from backends.mujoco_backend import Realism
+    from controller.limits import capture_limits
+
+    def push(impulse: float, strategies: frozenset[str], realism: Realism | None = None) -> dict:
+        return run_push_test(op3, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=180.0),
+                                               strategies=strategies, realism=realism or Realism()))
+
+    step, paper = frozenset({"ankle", "hip", "arm", "step"}), frozenset({"ankle", "hip", "arm"})
+    assert op3.stepping.toward(back=True).keyframes
+    limit = capture_limits(op3, directions_deg=(180.0,), duration_s=0.1).directions[0].ankle_hip_arm_Ns
+    assert limit < 2.15
+    for impulse in (1.8, 2.15):
+        stepped = push(impulse, step)
+        assert stepped["recovered"] and stepped["steps"] == 1 and stepped["feet_displacement_m"] > 0.1, stepped
+        alone = push(impulse, paper)
+        assert not alone["recovered"] and alone["fell_at_s"] is not None, (impulse, alone)
+    rough = push(1.9, step, Realism.typical(seed=1))
+    assert rough["recovered"] and rough["steps"] == 1, rough
+    small = push(1.0, step)
+    assert small["recovered"] and small["steps"] == 0, small
+
+
 # A [stepping.backward] profile over surena_mini's forward one (README, "Stepping"): the swing
 # foot travels back from lift-off, toe down (swing_pitch_rad), the stance leg holds the height.
 BACKWARD = {"sink_m": 0.0, "swing_pitch_rad": 0.4, "max_backward_m": 0.16, "travel_start": 0.0,
@@ -423,3 +480,34 @@ def test_the_cli_takes_a_stepping_file(surena):
     assert result["recovered"] and result["steps"] == 1, result
     bad = cli("--stepping", str(folder / "gains-hardware.toml"), "--impulse", "1")
     assert bad.returncode == 2 and "gains-hardware.toml: unknown key(s)" in bad.stderr, bad.stderr
+
+
+def test_keyframe_rows_become_leg_angles_that_put_pelvis_and_feet_where_they_say(any_robot):
+    """Each keyframe row, for either swing foot: the leg angles the stepper plays put the swing
+    foot where the row says relative to the stance foot, and the pelvis at the row's offset
+    and turn (mirrored for the right foot: ``pelvis_in_m`` toward the stance foot, a positive
+    roll raising the stance-side hip)."""
+    from controller.stepping import Stepper, _axis_rotation
+
+    rows = ((0.01, -0.02, 0.1, -0.1, -0.05, 0.02, 0.3), (0.02, -0.03, -0.15, 0.2, -0.08, 0.0, -0.2))
+    sc = dataclasses.replace(any_robot.stepping, keyframes=rows)
+    rm = RobotModel(any_robot)
+    stepper = Stepper(any_robot, rm, (0.01, 0.01))
+    ik = stepper.ik
+    feet0 = [ik.foot_pose(f, rm.q_nominal[ik.joint_index[f]]) for f in (0, 1)]
+    for swing in (0, 1):
+        stance = 1 - swing
+        side = 1.0 if feet0[stance][0][1] > feet0[swing][0][1] else -1.0
+        knots = stepper.keyframe_knots(sc, swing)
+        assert knots.shape == (len(rows), 2, 6)
+        for (dy, dz, roll, pitch, dx, up, toe), q in zip(rows, knots, strict=True):
+            (p_st, r_st), (p_sw, r_sw) = ik.foot_pose(stance, q[stance]), ik.foot_pose(swing, q[swing])
+            turn = feet0[stance][1] @ r_st.T  # the pelvis turn that keeps the stance foot as it stood
+            want = _axis_rotation(np.array([1.0, 0.0, 0.0]), side * roll) @ _axis_rotation(np.array([0.0, 1.0, 0.0]),
+                                                                                           pitch)
+            assert np.allclose(turn, want, atol=2e-3), (swing, roll, pitch)
+            offset = feet0[stance][0] - turn @ p_st
+            assert np.allclose(offset, (0.0, side * dy, dz), atol=1e-3), (swing, offset)
+            assert np.allclose(turn @ p_sw + offset, feet0[swing][0] + np.array([dx, 0.0, up]), atol=1e-3)
+            sole = _axis_rotation(np.array([0.0, 1.0, 0.0]), toe) @ feet0[swing][1]
+            assert np.allclose(turn @ r_sw, sole, atol=2e-3), (swing, toe)

@@ -43,6 +43,8 @@ def _stepping_view(config) -> dict | None:  # noqa: ANN001
     back = sc.toward(back=True)
     return {"max_forward_m": sc.max_forward_m, "max_backward_m": back.max_backward_m,
             "lateral_steps": sc.lateral_steps, "max_steps": sc.max_steps, "backward_profile": sc.backward is not None,
+            # A keyframed step plays a searched motion instead of planning the swing.
+            "keyframed": {"forward": bool(sc.keyframes), "backward": bool(back.keyframes)},
             "file": str(config.stepping_path) if config.stepping_path else None}
 
 
