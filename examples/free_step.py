@@ -18,7 +18,7 @@ cores), past the 2.09 N*s ankle+hip+arms limit of ``pushlab limits``; a motion s
 one impulse is narrow (2.1 and 2.2 fall). The first form of this script, which also moved
 the shoulders, found in the same run rows that stand every push back of 1.9-2.2 N*s; those
 rows started ``examples/search_keyframes.py``, which fits them to the stepping strategy's
-own trigger and estimator (README, "The OP3's step back"). ``--show FILE`` replays a result
+own trigger and estimator (README, "The OP3's keyframed steps"). ``--show FILE`` replays a result
 at a set of impulses (``--delay`` ticks after the push's onset).
 """
 

@@ -17,8 +17,9 @@ fell; pushes the controller recovers without a step count double)::
     python examples/search_keyframes.py --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml \\
         --impulses 1.2,1.5,1.8,2.1,2.2 --generations 40 --workers 2 --start robots/robotis_op3/robot.toml
 
-``--start`` takes the search's mean from a file with a ``[stepping.backward]`` table that has
-keyframes (7 rows), or from the JSON ``--out`` writes. Prints the best as
+A push forward (``--direction`` 0) searches the ``[stepping]`` profile instead. ``--start``
+takes the search's mean from a file with a ``[stepping.backward]`` (or ``[stepping]``) table
+that has keyframes (7 rows), or from the JSON ``--out`` or ``examples/free_step.py`` writes. Prints the best as
 ``[stepping.backward]`` TOML lines, and writes it to ``--out`` after each generation.
 """
 
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 import tomllib
@@ -49,7 +51,8 @@ EXTRA = {"lookahead_s": (0.3, 0.05, 0.0, 0.5), "swing_time_s": (0.24, 0.04, 0.08
          "landing_s": (0.35, 0.1, 0.05, 2.0), "trigger_margin_m": (0.04, 0.02, 0.0, 0.3),
          "keyframe_horizon_s": (0.3, 0.1, 0.0, 1.0), "keyframe_soft_m": (0.09, 0.02, 0.0, 0.5),
          "keyframe_hard_m": (0.13, 0.02, 0.0, 0.5)}
-FIXED = {"keyframe_s": 0.08, "max_backward_m": 0.2, "trigger_pitch_rad": 0.0}
+FIXED = {"keyframe_s": 0.08, "max_backward_m": 0.2, "trigger_pitch_rad": 0.0}  # a step back
+FIXED_FORWARD = {"keyframe_s": 0.08, "max_forward_m": 0.2, "trigger_pitch_rad": 0.0}
 _CONFIG: dict = {}
 
 
@@ -57,10 +60,10 @@ BOUNDS = np.array([0.15, 0.15, 1.0, 1.0, 0.4, 0.15, 1.0])  # KEYFRAME_COLUMNS' b
 N_ROWS = ROWS * len(SCALE)
 
 
-def decode(x: np.ndarray, soft: bool) -> dict:
-    """The ``[stepping.backward]`` values of a search point: the rows, with ``soft`` the soft
-    rows after them, then the other keys."""
-    out: dict = dict(FIXED)
+def decode(x: np.ndarray, soft: bool, back: bool = True) -> dict:
+    """The ``[stepping.backward]`` (``back``) or ``[stepping]`` values of a search point: the
+    rows, with ``soft`` the soft rows after them, then the other keys."""
+    out: dict = dict(FIXED if back else FIXED_FORWARD)
     for i, key in enumerate(("keyframes", "keyframes_soft") if soft else ("keyframes",)):
         rows = np.clip(np.asarray(x[i * N_ROWS:(i + 1) * N_ROWS]).reshape(ROWS, len(SCALE)) * SCALE, -BOUNDS, BOUNDS)
         out[key] = tuple(tuple(round(float(v), 5) for v in row) for row in rows)
@@ -86,9 +89,14 @@ def _init(robot: str, model: str | None) -> None:
     _CONFIG["base"] = resolve_robot(robot, model=model)
 
 
+def _back(direction: float) -> bool:
+    return math.cos(math.radians(direction)) < 0.0
+
+
 def score(x: np.ndarray, impulses: list[float], direction: float, baseline: dict,
           soft: bool) -> tuple[float, list[str]]:
-    config = profile(_CONFIG["base"], decode(x, soft), backward=True)
+    back = _back(direction)
+    config = profile(_CONFIG["base"], decode(x, soft, back), backward=back)
     total, notes = 0.0, []
     for j in impulses:
         s, note = outcome(config, j, direction)
@@ -126,12 +134,13 @@ def main() -> int:
     import cmaes
 
     impulses = [float(v) for v in args.impulses.split(",")]
+    back = _back(args.direction)
     n = (2 if args.soft else 1) * N_ROWS + len(EXTRA)
     mean = np.zeros(n)
     if args.start:
-        values = _read(args.start)
+        values = _read(args.start, back)
         if args.start_soft:
-            values["keyframes_soft"] = _read(args.start_soft)["keyframes"]
+            values["keyframes_soft"] = _read(args.start_soft, back)["keyframes"]
         mean = encode(values, args.soft)
     opt = cmaes.CMA(mean=mean, sigma=args.sigma, seed=args.seed, population_size=args.population)
     best: tuple[float, np.ndarray | None, list[str]] = (-1.0, None, [])
@@ -148,12 +157,12 @@ def main() -> int:
             if results[i][0] > best[0]:
                 best = (results[i][0], xs[i], results[i][1])
                 Path(args.out).write_text(json.dumps({"score": best[0], "outcomes": best[2],
-                                                      "values": decode(best[1], args.soft)}, indent=1))
+                                                      "values": decode(best[1], args.soft, back)}, indent=1))
             print(f"generation {g}: best {results[i][0]:.2f}, overall {best[0]:.2f} ({time.time() - t0:.0f} s)",
                   flush=True)
-    values = decode(best[1], args.soft)
+    values = decode(best[1], args.soft, back)
     print(f"best score {best[0]:.2f}: " + "; ".join(best[2]))
-    print("[stepping.backward]")
+    print("[stepping.backward]" if back else "[stepping]")
     for k, v in values.items():
         if not k.startswith("keyframes"):
             print(f"{k} = {v}")
@@ -166,10 +175,15 @@ def main() -> int:
     return 0
 
 
-def _read(path: str) -> dict:
-    """The ``[stepping.backward]`` values of a TOML file, or of a JSON file ``--out`` wrote."""
+def _read(path: str, back: bool = True) -> dict:
+    """The ``[stepping.backward]`` (``back``) or ``[stepping]`` values of a TOML file, or those of
+    a JSON file ``--out`` or ``examples/free_step.py`` wrote."""
     text = Path(path).read_text()
-    return json.loads(text)["values"] if path.endswith(".json") else tomllib.loads(text)["stepping"]["backward"]
+    if path.endswith(".json"):
+        data = json.loads(text)
+        return data.get("values", data)
+    table = tomllib.loads(text)["stepping"]
+    return table["backward"] if back else table
 
 
 if __name__ == "__main__":

@@ -157,9 +157,10 @@ RECOVERY_STEP_NS = {"surena_mini": 1.9, "robotis_op3": 1.8}  # forward pushes ne
 
 def test_a_recovery_step_lands_where_the_estimator_puts_it(any_robot):
     """A forward push the ankle, hip and arms cannot stop: the stepper lifts the left foot,
-    swings it forward and sets it down; once its sole is flat the estimator re-anchors it;
+    swings it forward and sets it down (planned on ``surena_mini``, keyframed on the OP3,
+    whose other foot then follows); once its sole is flat the estimator re-anchors it;
     the support polygon and the CP reference move with the feet and the legs balance the
-    robot on them. The estimated step (one foot from the other) is the true one to within
+    robot on them (a keyframed step moves both feet, not always ahead). The estimated step (one foot from the other) is the true one to within
     3 cm when the landing ends (0.8-2.6 cm at 1.7-2.0 N*s on both robots): the feet slide
     under such a push, and the estimator assumes they do not."""
     from backends.base import PushRequest
@@ -186,17 +187,26 @@ def test_a_recovery_step_lands_where_the_estimator_puts_it(any_robot):
         lifted = max(lifted, float(b.data.geom_xpos[soles[0], 2].mean()) - stand_z)
         if not phases or phases[-1] != stepper.phase:
             phases.append(stepper.phase)
-            if stepper.phase == "balance":  # the landing has ended
+            if phases[-2:] in (["landing", "balance"], ["landing", "idle"]):  # the landing has ended
                 anchors = ctrl.estimator.foot_anchors
                 landed = (anchors[0] - anchors[1], sole_xy(0) - sole_xy(1), ctrl.cp_ref.copy(),
                           step.support_polygon)
-    assert phases == ["idle", "swing", "landing", "balance"] and stepper.steps == 1, phases
+    # A planned step balances on through the legs; a keyframed one (the OP3's) hands them back.
+    assert phases in (["idle", "swing", "landing", "balance"], ["idle", "swing", "landing", "idle"]), phases
+    assert stepper.steps == 1
     assert lifted > 0.005  # the foot left the ground
     estimated, true, cp_ref, polygon = landed
-    assert true[0] > 0.05  # it went forward
     assert np.linalg.norm(estimated - true) < 0.03, (estimated, true)
-    assert cp_ref[0] > 0.03  # the reference moved with the feet
-    assert polygon[:, 0].max() > standing[:, 0].max() + 0.04
+    if any_robot.stepping.keyframes:
+        # A keyframed motion shuffles both feet, not always ahead: the feet and the reference
+        # moved, and the polygon with them.
+        assert b.ground_truth().feet_displacement > 0.05
+        assert np.linalg.norm(cp_ref) > 0.03, cp_ref
+        assert np.linalg.norm(polygon.mean(axis=0) - standing.mean(axis=0)) > 0.02
+    else:
+        assert true[0] > 0.05  # it went forward
+        assert cp_ref[0] > 0.03  # the reference moved with the feet
+        assert polygon[:, 0].max() > standing[:, 0].max() + 0.04
     final = b.ground_truth()
     assert np.linalg.norm(final.com_vel[:2]) < 0.05  # and the robot came to rest on them
 
@@ -321,26 +331,38 @@ def test_the_op3_gets_no_foot_clear_in_the_time_a_step_has(op3, surena):
 
 
 def test_one_step_saves_the_op3_too(op3):
-    """The OP3's own profile: no step at 1.5 N*s forward (its controller stands it alone); one
-    step recovers 1.8 and 2.05 N*s (98 % of its ankle+hip+arm capture limit), from which its
-    controller falls."""
+    """The OP3's own forward profile, a keyframed motion: no step at 1.2 N*s forward (its
+    controller stands it alone); one step recovers 1.8 N*s and 2.25 N*s, 7 % past its
+    ankle+hip+arm capture limit, from which its controller falls, and 2.0 N*s with a typical
+    robot's imperfections. The planned swing it replaced (``stepping-planned.toml``, by
+    ``--stepping``) still loads and steps, and stops short of 2.25."""
     from app.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
+    from backends.mujoco_backend import Realism
     from controller.limits import capture_limits
+    from robots import resolve_robot
 
-    def push(impulse: float, strategies: frozenset[str]) -> dict:
-        return run_push_test(op3, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=0.0),
-                                               strategies=strategies))
+    def push(config, impulse: float, strategies: frozenset[str], realism: Realism | None = None) -> dict:  # noqa: ANN001
+        return run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=0.0),
+                                                  strategies=strategies, realism=realism or Realism()))
 
     step, paper = frozenset({"ankle", "hip", "arm", "step"}), frozenset({"ankle", "hip", "arm"})
-    small = push(1.5, step)
+    assert op3.stepping.keyframes
+    small = push(op3, 1.2, step)
     assert small["recovered"] and small["steps"] == 0, small
-    assert 0.97 * capture_limits(op3, duration_s=0.1).directions[0].ankle_hip_arm_Ns < 2.05
-    for impulse in (1.8, 2.05):
-        stepped = push(impulse, step)
+    assert 1.07 * capture_limits(op3, duration_s=0.1).directions[0].ankle_hip_arm_Ns < 2.25
+    for impulse in (1.8, 2.25):
+        stepped = push(op3, impulse, step)
         assert stepped["recovered"] and stepped["steps"] == 1, (impulse, stepped)
-        alone = push(impulse, paper)
+        alone = push(op3, impulse, paper)
         assert not alone["recovered"], impulse
+    rough = push(op3, 2.0, step, Realism.typical(seed=1))
+    assert rough["recovered"] and rough["steps"] == 1, rough
+    planned = resolve_robot("robotis_op3", model=op3.model_path,
+                            stepping=op3.config_path.parent / "stepping-planned.toml")
+    assert not planned.stepping.keyframes and planned.stepping.toward(back=True).keyframes
+    assert push(planned, 1.8, step)["recovered"]
+    assert not push(planned, 2.25, step)["recovered"]
 
 
 def test_a_keyframed_step_back_saves_the_op3_past_its_limit(op3):
