@@ -170,6 +170,8 @@ _KNEE_START_RAD = 0.05
 _REACH_SHARE = 0.97  # of the leg's full stretch, for swing goals and the landed pelvis
 _FLAT_RAD = 0.05  # a landed sole tilted less than this is down flat
 _MAX_BALANCE_SHIFT_M = 0.04  # how far the landed pelvis moves off its path against the CP error
+_KNOT_CACHE: dict[tuple, np.ndarray] = {}  # keyframes' leg angles, by model, rows and foot
+_KNOT_CACHE_SIZE = 512  # a search makes new rows for every candidate
 
 
 def min_jerk(s: float) -> float:
@@ -260,7 +262,6 @@ class Stepper:
         self._com_from_pelvis = stand.com[:2] - self._pelvis0[:2]
         # How high the pelvis stands above each foot body, upright at the nominal pose.
         self._stand_height = [float(self._pelvis0[2] - d.xpos[b][2]) for b in self.ik.foot_body]
-        self._knot_cache: dict[tuple[int, int, bool], np.ndarray] = {}
         for profile in {id(p): p for p in (self.sc, self.sc.toward(back=True))}.values():
             for foot in (0, 1) if profile.keyframes else ():  # solved now, not in the tick that steps
                 self.keyframe_knots(profile, foot)
@@ -526,13 +527,14 @@ class Stepper:
             self._touchdown(est, q_measured)
         return {f: self._q_leg[f], stance: self._q_leg[stance]}
 
-    def keyframe_knots(self, profile: SteppingConfig, swing: int, soft: bool = False, cache: bool = True) -> np.ndarray:
+    def keyframe_knots(self, profile: SteppingConfig, swing: int, soft: bool = False) -> np.ndarray:
         """The leg angles (k, 2, 6) of a profile's keyframes (``soft``: its ``keyframes_soft``) for
-        this swing foot: from the leg IK on the nominal pose, the stance foot kept where it is
-        (once per profile, set and foot; ``cache`` False: solved afresh and not kept, for a
-        profile that lives only as long as the call)."""
-        key = (id(profile), swing, soft)
-        cached = self._knot_cache.get(key) if cache else None
+        this swing foot: from the leg IK on the nominal pose, the stance foot kept where it is.
+        Solved once per model, rows and foot in a process (a third of a second for the OP3's
+        two profiles; a push test builds a stepper each time)."""
+        rows = profile.keyframes_soft if soft else profile.keyframes
+        key = (str(self.config.model_path), self.rm.q_nominal.tobytes(), self.sc.legs, rows, swing)
+        cached = _KNOT_CACHE.get(key)
         if cached is not None:
             return cached
         stance = 1 - swing
@@ -540,7 +542,7 @@ class Stepper:
         feet = [self.ik.foot_pose(f, q_leg[f]) for f in (0, 1)]
         side = 1.0 if feet[stance][0][1] > feet[swing][0][1] else -1.0  # +1: the stance foot at +y
         knots = []
-        for dy, dz, roll, pitch, dx, up, toe in profile.keyframes_soft if soft else profile.keyframes:
+        for dy, dz, roll, pitch, dx, up, toe in rows:
             rot = _axis_rotation(np.array([1.0, 0.0, 0.0]), side * roll) @ _axis_rotation(np.array([0.0, 1.0, 0.0]),
                                                                                          pitch)
             pelvis = np.array([0.0, side * dy, dz])
@@ -550,8 +552,10 @@ class Stepper:
                 q_leg[f], _ = self.ik.solve(f, q_leg[f], rot.T @ (goal - pelvis), rot.T @ sole, iterations=30)
             knots.append(np.array([q.copy() for q in q_leg]))
         out = np.array(knots)
-        if cache:
-            self._knot_cache[key] = out
+        out.flags.writeable = False  # shared by every stepper of the process
+        if len(_KNOT_CACHE) >= _KNOT_CACHE_SIZE:
+            del _KNOT_CACHE[next(iter(_KNOT_CACHE))]  # the oldest
+        _KNOT_CACHE[key] = out
         return out
 
     def _play(self, est: Estimate, q_measured: np.ndarray) -> tuple[dict[int, np.ndarray], np.ndarray | None]:

@@ -69,7 +69,7 @@ def stand_time(x: np.ndarray, impulse: float, direction: float, delay: int) -> f
     w = _WORKER
     config, backend, stepper = w["config"], w["backend"], w["stepper"]
     profile = w["replace"](config.stepping, keyframes=rows_of(x), backward=None)
-    knots = stepper.keyframe_knots(profile, w["swing"], cache=False)
+    knots = stepper.keyframe_knots(profile, w["swing"])
     q_nom = backend.rm.q_nominal.copy()
     targets = []
     for k in range(ROWS):
