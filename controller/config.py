@@ -138,9 +138,11 @@ class SteppingConfig:
             its sole pitched (positive: toe down). The leg angles come from the leg IK once,
             and are interpolated from the angles at the trigger; the swing foot is in the air
             for ``swing_time_s``, then the foot that stood may shuffle until the last row, and
-            that pose becomes the new nominal. A step back on a robot whose straight knees
-            lift a foot too slowly for the planned swing (the OP3) is one such motion, found
-            by trajectory search (``examples/search_keyframes.py``).
+            that pose becomes the new nominal. The OP3's steps, whose straight knees lift a
+            foot too slowly for a planned swing, are such motions, found by search
+            (``examples/free_step.py``, ``examples/search_keyframes.py``). A backward table
+            without ``keyframes`` takes this table's, as it takes every key: ``[]`` there for a
+            planned step back under a keyframed forward one.
         keyframe_s: The time between keyframes [s].
         keyframes_soft: The rows for the softest push that steps (empty: the nominal pose,
             so the motion is ``keyframes`` scaled), as many as ``keyframes``. A keyframed step
@@ -444,7 +446,8 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
 KEYFRAME_COLUMNS = ("pelvis_in_m", "pelvis_up_m", "pelvis_roll_rad", "pelvis_pitch_rad",
                     "swing_forward_m", "swing_up_m", "swing_pitch_rad")
 """The columns of a ``keyframes`` row (:class:`SteppingConfig`)."""
-_KEYFRAME_BOUNDS = (0.15, 0.15, 1.0, 1.0, 0.4, 0.15, 1.0)  # |value| at most, per column
+KEYFRAME_BOUNDS = (0.15, 0.15, 1.0, 1.0, 0.4, 0.15, 1.0)
+"""The largest magnitude of each column of a ``keyframes`` row."""
 _MAX_KEYFRAMES = 20
 
 
@@ -461,7 +464,7 @@ def _keyframes(table: Mapping[str, Any], key: str, where: str, default: tuple[tu
                 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in row)):
             raise ConfigError(f"{where}.{key}[{i}]: {len(KEYFRAME_COLUMNS)} numbers, "
                               f"{', '.join(KEYFRAME_COLUMNS)}")
-        for v, bound, name in zip(row, _KEYFRAME_BOUNDS, KEYFRAME_COLUMNS, strict=True):
+        for v, bound, name in zip(row, KEYFRAME_BOUNDS, KEYFRAME_COLUMNS, strict=True):
             if not math.isfinite(v) or abs(v) > bound:
                 raise ConfigError(f"{where}.{key}[{i}]: {name} = {v} is outside [-{bound}, {bound}]")
         out.append(tuple(float(v) for v in row))

@@ -33,14 +33,13 @@ encoders and an IMU):
   controller's; the arms keep their laws throughout. With ``max_steps`` above 1
   the other foot steps too when the CP still leaves the new capture region.
 
-A profile with ``keyframes`` (the OP3's step back) plays a searched motion instead of
-planning one: every ``keyframe_s`` a pelvis pose and a swing foot pose relative to the stance
-foot, turned into leg angles by the same IK (once, when the stepper is built), interpolated
-from the angles at the trigger, and scaled toward the nominal pose when the CP, looked
-ahead on its rate, needs less than the full step (toward a second, softer set of rows, or
-the nominal pose). On straight knees a planned swing cannot
-get the foot off the floor in time; a motion that drops and rolls the pelvis as it swings
-the leg back can. After the swing the foot that stood may shuffle (it is then the foot the
+A profile with ``keyframes`` (both of the OP3's) plays a searched motion instead of planning
+one: every ``keyframe_s`` a pelvis pose and a swing foot pose relative to the stance foot,
+turned into leg angles by the same IK (once per process), interpolated from the angles at
+the trigger, and blended toward a softer set of rows (or the nominal pose) when the CP,
+looked ahead on its rate, needs less than the full motion. On straight knees a planned
+swing cannot get a foot off the floor in time; a motion that moves the pelvis and both feet
+together can. After the swing the foot that stood may shuffle (it is then the foot the
 estimator does not hold the frame by) until the last row, whose pose becomes the nominal.
 
 The estimator holds its frame by the stance foot during the swing and re-anchors
@@ -530,8 +529,8 @@ class Stepper:
     def keyframe_knots(self, profile: SteppingConfig, swing: int, soft: bool = False) -> np.ndarray:
         """The leg angles (k, 2, 6) of a profile's keyframes (``soft``: its ``keyframes_soft``) for
         this swing foot: from the leg IK on the nominal pose, the stance foot kept where it is.
-        Solved once per model, rows and foot in a process (a third of a second for the OP3's
-        two profiles; a push test builds a stepper each time)."""
+        Solved once per model, rows and foot in a process (0.23 s for the OP3's two profiles,
+        and a push test builds a stepper each time)."""
         rows = profile.keyframes_soft if soft else profile.keyframes
         key = (str(self.config.model_path), self.rm.q_nominal.tobytes(), self.sc.legs, rows, swing)
         cached = _KNOT_CACHE.get(key)

@@ -34,6 +34,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from search_keyframes import BOUNDS, ROWS, SCALE  # noqa: E402  (the same rows, the same units)
 
 from backends.base import Command, PushRequest  # noqa: E402
 from backends.mujoco_backend import MuJoCoBackend  # noqa: E402
@@ -41,9 +44,7 @@ from controller.balance import CommandLimiter  # noqa: E402
 from controller.stepping import Stepper  # noqa: E402
 from robots import resolve_robot  # noqa: E402
 
-ROWS, KEYFRAME_S = 7, 0.08
-SCALE = np.array([0.03, 0.02, 0.15, 0.15, 0.05, 0.02, 0.2])  # one unit of the search, per column
-BOUNDS = np.array([0.15, 0.15, 1.0, 1.0, 0.4, 0.15, 1.0])
+KEYFRAME_S = 0.08
 _WORKER: dict = {}
 
 

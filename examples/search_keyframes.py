@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from tune_stepping import outcome, profile  # noqa: E402
 
-from controller.config import KEYFRAME_COLUMNS  # noqa: E402
+from controller.config import KEYFRAME_BOUNDS, KEYFRAME_COLUMNS  # noqa: E402
 from robots import resolve_robot  # noqa: E402
 
 ROWS = 7
@@ -56,7 +56,7 @@ FIXED_FORWARD = {"keyframe_s": 0.08, "max_forward_m": 0.2, "trigger_pitch_rad": 
 _CONFIG: dict = {}
 
 
-BOUNDS = np.array([0.15, 0.15, 1.0, 1.0, 0.4, 0.15, 1.0])  # KEYFRAME_COLUMNS' bounds in robot.toml
+BOUNDS = np.array(KEYFRAME_BOUNDS)
 N_ROWS = ROWS * len(SCALE)
 
 
