@@ -269,7 +269,7 @@ def test_end_to_end_serve_on_the_virtual_robot(virtual_robot_process, tmp_path):
         assert c.post("/api/arm").json() == {"armed": True}
         time.sleep(1.0)
         # Over the wire the loop sees the robot 1-2 ticks late: the gains tuned with latency on.
-        trial = c.post("/api/trials", json={"seconds": 4.0}).json()
+        trial = c.post("/api/trials", json={"seconds": 6.0}).json()
         time.sleep(0.4)
         vr.stdin.write("push 0.8 0\n")
         vr.stdin.flush()
