@@ -415,7 +415,7 @@ class Stepper:
         if self.p.keyframes:
             # As far as the CP needs: between the soft rows' leg angles and the hard ones' by
             # how far the CP will be (keyframe_horizon_s on, on its rate) toward the step.
-            self._q_from = [q.copy() for q in self._q_leg]
+            self._q_from = np.array(self._q_leg)
             hard = self.keyframe_knots(self.p, self._swing_foot)
             soft = (self.keyframe_knots(self.p, self._swing_foot, soft=True) if self.p.keyframes_soft
                     else np.array([self.rm.q_nominal[idx] for idx in self.ik.joint_index]))
@@ -567,12 +567,12 @@ class Stepper:
         u = self._t / sc.keyframe_s
         i = int(u)
         if i >= len(knots):
-            q = knots[-1]
+            q = knots[-1].copy()
         else:
             a = self._q_from if i == 0 else knots[i - 1]
-            q = [a[f] + (u - i) * (knots[i][f] - a[f]) for f in (0, 1)]
-        self._q_leg = [np.array(q[f], dtype=float) for f in (0, 1)]
-        out = {f: self._q_leg[f] for f in (0, 1)}
+            q = a + (u - i) * (knots[i] - a)
+        self._q_leg = [q[0], q[1]]
+        out = {0: q[0], 1: q[1]}
         end = len(knots) * sc.keyframe_s
         if self.phase == "swing":
             self._publish("swing", min(1.0, self._t / sc.swing_time_s))

@@ -25,6 +25,7 @@ at a set of impulses (``--delay`` ticks after the push's onset).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -54,22 +55,20 @@ def rows_of(x: np.ndarray) -> tuple[tuple[float, ...], ...]:
 
 
 def _init(robot: str, model: str | None) -> None:
-    import dataclasses
-
     config = resolve_robot(robot, model=model)
     backend = MuJoCoBackend(config)
     stepper = Stepper(config, backend.rm, (0.0, 0.0))
     d = backend.data
     ik = stepper.ik
     left = 0 if d.xpos[ik.foot_body[0]][1] > d.xpos[ik.foot_body[1]][1] else 1
-    _WORKER.update(config=config, backend=backend, stepper=stepper, swing=left, replace=dataclasses.replace)
+    _WORKER.update(config=config, backend=backend, stepper=stepper, swing=left)
 
 
 def stand_time(x: np.ndarray, impulse: float, direction: float, delay: int) -> float:
     """How long [s] the robot stood after the push (2.5 s and up: it stood; more the slower its CoM)."""
     w = _WORKER
     config, backend, stepper = w["config"], w["backend"], w["stepper"]
-    profile = w["replace"](config.stepping, keyframes=rows_of(x), backward=None)
+    profile = dataclasses.replace(config.stepping, keyframes=rows_of(x), backward=None)
     knots = stepper.keyframe_knots(profile, w["swing"])
     q_nom = backend.rm.q_nominal.copy()
     targets = []

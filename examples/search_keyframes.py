@@ -39,7 +39,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from tune_stepping import outcome, profile  # noqa: E402
+from tune_stepping import outcome, profile, recovers_without_a_step  # noqa: E402
 
 from controller.config import KEYFRAME_BOUNDS, KEYFRAME_COLUMNS  # noqa: E402
 from robots import resolve_robot  # noqa: E402
@@ -106,13 +106,7 @@ def score(x: np.ndarray, impulses: list[float], direction: float, baseline: dict
 
 
 def _baseline(impulse: float, direction: float) -> bool:
-    from app.pushtest import PushTestSpec, run_push_test
-    from backends.base import PushRequest
-
-    r = run_push_test(_CONFIG["base"], PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1,
-                                                                     direction_deg=direction),
-                                                    strategies=frozenset({"ankle", "hip", "arm"})))
-    return bool(r["recovered"])
+    return recovers_without_a_step(_CONFIG["base"], impulse, direction)
 
 
 def main() -> int:

@@ -70,6 +70,13 @@ def outcome(config, impulse: float, direction: float, realism: Realism | None = 
     return r["fell_at_s"] / 4.0, f"fell at {r['fell_at_s']:.2f} s"
 
 
+def recovers_without_a_step(config, impulse: float, direction: float) -> bool:  # noqa: ANN001
+    """Whether the paper's controller (ankle, hip, arms) recovers this 0.1 s push: a push a step
+    must not lose, which the scores count double."""
+    return bool(run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1,
+                                                                    direction_deg=direction)))["recovered"])
+
+
 def profile(base, params: dict, backward: bool = False):  # noqa: ANN001, ANN201 - the configuration with these values
     """``base`` with these ``[stepping]`` values, or (``backward``) these ``[stepping.backward]`` ones."""
     sc = base.stepping
@@ -85,9 +92,7 @@ def _worker(args: argparse.Namespace, trials: int, seed: int) -> None:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     base = resolve_robot(args.robot, model=args.model)
-    plain = {(d, j): run_push_test(base, PushTestSpec(push=PushRequest(impulse=j, duration=0.1,
-                                                                       direction_deg=d)))["recovered"]
-             for d, j in args.pushes}
+    plain = {(d, j): recovers_without_a_step(base, j, d) for d, j in args.pushes}
     study = optuna.load_study(study_name=args.study, storage=args.storage,
                               sampler=optuna.samplers.TPESampler(seed=seed, n_startup_trials=40))
 
