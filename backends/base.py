@@ -15,7 +15,7 @@ from functools import cached_property
 
 import numpy as np
 
-from controller.errors import PushlabError
+from controller.errors import PushlabError, RequestError
 from controller.model import convex_hull_xy
 from controller.types import Command, Observation
 
@@ -42,15 +42,15 @@ class PushRequest:
 
     def __post_init__(self) -> None:
         if (self.impulse is None) == (self.force is None):
-            raise ValueError("give exactly one of impulse [N*s] or force [N]")
+            raise RequestError("give exactly one of impulse [N*s] or force [N]")
         for name in ("impulse", "force"):
             v = getattr(self, name)
             if v is not None and (not math.isfinite(v) or v < 0 or v > 1000):
-                raise ValueError(f"{name} = {v} is outside [0, 1000]")
+                raise RequestError(f"{name} = {v} is outside [0, 1000]")
         if not (math.isfinite(self.duration) and 0.001 <= self.duration <= 5.0):
-            raise ValueError(f"duration = {self.duration} s is outside [0.001, 5]")
+            raise RequestError(f"duration = {self.duration} s is outside [0.001, 5]")
         if not math.isfinite(self.direction_deg):
-            raise ValueError("direction_deg must be finite")
+            raise RequestError("direction_deg must be finite")
 
     @property
     def force_n(self) -> float:
@@ -83,7 +83,7 @@ class BallPush:
 
     def __post_init__(self) -> None:
         if not (0.01 <= self.mass <= 10 and 0.1 <= self.length <= 3 and 0 < self.angle_deg <= 120):
-            raise ValueError("ball: mass in [0.01, 10] kg, length in [0.1, 3] m, angle in (0, 120] deg")
+            raise RequestError("ball: mass in [0.01, 10] kg, length in [0.1, 3] m, angle in (0, 120] deg")
 
 
 @dataclass(frozen=True)

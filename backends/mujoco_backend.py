@@ -26,7 +26,7 @@ import numpy as np
 from backends import mujoco_kernels
 from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequest, SimulationExtras
 from controller.config import RobotConfig
-from controller.errors import ConfigError
+from controller.errors import ConfigError, RequestError
 from controller.kernels import as_f64, as_slice
 from controller.mjcalls import MjCalls
 from controller.model import RobotModel
@@ -75,10 +75,10 @@ class Realism:
 
     def __post_init__(self) -> None:
         if self.latency_ticks not in (0, 1, 2, 3):
-            raise ValueError("latency_ticks must be 0, 1, 2 or 3")
+            raise RequestError("latency_ticks must be 0, 1, 2 or 3")
         if self.encoder_ticks < 0 or min(self.gyro_noise, self.accel_noise, self.tilt_noise,
                                          self.gyro_bias, self.deadband) < 0:
-            raise ValueError("realism settings must be >= 0")
+            raise RequestError("realism settings must be >= 0")
 
     @classmethod
     def typical(cls, seed: int = 0) -> Realism:
@@ -396,7 +396,7 @@ class MuJoCoBackend(Backend, SimulationExtras):
     def _body_id(self, name: str) -> int:
         i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
         if i < 0 or i not in set(self.rm.robot_bodies.tolist()):
-            raise ValueError(f"no robot body named {name!r}")
+            raise RequestError(f"no robot body named {name!r}")
         return i
 
     def _apply_push(self) -> None:

@@ -10,7 +10,7 @@ function pointers (so the compiled code is cacheable and keeps the interpreter l
 
 It covers the common case: a force push, no realism, no strategy priority, no stepping.
 Anything else, and anything unusual on the way (a sensor fault, a non-finite value, an
-unstable simulation), is left to the Python loop of :func:`app.pushtest.run_push_test`,
+unstable simulation), is left to the Python loop of :func:`app.lab.pushtest.run_push_test`,
 which reruns the test from the start. ``tests/test_backend_and_estimator.py`` checks that
 both loops produce the same trace, bit for bit.
 """

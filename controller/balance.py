@@ -27,6 +27,7 @@ from controller.errors import ConfigError, SafetyError
 from controller.estimator import Estimate, Estimator
 from controller.gains import Gains
 from controller.kernels import as_f64
+from controller.limits import capture_limits
 from controller.model import RobotModel, signed_distance_to_polygon
 from controller.sensors import SensorCheck
 from controller.stepping import Stepper, StepPlan
@@ -47,8 +48,6 @@ class Priority:
     full_m: float = 0.01
 
     def __post_init__(self) -> None:
-        import math
-
         if not (math.isfinite(self.start_m) and math.isfinite(self.full_m)
                 and 0.0 <= self.full_m < self.start_m <= 0.2):
             raise ConfigError(f"priority: need 0 <= full_m < start_m <= 0.2 m, got full_m={self.full_m}, "
@@ -217,8 +216,6 @@ class BalanceController:
     def stepper(self) -> Stepper | None:
         """The stepping strategy's planner (None on a robot without ``[stepping]``)."""
         if self._stepper is None and self.config.stepping is not None:
-            from controller.limits import capture_limits
-
             lim = capture_limits(self.config, self.rm)
             margin = {plane: sum(v.margin_m for k, v in {**lim.hip, **lim.arm}.items() if k.startswith(plane))
                       for plane in ("sagittal", "lateral")}

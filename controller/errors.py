@@ -21,3 +21,12 @@ class GainsError(PushlabError, ValueError):
 
 class SafetyError(PushlabError):
     """A command was refused for safety (e-stop, disarmed, not finite...)."""
+
+
+class UsageError(PushlabError, ValueError):
+    """An argument or request that parsed but does not make sense (a command-line flag, a
+    backend name); the command line prints it and exits with code 2."""
+
+
+class RequestError(PushlabError, ValueError):
+    """A push, a push test or a simulation setting outside what is valid (it says what is)."""

@@ -55,6 +55,7 @@ import mujoco
 import numpy as np
 
 from controller.config import RobotConfig, SteppingConfig
+from controller.errors import ConfigError
 from controller.estimator import Estimate
 from controller.model import RobotModel, convex_hull_xy, signed_distance_to_polygon
 
@@ -220,7 +221,7 @@ class Stepper:
 
     def __init__(self, config: RobotConfig, rm: RobotModel, margins_xy: tuple[float, float]) -> None:
         if config.stepping is None:
-            raise ValueError(f"{config.name} has no [stepping] section")
+            raise ConfigError(f"{config.name} has no [stepping] section")
         self.config = config
         self.sc: SteppingConfig = config.stepping
         self.p: SteppingConfig = self.sc  # the profile of the step under way (forward or backward)

@@ -6,7 +6,7 @@
    (which release the lock around every call, so each call waits to get it back) and through
    :mod:`controller.mjcalls` (``ctypes.PyDLL``, which keeps it). Alone, for comparison.
 2. How long one ``json.dumps`` of the telemetry export holds the lock (1 s and 10 s of it),
-   against the longest chunk of the streamed export (:func:`app.telemetry.iter_json`).
+   against the longest chunk of the streamed export (:func:`app.server.telemetry.iter_json`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.telemetry import iter_json, to_json  # noqa: E402
+from app.server.telemetry import iter_json, to_json  # noqa: E402
 from backends.mujoco_backend import MuJoCoBackend  # noqa: E402
 from controller.mjcalls import MjCalls  # noqa: E402
 from robots import resolve_robot  # noqa: E402

@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tune_stepping import profile  # noqa: E402 - the stepping values over a robot's, as tune_stepping lays them
 
-from app.pushtest import PushTestSpec, run_push_test  # noqa: E402
+from app.lab.pushtest import PushTestSpec, run_push_test  # noqa: E402
 from backends.base import PushRequest  # noqa: E402
 from backends.mujoco_backend import Realism  # noqa: E402
 from controller.gains import Gains  # noqa: E402

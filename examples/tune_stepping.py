@@ -27,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.pushtest import PushTestSpec, run_push_test  # noqa: E402
+from app.lab.pushtest import PushTestSpec, run_push_test  # noqa: E402
 from backends.base import PushRequest  # noqa: E402
 from backends.mujoco_backend import Realism  # noqa: E402
 from robots import resolve_robot  # noqa: E402

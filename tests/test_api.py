@@ -12,10 +12,10 @@ from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 from support import wait_until
 
-from app.runtime import RateLimiter, Runtime
-from app.server import create_app
-from app.settings import Settings
-from app.trials import TrialBook
+from app.server.app import create_app
+from app.server.runtime import RateLimiter, Runtime
+from app.server.settings import Settings
+from app.server.trials import TrialBook
 from backends.mujoco_backend import MuJoCoBackend
 
 
@@ -234,7 +234,7 @@ def test_websocket_frames(server):
 @pytest.mark.parametrize("impulse", [1.0, 2.5])
 def test_trial_verdict_matches_the_headless_push_test(server, surena, impulse):
     """A trial over HTTP while a push is sent over HTTP gives the headless push test's verdict."""
-    from app.pushtest import PushTestSpec, run_push_test
+    from app.lab.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
 
     client, runtime = server
@@ -249,7 +249,7 @@ def test_trial_verdict_matches_the_headless_push_test(server, surena, impulse):
     done = wait_until(lambda: (t := client.get(f"/api/trials/{trial_id}").json())["status"] == "done" and t,
                     timeout=10)
     headless = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=impulse), seconds=3.8, settle_s=0.3))
-    assert done["recovered"] == headless["recovered"]
+    assert done["recovered"] == headless.recovered
     assert done["push_detected"]
     # The onset found from the CP error is within a few ticks of when the push was sent.
     assert abs(done["onset_s"] - done["pushes"][0]["time"]) < 0.08
@@ -263,7 +263,7 @@ def test_a_trial_that_steps_is_scored_on_the_new_feet(server, surena):
     """With the step strategy on, a 1.9 N*s push over HTTP during a trial: the robot steps and
     stands, and the trial, like the headless push test, counts it recovered (settled on the
     feet where they now are, in the estimate's frame the step has moved)."""
-    from app.pushtest import PushTestSpec, run_push_test
+    from app.lab.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
 
     client, runtime = server
@@ -281,7 +281,7 @@ def test_a_trial_that_steps_is_scored_on_the_new_feet(server, surena):
         client.post("/api/controller", json={"strategies": ["ankle", "hip", "arm"]})
         client.post("/api/reset")
     headless = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=1.9), strategies=frozenset(step)))
-    assert headless["recovered"] and headless["steps"] == 1
+    assert headless.recovered and headless.steps == 1
     assert done["recovered"] and done["fell_at_s"] is None and done["feet_displacement_m"] > 0.1, done
 
 
@@ -347,7 +347,7 @@ def test_recovery_map_runs_the_live_gains_on_a_grid(server):
 
 
 def test_tuning_progress_reads_the_tuners_study(surena, tmp_path):
-    from app.tune import tune
+    from app.lab.tune import tune
 
     runtime = make_runtime(surena)
     runtime.start()
@@ -410,7 +410,7 @@ def test_streamed_telemetry_json_is_the_same_document():
 
     import numpy as np
 
-    from app.telemetry import iter_json, to_json
+    from app.server.telemetry import iter_json, to_json
 
     rows = np.random.default_rng(0).normal(size=(23, 4))
     rows[3, 2], rows[7, 0] = np.nan, np.inf

@@ -233,7 +233,7 @@ def test_compiled_push_test_equals_the_python_loop(any_robot, tmp_path, impulse,
     fallen. The ground reaction force and the CoP are read another way (MuJoCo's contact sensors
     instead of decoding the contacts), so the CoP and the true CMP agree to within a tenth of a
     millimetre, not to the bit; they are scored, not fed back."""
-    from app.pushtest import PushTestSpec, compilable, run_push_test
+    from app.lab.pushtest import PushTestSpec, compilable, run_push_test
 
     spec = PushTestSpec(push=PushRequest(impulse=impulse, direction_deg=direction, duration=0.1),
                         controller=controller, seconds=3.0)
@@ -248,6 +248,7 @@ def test_compiled_push_test_equals_the_python_loop(any_robot, tmp_path, impulse,
             assert np.nanmax(np.abs(a[name] - b[name])) < 1e-4, name
         else:
             assert np.array_equal(a[name], b[name], equal_nan=True), name
+    fast, slow = fast.to_dict(), slow.to_dict()
     for key, value in slow.items():
         if key.startswith(("cop_", "cmp_")):
             assert fast[key] == pytest.approx(value, abs=1e-4), key
@@ -256,7 +257,7 @@ def test_compiled_push_test_equals_the_python_loop(any_robot, tmp_path, impulse,
 
 
 def test_pushes_the_compiled_loop_leaves_to_python(surena):
-    from app.pushtest import PushTestSpec, compilable
+    from app.lab.pushtest import PushTestSpec, compilable
 
     push = PushRequest(impulse=1.0)
     assert not compilable(PushTestSpec(push=push, realism=Realism.typical()))

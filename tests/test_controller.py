@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from app.pushtest import PushTestSpec, run_push_test
+from app.lab.pushtest import PushTestSpec, run_push_test
 from backends.base import PushRequest
 from controller.balance import BalanceController, CommandLimiter, parse_strategies
 from controller.errors import ConfigError, GainsError, SafetyError
@@ -107,7 +107,7 @@ def test_controller_off_holds_nominal(surena):
 @pytest.mark.slow
 def test_paper_experiment_falls_without_controller(surena):
     off = run_push_test(surena, PushTestSpec(push=PAPER_PUSH, controller=False))
-    assert off["fell_at_s"] is not None and not off["recovered"]
+    assert off.fell_at_s is not None and not off.recovered
 
 
 @pytest.fixture(scope="module")
@@ -117,25 +117,25 @@ def paper_recovery(surena):
 
 @pytest.mark.slow
 def test_paper_experiment_recovers_with_the_controller(paper_recovery):
-    assert paper_recovery["recovered"], paper_recovery
+    assert paper_recovery.recovered, paper_recovery
 
 
 @pytest.mark.slow
 def test_paper_experiment_cop_stays_inside_the_support_polygon(paper_recovery):
     # 2 mm: contact points of a soft MuJoCo box contact sit at the sole's corners, give or take.
-    assert paper_recovery["cop_max_outside_m"] < 0.002
+    assert paper_recovery.cop_max_outside_m < 0.002
 
 
 @pytest.mark.slow
 def test_paper_experiment_cmp_goes_beyond_the_foot_edge(paper_recovery):
-    assert paper_recovery["cmp_max_outside_m"] > 0.02
+    assert paper_recovery.cmp_max_outside_m > 0.02
 
 
 @pytest.mark.slow
 def test_paper_experiment_cp_leaves_the_support_polygon(paper_recovery):
     # Only just (about 2 mm past the toe edge on this model): recovered pushes cannot throw it
     # much further, the realised flywheel margin is a few mm (README, "The paper's experiment").
-    assert paper_recovery["cp_max_outside_m"] > 0.0
+    assert paper_recovery.cp_max_outside_m > 0.0
 
 
 def _early_lead(tr, axis: str, sign: float) -> float:
@@ -160,7 +160,7 @@ def test_sign_cmp_leads_cop_in_the_push_direction(any_robot, tmp_path, direction
     sign = float(np.cos(np.radians(direction)))
     result, full = _trace(tmp_path, any_robot, PushTestSpec(push=push, seconds=2.0))
     _, ankle = _trace(tmp_path, any_robot, PushTestSpec(push=push, seconds=2.0, strategies=frozenset({"ankle"})))
-    assert result["recovered"]
+    assert result.recovered
     assert _early_lead(full, "x", sign) > 0.001  # the CMP gets ahead of the CoP (OP3: ~2 mm, surena: ~4 cm)
     assert _early_lead(full, "x", sign) > _early_lead(ankle, "x", sign) + 0.003
 
@@ -169,7 +169,7 @@ def test_sign_cmp_leads_cop_in_the_push_direction(any_robot, tmp_path, direction
 def test_sign_lateral_push_moves_roll_joints(any_robot, tmp_path):
     spec = PushTestSpec(push=PushRequest(impulse=0.8, duration=0.1, direction_deg=90.0), seconds=2.0)
     result, tr = _trace(tmp_path, any_robot, spec)
-    assert result["fell_at_s"] is None
+    assert result.fell_at_s is None
     window = (tr["t"] > 0.5) & (tr["t"] < 0.9)
     lateral = [k for k in tr if k.startswith("offset_lateral.")]
     assert max(np.abs(tr[k][window]).max() for k in lateral) > 0.02
@@ -182,8 +182,8 @@ def test_op3_recovers_pushes_its_passive_self_does_not(op3, direction, impulse):
     push = PushRequest(impulse=impulse, duration=0.1, direction_deg=direction)
     off = run_push_test(op3, PushTestSpec(push=push, controller=False, seconds=3.0))
     on = run_push_test(op3, PushTestSpec(push=push, controller=True, seconds=3.0))
-    assert off["fell_at_s"] is not None
-    assert on["recovered"], on
+    assert off.fell_at_s is not None
+    assert on.recovered, on
 
 
 def _run_cli(*args: str) -> subprocess.CompletedProcess:

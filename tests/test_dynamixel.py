@@ -205,7 +205,7 @@ def test_the_port_disappearing_ends_in_a_safe_stop(surena, robot):
 def test_a_pushed_robot_recovers_over_the_wire(surena, robot):
     """The controller, unchanged, balancing the virtual robot through the SDK (reading the
     servos' currents too)."""
-    from app.runtime import RateLimiter
+    from app.server.runtime import RateLimiter
     from controller.balance import BalanceController
 
     b = _backend(surena, robot, read_current=True)

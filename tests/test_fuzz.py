@@ -16,7 +16,7 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from app.api.models import PushIn  # noqa: E402
+from app.server.api.models import PushIn  # noqa: E402
 from controller.errors import GainsError  # noqa: E402
 from controller.gains import Gains  # noqa: E402
 

@@ -43,8 +43,8 @@ def test_limits_on_the_op3(op3):
 
 def test_envelope_bisection_and_plot(surena, tmp_path):
     """A small envelope (one direction, two strategy sets, coarse tolerance) and its plot."""
-    from app.envelope import compute_envelope, format_envelope
-    from app.plots import plot_envelope
+    from app.lab.envelope import compute_envelope, format_envelope
+    from app.lab.plots import plot_envelope
 
     env = compute_envelope(surena, directions=(0.0,), strategy_sets=("off", "ankle+hip+arm", "priority"),
                            tolerance_Ns=0.1, seconds=2.5)
@@ -60,7 +60,7 @@ def test_envelope_bisection_and_plot(surena, tmp_path):
 def test_an_envelope_scan_lists_the_recovered_ranges(surena):
     """--scan: every impulse of a grid as well as the bisection; each row lists its outcomes
     and the runs of recovered impulses (a push that falls below a saved one shows)."""
-    from app.envelope import compute_envelope, format_envelope, recovered_ranges, scan_grid
+    from app.lab.envelope import compute_envelope, format_envelope, recovered_ranges, scan_grid
 
     grid = scan_grid(0.4, 1.6, 0.6)
     assert grid == (0.4, 1.0, 1.6)

@@ -117,7 +117,7 @@ def test_ci_push_regression_example(gains, code):
 def test_load_with_a_stalled_client():
     """20 WebSocket clients, 100 requests/s and a client that stops reading for 10 s: the loop
     keeps ticking, memory stays bounded, the other clients keep their frame rate."""
-    from app.bench import bench_server
+    from app.lab.bench import bench_server
 
     r = bench_server(seconds=12.0, clients=20, rate=100.0, slow_client=True)
     assert r["ticks"] >= 0.9 * 12.0 * 100  # the loop kept (about) its rate; late ticks are counted

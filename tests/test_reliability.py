@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from support import start_server, stop, wait_until
 
-from app.presets import PresetStore, atomic_write_text
-from app.recording import read_recording
-from app.runtime import Runtime
+from app.server.presets import PresetStore, atomic_write_text
+from app.server.recording import read_recording
+from app.server.runtime import Runtime
 from backends.base import PushRequest
 from backends.mujoco_backend import MuJoCoBackend
 from controller.balance import BalanceController

@@ -241,7 +241,7 @@ def test_a_foot_that_slides_without_a_step_is_a_slip_with_stepping_on(surena):
     """Scoring: with the stepping strategy on, a foot may move only if a step moved it."""
     import math
 
-    from app.metrics import feet_tolerance_m
+    from app.lab.metrics import feet_tolerance_m
 
     strategies = {"ankle", "hip", "arm", "step"}
     assert feet_tolerance_m(surena, strategies, steps=0) == surena.feet_tolerance_m
@@ -250,11 +250,11 @@ def test_a_foot_that_slides_without_a_step_is_a_slip_with_stepping_on(surena):
 
 
 def test_stepping_is_off_unless_asked_and_the_paper_controller_is_unchanged(surena):
-    from app.pushtest import PushTestSpec, run_push_test
+    from app.lab.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
 
     r = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=1.5, duration=0.02), seconds=3))
-    assert r["recovered"] and r["steps"] == 0 and r["feet_displacement_m"] < 0.005
+    assert r.recovered and r.steps == 0 and r.feet_displacement_m < 0.005
     no_section = dataclasses.replace(surena, stepping=None)
     ctrl = BalanceController(no_section, strategies="ankle,step")
     assert ctrl.stepper is None  # a robot without [stepping] just does not step
@@ -272,7 +272,7 @@ def test_one_step_saves_pushes_the_paper_controller_cannot(surena):
     import importlib.util
     from pathlib import Path
 
-    from app.pushtest import PushTestSpec, run_push_test
+    from app.lab.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
     from backends.mujoco_backend import Realism
     from controller.limits import capture_limits
@@ -283,17 +283,17 @@ def test_one_step_saves_pushes_the_paper_controller_cannot(surena):
 
     step, paper = frozenset({"ankle", "hip", "arm", "step"}), frozenset({"ankle", "hip", "arm"})
     small = push(1.5, step)
-    assert small["recovered"] and small["steps"] == 0, small
+    assert small.recovered and small.steps == 0, small
     limit = capture_limits(surena, duration_s=0.1).directions[0].ankle_hip_arm_Ns
     assert 0.94 * limit < 2.1  # 95 % of the limit
     for impulse in (1.8, 2.1):
         stepped = push(impulse, step)
-        assert stepped["recovered"] and stepped["steps"] == 1, (impulse, stepped)
-        assert stepped["feet_displacement_m"] > 0.1, stepped  # a real step, not a shuffle
+        assert stepped.recovered and stepped.steps == 1, (impulse, stepped)
+        assert stepped.feet_displacement_m > 0.1, stepped  # a real step, not a shuffle
         alone = push(impulse, paper)
-        assert not alone["recovered"] and alone["fell_at_s"] is not None, impulse
+        assert not alone.recovered and alone.fell_at_s is not None, impulse
     rough = push(1.8, step, Realism.typical(seed=1))
-    assert rough["recovered"] and rough["steps"] == 1, rough
+    assert rough.recovered and rough.steps == 1, rough
 
     path = Path(__file__).resolve().parents[1] / "examples" / "step_capability.py"
     spec = importlib.util.spec_from_file_location("step_capability", path)
@@ -336,7 +336,7 @@ def test_one_step_saves_the_op3_too(op3):
     ankle+hip+arm capture limit, from which its controller falls, and 2.0 N*s with a typical
     robot's imperfections. The planned swing it replaced (``stepping-planned.toml``, by
     ``--stepping``) still loads and steps, and stops short of 2.25."""
-    from app.pushtest import PushTestSpec, run_push_test
+    from app.lab.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
     from backends.mujoco_backend import Realism
     from controller.limits import capture_limits
@@ -349,20 +349,20 @@ def test_one_step_saves_the_op3_too(op3):
     step, paper = frozenset({"ankle", "hip", "arm", "step"}), frozenset({"ankle", "hip", "arm"})
     assert op3.stepping.keyframes
     small = push(op3, 1.2, step)
-    assert small["recovered"] and small["steps"] == 0, small
+    assert small.recovered and small.steps == 0, small
     assert 1.07 * capture_limits(op3, duration_s=0.1).directions[0].ankle_hip_arm_Ns < 2.25
     for impulse in (1.8, 2.25):
         stepped = push(op3, impulse, step)
-        assert stepped["recovered"] and stepped["steps"] == 1, (impulse, stepped)
+        assert stepped.recovered and stepped.steps == 1, (impulse, stepped)
         alone = push(op3, impulse, paper)
-        assert not alone["recovered"], impulse
+        assert not alone.recovered, impulse
     rough = push(op3, 2.0, step, Realism.typical(seed=1))
-    assert rough["recovered"] and rough["steps"] == 1, rough
+    assert rough.recovered and rough.steps == 1, rough
     planned = resolve_robot("robotis_op3", model=op3.model_path,
                             stepping=op3.config_path.parent / "stepping-planned.toml")
     assert not planned.stepping.keyframes and planned.stepping.toward(back=True).keyframes
-    assert push(planned, 1.8, step)["recovered"]
-    assert not push(planned, 2.25, step)["recovered"]
+    assert push(planned, 1.8, step).recovered
+    assert not push(planned, 2.25, step).recovered
 
 
 def test_a_keyframed_step_back_saves_the_op3_past_its_limit(op3):
@@ -371,7 +371,7 @@ def test_a_keyframed_step_back_saves_the_op3_past_its_limit(op3):
     step, the feet 10+ cm apart from where they stood, where ankle, hip and arms fall; so is
     1.8 N*s, and 1.9 N*s with a typical robot's imperfections; a 1.0 N*s push, which the
     controller stands, takes no step."""
-    from app.pushtest import PushTestSpec, run_push_test
+    from app.lab.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
     from backends.mujoco_backend import Realism
     from controller.limits import capture_limits
@@ -386,13 +386,13 @@ def test_a_keyframed_step_back_saves_the_op3_past_its_limit(op3):
     assert limit < 2.15
     for impulse in (1.8, 2.15):
         stepped = push(impulse, step)
-        assert stepped["recovered"] and stepped["steps"] == 1 and stepped["feet_displacement_m"] > 0.1, stepped
+        assert stepped.recovered and stepped.steps == 1 and stepped.feet_displacement_m > 0.1, stepped
         alone = push(impulse, paper)
-        assert not alone["recovered"] and alone["fell_at_s"] is not None, (impulse, alone)
+        assert not alone.recovered and alone.fell_at_s is not None, (impulse, alone)
     rough = push(1.9, step, Realism.typical(seed=1))
-    assert rough["recovered"] and rough["steps"] == 1, rough
+    assert rough.recovered and rough.steps == 1, rough
     small = push(1.0, step)
-    assert small["recovered"] and small["steps"] == 0, small
+    assert small.recovered and small.steps == 0, small
 
 
 # A [stepping.backward] profile over surena_mini's forward one (README, "Stepping"): the swing
@@ -409,7 +409,7 @@ def test_a_backward_profile_steps_back_and_stronger_knees_land_it(surena, tmp_pa
     alone falls just the same) stands the push on that step."""
     import shutil
 
-    from app.pushtest import PushTestSpec, run_push_test
+    from app.lab.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
 
     sc = surena.stepping
@@ -431,13 +431,13 @@ def test_a_backward_profile_steps_back_and_stronger_knees_land_it(surena, tmp_pa
                                                   strategies=frozenset(strategies.split(","))))
 
     stepped = back(profiled, "ankle,hip,arm,step")
-    assert stepped["steps"] == 1 and stepped["feet_displacement_m"] > 0.13, stepped
-    assert not stepped["recovered"], stepped
-    assert back(surena, "ankle,hip,arm,step")["steps"] == 0  # the shipped profile never steps back
+    assert stepped.steps == 1 and stepped.feet_displacement_m > 0.13, stepped
+    assert not stepped.recovered, stepped
+    assert back(surena, "ankle,hip,arm,step").steps == 0  # the shipped profile never steps back
     landed = back(strong, "ankle,hip,arm,step")
-    assert landed["recovered"] and landed["steps"] == 1 and landed["feet_displacement_m"] > 0.15, landed
+    assert landed.recovered and landed.steps == 1 and landed.feet_displacement_m > 0.15, landed
     alone = back(strong, "ankle,hip,arm")
-    assert not alone["recovered"] and alone["fell_at_s"] is not None, alone
+    assert not alone.recovered and alone.fell_at_s is not None, alone
 
 
 def test_the_simulation_profiles_step_past_the_ankle_hip_arm_limit_both_ways(surena):
@@ -449,7 +449,7 @@ def test_the_simulation_profiles_step_past_the_ankle_hip_arm_limit_both_ways(sur
     without it: why these are not robot.toml's."""
     import tomllib
 
-    from app.pushtest import PushTestSpec, run_push_test
+    from app.lab.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
     from backends.mujoco_backend import Realism
     from controller.config import load_robot_config
@@ -469,20 +469,20 @@ def test_the_simulation_profiles_step_past_the_ankle_hip_arm_limit_both_ways(sur
     for direction in (0.0, 180.0):
         assert impulse > limits[direction], limits
         stepped = push(sim, impulse, direction, "ankle,hip,arm,step")
-        assert stepped["recovered"] and stepped["steps"] == 1 and stepped["feet_displacement_m"] > 0.15, stepped
+        assert stepped.recovered and stepped.steps == 1 and stepped.feet_displacement_m > 0.15, stepped
         shipped = push(surena, impulse, direction, "ankle,hip,arm,step")
-        assert not shipped["recovered"] and shipped["steps"] == (1 if direction == 0.0 else 0), shipped
-        assert not push(surena, impulse, direction, "ankle,hip,arm")["recovered"], direction
+        assert not shipped.recovered and shipped.steps == (1 if direction == 0.0 else 0), shipped
+        assert not push(surena, impulse, direction, "ankle,hip,arm").recovered, direction
     inside = push(sim, 1.93, 180.0, "ankle,hip,arm,step")  # a push back inside the limit that needs the step
-    assert inside["recovered"] and inside["steps"] == 1, inside
-    assert not push(surena, 1.93, 180.0, "ankle,hip,arm")["recovered"]
+    assert inside.recovered and inside.steps == 1, inside
+    assert not push(surena, 1.93, 180.0, "ankle,hip,arm").recovered
     small = push(sim, 1.6, 180.0, "ankle,hip,arm,step")
-    assert small["recovered"] and small["steps"] == 0, small
+    assert small.recovered and small.steps == 0, small
     hardware = Gains.from_dict(surena, tomllib.loads((folder / "gains-hardware.toml").read_text()))
     rough = {"gains": hardware, "realism": Realism.typical(seed=1)}
-    assert push(surena, 1.4, 180.0, "ankle,hip,arm", **rough)["recovered"]
+    assert push(surena, 1.4, 180.0, "ankle,hip,arm", **rough).recovered
     lost = push(sim, 1.4, 180.0, "ankle,hip,arm,step", **rough)
-    assert lost["steps"] == 1 and not lost["recovered"], lost  # why it is not robot.toml's
+    assert lost.steps == 1 and not lost.recovered, lost  # why it is not robot.toml's
 
 
 def test_the_cli_takes_a_stepping_file(surena):

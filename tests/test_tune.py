@@ -8,8 +8,8 @@ import pytest
 
 optuna = pytest.importorskip("optuna")
 
-from app.presets import PresetStore  # noqa: E402
-from app.tune import search_space, tune  # noqa: E402
+from app.lab.tune import search_space, tune  # noqa: E402
+from app.server.presets import PresetStore  # noqa: E402
 
 
 def test_two_workers_share_one_study(surena, tmp_path):

@@ -21,11 +21,12 @@ import logging
 import math
 import os
 import random
+import select
 import struct
 import threading
 import time
 import tty
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -50,6 +51,7 @@ from backends.dynamixel.protocol2 import (
 )
 from backends.mujoco_backend import MuJoCoBackend, tilted
 from controller.config import RobotConfig
+from controller.estimator import quat_to_mat
 from controller.types import Command
 
 log = logging.getLogger("pushlab.virtual")
@@ -122,8 +124,6 @@ class VirtualRobot:
         self._imu_rng = np.random.default_rng(seed)
         # The simulation steps at the physics rate (2 ms), reading goals and writing present
         # values every step: servos act on a goal within a millisecond, not at the next 10 ms.
-        from dataclasses import replace
-
         # keep_lock=False: the bus thread answers the SDK while the physics steps.
         self.sim = MuJoCoBackend(replace(config, control_period_s=config.physics_dt_s), keep_lock=False)
         # One step before the bus opens: the first loads the backend's compiled kernels (a few
@@ -263,8 +263,6 @@ class VirtualRobot:
             cfg, dev = self.imu
             accel = obs.accel
             if not self._armed_once:  # held still on the stand: the accelerometer feels gravity only
-                from controller.estimator import quat_to_mat
-
                 accel = quat_to_mat(obs.imu_quat).T @ np.array([0.0, 0.0, 9.81])
             gyro_std, accel_std, tilt_std = IMU_NOISE
             rng = self._imu_rng
@@ -309,8 +307,6 @@ class VirtualRobot:
         os.write(self.master_fd, packet)
 
     def _serve(self) -> None:
-        import select
-
         while self._running.is_set():
             if self.faults.gone:
                 time.sleep(0.05)

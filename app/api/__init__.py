@@ -1,1 +1,0 @@
-"""The HTTP API: one router per concern, assembled by :func:`app.server.create_app`."""

@@ -1,0 +1,142 @@
+"""The lab commands: ``push-test``, ``limits``, ``envelope``, ``sweep`` and ``tune``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from app.cli.args import load_gains_file, realism_from_args, robot_from_args
+from app.cli.progress import Progress
+from app.lab.envelope import STRATEGY_SETS, compute_envelope, format_envelope, scan_grid
+from app.lab.pushtest import PushTestSpec, run_push_test
+from app.lab.sweep import default_grid, random_search
+from app.lab.sweep import sweep as run_sweep
+from app.lab.tune import HELD_OUT_PUSHES, score
+from app.lab.tune import tune as run_tune
+from app.server.presets import PresetStore
+from backends.base import BallPush, PushRequest
+from controller.balance import parse_strategies
+from controller.errors import UsageError
+from controller.gains import Gains
+from controller.limits import capture_limits
+
+
+def push_test(args: argparse.Namespace) -> int:
+    config = robot_from_args(args)
+    given = [x is not None for x in (args.impulse, args.force, args.ball)]
+    if sum(given) != 1:
+        raise UsageError("give exactly one of --impulse N*s, --force N or --ball MASS,LENGTH,ANGLE_DEG")
+    push = ball = None
+    if args.ball is not None:
+        try:
+            mass, length, angle = (float(x) for x in args.ball.split(","))
+        except ValueError:
+            raise UsageError(f"--ball expects MASS,LENGTH,ANGLE_DEG, got {args.ball!r}") from None
+        ball = BallPush(mass=mass, length=length, angle_deg=angle, direction_deg=args.direction_deg)
+    else:
+        push = PushRequest(impulse=args.impulse, force=args.force, duration=args.duration,
+                           direction_deg=args.direction_deg)
+    spec = PushTestSpec(push=push, ball=ball, controller=args.controller == "on",
+                        strategies=parse_strategies(args.strategies), gains=load_gains_file(config, args.gains),
+                        seconds=args.seconds, realism=realism_from_args(args), priority=args.priority)
+    result = run_push_test(config, spec, trace=args.trace)
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2))
+        return 0
+    print(f"{config.name}: {result.summary()}")
+    return 0
+
+
+def limits(args: argparse.Namespace) -> int:
+    config = robot_from_args(args)
+    lim = capture_limits(config, step_length_m=args.step_length, step_time_s=args.step_time,
+                         duration_s=args.duration)
+    if args.json:
+        print(json.dumps(lim.to_dict(), indent=2))
+        return 0
+    print(f"{config.name}: m = {lim.mass_kg:.3f} kg, z_c = {lim.com_height_m:.4f} m, omega = {lim.omega:.3f} 1/s")
+    for name, fw in {**lim.hip, **lim.arm}.items():
+        print(f"  flywheel {name:<18} I {fw.inertia:.4f} kg*m^2 (centroidal {fw.centroidal_inertia:.4f}),"
+              f" tau {fw.tau_max:.2f} N*m, theta {fw.theta_max:.2f} rad,"
+              f" speed {fw.omega_max:.2f} rad/s -> margin {1000 * fw.margin_m:.1f} mm")
+    what = "instantaneous pushes" if not args.duration else f"{args.duration:g} s pushes"
+    print(f"  largest impulses [N*s] for {what}:")
+    print(f"  {'direction':>9} {'edge [m]':>9} {'ankle':>8} {'+hip':>8} {'+arms':>8} {'1 step':>8}")
+    for d in lim.directions:
+        print(f"  {d.direction_deg:>9g} {d.edge_distance_m:>9.3f} {d.ankle_Ns:>8.3f} {d.ankle_hip_Ns:>8.3f} "
+              f"{d.ankle_hip_arm_Ns:>8.3f} {d.one_step_Ns:>8.3f}")
+    return 0
+
+
+def envelope(args: argparse.Namespace) -> int:
+    config = robot_from_args(args)
+    try:
+        directions = tuple(float(x) for x in args.directions.split(","))
+    except ValueError:
+        raise UsageError(f"--directions expects degrees separated by commas, got {args.directions!r}") from None
+    sets = tuple(s.strip() for s in args.strategy_sets.split(","))
+    unknown = [s for s in sets if s not in STRATEGY_SETS]
+    if unknown:
+        raise UsageError(f"--strategy-sets: unknown {', '.join(unknown)}; valid: {', '.join(STRATEGY_SETS)}")
+    scan: tuple[float, ...] = ()
+    if args.scan:
+        try:
+            lo, hi, step = (float(x) for x in args.scan.split(":"))
+            scan = scan_grid(lo, hi, step)
+        except ValueError as exc:
+            raise UsageError(f"--scan expects LO:HI:STEP in N*s (e.g. 1.6:2.4:0.01): {exc}") from None
+    with Progress("envelope", enabled=not args.json) as progress:
+        env = compute_envelope(config, directions=directions, duration_s=args.duration, tolerance_Ns=args.tolerance,
+                               workers=args.workers, strategy_sets=sets, gains=load_gains_file(config, args.gains),
+                               progress=progress, scan=scan)
+    if args.plot:
+        from app.lab.plots import plot_envelope  # matplotlib is the [plot] extra
+
+        plot_envelope(env, args.plot)
+    print(json.dumps(env, indent=2) if args.json else format_envelope(env))
+    return 0
+
+
+def sweep(args: argparse.Namespace) -> int:
+    config = robot_from_args(args)
+    if args.random:
+        try:
+            pushes = [tuple(float(v) for v in p.split(":")) for p in args.pushes.split(",")]
+        except ValueError:
+            raise UsageError("--pushes expects DIRECTION:IMPULSE:DURATION,...") from None
+        if not all(len(p) == 3 for p in pushes):
+            raise UsageError("--pushes expects DIRECTION:IMPULSE:DURATION,...")
+        results = random_search(config, args.plane, pushes, samples=args.random, seed=args.seed,
+                                log=lambda m: print(m, file=sys.stderr))
+        print(json.dumps(results[:5], indent=2))
+        return 0
+    gains = run_sweep(config, args.plane, default_grid(), tolerance=args.tolerance)
+    print(json.dumps(gains.to_dict(), indent=2))
+    return 0
+
+
+def tune(args: argparse.Namespace) -> int:
+    config = robot_from_args(args)
+    data_dir = Path(args.data_dir).expanduser() if args.data_dir else Path.home() / ".pushlab"
+    data_dir.mkdir(parents=True, exist_ok=True)
+    storage = args.storage or f"sqlite:///{data_dir / 'tune.db'}"
+    study = args.study or f"{config.name}-gains"
+    result = run_tune(config, storage=storage, study=study, trials=args.trials, workers=args.workers, seed=args.seed,
+                      seconds=args.seconds)
+    tuned = Gains.from_dict(config, result["gains"])
+    preset = args.preset or f"tuned-{study}"
+    PresetStore(data_dir, config).save(preset, tuned)
+    result["preset"] = preset
+    if args.holdout:
+        result["held_out_pushes"] = [list(p) for p in HELD_OUT_PUSHES]
+        result["held_out_score_default"] = round(score(config, Gains.defaults(config), HELD_OUT_PUSHES,
+                                                       seed=1000, seconds=args.seconds), 4)
+        result["held_out_score_tuned"] = round(score(config, tuned, HELD_OUT_PUSHES, seed=1000,
+                                                     seconds=args.seconds), 4)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+__all__ = ["envelope", "limits", "push_test", "sweep", "tune"]

@@ -1,0 +1,180 @@
+"""Every command's flags, apart from the code that runs it.
+
+This module imports nothing heavy (no MuJoCo, no web server), so ``pushlab --help`` and a
+bad flag answer at once; :func:`app.cli.main` imports a command's module only to run it.
+Each subcommand sets ``handler`` to ``"module:function"``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+
+from app.server.timing import LOCK_RESERVE_MS, LOOP_NICE
+
+
+def finite(name: str, lo: float, hi: float) -> Callable[[str], float]:
+    """An argparse type: a finite number in [lo, hi], or an error naming the flag."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(v) or not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name} must be in [{lo:g}, {hi:g}], got {text}")
+        return v
+
+    return parse
+
+
+def add_robot_args(p: argparse.ArgumentParser) -> None:
+    """``--robot``, ``--model``, ``--robot-config`` and ``--stepping``, as every command takes them."""
+    p.add_argument("--robot", default=None, help="shipped robot name (default surena_mini)")
+    p.add_argument("--model", default=None, help="MJCF model file replacing the configuration's")
+    p.add_argument("--robot-config", default=None, help="robot configuration TOML file")
+    p.add_argument("--stepping", default=None, metavar="FILE",
+                   help="stepping values over the robot's own ([stepping], [stepping.backward]), "
+                        "e.g. robots/surena_mini/stepping-sim.toml")
+
+
+def _push_test(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("push-test", help="one headless push test on the MuJoCo backend")
+    add_robot_args(p)
+    p.add_argument("--impulse", type=finite("--impulse", 0, 1000), help="push impulse [N*s]")
+    p.add_argument("--force", type=finite("--force", 0, 1000), help="push force [N]")
+    p.add_argument("--duration", type=finite("--duration", 0.001, 5), default=0.1, help="push duration [s]")
+    p.add_argument("--direction-deg", type=finite("--direction-deg", -360, 360), default=0.0,
+                   help="0 = pushed forward, 90 = pushed to its left")
+    p.add_argument("--ball", help="swinging-ball push MASS,LENGTH,ANGLE_DEG (kg, m, deg)")
+    p.add_argument("--controller", choices=("on", "off"), default="on")
+    p.add_argument("--strategies", default="ankle,hip,arm", help="comma list of ankle, hip, arm, step")
+    p.add_argument("--gains", help="gains file (TOML or JSON: group -> {kp, kd})")
+    p.add_argument("--seconds", type=finite("--seconds", 1, 120), default=4.0, help="run length [s]")
+    p.add_argument("--realism", action="store_true", help="encoder quantisation, IMU noise, latency, deadband")
+    p.add_argument("--latency-ticks", type=int, choices=(0, 1, 2, 3),
+                   help="with --realism: command latency in control ticks (default 1)")
+    p.add_argument("--priority", action="store_true", help="strategy priority: hip and arms only near the edge")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--trace", help="write a per-tick CSV trace here")
+    p.set_defaults(handler="app.cli.lab:push_test")
+
+
+def _limits(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("limits", help="capture limits of the robot's model")
+    add_robot_args(p)
+    p.add_argument("--step-length", type=finite("--step-length", 0, 1), default=0.10)
+    p.add_argument("--step-time", type=finite("--step-time", 0.05, 2), default=0.3)
+    p.add_argument("--duration", type=finite("--duration", 0, 5), default=0.0,
+                   help="push duration [s] the impulses are for (0 = instantaneous)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(handler="app.cli.lab:limits")
+
+
+def _envelope(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("envelope", help="largest recovered impulse per direction and strategy set")
+    add_robot_args(p)
+    p.add_argument("--directions", default="0,90,180,270")
+    p.add_argument("--duration", type=finite("--duration", 0.001, 5), default=0.1)
+    p.add_argument("--tolerance", type=finite("--tolerance", 0.001, 1), default=0.02)
+    p.add_argument("--strategy-sets", default="off,ankle,ankle+hip,ankle+hip+arm")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--gains")
+    p.add_argument("--plot", help="write a bar chart PNG here")
+    p.add_argument("--scan", metavar="LO:HI:STEP",
+                   help="also push at every impulse of this grid [N*s] and list the recovered ranges "
+                        "(the bisection assumes none falls below the largest it finds)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(handler="app.cli.lab:envelope")
+
+
+def _sweep(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sweep", help="the small gain sweep behind the default gains")
+    add_robot_args(p)
+    p.add_argument("--plane", choices=("sagittal", "lateral"), default="sagittal")
+    p.add_argument("--tolerance", type=finite("--tolerance", 0.001, 1), default=0.05)
+    p.add_argument("--random", type=int, default=0, metavar="N", help="random search of N gain sets instead")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--pushes", default="0:1.5:0.02", help="random search: DIRECTION:IMPULSE:DURATION,...")
+    p.set_defaults(handler="app.cli.lab:sweep")
+
+
+def _tune(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("tune", help="tune the gains with Optuna over pushes with realism on")
+    add_robot_args(p)
+    p.add_argument("--trials", type=int, default=50, help="finished trials the study should hold")
+    p.add_argument("--storage", default=None,
+                   help="Optuna storage URL (default sqlite in the data dir; a PostgreSQL URL shares one study "
+                        "across machines)")
+    p.add_argument("--study", default=None, help="study name (default <robot>-gains)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes on this machine")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seconds", type=finite("--seconds", 1.5, 30), default=3.0, help="length of each push test")
+    p.add_argument("--preset", default=None, help="save the best gains as this preset (default tuned-<study>)")
+    p.add_argument("--data-dir", default=None)
+    p.add_argument("--holdout", action="store_true", help="score default and tuned gains on held-out pushes")
+    p.set_defaults(handler="app.cli.lab:tune")
+
+
+def _virtual_robot(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("virtual-robot", help="a simulated Dynamixel robot on a pseudo-terminal (Protocol 2.0)")
+    add_robot_args(p)
+    p.add_argument("--push-at", action="append", default=[], metavar="T:J:DIR",
+                   help="push J N*s at DIR deg T s after start (repeatable); or type 'push J DIR' on stdin")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    p.set_defaults(handler="app.cli.robot:virtual_robot")
+
+
+def _bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmarks that print numbers")
+    p.add_argument("what", nargs="?", choices=("all", "sim", "server", "bus"), default="all",
+                   help="sim: throughput and step costs; server: the live loop alone and under load; "
+                        "bus: the Dynamixel bus cycle on the virtual robot")
+    add_robot_args(p)
+    p.add_argument("--seconds", type=finite("--seconds", 1, 600), default=20.0)
+    p.add_argument("--clients", type=int, default=5, help="WebSocket clients")
+    p.add_argument("--rate", type=finite("--rate", 0, 1000), default=50.0, help="HTTP requests per second")
+    p.add_argument("--slow-client", action="store_true", help="add a WebSocket client that stops reading for 10 s")
+    p.add_argument("--dashboard", choices=("auto", "on", "off"), default="auto",
+                   help="server: also keep the dashboard open in headless Chromium (auto: when it is installed)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(handler="app.cli.bench:bench")
+
+
+def _serve(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("serve", help="the live server: runtime, HTTP API, telemetry stream, dashboard")
+    add_robot_args(p)
+    p.add_argument("--backend", choices=("mujoco", "dynamixel"), default="mujoco")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default loopback only)")
+    p.add_argument("--port", default="8000",
+                   help="HTTP port; with --backend dynamixel a device path here (--port /dev/ttyUSB0) is the bus")
+    p.add_argument("--device", default=None, help="the Dynamixel bus (default: the robot config's port)")
+    p.add_argument("--read-only", action="store_true", help="dynamixel: read everything, write nothing")
+    p.add_argument("--latency-timer-ms", type=float, default=None,
+                   help="dynamixel: the SDK's latency timer (default from the robot config; 4 for the virtual robot)")
+    p.add_argument("--viser-port", type=int, default=8080)
+    p.add_argument("--no-browser-ui", action="store_true", help="no viser dashboard (headless API only)")
+    p.add_argument("--token", default=None, help="API token (generated and printed for a non-loopback bind)")
+    p.add_argument("--data-dir", default=None, help="presets, trials and recordings (default ~/.pushlab)")
+    p.add_argument("--cors-origin", action="append", default=[], help="allow this browser origin (repeatable)")
+    p.add_argument("--gains", help="initial gains file (TOML or JSON)")
+    p.add_argument("--realism", action="store_true", help="simulate encoder quantisation, IMU noise, latency")
+    p.add_argument("--loop-nice", type=int, default=LOOP_NICE,
+                   help=f"nice value of the control thread when allowed (root; default {LOOP_NICE}, lower runs first)")
+    p.add_argument("--lock-reserve-ms", type=float, default=LOCK_RESERVE_MS,
+                   help="take Python's interpreter lock this long before each tick (default %(default)s; 0: off)")
+    p.set_defaults(handler="app.cli.serve:serve")
+
+
+COMMANDS = (_push_test, _limits, _envelope, _sweep, _tune, _serve, _virtual_robot, _bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``pushlab`` parser with every subcommand."""
+    parser = argparse.ArgumentParser(prog="pushlab", description="Push recovery for position-controlled humanoids.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in COMMANDS:
+        add(sub)
+    return parser

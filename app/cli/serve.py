@@ -1,0 +1,89 @@
+"""``pushlab serve``: the runtime, the HTTP API and (unless told not to) the dashboard, in one process."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+import uvicorn
+
+from app.cli.args import load_gains_file, robot_from_args
+from app.server.app import create_app
+from app.server.dashboard import Dashboard
+from app.server.launch import backend_factory, build_runtime, freeze_start_up_objects, yield_to_the_control_loop
+from app.server.presets import ActivePreset, PresetStore
+from app.server.recording import Recorder
+from app.server.settings import Settings
+from controller.errors import PushlabError, UsageError
+
+log = logging.getLogger("pushlab.serve")
+
+SWITCH_INTERVAL_S = 0.0002
+"""The control thread waits for the GIL whenever a server thread holds it; Python hands it over
+every 5 ms by default, half a control period. 0.2 ms keeps the wait small (measured: loop
+period p99 11.3 -> 10.6-11.1 ms under the server benchmark's load)."""
+
+
+def serve(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    config = robot_from_args(args)
+    device = args.device
+    if args.port.isdigit():
+        http_port = int(args.port)
+    elif args.backend == "dynamixel" and device is None:
+        http_port, device = 8000, args.port  # pushlab serve --backend dynamixel --port /dev/ttyUSB0
+    else:
+        raise UsageError(f"--port: expected an HTTP port number, got {args.port!r}")
+    settings = Settings(host=args.host, port=http_port, viser_port=args.viser_port,
+                        browser_ui=not args.no_browser_ui, token=args.token,
+                        cors_origins=args.cors_origin,
+                        **({"data_dir": Path(args.data_dir)} if args.data_dir else {}))
+    token = settings.ensure_token()
+    gains = load_gains_file(config, args.gains)
+    active = ActivePreset(settings.data_dir, config)
+    last = active.get()
+    if gains is None and last:
+        # A restarted server comes back with the preset that was live last.
+        try:
+            gains = PresetStore(settings.data_dir, config).load(last)
+            log.info("starting with the last active preset %r", last)
+        except PushlabError as exc:  # a deleted or broken preset: start from the defaults
+            log.warning("last active preset %r not loaded: %s", last, exc)
+    runtime = build_runtime(config, backend=args.backend, realism=args.realism,
+                            gains=gains, data_dir=settings.data_dir, device=device,
+                            read_only=args.read_only, latency_timer_ms=args.latency_timer_ms,
+                            loop_nice=args.loop_nice, lock_reserve_ms=args.lock_reserve_ms)
+    try:
+        runtime.start()
+    except RuntimeError as exc:
+        raise UsageError(str(exc)) from None
+    yield_to_the_control_loop()
+
+    def make_backend(name: str, dev: str | None):  # noqa: ANN202 - a backend factory
+        return backend_factory(config, name, device=dev or device, realism=args.realism, read_only=args.read_only,
+                               latency_timer_ms=args.latency_timer_ms)
+
+    app = create_app(settings, runtime, make_backend=make_backend)
+    recorder = Recorder(runtime.telemetry, settings.data_dir / "recordings", config.name)
+    recorder.start()
+    dashboard = None
+    if settings.browser_ui:
+        dashboard = Dashboard(runtime, settings, make_backend=make_backend)
+        dashboard.start()
+        app.state.dashboard = dashboard
+    print(f"pushlab: {config.name} on {args.backend}; API http://{settings.host}:{settings.port}/ "
+          f"(docs at /docs)", flush=True)
+    if token and settings.require_token():
+        print(f"pushlab: API token {token}  (send it as 'Authorization: Bearer <token>')", flush=True)
+    freeze_start_up_objects()
+    try:
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
+    finally:
+        if dashboard is not None:
+            dashboard.stop()
+        recorder.stop()
+        runtime.stop()
+    return 0

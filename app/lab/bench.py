@@ -1,0 +1,438 @@
+"""Benchmarks that print numbers (``pushlab bench ...``).
+
+``server``: start ``pushlab serve`` headless in its own process, connect WebSocket
+clients and send HTTP requests at a fixed rate for a while, then report the control
+loop's period p50/p99, its late ticks during the load, and each client's frame rate.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import shutil
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import httpx
+import mujoco
+import numpy as np
+import websockets
+
+from app.lab.pushtest import PushTestSpec, run_push_test
+from backends.base import PushRequest
+from backends.dynamixel.backend import DynamixelBackend
+from backends.dynamixel.config import dynamixel_config
+from backends.mujoco_backend import MuJoCoBackend
+from controller.balance import BalanceController
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--use-gl=angle",
+                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+def dashboard_available() -> str | None:
+    """None when a headless browser can open the dashboard, else why not."""
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "playwright is not installed (pip install '.[test]')"
+    if not Path(CHROMIUM).exists():
+        return f"{CHROMIUM} is missing (apt-get install chromium)"
+    return None
+
+
+def _start_server(robot_args: list[str], viser_port: int | None = None) -> tuple[subprocess.Popen, str, int]:
+    port = _free_port()
+    ui = ["--viser-port", str(viser_port)] if viser_port else ["--no-browser-ui"]
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", *ui, "--port", str(port),
+                             "--data-dir", tempfile.mkdtemp(prefix="pushlab-bench-"), *robot_args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(base + "/api/health", timeout=1).json()["status"] == "ok":
+                return proc, base, port
+        except (httpx.HTTPError, ValueError):
+            time.sleep(0.1)
+    proc.kill()
+    raise RuntimeError("the server did not start")
+
+
+async def _load(base: str, port: int, seconds: float, clients: int, rate: float, slow_client: bool = False) -> dict:
+    stop_at = time.monotonic() + seconds
+    slow: dict = {}
+
+    async def stalled_client() -> None:
+        """Connects, then stops reading for 10 s (a frozen browser tab)."""
+        async with websockets.connect(f"ws://127.0.0.1:{port}/ws/telemetry", max_queue=1) as ws:
+            await ws.recv()
+            await asyncio.sleep(min(10.0, max(0.0, stop_at - time.monotonic() - 1.0)))
+            try:
+                async with asyncio.timeout(3.0):
+                    while True:
+                        await ws.recv()
+            except websockets.exceptions.ConnectionClosed:
+                slow["dropped_by_server"] = True
+            except TimeoutError:
+                slow["dropped_by_server"] = False
+    counts = [0] * clients
+    ticks: list[set] = [set() for _ in range(clients)]
+
+    async def ws_client(i: int) -> None:
+        async with websockets.connect(f"ws://127.0.0.1:{port}/ws/telemetry", max_queue=None) as ws:
+            while time.monotonic() < stop_at:
+                frame = json.loads(await ws.recv())
+                counts[i] += 1
+                ticks[i].add(frame["tick"])
+
+    status_codes: dict[int, int] = {}
+    latencies: list[float] = []
+
+    async def http_load() -> None:
+        if rate <= 0:
+            await asyncio.sleep(seconds)
+            return
+        async with httpx.AsyncClient(base_url=base, timeout=5) as c:
+            period = 1.0 / rate
+            k = 0
+            next_t = time.monotonic()
+            while time.monotonic() < stop_at:
+                t0 = time.monotonic()
+                if k % 10 == 9:
+                    r = await c.patch("/api/gains", json={"sagittal.ankle": {"kd": 0.25 + 0.01 * (k % 3)}})
+                elif k % 10 == 4:
+                    r = await c.get("/api/telemetry", params={"seconds": 1})
+                else:
+                    r = await c.get("/api/state")
+                latencies.append(time.monotonic() - t0)
+                status_codes[r.status_code] = status_codes.get(r.status_code, 0) + 1
+                k += 1
+                next_t += period
+                await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+
+    tasks = [*(ws_client(i) for i in range(clients)), http_load()]
+    if slow_client:
+        tasks.append(stalled_client())
+    await asyncio.gather(*tasks)
+    lat = sorted(latencies) or [0.0]
+    return {"ws_frames_per_s": [round(c / seconds, 1) for c in counts],
+            "ws_distinct_ticks_per_s": [round(len(t) / seconds, 1) for t in ticks],
+            "http_requests": sum(status_codes.values()), "http_status": status_codes,
+            "http_rate_per_s": round(sum(status_codes.values()) / seconds, 1),
+            "http_latency_p50_ms": round(1000 * lat[len(lat) // 2], 2),
+            "http_latency_p99_ms": round(1000 * lat[min(len(lat) - 1, int(0.99 * len(lat)))], 2),
+            "slow_client": slow or None}
+
+
+def _rss_mb(pid: int) -> float | None:
+    return _status_mb(pid, "VmRSS:")
+
+
+def _peak_rss_mb(pid: int) -> float | None:
+    return _status_mb(pid, "VmHWM:")
+
+
+def _status_mb(pid: int, key: str) -> float | None:
+    """A memory figure of a process [MB] from /proc (VmRSS: now, VmHWM: peak)."""
+    try:
+        text = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if line.startswith(key):
+            return round(int(line.split()[1]) / 1024, 1)
+    return None
+
+
+class _Browser:
+    """Headless Chromium showing the page (and so the viser dashboard) for the whole run.
+
+    Playwright's sync API owns an event loop, so it lives on its own thread here.
+    """
+
+    def __init__(self, url: str) -> None:
+        self._ready = threading.Event()
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(url,), name="bench-browser", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(90) or self.error is not None:
+            raise RuntimeError(f"the dashboard did not open in headless Chromium: {self.error}")
+
+    def _run(self, url: str) -> None:
+        from playwright.sync_api import sync_playwright
+
+        # The browser runs at the lowest CPU priority: on a robot the dashboard is watched from
+        # another computer; here it shares two cores with the server and renders WebGL in
+        # software, and the benchmark is of the server, not of SwiftShader.
+        wrapper = Path(tempfile.mkdtemp(prefix="pushlab-bench-")) / "chromium-nice"
+        # SCHED_IDLE where chrt exists (as root Chromium renices itself back up otherwise).
+        idle = "chrt --idle 0 " if shutil.which("chrt") else ""
+        wrapper.write_text(f'#!/bin/sh\nexec {idle}nice -n 19 {CHROMIUM} "$@"\n')
+        wrapper.chmod(0o755)
+        try:
+            with sync_playwright() as pw:
+                browser = pw.chromium.launch(executable_path=str(wrapper), headless=True, args=CHROMIUM_ARGS)
+                page = browser.new_page(viewport={"width": 1400, "height": 850})
+                page.goto(url)
+                page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=60_000)
+                self._ready.set()
+                while not self._stop.wait(0.2):
+                    page.wait_for_timeout(50)  # keep Playwright's loop turning
+                browser.close()
+        except BaseException as exc:  # reported to the caller
+            self.error = exc
+            self._ready.set()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=30)
+
+
+def bench_server(*, seconds: float = 20.0, clients: int = 5, rate: float = 50.0,
+                 robot_args: list[str] | None = None, slow_client: bool = False, dashboard: bool = False) -> dict:
+    proc, base, port = _start_server(robot_args or [], viser_port=_free_port() if dashboard else None)
+    browser = None
+    try:
+        if dashboard:
+            browser = _Browser(base + "/")
+        time.sleep(1.0)  # let the loop settle
+        idle = httpx.get(base + "/api/state").json()["loop"]
+        before = idle["late_ticks"], idle["ticks"]
+        rss_before = _rss_mb(proc.pid)
+        load = asyncio.run(_load(base, port, seconds, clients, rate, slow_client))
+        load["server_rss_before_MB"], load["server_rss_after_MB"] = rss_before, _rss_mb(proc.pid)
+        loop = httpx.get(base + "/api/loop", params={"seconds": min(seconds, 20.0)}).json()  # the load window
+        ui = httpx.get(base + "/api/ui").json()
+        peak_rss_mb = _peak_rss_mb(proc.pid)
+        return {
+            "seconds": seconds, "clients": clients, "request_rate_per_s": rate,
+            "dashboard_browser": dashboard, "viser_scene_updates_per_s": ui.get("dashboard_fps"),
+            "loop_period_p50_ms": loop["period_p50_ms"], "loop_period_p99_ms": loop["period_p99_ms"],
+            "loop_period_max_ms": loop["period_max_ms"], "loop_step_p99_us": loop["step_p99_us"],
+            "late_ticks": loop["late_ticks"] - before[0], "ticks": loop["ticks"] - before[1],
+            "server_peak_rss_MB": peak_rss_mb,
+            **load,
+        }
+    finally:
+        if browser is not None:
+            browser.close()
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def format_server(r: dict) -> str:
+    lines = [
+        f"server under load: {r['clients']} WebSocket clients + {r['http_rate_per_s']} HTTP requests/s "
+        f"for {r['seconds']:g} s",
+        f"  control loop period p50 {r['loop_period_p50_ms']:.3f} ms, p99 {r['loop_period_p99_ms']:.3f} ms, "
+        f"max {r['loop_period_max_ms']:.3f} ms (target 10 ms)",
+        f"  late ticks {r['late_ticks']} of {r['ticks']}; server peak memory {r['server_peak_rss_MB']} MB",
+        f"  HTTP latency p50 {r['http_latency_p50_ms']} ms, p99 {r['http_latency_p99_ms']} ms, status {r['http_status']}",
+    ]
+    fps = r["ws_frames_per_s"]
+    if len(fps) > 6:
+        lines.append(f"  WebSocket clients: {len(fps)}, frames/s min {min(fps)}, max {max(fps)}")
+    else:
+        for i, (f, tps) in enumerate(zip(fps, r["ws_distinct_ticks_per_s"], strict=True)):
+            lines.append(f"  WebSocket client {i}: {f} frames/s ({tps} distinct ticks/s)")
+    if r.get("slow_client"):
+        lines.append(f"  a client that stopped reading for 10 s: dropped by the server: "
+                     f"{r['slow_client'].get('dropped_by_server')}")
+    lines.append(f"  server memory {r.get('server_rss_before_MB')} MB before, {r.get('server_rss_after_MB')} MB after")
+    if r.get("dashboard_browser"):
+        lines.append(f"  dashboard open in headless Chromium: viser scene updates {r['viser_scene_updates_per_s']}/s")
+    return "\n".join(lines)
+
+
+def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noqa: ANN001
+    """Headless push-test throughput against raw ``mj_step`` on the same model, and step costs.
+
+    All in this process, in ``rounds`` alternating rounds (raw physics standing, the push test,
+    the step costs in a closed loop with the same push, and ``mj_step`` alone replaying that
+    loop's controls and push; ``seconds`` split between the rounds) so that a slow moment of a
+    shared machine lands on both sides of a ratio; the medians over the rounds are reported.
+    """
+    per_round = seconds / rounds
+    # The first push test of a process loads the compiled loop and kernels (numba's cache; the
+    # first ever run compiles them): timed apart, not in the rounds.
+    t0 = time.perf_counter()
+    run_push_test(config, PushTestSpec(push=PushRequest(impulse=1.0), seconds=1.0))
+    first_s = time.perf_counter() - t0
+    backend = MuJoCoBackend(config)
+    m, d = backend.model, backend.data
+    ctrl = BalanceController(config, robot_model=backend.rm)
+    stepping = None if config.stepping is None else BalanceController(
+        config, robot_model=backend.rm, strategies="ankle,hip,arm,step")
+    raw_rates, test_rates, replay_rates, step_us, est_us, stepping_us = [], [], [], [], [], []
+    for _ in range(rounds):
+        # (a) raw physics: the same compiled model, standing, mj_step only.
+        backend.reset()
+        n_steps = int(per_round / m.opt.timestep)
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            mujoco.mj_step(m, d)
+        raw_rates.append(n_steps * m.opt.timestep / (time.perf_counter() - t0))
+        # (a) the full headless push test: controller, estimator, backend, ground truth, scoring.
+        spec = PushTestSpec(push=PushRequest(impulse=1.0), seconds=per_round)
+        t0 = time.perf_counter()
+        run_push_test(config, spec)
+        test_rates.append(per_round / (time.perf_counter() - t0))
+        # (b) the controller's step (estimator included), in the loop with the physics, with
+        # the push test's push; the controls it sent are kept for the replay below.
+        obs = backend.reset()
+        ctrl.reset(obs.q)
+        n_ticks = int(per_round / config.control_period_s)
+        push_tick = round(spec.settle_s / config.control_period_s)
+        sent = np.empty((n_ticks, m.nu))
+        for k in range(n_ticks):
+            if k == push_tick:
+                backend.push(spec.push)
+            t0 = time.perf_counter()
+            out = ctrl.step(obs)
+            step_us.append((time.perf_counter() - t0) * 1e6)
+            obs = backend.step(out.command)
+            sent[k] = d.ctrl
+        est = ctrl.estimator
+        for _ in range(n_ticks):
+            t0 = time.perf_counter()
+            est.update(obs)
+            est_us.append((time.perf_counter() - t0) * 1e6)
+        # (a) the same motion as physics alone: those controls and that push replayed with
+        # mj_step only (a moving, pushed robot costs the solver more than a standing one).
+        backend.reset()
+        t0 = time.perf_counter()
+        for k in range(n_ticks):
+            if k == push_tick:
+                backend.push(spec.push)
+            d.ctrl[:] = sent[k]
+            if backend._push_steps_left > 0 or backend._wrench_on:
+                for _ in range(backend.n_substeps):
+                    backend._apply_push()
+                    mujoco.mj_step(m, d)
+            else:
+                mujoco.mj_step(m, d, backend.n_substeps)
+        replay_rates.append(n_ticks * config.control_period_s / (time.perf_counter() - t0))
+        # (c) the controller's step while the stepping strategy steps and then balances on the
+        # new feet (a 0.1 s, 1.9 N*s push forward, which both shipped robots step for).
+        if stepping is not None:
+            obs = backend.reset()
+            stepping.reset(obs.q)
+            for k in range(max(n_ticks, 300)):
+                if k == push_tick:
+                    backend.push(PushRequest(impulse=1.9, duration=0.1))
+                t0 = time.perf_counter()
+                out = stepping.step(obs)
+                dt_us = (time.perf_counter() - t0) * 1e6
+                if stepping.stepper.phase != "idle":
+                    stepping_us.append(dt_us)
+                obs = backend.step(out.command)
+    ratios = [t / r for t, r in zip(test_rates, raw_rates, strict=True)]
+    raw = statistics.median(raw_rates)
+    return {
+        "robot": config.name, "simulated_seconds": seconds, "rounds": rounds,
+        "raw_mj_step_sim_s_per_wall_s": round(raw, 2),
+        "push_test_sim_s_per_wall_s": round(statistics.median(test_rates), 2),
+        "throughput_ratio": round(statistics.median(ratios), 3),
+        "throughput_ratio_per_round": [round(x, 3) for x in ratios],
+        "first_push_test_in_process_s": round(first_s, 3),
+        "replay_mj_step_sim_s_per_wall_s": round(statistics.median(replay_rates), 2),
+        "throughput_ratio_vs_replay": round(statistics.median(
+            [t / r for t, r in zip(test_rates, replay_rates, strict=True)]), 3),
+        "physics_per_control_tick_us": round(1e6 * config.control_period_s / raw, 1),
+        "controller_step_p50_us": round(float(np.percentile(step_us, 50)), 1),
+        "controller_step_p99_us": round(float(np.percentile(step_us, 99)), 1),
+        "estimator_p50_us": round(float(np.percentile(est_us, 50)), 1),
+        "estimator_p99_us": round(float(np.percentile(est_us, 99)), 1),
+        **({} if not stepping_us else {
+            "stepping_controller_step_p50_us": round(float(np.percentile(stepping_us, 50)), 1),
+            "stepping_controller_step_p99_us": round(float(np.percentile(stepping_us, 99)), 1),
+            "stepping_over_plain_p50": round(float(np.percentile(stepping_us, 50) / np.percentile(step_us, 50)), 1),
+        }),
+    }
+
+
+def format_sim(r: dict) -> str:
+    return "\n".join([
+        f"{r['robot']}: headless push test {r['push_test_sim_s_per_wall_s']} sim s/wall s, raw mj_step "
+        f"{r['raw_mj_step_sim_s_per_wall_s']} sim s/wall s -> ratio {r['throughput_ratio']}",
+        f"  against mj_step replaying the same push and controls ({r['replay_mj_step_sim_s_per_wall_s']} sim s/wall s): "
+        f"ratio {r['throughput_ratio_vs_replay']}",
+        f"  the first push test of a process (1 s, loading the compiled code): {r['first_push_test_in_process_s']} s",
+        f"  physics per 10 ms tick {r['physics_per_control_tick_us']} us; controller step (with estimator) "
+        f"p50 {r['controller_step_p50_us']} us, p99 {r['controller_step_p99_us']} us; estimator p50 "
+        f"{r['estimator_p50_us']} us, p99 {r['estimator_p99_us']} us",
+        *([] if "stepping_controller_step_p50_us" not in r else [
+            f"  controller step while stepping (swing, landing, balancing on the new feet) p50 "
+            f"{r['stepping_controller_step_p50_us']} us, p99 {r['stepping_controller_step_p99_us']} us "
+            f"({r['stepping_over_plain_p50']}x the plain step's p50)"]),
+    ])
+
+
+def wire_time_ms(n_bytes: int, baudrate: int) -> float:
+    """The least time ``n_bytes`` take on the wire: 10 bits a byte (start, 8 data, stop)."""
+    return n_bytes * 10 / baudrate * 1000.0
+
+
+def bench_bus(config, *, cycles: int = 500, latency_timer_ms: float = 4.0) -> dict:  # noqa: ANN001
+    """Bus cycle time (sync write + fast sync read + IMU read) on the virtual robot, in its own process."""
+    cmd = [sys.executable, "-m", "app.cli", "virtual-robot", "--robot-config", str(config.config_path),
+           "--model", str(config.model_path)]
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        proc.stdout.readline()
+        device = proc.stdout.readline().strip()
+        dx = replace(dynamixel_config(config, port=device), latency_timer_ms=latency_timer_ms)
+        backend = DynamixelBackend(config, dx)
+        try:
+            obs = backend.reset()
+            backend.arm()
+            times = []
+            for _ in range(cycles):
+                t0 = time.perf_counter()
+                obs = backend.step(type("C", (), {"q_target": obs.q})())
+                times.append((time.perf_counter() - t0) * 1000)
+                time.sleep(max(0.0, config.control_period_s - (time.perf_counter() - t0)))
+            stats = backend.status()
+        finally:
+            backend.close()
+    finally:
+        proc.stdin.write("quit\n")
+        proc.stdin.flush()
+        proc.wait(timeout=10)
+    n_bytes = stats["bytes_per_cycle"]
+    return {
+        "robot": config.name, "servos": len(dx.servos), "imu": dx.imu is not None, "cycles": cycles,
+        "bytes_per_cycle": n_bytes, "cycle_p50_ms": round(float(np.percentile(times, 50)), 3),
+        "cycle_p99_ms": round(float(np.percentile(times, 99)), 3), "failed_cycles": stats["failed_cycles"],
+        "retries": stats["retries"],
+        "wire_minimum_ms": {f"{b // 1_000_000} Mbps": round(wire_time_ms(n_bytes, b), 3)
+                            for b in (1_000_000, 2_000_000, 4_000_000)},
+    }
+
+
+def format_bus(r: dict) -> str:
+    wire = ", ".join(f"{k}: {v} ms" for k, v in r["wire_minimum_ms"].items())
+    return (f"{r['robot']} on the virtual bus: {r['servos']} servos{' + IMU' if r['imu'] else ''}, "
+            f"{r['bytes_per_cycle']} bytes per cycle (sync write + fast sync read + IMU read)\n"
+            f"  cycle p50 {r['cycle_p50_ms']} ms, p99 {r['cycle_p99_ms']} ms over {r['cycles']} cycles "
+            f"({r['failed_cycles']} failed, {r['retries']} retries)\n"
+            f"  wire-time minimum: {wire}")

@@ -1,0 +1,1 @@
+"""The HTTP API: one router per concern, assembled by :func:`app.server.app.create_app`."""

@@ -1,0 +1,39 @@
+"""``/ws/telemetry``: the snapshot as JSON frames, at ``ws_rate_hz`` (50 Hz by default)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+from app.server.api.deps import websocket_token_ok
+
+router = APIRouter(tags=["stream"])
+
+SEND_TIMEOUT_S = 1.0
+"""A client that cannot take a frame within this time is dropped, so it cannot hold others back."""
+
+
+@router.websocket("/ws/telemetry")
+async def telemetry_stream(ws: WebSocket) -> None:
+    await ws.accept()
+    if not websocket_token_ok(ws):
+        # Accept first so the client sees why: close code 4401 (an HTTP 401 in WebSocket terms).
+        await ws.close(code=4401, reason="a valid token is required")
+        return
+    runtime = ws.app.state.runtime
+    period = 1.0 / ws.app.state.settings.ws_rate_hz
+    last_tick = -1
+    try:
+        while True:
+            snap = runtime._snapshot  # noqa: SLF001 - the latest immutable value
+            if snap is not None and snap.tick != last_tick:
+                last_tick = snap.tick
+                await asyncio.wait_for(ws.send_text(snap.to_json()), SEND_TIMEOUT_S)
+            await asyncio.sleep(period)
+    except (WebSocketDisconnect, TimeoutError, RuntimeError):
+        pass
+    finally:
+        with contextlib.suppress(RuntimeError):
+            await ws.close()

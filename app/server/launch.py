@@ -1,0 +1,84 @@
+"""Putting the server together: backends by name, the runtime with its event log, and the
+process set-up that keeps the control loop first on a busy computer."""
+
+from __future__ import annotations
+
+import gc
+import json
+import logging
+import os
+import threading
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+from app.server.runtime import Runtime
+from app.server.timing import SERVER_NICE
+from app.server.trials import TrialBook
+from backends.base import Backend
+from backends.dynamixel.backend import DynamixelBackend
+from backends.dynamixel.config import dynamixel_config
+from backends.mujoco_backend import MuJoCoBackend, Realism
+from controller.config import RobotConfig
+from controller.errors import UsageError
+from controller.gains import Gains
+
+log = logging.getLogger("pushlab.serve")
+
+BACKENDS = ("mujoco", "dynamixel")
+
+
+def backend_factory(config: RobotConfig, name: str, *, device: str | None = None, realism: bool = False,
+                    read_only: bool = False, latency_timer_ms: float | None = None) -> Callable[[], Backend]:
+    """A zero-argument callable that builds the named backend (called in the runtime thread)."""
+    if name == "mujoco":
+        return lambda: MuJoCoBackend(config, realism=Realism.typical() if realism else Realism())
+    if name == "dynamixel":
+        dx = dynamixel_config(config, port=device)  # check the [dynamixel] table now, not in the loop
+        if latency_timer_ms is not None:
+            dx = replace(dx, latency_timer_ms=latency_timer_ms)
+        return lambda: DynamixelBackend(config, dx, read_only=read_only)
+    raise UsageError(f"unknown backend {name!r}; valid: {', '.join(BACKENDS)}")
+
+
+def build_runtime(config: RobotConfig, *, backend: str, realism: bool, gains: Gains | None, data_dir: Path,
+                  device: str | None = None, read_only: bool = False, latency_timer_ms: float | None = None,
+                  loop_nice: int | None = None, lock_reserve_ms: float = 0.0) -> Runtime:
+    """A runtime (not yet started) on the named backend, its trials and events kept in ``data_dir``."""
+    factory = backend_factory(config, backend, device=device, realism=realism, read_only=read_only,
+                              latency_timer_ms=latency_timer_ms)
+    runtime = Runtime(config, factory, gains=gains, trials=TrialBook(data_dir / "trials" / config.name),
+                      backend_name=backend, loop_nice=loop_nice,
+                      lock_reserve_s=lock_reserve_ms / 1000.0)
+    runtime.set_event_sink(JsonLines(data_dir / "events" / f"{config.name}.jsonl"))
+    return runtime
+
+
+class JsonLines:
+    """Append one JSON object per line, flushed at once: readable after any crash."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = path.open("a", buffering=1)
+
+    def __call__(self, record: dict) -> None:
+        self._file.write(json.dumps(record) + "\n")
+
+
+def yield_to_the_control_loop() -> None:
+    """Lower this (main) thread's CPU priority once the control thread has started: uvicorn,
+    viser and the experiment pool are started from here and inherit it, so on a busy machine
+    the control loop gets the CPU first. Linux sets nice per thread; elsewhere a no-op."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), SERVER_NICE)
+    except (AttributeError, OSError) as exc:  # not Linux, or not allowed: run as is
+        log.info("could not lower the server's priority: %s", exc)
+
+
+def freeze_start_up_objects() -> None:
+    """Move everything built at start-up (modules, the model, FastAPI's and numba's objects) out
+    of the garbage collector's reach. A full collection otherwise walks all of it, with the
+    interpreter lock held, and the control thread waits: 20-80 ms on this server, a stall of
+    several ticks. What is allocated later is still collected as usual."""
+    gc.collect()
+    gc.freeze()

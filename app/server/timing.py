@@ -1,0 +1,202 @@
+"""Pacing of the live loop: a rate limiter that never bursts, and its statistics.
+
+Also the priorities the server runs at (Linux nice values), so the control thread gets the
+CPU first on a busy computer.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import logging
+import os
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+log = logging.getLogger("pushlab.runtime")
+
+LOOP_NICE = -10
+"""The control thread's nice value where the process may raise priority (root, CAP_SYS_NICE):
+ahead of the load generators, browsers and compilers that share the computer."""
+
+LOCK_RESERVE_MS = 1.0
+"""The control thread wakes this early, takes the interpreter lock and waits out the rest of
+the period holding it (see :class:`RateLimiter`). Measured under the server benchmark's load:
+loop period p99 10.6-11.6 ms without, 10.2-10.5 ms with 1 ms; 2 ms was no better."""
+
+SERVER_NICE = 5
+"""How much lower than the control loop the web server, the dashboard and the experiment
+workers run (Linux nice). Lowering is always allowed; raising the loop would need root."""
+
+
+def _locked_sleep_until() -> Callable[[float], None] | None:
+    """A sleep until an absolute ``time.perf_counter()`` time that keeps the interpreter lock
+    (libc's ``clock_nanosleep`` through ``ctypes.PyDLL``; CLOCK_MONOTONIC is perf_counter's
+    clock on Linux). None where that is not available."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.PyDLL(ctypes.util.find_library("c") or "libc.so.6")
+        nanosleep = libc.clock_nanosleep
+    except (OSError, AttributeError):
+        return None
+
+    class _Timespec(ctypes.Structure):
+        _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+    clock_monotonic, timer_abstime = 1, 1
+    ts = _Timespec()
+    ref = ctypes.byref(ts)
+
+    def sleep_until(t: float) -> None:
+        ts.tv_sec = int(t)
+        ts.tv_nsec = int((t - int(t)) * 1e9)
+        nanosleep(clock_monotonic, timer_abstime, ref, None)
+
+    return sleep_until
+
+
+def tighten_timer_slack() -> None:
+    """Let the kernel wake this thread within 1 µs of its timers, not the default 50 µs
+    (Linux ``PR_SET_TIMERSLACK``, per thread); elsewhere nothing."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK
+
+
+class RateLimiter:
+    """Sleeps until the next tick of a fixed period; never bursts after a late tick.
+
+    In a process where other threads run Python, a thread that wakes from a sleep must first
+    win back the interpreter lock, which can take a switch interval or longer; that wait lands
+    on the period. With ``reserve`` > 0 the limiter wakes that much early, takes the lock, and
+    sleeps the rest of the way holding it (the other threads pause for at most ``reserve`` per
+    tick), so the tick starts on time.
+
+    Args:
+        period: [s].
+        clock, sleep: Injected for tests (a fake clock); ``time.perf_counter``/``time.sleep``.
+        late_tolerance: A tick that starts more than this after its deadline is late [s].
+        reserve: How early to take the interpreter lock before each deadline [s]; 0 for none.
+    """
+
+    def __init__(self, period: float, *, clock: Callable[[], float] = time.perf_counter,
+                 sleep: Callable[[float], None] = time.sleep, late_tolerance: float = 0.001,
+                 reserve: float = 0.0) -> None:
+        self.period = period
+        self._clock = clock
+        self._sleep = sleep
+        self.late_tolerance = late_tolerance
+        self._sleep_until = _locked_sleep_until() if reserve > 0 else None
+        self.reserve = reserve if self._sleep_until is not None else 0.0
+        self._next = clock() + period
+        self.late_ticks = 0
+        self.lateness = 0.0
+        """How late the last tick was [s] (0 when on time)."""
+
+    def sleep(self) -> float:
+        now = self._clock()
+        remaining = self._next - now
+        if remaining > 0:
+            if self.reserve:
+                if remaining > self.reserve:
+                    self._sleep(remaining - self.reserve)  # lets the lock go
+                self._sleep_until(self._next)  # keeps it
+            else:
+                self._sleep(remaining)
+            self._next += self.period
+            self.lateness = 0.0
+        else:
+            self.lateness = -remaining
+            if self.lateness > self.late_tolerance:
+                self.late_ticks += 1
+            self._next = now + self.period  # start afresh: no burst of catch-up ticks
+        return self.lateness
+
+
+@dataclass(frozen=True)
+class LoopStats:
+    ticks: int
+    late_ticks: int
+    period_p50_ms: float
+    period_p99_ms: float
+    period_max_ms: float
+    step_p50_us: float
+    step_p99_us: float
+
+
+
+
+class LoopTimer:
+    """The live loop's tick periods and step times, kept for the last ``window`` ticks.
+
+    ``stats()`` is read every tick for the snapshot: its percentiles are recomputed every
+    ``every`` ticks, not each tick.
+    """
+
+    def __init__(self, window: int = 2000, every: int = 25) -> None:
+        self._periods: deque[float] = deque(maxlen=window)
+        self._steps_us: deque[float] = deque(maxlen=window)
+        self._every = every
+        self._last_start: float | None = None
+        self._cached: LoopStats | None = None
+        self.ticks = 0
+        self.limiter: RateLimiter | None = None
+
+    def tick_started(self, t: float) -> None:
+        """A tick began at ``t`` (``time.perf_counter()``) [s]."""
+        if self._last_start is not None:
+            self._periods.append(t - self._last_start)
+        self._last_start = t
+
+    def step_took(self, seconds: float) -> None:
+        self._steps_us.append(seconds * 1e6)
+
+    @property
+    def late_ticks(self) -> int:
+        return self.limiter.late_ticks if self.limiter is not None else 0
+
+    def stats(self) -> LoopStats:
+        """The statistics for this tick's snapshot (percentiles up to ``every`` ticks old)."""
+        if self._cached is not None and self.ticks % self._every:
+            return replace(self._cached, ticks=self.ticks, late_ticks=self.late_ticks)
+        self._cached = self.window()
+        return self._cached
+
+    def window(self, last_ticks: int | None = None) -> LoopStats:
+        """Statistics over the last ``last_ticks`` ticks (all kept when None)."""
+        periods = list(self._periods)  # a copy: the loop thread appends meanwhile
+        steps = list(self._steps_us)
+        if last_ticks is not None:
+            periods, steps = periods[-last_ticks:], steps[-last_ticks:]
+        p = np.asarray(periods) * 1000.0 if periods else np.zeros(1)
+        s = np.asarray(steps) if steps else np.zeros(1)
+        return LoopStats(
+            ticks=self.ticks, late_ticks=self.late_ticks,
+            period_p50_ms=round(float(np.percentile(p, 50)), 3),
+            period_p99_ms=round(float(np.percentile(p, 99)), 3),
+            period_max_ms=round(float(p.max()), 3),
+            step_p50_us=round(float(np.percentile(s, 50)), 1),
+            step_p99_us=round(float(np.percentile(s, 99)), 1),
+        )
+
+
+def raise_thread_priority(nice: int | None) -> None:
+    """Give the calling (control) thread a higher CPU priority than the rest of the machine
+    when allowed (root, or CAP_SYS_NICE): on a busy computer the kernel then wakes it first.
+    A nice value, not a real-time class: a real-time thread that busy-waits (the Dynamixel
+    SDK does, for its packet timeouts) starves everything else on its core."""
+    tighten_timer_slack()
+    if nice is None:
+        return
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except (AttributeError, OSError) as exc:
+        log.info("control loop keeps its priority (could not set nice %d: %s)", nice, exc)

@@ -1,0 +1,221 @@
+"""Scored trials on the live robot.
+
+A trial records a window of telemetry, finds the push onset from the CP error
+(as on a real robot, where the push is external and nobody tells the software
+when it came), and scores recovery with the push-test metrics. Finished trials
+are appended to ``trials.jsonl`` (one JSON object per line, flushed and
+fsynced) with their trace beside it as CSV, so a crash loses at most the trial
+being recorded.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.lab.metrics import feet_tolerance_m, score_recovery
+from app.server.telemetry import TelemetryRing, to_csv
+from backends.base import GroundTruth, PushRequest
+from controller.config import RobotConfig
+from controller.errors import SafetyError
+
+ONSET_THRESHOLD_M = 0.01
+"""A push starts when the estimated CP error rises this far above its resting value [m]."""
+
+
+@dataclass
+class Trial:
+    id: int
+    label: str
+    seconds: float
+    start_time: float
+    start_tick: int
+    gains_version: int
+    gains: dict
+    strategies: list[str]
+    enabled: bool
+    feet_displacement_start: float
+    wall_time: float = field(default_factory=time.time)
+    status: str = "recording"
+    pushes: list[dict] = field(default_factory=list)
+    onset_s: float | None = None
+    metrics: dict | None = None
+    columns: list[str] = field(default_factory=list)
+    rows: list[list[float]] | None = None
+
+    def summary(self) -> dict[str, Any]:
+        out = {"id": self.id, "label": self.label, "status": self.status, "seconds": self.seconds,
+               "start_time": self.start_time, "onset_s": self.onset_s, "gains_version": self.gains_version,
+               "strategies": self.strategies, "controller": "on" if self.enabled else "off",
+               "pushes": self.pushes, "wall_time": self.wall_time}
+        if self.metrics is not None:
+            out.update(self.metrics)
+        return out
+
+    def full(self) -> dict[str, Any]:
+        return {**self.summary(), "gains": self.gains,
+                "trace": {"columns": self.columns, "rows": self.rows or []}}
+
+
+class TrialBook:
+    """All trials of this server; the running one is updated by the runtime thread.
+
+    Args:
+        data_dir: Where trials are kept on disk (memory only when omitted). Trials
+            already there are loaded, so the history survives a restart.
+    """
+
+    def __init__(self, data_dir: str | Path | None = None) -> None:
+        self.dir = Path(data_dir) if data_dir is not None else None
+        self._lock = threading.Lock()
+        self._trials: dict[int, Trial] = {}
+        self._running: Trial | None = None
+        if self.dir is not None:
+            (self.dir / "trials").mkdir(parents=True, exist_ok=True)
+            self._load()
+        self._next_id = max(self._trials, default=0) + 1
+
+    # -- called from any thread -------------------------------------------------------------------
+
+    def list(self) -> list[dict]:
+        with self._lock:
+            return [t.summary() for t in sorted(self._trials.values(), key=lambda t: t.id)]
+
+    def get(self, trial_id: int) -> Trial | None:
+        with self._lock:
+            return self._trials.get(trial_id)
+
+    # -- called from the runtime thread -----------------------------------------------------------
+
+    def start(self, *, label: str, seconds: float, start_time: float, start_tick: int, gains_version: int,
+              gains: dict, strategies: list[str], enabled: bool, feet_displacement: float) -> Trial:
+        with self._lock:
+            if self._running is not None:
+                raise SafetyError(f"trial {self._running.id} is still recording; wait for it to end")
+            trial = Trial(id=self._next_id, label=label, seconds=seconds, start_time=start_time,
+                          start_tick=start_tick, gains_version=gains_version, gains=gains, strategies=strategies,
+                          enabled=enabled, feet_displacement_start=feet_displacement)
+            self._next_id += 1
+            self._trials[trial.id] = trial
+            self._running = trial
+            return trial
+
+    def note_push(self, request: PushRequest, t: float) -> None:
+        with self._lock:
+            if self._running is not None:
+                self._running.pushes.append({"time": t, "impulse_Ns": request.impulse_ns,
+                                             "direction_deg": request.direction_deg, "duration_s": request.duration})
+
+    def abort_running(self, why: str) -> None:
+        with self._lock:
+            if self._running is not None:
+                self._running.status = f"aborted: {why}"
+                self._running = None
+
+    def update(self, telemetry: TelemetryRing, config: RobotConfig, *, polygon: Callable[[], np.ndarray],
+               steps: int, truth: GroundTruth | None) -> dict | None:
+        """One tick of the running trial (the runtime thread): its progress, or its result once
+        its time is up. ``polygon`` gives the standing support polygon [m], ``steps`` the
+        steps the controller has taken since its last reset."""
+        trial = self._running
+        if trial is None:
+            return None
+        ticks = telemetry.total - trial.start_tick
+        needed = round(trial.seconds / config.control_period_s)
+        if ticks < needed:
+            return {"id": trial.id, "status": "recording", "elapsed": round(ticks * config.control_period_s, 2),
+                    "seconds": trial.seconds}
+        self._finish(trial, telemetry, config, polygon(), steps, truth)
+        return {"id": trial.id, "status": trial.status, "recovered": (trial.metrics or {}).get("recovered")}
+
+    def _finish(self, trial: Trial, telemetry: TelemetryRing, config: RobotConfig, polygon: np.ndarray,
+                steps_taken: int, truth: GroundTruth | None) -> None:
+        rows = telemetry.since(trial.start_tick)
+        c = telemetry.index
+        t = rows[:, c["t"]]
+        cp_est = rows[:, [c["cp_est_x"], c["cp_est_y"]]]
+        cp_true = rows[:, [c["cp_true_x"], c["cp_true_y"]]]
+        cp_ref = rows[0, [c["cp_ref_x"], c["cp_ref_y"]]]
+        # Onset from the estimate, as a robot without force sensors sees it.
+        err = np.linalg.norm(cp_est - cp_ref, axis=1)
+        rest = np.median(err[: max(3, int(0.2 / config.control_period_s))])
+        over = np.flatnonzero(err > rest + ONSET_THRESHOLD_M)
+        onset = float(t[over[0]]) if len(over) else None
+        # Back up to where the error started rising (the push itself began a little earlier).
+        if len(over):
+            k = over[0]
+            while k > 0 and err[k - 1] < err[k] and err[k - 1] > rest + 0.2 * ONSET_THRESHOLD_M:
+                k -= 1
+            onset = float(t[max(k - 1, 0)])
+        cp = cp_true if np.all(np.isfinite(cp_true)) else cp_est
+        cmp_true = rows[:, [c["cmp_true_x"], c["cmp_true_y"]]]
+        cmp = cmp_true if np.isfinite(cmp_true).any() else rows[:, [c["cmp_est_x"], c["cmp_est_y"]]]
+        feet = (truth.feet_displacement - trial.feet_displacement_start) if truth is not None else 0.0
+        # Steps since the controller's last reset: after one, the CP reference moves with the
+        # feet and lives in the estimate's frame, which the step has shifted against the world's
+        # (as in pushlab push-test).
+        steps = steps_taken if trial.enabled and "step" in trial.strategies else 0
+        score = score_recovery(
+            t=t, cp=cp, cp_ref=rows[:, [c["cp_ref_x"], c["cp_ref_y"]]] if steps else cp_ref,
+            tilt=rows[:, c["tilt"]], fallen=rows[:, c["fallen"]] > 0.5,
+            onset_s=onset if onset is not None else float(t[0]), polygon=polygon,
+            settle_radius_m=config.settle_radius_m, feet_displacement_m=max(feet, 0.0),
+            feet_tolerance_m=feet_tolerance_m(config, trial.strategies if trial.enabled else (), steps),
+            cop=rows[:, [c["cop_x"], c["cop_y"]]], cmp=cmp, cp_est=cp_est if steps else None,
+        )
+        trial.onset_s = onset
+        trial.metrics = {**score.to_dict(), "push_detected": onset is not None}
+        trial.columns = list(telemetry.columns)
+        trial.rows = [[float(v) if math.isfinite(v) else None for v in r] for r in rows]
+        trial.status = "done"
+        with self._lock:
+            self._running = None
+        self._persist(trial, rows)
+
+    # -- disk ---------------------------------------------------------------------------------------
+
+    def _persist(self, trial: Trial, rows: np.ndarray) -> None:
+        if self.dir is None:
+            return
+        trace = self.dir / "trials" / f"{trial.id}.csv"
+        trace.write_text(to_csv(tuple(trial.columns), rows))
+        record = {**trial.summary(), "gains": trial.gains, "trace_file": trace.name}
+        with (self.dir / "trials.jsonl").open("a") as f:
+            f.write(json.dumps(record) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def _load(self) -> None:
+        path = self.dir / "trials.jsonl"
+        if not path.is_file():
+            return
+        for line in path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a torn last line from a crash: everything before it is intact
+            metrics = {k: rec[k] for k in ("recovered", "fell_at_s", "max_cp_error_m", "settle_time_s",
+                                           "max_tilt_rad", "cop_max_excursion_m", "cmp_max_excursion_m",
+                                           "cp_max_outside_m", "cop_max_outside_m", "cmp_max_outside_m",
+                                           "feet_displacement_m", "push_detected") if k in rec}
+            trial = Trial(id=int(rec["id"]), label=rec.get("label", ""), seconds=rec.get("seconds", 0.0),
+                          start_time=rec.get("start_time", 0.0), start_tick=0,
+                          gains_version=rec.get("gains_version", 0), gains=rec.get("gains", {}),
+                          strategies=rec.get("strategies", []), enabled=rec.get("controller") == "on",
+                          feet_displacement_start=0.0, wall_time=rec.get("wall_time", 0.0), status=rec.get("status", "done"),
+                          pushes=rec.get("pushes", []), onset_s=rec.get("onset_s"), metrics=metrics)
+            trace = self.dir / "trials" / rec.get("trace_file", f"{trial.id}.csv")
+            if trace.is_file():
+                lines = trace.read_text().splitlines()
+                trial.columns = lines[0].split(",") if lines else []
+                trial.rows = [[float(v) for v in ln.split(",")] for ln in lines[1:]]
+            self._trials[trial.id] = trial
