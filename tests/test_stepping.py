@@ -509,7 +509,7 @@ def test_keyframe_rows_become_leg_angles_that_put_pelvis_and_feet_where_they_say
     foot where the row says relative to the stance foot, and the pelvis at the row's offset
     and turn (mirrored for the right foot: ``pelvis_in_m`` toward the stance foot, a positive
     roll raising the stance-side hip)."""
-    from controller.stepping import Stepper, _axis_rotation
+    from controller.stepping import Stepper, axis_rotation
 
     rows = ((0.01, -0.02, 0.1, -0.1, -0.05, 0.02, 0.3), (0.02, -0.03, -0.15, 0.2, -0.08, 0.0, -0.2))
     sc = dataclasses.replace(any_robot.stepping, keyframes=rows)
@@ -525,11 +525,11 @@ def test_keyframe_rows_become_leg_angles_that_put_pelvis_and_feet_where_they_say
         for (dy, dz, roll, pitch, dx, up, toe), q in zip(rows, knots, strict=True):
             (p_st, r_st), (p_sw, r_sw) = ik.foot_pose(stance, q[stance]), ik.foot_pose(swing, q[swing])
             turn = feet0[stance][1] @ r_st.T  # the pelvis turn that keeps the stance foot as it stood
-            want = _axis_rotation(np.array([1.0, 0.0, 0.0]), side * roll) @ _axis_rotation(np.array([0.0, 1.0, 0.0]),
+            want = axis_rotation(np.array([1.0, 0.0, 0.0]), side * roll) @ axis_rotation(np.array([0.0, 1.0, 0.0]),
                                                                                            pitch)
             assert np.allclose(turn, want, atol=2e-3), (swing, roll, pitch)
             offset = feet0[stance][0] - turn @ p_st
             assert np.allclose(offset, (0.0, side * dy, dz), atol=1e-3), (swing, offset)
             assert np.allclose(turn @ p_sw + offset, feet0[swing][0] + np.array([dx, 0.0, up]), atol=1e-3)
-            sole = _axis_rotation(np.array([0.0, 1.0, 0.0]), toe) @ feet0[swing][1]
+            sole = axis_rotation(np.array([0.0, 1.0, 0.0]), toe) @ feet0[swing][1]
             assert np.allclose(turn @ r_sw, sole, atol=2e-3), (swing, toe)
