@@ -26,7 +26,7 @@ class BackendError(PushlabError):
 
 @dataclass(frozen=True)
 class PushRequest:
-    """A horizontal push (CONTROL.md, "Pushes").
+    """A horizontal push (docs/control.md, "Pushes").
 
     Give either ``impulse`` [N*s] or ``force`` [N]; the other follows from
     ``duration`` [s]. ``direction_deg`` 0 pushes the robot forward (+x), 90 to
@@ -54,11 +54,17 @@ class PushRequest:
 
     @property
     def force_n(self) -> float:
-        return self.force if self.force is not None else self.impulse / self.duration
+        if self.force is not None:
+            return self.force
+        assert self.impulse is not None  # exactly one of them, checked at construction
+        return self.impulse / self.duration
 
     @property
     def impulse_ns(self) -> float:
-        return self.impulse if self.impulse is not None else self.force * self.duration
+        if self.impulse is not None:
+            return self.impulse
+        assert self.force is not None  # exactly one of them, checked at construction
+        return self.force * self.duration
 
     @property
     def direction(self) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 Physics steps at the configuration's ``physics_dt_s`` (1-2 ms); one
 :meth:`MuJoCoBackend.step` is one control period (10 ms by default, checked to
-be a whole multiple). Pushes follow CONTROL.md: a horizontal force on a body at
+be a whole multiple). Pushes follow docs/control.md: a horizontal force on a body at
 a point for a duration, or the paper's swinging ball. Optional realism, each
 off by default: encoder quantisation, IMU noise and bias, command latency of
 up to three ticks, servo deadband.
@@ -407,7 +407,8 @@ class MuJoCoBackend(Backend, SimulationExtras):
         self._push_steps_left, self._wrench_on = int(state[0]), bool(state[1])
 
     def _hold_or_catch_ball(self) -> None:
-        if self._ball_state == "none":
+        ball = self.ball
+        if self._ball_state == "none" or ball is None:
             return
         d = self.data
         if self._ball_state == "swinging":
@@ -418,10 +419,10 @@ class MuJoCoBackend(Backend, SimulationExtras):
             # Caught once it has hit and swings back (as the experimenter does).
             if self._ball_touched and not touching and d.qvel[self._ball_dof] > 0:
                 self._ball_state = "caught"
-                self.ball_impulse = self.ball.mass * self.ball.length * (
+                self.ball_impulse = ball.mass * ball.length * (
                     float(d.qvel[self._ball_dof]) - self._ball_speed_in)
         if self._ball_state in ("held", "caught"):
-            d.qpos[self._ball_qpos] = math.radians(self.ball.angle_deg)
+            d.qpos[self._ball_qpos] = math.radians(ball.angle_deg)
             d.qvel[self._ball_dof] = 0.0
 
     def _measure_contacts(self) -> None:

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 
-_OPTS = {"cache": True, "error_model": "numpy"}
+_OPTS: dict[str, Any] = {"cache": True, "error_model": "numpy"}
 
 
 @njit(**_OPTS)

@@ -107,7 +107,8 @@ class ControlStep:
 
     Attributes:
         command: Joint targets after limits.
-        estimate: The estimator's output (the last good one while ``fault`` is set).
+        estimate: The estimator's output (the last good one while ``fault`` is set; None when
+            no reading was good yet).
         cp_ref: CP reference xi_ref [m], (2,).
         error: e = xi_ref - xi [m], (2,).
         error_rate: Filtered e_dot [m/s], (2,).
@@ -122,7 +123,7 @@ class ControlStep:
     """
 
     command: Command
-    estimate: Estimate
+    estimate: Estimate | None
     cp_ref: np.ndarray
     error: np.ndarray
     error_rate: np.ndarray
@@ -241,8 +242,8 @@ class BalanceController:
                                                     self._q_base, self._sign_matrix)
         legs: dict[int, np.ndarray] = {}
         plan = None
-        if self.enabled and STEP in self.strategies and self.stepper is not None:
-            stepper = self._stepper
+        stepper = self.stepper if self.enabled and STEP in self.strategies else None
+        if stepper is not None:
             legs, new_base = stepper.update(est, self.estimator.foot_anchors, self._polygon, self._q_base,
                                             self.config.control_period_s, obs.q)
             # The estimator trusts the planner's contact schedule: the swinging foot is no anchor.
@@ -258,8 +259,8 @@ class BalanceController:
                 self.cp_ref = rest + np.asarray(self.config.cp_ref_offset_xy)
             if legs or new_base is not None:
                 target = self._q_base + self._sign_matrix @ u
-        for foot, q_leg in legs.items():
-            target[stepper.ik.joint_index[foot]] = q_leg
+            for foot, q_leg in legs.items():
+                target[stepper.ik.joint_index[foot]] = q_leg
         q = self.limiter(target)
         self._last = ControlStep(
             command=Command(q_target=q),

@@ -9,7 +9,7 @@ two control ticks.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import ItemsView, KeysView, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -67,10 +67,10 @@ class Gains:
         except KeyError:
             raise GainsError(f"unknown joint group {key!r}; valid: {', '.join(self._values)}") from None
 
-    def items(self):  # noqa: ANN201 - mapping view
+    def items(self) -> ItemsView[str, GroupGains]:
         return self._values.items()
 
-    def keys(self):  # noqa: ANN201
+    def keys(self) -> KeysView[str]:
         return self._values.keys()
 
     def replace(self, updates: Mapping[str, Mapping[str, float]]) -> Gains:

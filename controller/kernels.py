@@ -23,11 +23,12 @@ control thread more than that when the server's threads are busy (see
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 
-_OPTS = {"cache": True, "fastmath": False, "error_model": "numpy"}
+_OPTS: dict[str, Any] = {"cache": True, "fastmath": False, "error_model": "numpy"}
 
 
 def as_f64(a: np.ndarray) -> np.ndarray:

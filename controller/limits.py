@@ -1,4 +1,4 @@
-"""Physical capture limits of a robot model (CONTROL.md, "Physical limits").
+"""Physical capture limits of a robot model (docs/control.md, "Physical limits").
 
 Everything is computed from the loaded model: mass, standing CoM height, the
 support polygon, the upper body's and the arms' inertia about the hip and
@@ -9,7 +9,7 @@ controller gets to what physics allows.
 A flywheel here is a real joint, not a wheel at the CoM: the hips turn the upper
 body about an axis below the CoM. The torque turns it at the rate its inertia
 about that axis allows, but only the centroidal angular momentum the turn carries
-moves the CMP off the CoP (CONTROL.md's ``Delta`` integrates its rate), so each
+moves the CMP off the CoP (docs/control.md's ``Delta`` integrates its rate), so each
 flywheel's margin and ceiling use the centroidal share of the momentum.
 """
 
@@ -190,7 +190,7 @@ def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *
                    duration_s: float = 0.0) -> CaptureLimits:
     """The capture limits of the configured robot, per push direction.
 
-    Impulses are for pushes of ``duration_s`` (0 = instantaneous, the CONTROL.md figures).
+    Impulses are for pushes of ``duration_s`` (0 = instantaneous, the figures of docs/control.md).
     """
     rm = robot_model if robot_model is not None else RobotModel(config)
     stand = rm.standing_pose()

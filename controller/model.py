@@ -98,6 +98,8 @@ class RobotModel:
         self.root_dof_adr = int(m.jnt_dofadr[self.root_joint])
         # Bodies of the robot (the subtree of the root body), for mass and CoM.
         self.robot_bodies = np.array([b for b in range(m.nbody) if m.body_rootid[b] == self.root_body])
+        self.robot_body_names = frozenset(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b)) for b in self.robot_bodies)
+        """The names of the robot's bodies (the floating base's subtree)."""
         self.total_mass = float(m.body_subtreemass[self.root_body])
 
         self.foot_body_ids = np.array([_id(mujoco.mjtObj.mjOBJ_BODY, b, "body") for b in config.foot_bodies])

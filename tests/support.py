@@ -1,25 +1,37 @@
-"""Helpers the test files share: free ports, waiting, a `pushlab serve` process."""
+"""Helpers the test files share: free ports, waiting, a `pushlab serve` process, a push test."""
 
 from __future__ import annotations
 
-import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-import httpx
+from app.lab import serving
+from app.lab.pushtest import PushTestResult, PushTestSpec, run_push_test
+from backends.base import PushRequest
+from backends.mujoco_backend import Realism
+from controller.config import RobotConfig
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+PAPER = "ankle,hip,arm"
+"""The paper's strategies."""
+STEP = "ankle,hip,arm,step"
+"""The paper's strategies and a step."""
 
 
-def wait_until(predicate, timeout: float = 5.0, interval: float = 0.02):  # noqa: ANN001, ANN201
+def push(config: RobotConfig, impulse: float, direction_deg: float = 0.0, strategies: str = PAPER, *,
+         duration: float = 0.1, realism: Realism | None = None, **spec) -> PushTestResult:
+    """One headless push test, as ``pushlab push-test`` runs it: ``impulse`` [N*s] over
+    ``duration`` [s] at the torso, ``strategies`` a comma list; ``spec`` more
+    :class:`PushTestSpec` fields (``gains``, ``seconds``, ``controller``)."""
+    return run_push_test(config, PushTestSpec(
+        push=PushRequest(impulse=impulse, duration=duration, direction_deg=direction_deg),
+        strategies=frozenset(strategies.split(",")), realism=realism or Realism(), **spec))
+
+
+def wait_until(predicate, timeout: float = 5.0, interval: float = 0.02):
     """The first truthy value of ``predicate()`` within ``timeout`` seconds."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -30,35 +42,15 @@ def wait_until(predicate, timeout: float = 5.0, interval: float = 0.02):  # noqa
     raise AssertionError("condition not met in time")
 
 
-def healthy(base: str) -> bool:
-    try:
-        return httpx.get(base + "/api/health", timeout=1).status_code == 200
-    except httpx.HTTPError:
-        return False
-
-
 def start_server(data_dir: Path, *args: str, ui: bool = False, port: int | None = None,
                  output: int | None = subprocess.DEVNULL) -> tuple[subprocess.Popen, str]:
-    """``pushlab serve`` in its own process, waited on until healthy."""
-    port = port or free_port()
-    cmd = [sys.executable, "-m", "app.cli", "serve", *([] if ui else ["--no-browser-ui"]), "--port", str(port),
-           "--data-dir", str(data_dir), *args]
-    proc = subprocess.Popen(cmd, stdout=output, stderr=subprocess.STDOUT if output is not None else None,
-                            text=True, cwd=REPO)
-    base = f"http://127.0.0.1:{port}"
+    """``pushlab serve`` in its own process (from this checkout), waited on until healthy."""
     try:
-        wait_until(lambda: proc.poll() is not None or healthy(base), timeout=60, interval=0.1)
-    except AssertionError:
-        proc.kill()
-        raise
-    if proc.poll() is not None:
-        raise AssertionError(f"pushlab serve exited with {proc.returncode}")
-    return proc, base
+        return serving.start_server(data_dir, *args, ui=ui, port=port, output=output, cwd=REPO)
+    except RuntimeError as exc:
+        raise AssertionError(str(exc)) from exc
 
 
-def stop(proc: subprocess.Popen) -> None:
-    proc.terminate()
-    try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+free_port = serving.free_port
+healthy = serving.healthy
+stop = serving.stop_server

@@ -44,10 +44,10 @@ def test_schemathesis_against_the_live_server(live):
     assert len(operations) >= 25
     calls = 0
 
-    def fuzz(operation, examples: int) -> None:  # noqa: ANN001
+    def fuzz(operation, examples: int) -> None:
         @given(data=st.data())
         @settings(max_examples=examples, deadline=None, suppress_health_check=list(HealthCheck), database=None)
-        def check(data):  # noqa: ANN001
+        def check(data):
             nonlocal calls
             case = data.draw(operation.as_strategy())
             t_before = time.time()

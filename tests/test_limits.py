@@ -1,4 +1,4 @@
-"""Capture limits computed from the model (CONTROL.md, "Physical limits")."""
+"""Capture limits computed from the model (docs/control.md, "Physical limits")."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from controller.limits import capture_limits, flywheel_margin
 
 
 def test_surena_ankle_limit_matches_control_md(surena):
-    """CONTROL.md: ankle strategy 1.43 N*s for 3.6 kg, CoM 0.35 m, foot 0.15 m, CP ref at the centre."""
+    """docs/control.md: ankle strategy 1.43 N*s for 3.6 kg, CoM 0.35 m, foot 0.15 m, CP ref at the centre."""
     lim = capture_limits(surena)
     forward = lim.directions[0]
     assert forward.direction_deg == 0
@@ -132,7 +132,7 @@ def test_flywheel_momentum_is_the_centroidal_one(any_robot):
 
 
 def test_surena_limits_match_control_md(surena):
-    """CONTROL.md's figures for a SURENA-Mini-like robot, instantaneous pushes: ankle 1.43,
+    """docs/control.md's figures for a SURENA-Mini-like robot, instantaneous pushes: ankle 1.43,
     ankle+hip ~1.57, ankle+hip+arms ~1.71 N*s (its hip servo and upper body are rough guesses,
     ours come from the model)."""
     forward = capture_limits(surena).directions[0]

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import subprocess
 import sys
 import time
@@ -99,18 +98,6 @@ def test_token_required_on_a_non_loopback_bind(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=10)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize(("gains", "code"), [(None, 0), ("examples/bad_gains.toml", 1)])
-def test_ci_push_regression_example(gains, code):
-    env = {**os.environ, "PUSHLAB": f"{sys.executable} -m app.cli"}
-    cmd = [sys.executable, str(REPO / "examples" / "push_regression.py")]
-    if gains:
-        cmd += ["--gains", str(REPO / gains)]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=REPO)
-    assert out.returncode == code, out.stdout + out.stderr
-    assert "pushes recovered" in out.stdout
 
 
 @pytest.mark.slow

@@ -88,7 +88,7 @@ def runtime(surena):
     rt.stop()
 
 
-def _blow_up(runtime) -> dict:  # noqa: ANN001
+def _blow_up(runtime) -> dict:
     """Throw the simulation's velocities out of range; the sim_reset event once it has started
     over and run on 0.1 s."""
 
@@ -126,7 +126,7 @@ def test_a_lasting_sensor_fault_is_one_event(surena):
     freeze = {"on": False, "imu": None}
 
     class FreezingBackend(MuJoCoBackend):
-        def step(self, command):  # noqa: ANN001, ANN202
+        def step(self, command):
             obs = super().step(command)
             if not freeze["on"]:
                 freeze["imu"] = (obs.imu_quat.copy(), obs.gyro.copy())

@@ -7,21 +7,34 @@ pushes beyond the ankle+hip+arm limit is a separate, measured question (README).
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
+import shutil
+import subprocess
+import sys
+import tomllib
 
 import numpy as np
 import pytest
+from support import PAPER, STEP, push
 
-from backends.mujoco_backend import MuJoCoBackend
+from app.lab.metrics import feet_tolerance_m
+from app.lab.pushtest import PushTestResult, PushTestSpec, run_push_test
+from backends.base import PushRequest
+from backends.mujoco_backend import MuJoCoBackend, Realism
 from controller.balance import BalanceController, parse_strategies
-from controller.config import parse_robot_config
+from controller.config import load_robot_config, parse_robot_config
 from controller.errors import ConfigError
+from controller.gains import Gains
+from controller.limits import capture_limits
 from controller.model import RobotModel
-from controller.stepping import LegIK
+from controller.stepping import LegIK, Stepper, axis_rotation
+from research import single_support as single
+from research import step_capability as cap
+from robots import resolve_robot
 
 
 def test_stepping_config_is_validated(surena):
-    import tomllib
-
     raw = tomllib.loads(surena.config_path.read_text())
     base = surena.config_path.parent
     bad_leg = {**raw, "stepping": {**raw["stepping"], "legs": [raw["stepping"]["legs"][0][:5],
@@ -39,15 +52,12 @@ def test_stepping_config_is_validated(surena):
             parse_robot_config({**raw, "stepping": {**raw["stepping"], key: value}}, base_dir=base)
     with pytest.raises(ConfigError, match="unknown strategy"):
         parse_strategies("ankle,leap")
-    assert parse_strategies("ankle,hip,arm,step") == {"ankle", "hip", "arm", "step"}
+    assert parse_strategies(STEP) == {"ankle", "hip", "arm", "step"}
 
 
 def test_a_stepping_file_lays_its_values_over_the_robots_own(surena, tmp_path):
     """--stepping FILE: a [stepping] and/or [stepping.backward] table over the robot's own,
     validated as the robot's would be; a bad value or key is an error naming the file."""
-    import tomllib
-
-    from controller.config import load_robot_config
 
     sim = surena.config_path.parent / "stepping-sim.toml"
     tables = tomllib.loads(sim.read_text())["stepping"]
@@ -80,8 +90,6 @@ def test_a_stepping_file_lays_its_values_over_the_robots_own(surena, tmp_path):
 
 
 def test_a_backward_profile_overrides_the_forward_one_for_steps_back(surena):
-    import tomllib
-
     raw = tomllib.loads(surena.config_path.read_text())
     base = surena.config_path.parent
     forward = {k: v for k, v in raw["stepping"].items() if k != "backward"}
@@ -110,8 +118,6 @@ def test_a_backward_profile_overrides_the_forward_one_for_steps_back(surena):
 def test_keyframes_are_validated_row_by_row(surena):
     """A keyframed step's rows: seven numbers each, every one within its bound, and as many
     soft rows as rows; a bad row is an error naming the set, the row and the column."""
-    import tomllib
-
     raw = tomllib.loads(surena.config_path.read_text())
     base = surena.config_path.parent
     forward = {k: v for k, v in raw["stepping"].items() if k != "backward"}
@@ -163,11 +169,10 @@ def test_a_recovery_step_lands_where_the_estimator_puts_it(any_robot):
     robot on them (a keyframed step moves both feet, not always ahead). The estimated step (one foot from the other) is the true one to within
     3 cm when the landing ends (0.8-2.6 cm at 1.7-2.0 N*s on both robots): the feet slide
     under such a push, and the estimator assumes they do not."""
-    from backends.base import PushRequest
 
     b = MuJoCoBackend(any_robot)
     obs = b.reset()
-    ctrl = BalanceController(any_robot, robot_model=b.rm, strategies="ankle,hip,arm,step")
+    ctrl = BalanceController(any_robot, robot_model=b.rm, strategies=STEP)
     ctrl.reset(obs.q)
     stepper = ctrl.stepper
     standing = b.rm.standing_pose().support_polygon
@@ -214,12 +219,11 @@ def test_a_recovery_step_lands_where_the_estimator_puts_it(any_robot):
 def test_a_held_landing_hands_the_legs_back_to_the_balance_laws(surena):
     """With landing_kp = landing_kd = 0 the landed pose is held for landing_s, then it becomes
     the balance controller's nominal pose and the legs are the laws' again (phase idle)."""
-    from backends.base import PushRequest
 
     held = dataclasses.replace(surena, stepping=dataclasses.replace(surena.stepping, landing_kp=0.0, landing_kd=0.0))
     b = MuJoCoBackend(held)
     obs = b.reset()
-    ctrl = BalanceController(held, robot_model=b.rm, strategies="ankle,hip,arm,step")
+    ctrl = BalanceController(held, robot_model=b.rm, strategies=STEP)
     ctrl.reset(obs.q)
     phases, nominal = [], ctrl._q_base.copy()
     for k in range(200):
@@ -239,9 +243,6 @@ def test_a_held_landing_hands_the_legs_back_to_the_balance_laws(surena):
 
 def test_a_foot_that_slides_without_a_step_is_a_slip_with_stepping_on(surena):
     """Scoring: with the stepping strategy on, a foot may move only if a step moved it."""
-    import math
-
-    from app.lab.metrics import feet_tolerance_m
 
     strategies = {"ankle", "hip", "arm", "step"}
     assert feet_tolerance_m(surena, strategies, steps=0) == surena.feet_tolerance_m
@@ -250,8 +251,6 @@ def test_a_foot_that_slides_without_a_step_is_a_slip_with_stepping_on(surena):
 
 
 def test_stepping_is_off_unless_asked_and_the_paper_controller_is_unchanged(surena):
-    from app.lab.pushtest import PushTestSpec, run_push_test
-    from backends.base import PushRequest
 
     r = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=1.5, duration=0.02), seconds=3))
     assert r.recovered and r.steps == 0 and r.feet_displacement_m < 0.005
@@ -266,59 +265,35 @@ def test_one_step_saves_pushes_the_paper_controller_cannot(surena):
     which the paper's controller stands alone; one step, and the robot recovers, at 1.8 and
     2.1 N*s (95 % of the ankle+hip+arm capture limit of ``pushlab limits``), from which the
     paper's controller (ankle, hip, arms) falls; and at 1.8 N*s also with a typical robot's
-    imperfections (``--realism``). And the experiment behind it (examples/step_capability.py,
+    imperfections (``--realism``). And the experiment behind it (research.step_capability,
     README "Stepping"): with the simulation's own pelvis pose for the swing's IK, one step
     stands 2.2 N*s, the foot 15+ cm ahead."""
-    import importlib.util
-    from pathlib import Path
 
-    from app.lab.pushtest import PushTestSpec, run_push_test
-    from backends.base import PushRequest
-    from backends.mujoco_backend import Realism
-    from controller.limits import capture_limits
-
-    def push(impulse: float, strategies: frozenset[str], realism: Realism | None = None) -> dict:
-        return run_push_test(surena, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=0.0),
-                                                  strategies=strategies, realism=realism or Realism()))
-
-    step, paper = frozenset({"ankle", "hip", "arm", "step"}), frozenset({"ankle", "hip", "arm"})
-    small = push(1.5, step)
+    small = push(surena, 1.5, 0.0, STEP)
     assert small.recovered and small.steps == 0, small
     limit = capture_limits(surena, duration_s=0.1).directions[0].ankle_hip_arm_Ns
     assert 0.94 * limit < 2.1  # 95 % of the limit
     for impulse in (1.8, 2.1):
-        stepped = push(impulse, step)
+        stepped = push(surena, impulse, 0.0, STEP)
         assert stepped.recovered and stepped.steps == 1, (impulse, stepped)
         assert stepped.feet_displacement_m > 0.1, stepped  # a real step, not a shuffle
-        alone = push(impulse, paper)
+        alone = push(surena, impulse, 0.0, PAPER)
         assert not alone.recovered and alone.fell_at_s is not None, impulse
-    rough = push(1.8, step, Realism.typical(seed=1))
+    rough = push(surena, 1.8, 0.0, STEP, realism=Realism.typical(seed=1))
     assert rough.recovered and rough.steps == 1, rough
 
-    path = Path(__file__).resolve().parents[1] / "examples" / "step_capability.py"
-    spec = importlib.util.spec_from_file_location("step_capability", path)
-    cap = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(cap)
     oracle = cap.run(surena, 2.2, cap.SETS["surena_mini"]["fwd_2.2"][0])
     assert oracle["stood"], oracle
     assert oracle["landed"][0][0] > 0.15  # the foot came down 15+ cm ahead
 
 
 def test_the_op3_gets_no_foot_clear_in_the_time_a_step_has(op3, surena):
-    """Why the OP3 takes no step back (README, "Stepping"; examples/single_support.py): standing
+    """Why the OP3 takes no step back (README, "Stepping"; research.single_support): standing
     still, both legs lift the left foot 3 cm over 0.2 s with no weight shift first. On its
     straight knees the OP3's sole is not 5 mm clear at the end; ``surena_mini``'s, knees bent,
     is over 10 mm. Lifting over 0.4 s gets the OP3's clear; a 0.12 s weight shift first
     takes its load off the swing foot within 0.25 s of the start."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "examples" / "single_support.py"
-    spec = importlib.util.spec_from_file_location("single_support", path)
-    single = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(single)
-
-    def lift(config, shift_s: float, lift_s: float) -> dict:  # noqa: ANN001
+    def lift(config, shift_s: float, lift_s: float) -> dict:
         return single.run(config, shift_s=shift_s, shift_share=1.0, lift_s=lift_s, height=0.03, hold_s=0.0,
                            quiet=True)
 
@@ -336,33 +311,23 @@ def test_one_step_saves_the_op3_too(op3):
     ankle+hip+arm capture limit, from which its controller falls, and 2.0 N*s with a typical
     robot's imperfections. The planned swing it replaced (``stepping-planned.toml``, by
     ``--stepping``) still loads and steps, and stops short of 2.25."""
-    from app.lab.pushtest import PushTestSpec, run_push_test
-    from backends.base import PushRequest
-    from backends.mujoco_backend import Realism
-    from controller.limits import capture_limits
-    from robots import resolve_robot
 
-    def push(config, impulse: float, strategies: frozenset[str], realism: Realism | None = None) -> dict:  # noqa: ANN001
-        return run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=0.0),
-                                                  strategies=strategies, realism=realism or Realism()))
-
-    step, paper = frozenset({"ankle", "hip", "arm", "step"}), frozenset({"ankle", "hip", "arm"})
     assert op3.stepping.keyframes
-    small = push(op3, 1.2, step)
+    small = push(op3, 1.2, 0.0, STEP)
     assert small.recovered and small.steps == 0, small
     assert 1.07 * capture_limits(op3, duration_s=0.1).directions[0].ankle_hip_arm_Ns < 2.25
     for impulse in (1.8, 2.25):
-        stepped = push(op3, impulse, step)
+        stepped = push(op3, impulse, 0.0, STEP)
         assert stepped.recovered and stepped.steps == 1, (impulse, stepped)
-        alone = push(op3, impulse, paper)
+        alone = push(op3, impulse, 0.0, PAPER)
         assert not alone.recovered, impulse
-    rough = push(op3, 2.0, step, Realism.typical(seed=1))
+    rough = push(op3, 2.0, 0.0, STEP, realism=Realism.typical(seed=1))
     assert rough.recovered and rough.steps == 1, rough
     planned = resolve_robot("robotis_op3", model=op3.model_path,
                             stepping=op3.config_path.parent / "stepping-planned.toml")
     assert not planned.stepping.keyframes and planned.stepping.toward(back=True).keyframes
-    assert push(planned, 1.8, step).recovered
-    assert not push(planned, 2.25, step).recovered
+    assert push(planned, 1.8, 0.0, STEP).recovered
+    assert not push(planned, 2.25, 0.0, STEP).recovered
 
 
 def test_a_keyframed_step_back_saves_the_op3_past_its_limit(op3):
@@ -371,27 +336,18 @@ def test_a_keyframed_step_back_saves_the_op3_past_its_limit(op3):
     step, the feet 10+ cm apart from where they stood, where ankle, hip and arms fall; so is
     1.8 N*s, and 1.9 N*s with a typical robot's imperfections; a 1.0 N*s push, which the
     controller stands, takes no step."""
-    from app.lab.pushtest import PushTestSpec, run_push_test
-    from backends.base import PushRequest
-    from backends.mujoco_backend import Realism
-    from controller.limits import capture_limits
 
-    def push(impulse: float, strategies: frozenset[str], realism: Realism | None = None) -> dict:
-        return run_push_test(op3, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=180.0),
-                                               strategies=strategies, realism=realism or Realism()))
-
-    step, paper = frozenset({"ankle", "hip", "arm", "step"}), frozenset({"ankle", "hip", "arm"})
     assert op3.stepping.toward(back=True).keyframes
     limit = capture_limits(op3, directions_deg=(180.0,), duration_s=0.1).directions[0].ankle_hip_arm_Ns
     assert limit < 2.15
     for impulse in (1.8, 2.15):
-        stepped = push(impulse, step)
+        stepped = push(op3, impulse, 180.0, STEP)
         assert stepped.recovered and stepped.steps == 1 and stepped.feet_displacement_m > 0.1, stepped
-        alone = push(impulse, paper)
+        alone = push(op3, impulse, 180.0, PAPER)
         assert not alone.recovered and alone.fell_at_s is not None, (impulse, alone)
-    rough = push(1.9, step, Realism.typical(seed=1))
+    rough = push(op3, 1.9, 180.0, STEP, realism=Realism.typical(seed=1))
     assert rough.recovered and rough.steps == 1, rough
-    small = push(1.0, step)
+    small = push(op3, 1.0, 180.0, STEP)
     assert small.recovered and small.steps == 0, small
 
 
@@ -407,10 +363,6 @@ def test_a_backward_profile_steps_back_and_stronger_knees_land_it(surena, tmp_pa
     the robot still falls: the rear leg lands deeply bent at the knee, and its knee servo
     gives way. The same model with 5 N*m knees (nothing else changed; the controller
     alone falls just the same) stands the push on that step."""
-    import shutil
-
-    from app.lab.pushtest import PushTestSpec, run_push_test
-    from backends.base import PushRequest
 
     sc = surena.stepping
     profiled = dataclasses.replace(surena, stepping=dataclasses.replace(
@@ -426,17 +378,16 @@ def test_a_backward_profile_steps_back_and_stronger_knees_land_it(surena, tmp_pa
     robot_xml.write_text(text)
     strong = dataclasses.replace(profiled, model_path=tmp_path / "scene.xml")
 
-    def back(config, strategies: str) -> dict:  # noqa: ANN001
-        return run_push_test(config, PushTestSpec(push=PushRequest(impulse=2.0, duration=0.1, direction_deg=180.0),
-                                                  strategies=frozenset(strategies.split(","))))
+    def back(config, strategies: str) -> PushTestResult:
+        return push(config, 2.0, 180.0, strategies)
 
-    stepped = back(profiled, "ankle,hip,arm,step")
+    stepped = back(profiled, STEP)
     assert stepped.steps == 1 and stepped.feet_displacement_m > 0.13, stepped
     assert not stepped.recovered, stepped
-    assert back(surena, "ankle,hip,arm,step").steps == 0  # the shipped profile never steps back
-    landed = back(strong, "ankle,hip,arm,step")
+    assert back(surena, STEP).steps == 0  # the shipped profile never steps back
+    landed = back(strong, STEP)
     assert landed.recovered and landed.steps == 1 and landed.feet_displacement_m > 0.15, landed
-    alone = back(strong, "ankle,hip,arm")
+    alone = back(strong, PAPER)
     assert not alone.recovered and alone.fell_at_s is not None, alone
 
 
@@ -447,56 +398,40 @@ def test_the_simulation_profiles_step_past_the_ankle_hip_arm_limit_both_ways(sur
     takes no step (back). A push back that ankle, hip and arms stand takes no step. With a
     real robot's imperfections and its gains the step back loses a push the robot stands
     without it: why these are not robot.toml's."""
-    import tomllib
-
-    from app.lab.pushtest import PushTestSpec, run_push_test
-    from backends.base import PushRequest
-    from backends.mujoco_backend import Realism
-    from controller.config import load_robot_config
-    from controller.gains import Gains
-    from controller.limits import capture_limits
 
     folder = surena.config_path.parent
     sim = load_robot_config(surena.config_path, stepping=folder / "stepping-sim.toml")
-
-    def push(config, impulse: float, direction: float, strategies: str, **kw) -> dict:  # noqa: ANN001, ANN003
-        return run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=direction),
-                                                  strategies=frozenset(strategies.split(",")), **kw))
 
     limits = {lim.direction_deg: lim.ankle_hip_arm_Ns for lim in capture_limits(
         surena, directions_deg=(0.0, 180.0), duration_s=0.1).directions}
     impulse = 2.25
     for direction in (0.0, 180.0):
         assert impulse > limits[direction], limits
-        stepped = push(sim, impulse, direction, "ankle,hip,arm,step")
+        stepped = push(sim, impulse, direction, STEP)
         assert stepped.recovered and stepped.steps == 1 and stepped.feet_displacement_m > 0.15, stepped
-        shipped = push(surena, impulse, direction, "ankle,hip,arm,step")
+        shipped = push(surena, impulse, direction, STEP)
         assert not shipped.recovered and shipped.steps == (1 if direction == 0.0 else 0), shipped
-        assert not push(surena, impulse, direction, "ankle,hip,arm").recovered, direction
-    inside = push(sim, 1.93, 180.0, "ankle,hip,arm,step")  # a push back inside the limit that needs the step
+        assert not push(surena, impulse, direction, PAPER).recovered, direction
+    inside = push(sim, 1.93, 180.0, STEP)  # a push back inside the limit that needs the step
     assert inside.recovered and inside.steps == 1, inside
-    assert not push(surena, 1.93, 180.0, "ankle,hip,arm").recovered
-    small = push(sim, 1.6, 180.0, "ankle,hip,arm,step")
+    assert not push(surena, 1.93, 180.0, PAPER).recovered
+    small = push(sim, 1.6, 180.0, STEP)
     assert small.recovered and small.steps == 0, small
     hardware = Gains.from_dict(surena, tomllib.loads((folder / "gains-hardware.toml").read_text()))
     rough = {"gains": hardware, "realism": Realism.typical(seed=1)}
     assert push(surena, 1.4, 180.0, "ankle,hip,arm", **rough).recovered
-    lost = push(sim, 1.4, 180.0, "ankle,hip,arm,step", **rough)
+    lost = push(sim, 1.4, 180.0, STEP, **rough)
     assert lost.steps == 1 and not lost.recovered, lost  # why it is not robot.toml's
 
 
 def test_the_cli_takes_a_stepping_file(surena):
-    import json
-    import subprocess
-    import sys
-
     def cli(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "app.cli", "push-test", *args], capture_output=True, text=True,
                               timeout=300)
 
     folder = surena.config_path.parent
     out = cli("--stepping", str(folder / "stepping-sim.toml"), "--direction-deg", "180", "--impulse", "2.25",
-              "--strategies", "ankle,hip,arm,step", "--json")
+              "--strategies", STEP, "--json")
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
     assert result["recovered"] and result["steps"] == 1, result
@@ -509,7 +444,6 @@ def test_keyframe_rows_become_leg_angles_that_put_pelvis_and_feet_where_they_say
     foot where the row says relative to the stance foot, and the pelvis at the row's offset
     and turn (mirrored for the right foot: ``pelvis_in_m`` toward the stance foot, a positive
     roll raising the stance-side hip)."""
-    from controller.stepping import Stepper, axis_rotation
 
     rows = ((0.01, -0.02, 0.1, -0.1, -0.05, 0.02, 0.3), (0.02, -0.03, -0.15, 0.2, -0.08, 0.0, -0.2))
     sc = dataclasses.replace(any_robot.stepping, keyframes=rows)

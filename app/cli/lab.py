@@ -103,11 +103,9 @@ def sweep(args: argparse.Namespace) -> int:
     config = robot_from_args(args)
     if args.random:
         try:
-            pushes = [tuple(float(v) for v in p.split(":")) for p in args.pushes.split(",")]
+            pushes = [(float(d), float(j), float(t)) for d, j, t in (p.split(":") for p in args.pushes.split(","))]
         except ValueError:
             raise UsageError("--pushes expects DIRECTION:IMPULSE:DURATION,...") from None
-        if not all(len(p) == 3 for p in pushes):
-            raise UsageError("--pushes expects DIRECTION:IMPULSE:DURATION,...")
         results = random_search(config, args.plane, pushes, samples=args.random, seed=args.seed,
                                 log=lambda m: print(m, file=sys.stderr))
         print(json.dumps(results[:5], indent=2))

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import uvicorn
 
@@ -16,6 +18,7 @@ from app.server.launch import backend_factory, build_runtime, freeze_start_up_ob
 from app.server.presets import ActivePreset, PresetStore
 from app.server.recording import Recorder
 from app.server.settings import Settings
+from backends.base import Backend
 from controller.errors import PushlabError, UsageError
 
 log = logging.getLogger("pushlab.serve")
@@ -37,10 +40,9 @@ def serve(args: argparse.Namespace) -> int:
         http_port, device = 8000, args.port  # pushlab serve --backend dynamixel --port /dev/ttyUSB0
     else:
         raise UsageError(f"--port: expected an HTTP port number, got {args.port!r}")
+    where: dict[str, Any] = {"data_dir": Path(args.data_dir)} if args.data_dir else {}
     settings = Settings(host=args.host, port=http_port, viser_port=args.viser_port,
-                        browser_ui=not args.no_browser_ui, token=args.token,
-                        cors_origins=args.cors_origin,
-                        **({"data_dir": Path(args.data_dir)} if args.data_dir else {}))
+                        browser_ui=not args.no_browser_ui, token=args.token, cors_origins=args.cors_origin, **where)
     token = settings.ensure_token()
     gains = load_gains_file(config, args.gains)
     active = ActivePreset(settings.data_dir, config)
@@ -62,7 +64,7 @@ def serve(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     yield_to_the_control_loop()
 
-    def make_backend(name: str, dev: str | None):  # noqa: ANN202 - a backend factory
+    def make_backend(name: str, dev: str | None) -> Callable[[], Backend]:
         return backend_factory(config, name, device=dev or device, realism=args.realism, read_only=args.read_only,
                                latency_timer_ms=args.latency_timer_ms)
 

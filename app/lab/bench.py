@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import json
 import shutil
-import socket
 import statistics
 import subprocess
 import sys
@@ -26,18 +25,14 @@ import numpy as np
 import websockets
 
 from app.lab.pushtest import PushTestSpec, run_push_test
+from app.lab.serving import free_port, start_server
 from backends.base import PushRequest
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config
 from backends.mujoco_backend import MuJoCoBackend
 from controller.balance import BalanceController
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
+from controller.config import RobotConfig
+from controller.types import Command
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--use-gl=angle",
@@ -56,21 +51,9 @@ def dashboard_available() -> str | None:
 
 
 def _start_server(robot_args: list[str], viser_port: int | None = None) -> tuple[subprocess.Popen, str, int]:
-    port = _free_port()
-    ui = ["--viser-port", str(viser_port)] if viser_port else ["--no-browser-ui"]
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", *ui, "--port", str(port),
-                             "--data-dir", tempfile.mkdtemp(prefix="pushlab-bench-"), *robot_args],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(base + "/api/health", timeout=1).json()["status"] == "ok":
-                return proc, base, port
-        except (httpx.HTTPError, ValueError):
-            time.sleep(0.1)
-    proc.kill()
-    raise RuntimeError("the server did not start")
+    ui = ["--viser-port", str(viser_port)] if viser_port else []
+    proc, base = start_server(tempfile.mkdtemp(prefix="pushlab-bench-"), *ui, *robot_args, ui=bool(viser_port))
+    return proc, base, int(base.rsplit(":", 1)[1])
 
 
 async def _load(base: str, port: int, seconds: float, clients: int, rate: float, slow_client: bool = False) -> dict:
@@ -206,7 +189,7 @@ class _Browser:
 
 def bench_server(*, seconds: float = 20.0, clients: int = 5, rate: float = 50.0,
                  robot_args: list[str] | None = None, slow_client: bool = False, dashboard: bool = False) -> dict:
-    proc, base, port = _start_server(robot_args or [], viser_port=_free_port() if dashboard else None)
+    proc, base, port = _start_server(robot_args or [], viser_port=free_port() if dashboard else None)
     browser = None
     try:
         if dashboard:
@@ -263,7 +246,7 @@ def format_server(r: dict) -> str:
     return "\n".join(lines)
 
 
-def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noqa: ANN001
+def bench_sim(config: RobotConfig, *, seconds: float = 20.0, rounds: int = 3) -> dict:
     """Headless push-test throughput against raw ``mj_step`` on the same model, and step costs.
 
     All in this process, in ``rounds`` alternating rounds (raw physics standing, the push test,
@@ -292,7 +275,8 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
             mujoco.mj_step(m, d)
         raw_rates.append(n_steps * m.opt.timestep / (time.perf_counter() - t0))
         # (a) the full headless push test: controller, estimator, backend, ground truth, scoring.
-        spec = PushTestSpec(push=PushRequest(impulse=1.0), seconds=per_round)
+        push = PushRequest(impulse=1.0)
+        spec = PushTestSpec(push=push, seconds=per_round)
         t0 = time.perf_counter()
         run_push_test(config, spec)
         test_rates.append(per_round / (time.perf_counter() - t0))
@@ -305,7 +289,7 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
         sent = np.empty((n_ticks, m.nu))
         for k in range(n_ticks):
             if k == push_tick:
-                backend.push(spec.push)
+                backend.push(push)
             t0 = time.perf_counter()
             out = ctrl.step(obs)
             step_us.append((time.perf_counter() - t0) * 1e6)
@@ -322,7 +306,7 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
         t0 = time.perf_counter()
         for k in range(n_ticks):
             if k == push_tick:
-                backend.push(spec.push)
+                backend.push(push)
             d.ctrl[:] = sent[k]
             if backend._push_steps_left > 0 or backend._wrench_on:
                 for _ in range(backend.n_substeps):
@@ -342,7 +326,7 @@ def bench_sim(config, *, seconds: float = 20.0, rounds: int = 3) -> dict:  # noq
                 t0 = time.perf_counter()
                 out = stepping.step(obs)
                 dt_us = (time.perf_counter() - t0) * 1e6
-                if stepping.stepper.phase != "idle":
+                if stepping.stepper is not None and stepping.stepper.phase != "idle":
                     stepping_us.append(dt_us)
                 obs = backend.step(out.command)
     ratios = [t / r for t, r in zip(test_rates, raw_rates, strict=True)]
@@ -392,11 +376,12 @@ def wire_time_ms(n_bytes: int, baudrate: int) -> float:
     return n_bytes * 10 / baudrate * 1000.0
 
 
-def bench_bus(config, *, cycles: int = 500, latency_timer_ms: float = 4.0) -> dict:  # noqa: ANN001
+def bench_bus(config: RobotConfig, *, cycles: int = 500, latency_timer_ms: float = 4.0) -> dict:
     """Bus cycle time (sync write + fast sync read + IMU read) on the virtual robot, in its own process."""
     cmd = [sys.executable, "-m", "app.cli", "virtual-robot", "--robot-config", str(config.config_path),
            "--model", str(config.model_path)]
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    assert proc.stdin is not None and proc.stdout is not None
     try:
         proc.stdout.readline()
         device = proc.stdout.readline().strip()
@@ -408,7 +393,7 @@ def bench_bus(config, *, cycles: int = 500, latency_timer_ms: float = 4.0) -> di
             times = []
             for _ in range(cycles):
                 t0 = time.perf_counter()
-                obs = backend.step(type("C", (), {"q_target": obs.q})())
+                obs = backend.step(Command(q_target=obs.q))
                 times.append((time.perf_counter() - t0) * 1000)
                 time.sleep(max(0.0, config.control_period_s - (time.perf_counter() - t0)))
             stats = backend.status()

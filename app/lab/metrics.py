@@ -7,16 +7,18 @@ runs on a simulation's ground truth or on a real robot's estimates.
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 from dataclasses import dataclass
 
 import numpy as np
 
+from controller.config import RobotConfig
 from controller.model import signed_distances_to_polygon
 
 
 @dataclass(frozen=True)
 class RecoveryScore:
-    """The push-test metrics (CONTROL.md, "Fall and recovery")."""
+    """The push-test metrics (docs/control.md, "Fall and recovery")."""
 
     recovered: bool
     fell_at_s: float | None
@@ -39,7 +41,7 @@ class RecoveryScore:
         return {k: clean(v) for k, v in self.__dict__.items()}
 
 
-def feet_tolerance_m(config, strategies, steps: int) -> float:  # noqa: ANN001 - RobotConfig, names
+def feet_tolerance_m(config: RobotConfig, strategies: Collection[str], steps: int) -> float:
     """How far a foot may move in a recovery: the configured slip tolerance, or any distance
     when the stepping strategy is on and took ``steps`` > 0 (a step moves a foot on purpose;
     then recovering means standing, settled on the new feet). A foot that slid with no step

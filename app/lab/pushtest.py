@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +26,7 @@ from controller.balance import BalanceController, parse_strategies
 from controller.config import STEP, STRATEGIES, RobotConfig
 from controller.errors import RequestError
 from controller.gains import Gains
+from controller.types import Observation
 
 
 @dataclass(frozen=True)
@@ -45,8 +46,18 @@ class PushTestSpec:
     def __post_init__(self) -> None:
         if (self.push is None) == (self.ball is None):
             raise RequestError("give exactly one of a push or a ball")
+        if self.realism is None:
+            raise RequestError("realism: give a Realism (Realism() for the perfect simulation)")
         if not (math.isfinite(self.seconds) and self.settle_s + 0.5 <= self.seconds <= 120):
             raise RequestError(f"seconds must be in [{self.settle_s + 0.5}, 120], got {self.seconds}")
+
+    @property
+    def direction_deg(self) -> float:
+        """Where the push (or the ball) comes from [deg]: 0 pushes the robot forward."""
+        if self.push is not None:
+            return self.push.direction_deg
+        assert self.ball is not None
+        return self.ball.direction_deg
 
 
 @dataclass(frozen=True)
@@ -102,8 +113,8 @@ class PushTestResult:
         imp = "None" if self.impulse_Ns is None else f"{self.impulse_Ns:.3f}"
         settle = "never" if self.settle_time_s is None else f"after {self.settle_time_s:.2f} s"
         steps = f", {self.steps} step{'s' if self.steps != 1 else ''}" if "step" in self.strategies else ""
-        return (f"push {imp} N*s at {self.direction_deg:g} deg, controller {self.controller} "
-                f"{','.join(self.strategies)}: {verdict}\n"
+        how = " ".join(["controller", self.controller, ",".join(self.strategies)]).rstrip()
+        return (f"push {imp} N*s at {self.direction_deg:g} deg, {how}: {verdict}\n"
                 f"  max CP error {self.max_cp_error_m or 0.0:.3f} m, max tilt {math.degrees(self.max_tilt_rad or 0.0):.1f}"
                 f" deg, settled {settle}{steps}")
 
@@ -131,7 +142,7 @@ def trace_columns(config: RobotConfig) -> list[str]:
     return [c for _, cols in TRACE_LAYOUT for c in cols] + [f"offset_{k}" for k in config.group_keys]
 
 
-def _build(config: RobotConfig, spec: PushTestSpec) -> tuple[MuJoCoBackend, BalanceController, object]:
+def _build(config: RobotConfig, spec: PushTestSpec) -> tuple[MuJoCoBackend, BalanceController, Observation]:
     backend = MuJoCoBackend(config, realism=spec.realism, ball=spec.ball)
     ctrl = BalanceController(config, gains=spec.gains, strategies=spec.strategies,
                              enabled=spec.controller, robot_model=backend.rm)
@@ -162,7 +173,7 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
     rows = np.full((n_ticks, len(trace_columns(config))), np.nan)
     unstable = None
     n_done = None
-    if compiled and compilable(spec):
+    if compiled and compilable(spec) and spec.push is not None:
         backend, ctrl, obs = _build(config, spec)
         n_done = run_push_ticks(backend, ctrl, spec.push, rows, push_tick)
     if n_done is None:
@@ -205,7 +216,7 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
         **score.to_dict(),
         impulse_Ns=push.impulse_ns if push else backend.ball_impulse,
         force_N=push.force_n if push else None,
-        direction_deg=push.direction_deg if push else spec.ball.direction_deg,
+        direction_deg=spec.direction_deg,
         duration_s=push.duration if push else None,
         ball=None if spec.ball is None else {"mass_kg": spec.ball.mass, "length_m": spec.ball.length,
                                              "angle_deg": spec.ball.angle_deg},
@@ -219,7 +230,7 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
     return result
 
 
-def _run_python(backend: MuJoCoBackend, ctrl: BalanceController, obs, spec: PushTestSpec,  # noqa: ANN001
+def _run_python(backend: MuJoCoBackend, ctrl: BalanceController, obs: Observation, spec: PushTestSpec,
                 rows: np.ndarray, push_tick: int) -> tuple[int, str | None]:
     """The push test's ticks in Python. Returns (ticks done, why the simulation became unstable)."""
     n_done = 0
@@ -239,11 +250,12 @@ def _run_python(backend: MuJoCoBackend, ctrl: BalanceController, obs, spec: Push
         row = rows[k]
         row[TRACE["t"]] = obs.time
         row[TRACE["com"]] = gt.com
-        row[TRACE["cp_est"]] = est.cp
+        if est is not None:  # None until a first good reading: the trace keeps NaN there
+            row[TRACE["cp_est"]] = est.cp
+            row[TRACE["cmp_est"]] = est.cmp
         row[TRACE["cp_true"]] = gt.cp
         row[TRACE["cp_ref"]] = step.cp_ref
         row[TRACE["cop"]] = gt.cop
-        row[TRACE["cmp_est"]] = est.cmp
         row[TRACE["cmp_true"]] = gt.cmp
         row[TRACE["tilt"]] = gt.tilt
         row[TRACE["fallen"]] = gt.fallen
@@ -265,8 +277,9 @@ def write_trace(path: str | Path, columns: Iterable[str], rows: np.ndarray) -> N
             w.writerow([f"{v:.6g}" for v in r])
 
 
-def run_push_test_plain(config: RobotConfig, push: dict | None, ball: dict | None, controller: bool,
-                        strategies: list[str], gains: dict | None, seconds: float) -> dict:
+def run_push_test_plain(config: RobotConfig, push: Mapping[str, Any] | None, ball: Mapping[str, Any] | None,
+                        controller: bool, strategies: Sequence[str], gains: Mapping[str, Any] | None,
+                        seconds: float) -> dict[str, Any]:
     """:func:`run_push_test` from plain, picklable values (for a worker process)."""
     spec = PushTestSpec(
         push=PushRequest(**push) if push is not None else None,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -67,7 +68,7 @@ def random_search(config: RobotConfig, plane: str, pushes: list[tuple[float, flo
     """
     rng = np.random.default_rng(seed)
     groups = [g for g in config.groups if g.plane == plane]
-    results = []
+    results: list[dict[str, Any]] = []
     for i in range(samples):
         change = {g.key: {"kp": round(float(rng.uniform(0, g.kp_max / 2)), 3),
                           "kd": round(float(rng.uniform(0, g.kd_max / 2)), 3)} for g in groups}
@@ -75,9 +76,9 @@ def random_search(config: RobotConfig, plane: str, pushes: list[tuple[float, flo
         outcome = [run_push_test(config, PushTestSpec(push=PushRequest(impulse=j, duration=t, direction_deg=d),
                                                       gains=gains, seconds=seconds)) for d, j, t in pushes]
         score = sum(bool(r.recovered) for r in outcome)
-        err = max(r.max_cp_error_m for r in outcome)
+        err = max(r.max_cp_error_m or 0.0 for r in outcome)
         results.append({"score": score, "max_cp_error_m": err, "gains": change,
-                        "cp_max_outside_m": max(r.cp_max_outside_m for r in outcome)})
+                        "cp_max_outside_m": max(r.cp_max_outside_m or 0.0 for r in outcome)})
         log(f"{i + 1}/{samples}: {score}/{len(pushes)} recovered, {change}")
     results.sort(key=lambda r: (-r["score"], r["max_cp_error_m"]))
     return results

@@ -17,6 +17,8 @@ import dataclasses
 import multiprocessing
 import os
 from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
 
 from app.lab.pushtest import PushTestSpec, run_push_test
 from backends.base import PushRequest
@@ -29,7 +31,7 @@ DEFAULT_PUSHES = ((0.0, 0.9), (0.0, 1.3), (180.0, 0.9), (180.0, 1.2), (90.0, 1.2
 HELD_OUT_PUSHES = ((0.0, 1.1), (180.0, 1.0), (45.0, 1.1), (135.0, 1.0), (90.0, 1.4), (315.0, 1.1))
 
 
-def _optuna():  # noqa: ANN202
+def _optuna() -> ModuleType:
     try:
         import optuna
     except ImportError as exc:  # pragma: no cover - a declared dependency
@@ -73,7 +75,7 @@ def search_space(config: RobotConfig) -> dict[str, tuple[float, float]]:
     return space
 
 
-def _sample(trial, config: RobotConfig) -> Gains:  # noqa: ANN001
+def _sample(trial: Any, config: RobotConfig) -> Gains:
     space = search_space(config)
     values = {g.key: {"kp": trial.suggest_float(f"{g.key}.kp", *space[f"{g.key}.kp"]),
                       "kd": trial.suggest_float(f"{g.key}.kd", *space[f"{g.key}.kd"])} for g in config.groups}
@@ -87,7 +89,7 @@ def worker(job: TuneJob) -> int:
     study = optuna.create_study(study_name=job.study, storage=job.storage, direction="maximize",
                                 load_if_exists=True, sampler=optuna.samplers.TPESampler(seed=job.seed + os.getpid()))
 
-    def objective(trial) -> float:  # noqa: ANN001
+    def objective(trial: Any) -> float:
         trial.set_user_attr("worker_pid", os.getpid())
         return score(job.config, _sample(trial, job.config), job.pushes, seed=job.seed, seconds=job.seconds)
 

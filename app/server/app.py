@@ -3,35 +3,39 @@
 from __future__ import annotations
 
 import math
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.server.api import analysis, backend, control, experiments, gains, presets, status, telemetry, trials, ws
-from app.server.launch import backend_factory
+from app.server.launch import BackendMaker, backend_factory
 from app.server.presets import ActivePreset, PresetStore
 from app.server.runtime import Runtime
 from app.server.settings import Settings
+from backends.base import Backend
 
 # In a source checkout the pages are in static/ at the top; a wheel carries them in app/static.
-STATIC_DIR = next((p for p in (Path(__file__).resolve().parent / "static",
-                               Path(__file__).resolve().parent.parent / "static") if p.is_dir()),
-                  Path(__file__).resolve().parent / "static")
+_HERE = Path(__file__).resolve()
+STATIC_DIR = next((p for p in (_HERE.parents[1] / "static", _HERE.parents[2] / "static") if p.is_dir()),
+                  _HERE.parents[1] / "static")
 
 
 class BodySizeLimit:
     """Refuse request bodies over ``limit`` bytes with a 413, before anything parses them."""
 
-    def __init__(self, app, limit: int) -> None:  # noqa: ANN001
+    def __init__(self, app: ASGIApp, limit: int) -> None:
         self.app = app
         self.limit = limit
 
-    async def __call__(self, scope, receive, send):  # noqa: ANN001, ANN204
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         headers = dict(scope.get("headers") or [])
@@ -40,7 +44,7 @@ class BodySizeLimit:
             return await self._refuse(scope, receive, send)
         received = 0
 
-        async def limited_receive():  # noqa: ANN202
+        async def limited_receive() -> Message:
             nonlocal received
             message = await receive()
             if message["type"] == "http.request":
@@ -54,7 +58,7 @@ class BodySizeLimit:
         except _TooLarge:
             return await self._refuse(scope, receive, send)
 
-    async def _refuse(self, scope, receive, send):  # noqa: ANN001, ANN202
+    async def _refuse(self, scope: Scope, receive: Receive, send: Send) -> None:
         response = JSONResponse({"detail": f"request body larger than {self.limit} bytes"}, status_code=413)
         await response(scope, receive, send)
 
@@ -63,7 +67,7 @@ class _TooLarge(Exception):
     pass
 
 
-def _json_safe(value):  # noqa: ANN001, ANN202
+def _json_safe(value: Any) -> Any:
     """Validation errors echo the input; a NaN or inf there must not turn a 422 into a 500."""
     if isinstance(value, float) and not math.isfinite(value):
         return str(value)
@@ -76,11 +80,13 @@ def _json_safe(value):  # noqa: ANN001, ANN202
     return str(value)
 
 
-async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-    return JSONResponse({"detail": _json_safe(exc.errors())}, status_code=422)
+async def validation_error(request: Request, exc: Exception) -> JSONResponse:
+    """A 422 naming every bad field (registered for :class:`RequestValidationError` only)."""
+    errors = exc.errors() if isinstance(exc, RequestValidationError) else [{"msg": str(exc)}]
+    return JSONResponse({"detail": _json_safe(errors)}, status_code=422)
 
 
-def create_app(settings: Settings, runtime: Runtime, *, make_backend=None) -> FastAPI:  # noqa: ANN001
+def create_app(settings: Settings, runtime: Runtime, *, make_backend: BackendMaker | None = None) -> FastAPI:
     """Build the app around a started (or about to start) runtime.
 
     ``make_backend(name, device)`` returns a backend factory for ``POST /api/backend``; by
@@ -88,7 +94,7 @@ def create_app(settings: Settings, runtime: Runtime, *, make_backend=None) -> Fa
     """
 
     @asynccontextmanager
-    async def lifespan(app: FastAPI):  # noqa: ANN202
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         yield
         pool = getattr(app.state, "experiment_pool", None)
         if pool is not None:
@@ -103,7 +109,7 @@ def create_app(settings: Settings, runtime: Runtime, *, make_backend=None) -> Fa
     app.state.presets = PresetStore(settings.data_dir, runtime.config)
     app.state.active_preset = ActivePreset(settings.data_dir, runtime.config)
     if make_backend is None:
-        def make_backend(name: str, device: str | None):  # noqa: ANN202
+        def make_backend(name: str, device: str | None) -> Callable[[], Backend]:
             return backend_factory(runtime.config, name, device=device)
     app.state.make_backend = make_backend
     for router in (status.router, gains.router, gains.priority_router, control.router, backend.router, trials.router,

@@ -13,14 +13,19 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
+from typing import Any
 
 import mujoco
 import numpy as np
 import viser
 
+from app.server.geometry import add_geom, polygon_segments
+from app.server.launch import BackendMaker
 from app.server.presets import ActivePreset, PresetStore
 from app.server.runtime import Runtime
 from app.server.settings import Settings
+from app.server.snapshot import Snapshot
 from backends.base import PushRequest
 from controller.balance import Priority
 from controller.config import ALL_STRATEGIES
@@ -41,38 +46,10 @@ COLORS = {
 }
 
 
-def _capsule_mesh(radius: float, half_length: float, n: int = 16, rings: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    """A capsule along z: vertices (k, 3), faces (m, 3)."""
-    rows = []
-    for i in range(rings + 1):  # top hemisphere, pole to equator
-        phi = (math.pi / 2) * (1 - i / rings)
-        rows.append((radius * math.cos(phi), half_length + radius * math.sin(phi)))
-    for i in range(rings + 1):  # bottom hemisphere, equator to pole
-        phi = -(math.pi / 2) * (i / rings)
-        rows.append((radius * math.cos(phi), -half_length + radius * math.sin(phi)))
-    theta = np.linspace(0, 2 * math.pi, n, endpoint=False)
-    verts = np.array([[r * math.cos(t), r * math.sin(t), z] for r, z in rows for t in theta])
-    faces = []
-    for i in range(len(rows) - 1):
-        for j in range(n):
-            a, b = i * n + j, i * n + (j + 1) % n
-            c, d = (i + 1) * n + j, (i + 1) * n + (j + 1) % n
-            faces += [(a, c, b), (b, c, d)]
-    return verts, np.array(faces, dtype=np.int32)
-
-
-def _box_points(poly: np.ndarray, z: float) -> np.ndarray:
-    """Closed polygon as line segments (k, 2, 3) at height ``z``."""
-    if len(poly) < 2:
-        return np.zeros((0, 2, 3))
-    p = np.column_stack([poly, np.full(len(poly), z)])
-    return np.stack([p, np.roll(p, -1, axis=0)], axis=1)
-
-
 class Dashboard:
     """The viser server and its update thread."""
 
-    def __init__(self, runtime: Runtime, settings: Settings, make_backend=None) -> None:  # noqa: ANN001
+    def __init__(self, runtime: Runtime, settings: Settings, make_backend: BackendMaker | None = None) -> None:
         self.runtime = runtime
         self.settings = settings
         self.make_backend = make_backend
@@ -108,14 +85,14 @@ class Dashboard:
             for g in np.flatnonzero(m.geom_bodyid == b):
                 if groups[g] not in visual_groups:
                     continue
-                self._add_geom(f"/robot/b{b}/g{g}", int(g))
+                add_geom(self.server.scene, self.runtime.rm.model, f"/robot/b{b}/g{g}", int(g))
         d = mujoco.MjData(m)
         d.qpos[:] = self.runtime.rm.standing_pose().qpos
         mujoco.mj_kinematics(m, d)
         self._set_bodies(np.concatenate([d.xpos[bodies], d.xquat[bodies]], axis=1))
         self.ground_z = float(self.runtime.rm.sole_corners_world(d)[:, :, 2].max()) + OVERLAY_LIFT
 
-        self.markers = {
+        self.markers: dict[str, viser.SceneNodeHandle] = {
             "cp_est": s.add_icosphere("/overlay/cp_est", radius=0.014, color=COLORS["cp_est"]),
             "cp_true": s.add_icosphere("/overlay/cp_true", radius=0.008, color=COLORS["cp_true"]),
             "cp_ref": s.add_cylinder("/overlay/cp_ref", radius=0.012, height=0.002, color=COLORS["cp_ref"]),
@@ -137,35 +114,6 @@ class Dashboard:
         self.push_arrow = s.add_arrows("/overlay/push", points=np.zeros((1, 2, 3)), colors=COLORS["push"],
                                        shaft_radius=0.006, head_radius=0.015, head_length=0.03, visible=False)
 
-    def _add_geom(self, name: str, g: int) -> None:
-        s, m = self.server.scene, self.runtime.rm.model
-        kind = int(m.geom_type[g])
-        size = m.geom_size[g]
-        rgba = m.mat_rgba[m.geom_matid[g]] if m.geom_matid[g] >= 0 else m.geom_rgba[g]
-        color = tuple(int(255 * min(1.0, c * 1.0 + 0.15)) for c in rgba[:3])
-        pose = {"position": tuple(m.geom_pos[g]), "wxyz": tuple(m.geom_quat[g])}
-        T = mujoco.mjtGeom
-        if kind == T.mjGEOM_BOX:
-            s.add_box(name, color=color, dimensions=tuple(2 * size), **pose)
-        elif kind == T.mjGEOM_SPHERE:
-            s.add_icosphere(name, radius=float(size[0]), color=color, **pose)
-        elif kind in (T.mjGEOM_CAPSULE, T.mjGEOM_CYLINDER):
-            radius, half = float(size[0]), float(size[1])
-            if kind == T.mjGEOM_CAPSULE:
-                verts, faces = _capsule_mesh(radius, half)
-            else:
-                verts, faces = _capsule_mesh(radius, half, rings=1)
-                verts[:, 2] = np.clip(verts[:, 2], -half, half)
-            s.add_mesh_simple(name, verts, faces, color=color, flat_shading=False, **pose)
-        elif kind == T.mjGEOM_ELLIPSOID:
-            s.add_icosphere(name, radius=1.0, color=color, scale=tuple(size), **pose)
-        elif kind == T.mjGEOM_MESH:
-            mid = int(m.geom_dataid[g])
-            va, vn = m.mesh_vertadr[mid], m.mesh_vertnum[mid]
-            fa, fn = m.mesh_faceadr[mid], m.mesh_facenum[mid]
-            s.add_mesh_simple(name, m.mesh_vert[va:va + vn].copy(), m.mesh_face[fa:fa + fn].copy(), color=color,
-                              flat_shading=True, **pose)
-
     def _set_bodies(self, poses: np.ndarray) -> None:
         """Move the body frames that moved (each assignment is a message to every client)."""
         last = getattr(self, "_last_poses", None)
@@ -184,7 +132,7 @@ class Dashboard:
         self.status = gui.add_markdown("**status**: starting")
         tabs = gui.add_tab_group()
         with tabs.add_tab("Tune"):
-            self.sliders: dict[tuple[str, str], object] = {}
+            self.sliders: dict[tuple[str, str], viser.GuiSliderHandle[float]] = {}
             for plane in ("sagittal", "lateral"):
                 with gui.add_folder(f"{plane.capitalize()} ({'x, pitch' if plane == 'sagittal' else 'y, roll'})"):
                     for g in (g for g in config.groups if g.plane == plane):
@@ -197,9 +145,8 @@ class Dashboard:
                             self.sliders[(g.key, field)] = slider
             with gui.add_folder("Controller"):
                 self.enabled = gui.add_checkbox("controller on", rt.controller.enabled)
-                self.enabled.on_update(lambda e: e.client is not None and rt.set_controller(
-                    enabled=bool(self.enabled.value)))
-                self.strategy_boxes = {}
+                self.enabled.on_update(self._on_enabled)
+                self.strategy_boxes: dict[str, viser.GuiCheckboxHandle] = {}
                 for s in ALL_STRATEGIES:
                     if s == "step" and rt.config.stepping is None:
                         continue
@@ -226,7 +173,7 @@ class Dashboard:
                 self.arm_button = gui.add_button("arm (torque on)", color="orange")
                 self.arm_button.on_click(self._on_arm)
             with gui.add_folder("Servo gains (hardware)", expand_by_default=False):
-                self.servo_sliders = {}
+                self.servo_sliders: dict[tuple[str, str], viser.GuiSliderHandle[float]] = {}
                 for g in config.groups:
                     for field, initial in (("p", 800), ("i", 0), ("d", 0)):
                         slider = gui.add_slider(f"{g.key} {field.upper()}", min=0, max=16383, step=1,
@@ -246,25 +193,25 @@ class Dashboard:
             self.push_buttons = gui.add_button_group("push", options=["forward", "back", "left", "right"])
             self.push_buttons.on_click(self._on_push)
             self.trial_button = gui.add_button("start trial (4 s)")
-            self.trial_button.on_click(lambda e: rt.start_trial(4.0, "dashboard"))
+            self.trial_button.on_click(self._on_trial)
             self.reset_button = gui.add_button("reset robot")
-            self.reset_button.on_click(lambda e: rt.reset())
+            self.reset_button.on_click(self._on_reset)
             self.estop_button = gui.add_button("E-STOP", color="red")
             self.estop_button.on_click(self._on_estop)
             self.trial_md = gui.add_markdown("no trial yet")
             empty = tuple(np.zeros(2) for _ in range(7))
-            series = ({"label": "t [s]"}, {"label": "CP est", "stroke": "#e63c3c", "width": 2},
+            series: tuple[Any, ...] = ({"label": "t [s]"}, {"label": "CP est", "stroke": "#e63c3c", "width": 2},
                       {"label": "CP true", "stroke": "#781414", "dash": (4, 3)}, {"label": "CoP", "stroke": "#1e6ee6"},
                       {"label": "CMP est", "stroke": "#f0a014"}, {"label": "CP ref", "stroke": "#28a028"},
                       {"label": "gains v", "stroke": "#999999", "scale": "v", "width": 1})
-            scales = {"x": {"time": False}, "v": {"auto": True}}
-            axes = ({}, {"label": "m"}, {"side": 1, "scale": "v", "label": "gains version", "grid": {"show": False}})
+            scales: dict[str, Any] = {"x": {"time": False}, "v": {"auto": True}}
+            axes: tuple[Any, ...] = ({}, {"label": "m"}, {"side": 1, "scale": "v", "label": "gains version", "grid": {"show": False}})
             self.plot_x = gui.add_uplot(empty, series, title="x: CP, CoP, CMP (last 5 s)", scales=scales, axes=axes,
                                         aspect=1.6)
             self.plot_y = gui.add_uplot(empty, series, title="y: CP, CoP, CMP (last 5 s)", scales=scales, axes=axes,
                                         aspect=1.6)
             keys = config.group_keys
-            off_series = ({"label": "t [s]"}, *({"label": k, "stroke": c} for k, c in zip(
+            off_series: tuple[Any, ...] = ({"label": "t [s]"}, *({"label": k, "stroke": c} for k, c in zip(
                 keys, ("#e63c3c", "#1e6ee6", "#f0a014", "#28a028", "#a040c0", "#00a0a0", "#808000"), strict=False)))
             self.plot_off = gui.add_uplot(tuple(np.zeros(2) for _ in range(len(keys) + 1)), off_series,
                                           title="joint group outputs [rad]", scales={"x": {"time": False}}, aspect=1.6)
@@ -275,21 +222,31 @@ class Dashboard:
             presets = self._presets = PresetStore(self.settings.data_dir, self.runtime.config)
         return presets.names()
 
-    def _on_slider(self, key: str, field: str):  # noqa: ANN202
-        def cb(event) -> None:  # noqa: ANN001
+    def _on_slider(self, key: str, field: str) -> Callable[[viser.GuiEvent], None]:
+        def cb(event: viser.GuiEvent) -> None:
             if event.client is None:  # our own sync from the runtime, not a user's move
                 return
             self.runtime.patch_gains({key: {field: float(self.sliders[(key, field)].value)}}, source="dashboard")
 
         return cb
 
-    def _on_strategy(self, event) -> None:  # noqa: ANN001
+    def _on_enabled(self, event: viser.GuiEvent) -> None:
+        if event.client is not None:  # a user's click, not our own sync
+            self.runtime.set_controller(enabled=bool(self.enabled.value))
+
+    def _on_trial(self, event: viser.GuiEvent) -> None:
+        self.runtime.start_trial(4.0, "dashboard")
+
+    def _on_reset(self, event: viser.GuiEvent) -> None:
+        self.runtime.reset()
+
+    def _on_strategy(self, event: viser.GuiEvent) -> None:
         if event.client is None:
             return
         chosen = frozenset(s for s, box in self.strategy_boxes.items() if box.value)
         self.runtime.set_controller(strategies=chosen)
 
-    def _on_priority(self, event) -> None:  # noqa: ANN001
+    def _on_priority(self, event: viser.GuiEvent) -> None:
         if event.client is None:
             return
         try:
@@ -300,7 +257,7 @@ class Dashboard:
             return
         self.runtime.set_priority(value)
 
-    def _on_switch(self, event) -> None:  # noqa: ANN001
+    def _on_switch(self, event: viser.GuiEvent) -> None:
         if self.make_backend is None:
             self.status.content = "**switching backends is not available here**"
             return
@@ -312,32 +269,32 @@ class Dashboard:
             return
         self.runtime.switch_backend(factory, name)
 
-    def _on_arm(self, event) -> None:  # noqa: ANN001
+    def _on_arm(self, event: viser.GuiEvent) -> None:
         if self.runtime.snapshot.armed:
             self.runtime.disarm()
         else:
             self.runtime.arm()
 
-    def _on_servo_gain(self, key: str, field: str):  # noqa: ANN202
-        def cb(event) -> None:  # noqa: ANN001
+    def _on_servo_gain(self, key: str, field: str) -> Callable[[viser.GuiEvent], None]:
+        def cb(event: viser.GuiEvent) -> None:
             if event.client is None:
                 return
             self.runtime.set_servo_gains({key: {field: int(self.servo_sliders[(key, field)].value)}})
 
         return cb
 
-    def _on_push(self, event) -> None:  # noqa: ANN001
+    def _on_push(self, event: viser.GuiEvent) -> None:
         direction = {"forward": 0.0, "left": 90.0, "back": 180.0, "right": 270.0}[self.push_buttons.value]
         self.runtime.push(PushRequest(impulse=float(self.impulse.value), duration=float(self.duration.value),
                                       direction_deg=direction))
 
-    def _on_estop(self, event) -> None:  # noqa: ANN001
+    def _on_estop(self, event: viser.GuiEvent) -> None:
         if self.runtime.snapshot.estop:
             self.runtime.estop_release()
         else:
             self.runtime.estop()
 
-    def _on_save_preset(self, event) -> None:  # noqa: ANN001
+    def _on_save_preset(self, event: viser.GuiEvent) -> None:
         try:
             self._presets.save(str(self.preset_name.value), self.runtime.gains)
         except Exception as exc:  # noqa: BLE001 - shown to the user
@@ -345,7 +302,7 @@ class Dashboard:
             return
         self.preset_list.options = self._preset_names()
 
-    def _on_load_preset(self, event) -> None:  # noqa: ANN001
+    def _on_load_preset(self, event: viser.GuiEvent) -> None:
         name = str(self.preset_list.value)
         try:
             gains = self._presets.load(name)
@@ -402,11 +359,11 @@ class Dashboard:
             return 0.0
         return (len(times) - 1) / (times[-1] - times[0])
 
-    def _draw(self, snap) -> None:  # noqa: ANN001
+    def _draw(self, snap: Snapshot) -> None:
         if snap.body_poses is not None:
             self._set_bodies(snap.body_poses)
 
-        def place(key: str, xy) -> None:  # noqa: ANN001
+        def place(key: str, xy: np.ndarray | None) -> None:
             handle = self.markers[key]
             if xy is None or not np.all(np.isfinite(xy)):
                 handle.visible = False
@@ -415,20 +372,22 @@ class Dashboard:
             handle.position = (float(xy[0]), float(xy[1]), self.ground_z)
 
         outside = len(snap.support_polygon) >= 3 and signed_distance_to_polygon(snap.cp_est, snap.support_polygon) > 0
-        self.markers["cp_est"].color = COLORS["cp_out"] if outside else COLORS["cp_est"]
+        cp_marker = self.markers["cp_est"]
+        assert isinstance(cp_marker, viser.IcosphereHandle)
+        cp_marker.color = COLORS["cp_out"] if outside else COLORS["cp_est"]
         for key, value in (("cp_est", snap.cp_est), ("cp_true", snap.cp_true), ("cop", snap.cop),
                            ("cmp_est", snap.cmp_est), ("cmp_true", snap.cmp_true), ("com", snap.com[:2]),
                            ("cp_ref", snap.cp_ref)):
             place(key, value)
-        self.polygon.points = _box_points(snap.support_polygon, self.ground_z)
+        self.polygon.points = polygon_segments(snap.support_polygon, self.ground_z)
         region = snap.capture_region
         self.capture_region.visible = region is not None
         if region is not None:
-            self.capture_region.points = _box_points(region, self.ground_z)
+            self.capture_region.points = polygon_segments(region, self.ground_z)
         plan = snap.step
         self.footstep.visible = plan is not None
         if plan is not None:
-            self.footstep.points = _box_points(np.asarray(plan["foot_polygon"]), self.ground_z)
+            self.footstep.points = polygon_segments(np.asarray(plan["foot_polygon"]), self.ground_z)
         for key, value in (("cp_est", snap.cp_est), ("cop", snap.cop), ("cmp_est", snap.cmp_est)):
             if value is not None and np.all(np.isfinite(value)):
                 self._trails[key].append((float(value[0]), float(value[1]), self.ground_z))
@@ -455,25 +414,25 @@ class Dashboard:
         if snap.backend_status and snap.backend_status.get("hardware_errors"):
             self.status.content += f"  \n**servo errors**: {snap.backend_status['hardware_errors']}"
 
-    def _sync_controls(self, snap) -> None:  # noqa: ANN001
+    def _sync_controls(self, snap: Snapshot) -> None:
         rt = self.runtime
         if snap.gains_version != self._gains_version_shown:
             gains = rt.gains
             for (key, field), slider in self.sliders.items():
                 value = float(getattr(gains[key], field))
                 if abs(float(slider.value) - value) > 1e-9:
-                    slider.value = value
+                    slider.value = value  # type: ignore[misc]  # viser 1.1 types .value read-only; it is set
             self._gains_version_shown = snap.gains_version
         if bool(self.enabled.value) != snap.controller_enabled:
-            self.enabled.value = snap.controller_enabled
+            self.enabled.value = snap.controller_enabled  # type: ignore[misc]  # as above
         for s, box in self.strategy_boxes.items():
             if bool(box.value) != (s in snap.strategies):
-                box.value = s in snap.strategies
+                box.value = s in snap.strategies  # type: ignore[misc]  # as above
         trial = snap.trial or {}
         if trial.get("status") == self._trial_shown:
             return
         self._trial_shown = trial.get("status")
-        done = [t for t in rt.trials.list() if t.get("status") == "done"]
+        done = [t for t in rt.trials.summaries() if t.get("status") == "done"]
         if done:
             t = done[-1]
             settle = "-" if t.get("settle_time_s") is None else f"{t['settle_time_s']:.2f} s"

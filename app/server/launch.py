@@ -4,7 +4,6 @@ process set-up that keeps the control loop first on a busy computer."""
 from __future__ import annotations
 
 import gc
-import json
 import logging
 import os
 import threading
@@ -12,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
+from app.server.events import JsonLines
 from app.server.runtime import Runtime
 from app.server.timing import SERVER_NICE
 from app.server.trials import TrialBook
@@ -26,6 +26,9 @@ from controller.gains import Gains
 log = logging.getLogger("pushlab.serve")
 
 BACKENDS = ("mujoco", "dynamixel")
+
+BackendMaker = Callable[[str, str | None], Callable[[], Backend]]
+"""``make_backend(name, device)``: a factory for the named backend, as ``POST /api/backend`` needs."""
 
 
 def backend_factory(config: RobotConfig, name: str, *, device: str | None = None, realism: bool = False,
@@ -52,17 +55,6 @@ def build_runtime(config: RobotConfig, *, backend: str, realism: bool, gains: Ga
                       lock_reserve_s=lock_reserve_ms / 1000.0)
     runtime.set_event_sink(JsonLines(data_dir / "events" / f"{config.name}.jsonl"))
     return runtime
-
-
-class JsonLines:
-    """Append one JSON object per line, flushed at once: readable after any crash."""
-
-    def __init__(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = path.open("a", buffering=1)
-
-    def __call__(self, record: dict) -> None:
-        self._file.write(json.dumps(record) + "\n")
 
 
 def yield_to_the_control_loop() -> None:

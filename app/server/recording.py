@@ -13,6 +13,7 @@ import os
 import threading
 import time
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -34,7 +35,7 @@ class Recorder:
         self.period_s = period_s
         self._running = threading.Event()
         self._thread: threading.Thread | None = None
-        self._file = None
+        self._file: TextIO | None = None
         self.path: Path | None = None
         self._written = ring.total
 
@@ -52,16 +53,17 @@ class Recorder:
             self._file.close()
             self._file = None
 
-    def _open(self) -> None:
+    def _open(self) -> TextIO:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.path = self.dir / f"{self.prefix}-{stamp}.csv"
         n = 1
         while self.path.exists():
             self.path = self.dir / f"{self.prefix}-{stamp}-{n}.csv"
             n += 1
-        self._file = self.path.open("w")
-        self._file.write(",".join(self.ring.columns) + "\n")
-        self._file.flush()
+        f = self.path.open("w")
+        f.write(",".join(self.ring.columns) + "\n")
+        f.flush()
+        return f
 
     def _loop(self) -> None:
         while self._running.is_set():
@@ -82,7 +84,7 @@ class Recorder:
         if self._file is None or self._file.tell() > MAX_BYTES:
             if self._file is not None:
                 self._file.close()
-            self._open()
+            self._file = self._open()
         lines = "\n".join(",".join(f"{v:.6g}" for v in r) for r in rows) + "\n"
         self._file.write(lines)
         self._file.flush()

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import threading
 import time
 from collections import deque
@@ -23,15 +22,16 @@ from concurrent.futures import Future
 from dataclasses import replace
 from typing import Any
 
-import mujoco
 import numpy as np
 
-from app.server.snapshot import GainsChange, Snapshot, fault_kind, status_of, step_dict
-from app.server.telemetry import TelemetryRing, telemetry_columns
+from app.server.commands import CommandQueue
+from app.server.events import EventLog
+from app.server.snapshot import GainsChange, Snapshot, fault_kind, status_of, status_of_backend, step_dict
+from app.server.telemetry import TelemetryRing, fill_row, telemetry_columns
 from app.server.timing import LoopStats, LoopTimer, RateLimiter, raise_thread_priority
 from app.server.trials import TrialBook
 from backends.base import Backend, BackendError, PushRequest, SimulationExtras
-from controller.balance import BalanceController
+from controller.balance import BalanceController, ControlStep, Priority
 from controller.config import ALL_STRATEGIES, RobotConfig
 from controller.errors import SafetyError
 from controller.gains import Gains
@@ -51,6 +51,9 @@ class Runtime:
         telemetry_seconds: Length of the telemetry ring [s] (at least 60).
         trials: Where trials are kept (in memory when omitted).
         realtime: Pace at the control rate (False: as fast as possible, for tests).
+        backend_name: What the backend is called in the snapshot (``mujoco``, ``dynamixel``).
+        loop_nice: Nice value for the control thread (-20..19; lower runs first), None to leave it.
+        lock_reserve_s: How early before each tick the control thread takes the interpreter lock [s].
     """
 
     def __init__(self, config: RobotConfig, backend_factory: Callable[[], Backend], *,
@@ -60,19 +63,16 @@ class Runtime:
         self.config = config
         self.loop_nice = loop_nice
         self.lock_reserve_s = lock_reserve_s
-        """How early before each tick the control thread takes the interpreter lock [s]."""
-        """Nice value for the control thread (-20..19; lower runs first), None to leave it."""
         self._backend_factory = backend_factory
         self.backend_name = backend_name
         self.rm = RobotModel(config)
         self.controller = BalanceController(config, gains=gains, robot_model=self.rm)
         _ = self.controller.stepper  # build the stepping planner now, not in the first tick
-        self.columns = telemetry_columns(config)
-        self.telemetry = TelemetryRing(self.columns, int(math.ceil(max(telemetry_seconds, 60.0)
-                                                                   / config.control_period_s)) + 1)
+        ring_ticks = int(math.ceil(max(telemetry_seconds, 60.0) / config.control_period_s)) + 1
+        self.telemetry = TelemetryRing(telemetry_columns(config), ring_ticks)
         self.trials = trials or TrialBook()
         self.realtime = realtime
-        self._queue: queue.Queue[tuple[Callable[[], Any], Future]] = queue.Queue()
+        self._commands = CommandQueue()
         self._thread: threading.Thread | None = None
         self._running = threading.Event()
         self._started = threading.Event()
@@ -85,9 +85,8 @@ class Runtime:
         self.timer = LoopTimer()
         self.backend: Backend | None = None
         self._snapshot: Snapshot | None = None
-        self.events: deque[dict] = deque(maxlen=500)
-        """What happened: falls, sensor faults, simulation resets, halts, backend switches."""
-        self._event_sink: Callable[[dict], None] | None = None
+        self.events = EventLog()
+        """What happened: falls, sensor faults, simulation resets, halts, e-stops, backend switches."""
         self._fault_kind: str | None = None  # the sensor fault now, without its values
         self._fallen = False
         self._enabled_before_fall: bool | None = None
@@ -114,17 +113,10 @@ class Runtime:
 
     def set_event_sink(self, fn: Callable[[dict], None]) -> None:
         """Called (in the loop thread) with every event, e.g. to append it to a file."""
-        self._event_sink = fn
+        self.events.sink = fn
 
     def _event(self, kind: str, message: str) -> None:
-        event = {"time": self._now(), "wall_time": time.time(), "kind": kind, "message": message}
-        self.events.append(event)
-        (log.warning if kind in ("fall", "sensor_fault", "halt", "sim_reset") else log.info)("%s: %s", kind, message)
-        if self._event_sink is not None:
-            try:
-                self._event_sink(event)
-            except Exception:  # noqa: BLE001 - a full disk must not stop the loop
-                log.exception("event sink failed")
+        self.events.add(kind, message, time_s=self._now())
 
     @property
     def snapshot(self) -> Snapshot:
@@ -134,8 +126,8 @@ class Runtime:
         return snap
 
     def has_body(self, name: str) -> bool:
-        i = mujoco.mj_name2id(self.rm.model, mujoco.mjtObj.mjOBJ_BODY, name)
-        return i >= 0 and i in set(self.rm.robot_bodies.tolist())
+        """Whether the robot has a body of this name (a push may name one)."""
+        return name in self.rm.robot_body_names
 
     @property
     def is_simulation(self) -> bool:
@@ -144,10 +136,12 @@ class Runtime:
     # -- commands (any thread) -------------------------------------------------------------------
 
     def submit(self, fn: Callable[[], Any]) -> Future:
-        fut: Future = Future()
+        """Run ``fn`` in the loop thread at the start of the next tick; its result comes in the future."""
         if not self._running.is_set():
+            fut: Future = Future()
             fut.set_exception(RuntimeError("the runtime is not running"))
             return fut
+        return self._commands.put(fn)
         self._queue.put((fn, fut))
         return fut
 
@@ -159,7 +153,7 @@ class Runtime:
 
         return self.submit(apply)
 
-    def set_priority(self, priority) -> Future:  # noqa: ANN001 - controller.balance.Priority
+    def set_priority(self, priority: Priority) -> Future:
         """Strategy priority on/off and its blend thresholds (a validated value)."""
 
         def apply() -> dict:
@@ -221,18 +215,22 @@ class Runtime:
         def apply() -> dict:
             self._estop = True
             self._hold = self._obs.q.copy()
-            self.backend.stop()
-            log.warning("e-stop engaged at t = %.3f s", self._now())
+            if self.backend is not None:  # a halted backend has stopped already; the e-stop still holds
+                self.backend.stop()
+            self._event("estop", "e-stop engaged")
             return {"estop": True}
 
         return self.submit(apply)
 
     def estop_release(self) -> Future:
         def apply() -> dict:
+            if self.backend is None:
+                raise SafetyError(f"the backend is halted ({self._error}); switch or restart it before releasing")
             self._estop = False
             self._hold = None
             self.backend.resume()
             self.controller.reset(self._obs.q)
+            self._event("estop_release", "e-stop released")
             return {"estop": False}
 
         return self.submit(apply)
@@ -313,7 +311,8 @@ class Runtime:
                                       gains=self.controller.gains.to_dict(),
                                       strategies=sorted(self.controller.strategies),
                                       enabled=self.controller.enabled,
-                                      feet_displacement=self._feet_displacement())
+                                      feet_displacement=float(self.backend.ground_truth().feet_displacement)
+                                      if isinstance(self.backend, SimulationExtras) else 0.0)
             return trial.summary()
 
         return self.submit(apply)
@@ -329,6 +328,7 @@ class Runtime:
                                           self.controller.gains.to_dict()))
 
     def _reset_backend(self) -> None:
+        assert self.backend is not None, "only a running simulation is reset"
         self._obs = self.backend.reset()
         self.controller.reset(self._obs.q)
         if self._fallen and self._enabled_before_fall is not None:
@@ -339,24 +339,6 @@ class Runtime:
         self._hold = None
         self.telemetry.clear()
         self.trials.abort_running("reset")
-
-    def _feet_displacement(self) -> float:
-        if isinstance(self.backend, SimulationExtras):
-            return float(self.backend.ground_truth().feet_displacement)
-        return 0.0
-
-    def _drain(self) -> None:
-        while True:
-            try:
-                fn, fut = self._queue.get_nowait()
-            except queue.Empty:
-                return
-            if not fut.set_running_or_notify_cancel():
-                continue
-            try:
-                fut.set_result(fn())
-            except BaseException as exc:  # noqa: BLE001 - handed to the caller
-                fut.set_exception(exc)
 
     def _open(self, factory: Callable[[], Backend]) -> None:
         self.backend = factory()
@@ -402,7 +384,7 @@ class Runtime:
         self.timer.limiter = limiter
         try:
             while self._running.is_set():
-                self._drain()
+                self._commands.drain()
                 if self.backend is None:
                     self._publish_halted()
                     time.sleep(self.config.control_period_s)
@@ -441,22 +423,13 @@ class Runtime:
                     self.backend.stop()
                 finally:
                     self.backend.close()
-            self._fail_pending()
-
-    def _fail_pending(self) -> None:
-        while True:
-            try:
-                _, fut = self._queue.get_nowait()
-            except queue.Empty:
-                return
-            if fut.set_running_or_notify_cancel():
-                fut.set_exception(RuntimeError("the runtime stopped"))
+            self._commands.fail_pending("the runtime stopped")
 
     def loop_stats(self, last_ticks: int | None = None) -> LoopStats:
         """Loop statistics over the last ``last_ticks`` ticks (all kept, up to 2000, when None)."""
         return self.timer.window(last_ticks)
 
-    def _publish(self, step, command: Command | None, lateness: float) -> None:  # noqa: ANN001
+    def _publish(self, step: ControlStep, command: Command | None, lateness: float) -> None:
         self.timer.ticks += 1
         kind = fault_kind(step.fault)
         if kind != self._fault_kind:
@@ -472,15 +445,8 @@ class Runtime:
         fallen = truth.fallen if truth is not None else est.tilt > self.config.fall_tilt_rad
         if fallen and not self._fallen:
             self._on_fall()
-        row = self.telemetry.row()
-        nan2 = (math.nan, math.nan)
-        row[:] = (
-            self._obs.time, *(truth.com if truth is not None else est.com), *est.cp,
-            *(truth.cp if truth is not None else nan2), *step.cp_ref, *(truth.cop if truth is not None else nan2),
-            *est.cmp, *(truth.cmp if truth is not None else nan2), truth.tilt if truth is not None else est.tilt,
-            float(fallen), *(truth.push_force[:2] if truth is not None else (0.0, 0.0)),
-            self._gains_version, lateness, *(step.group_output[k] for k in self.config.group_keys),
-        )
+        fill_row(self.telemetry.row(), t=self._obs.time, step=step, est=est, truth=truth, fallen=fallen,
+                 gains_version=self._gains_version, lateness=lateness, group_keys=self.config.group_keys)
         self.telemetry.commit()
         stepper = self.controller.stepper
         trial = self.trials.update(self.telemetry, self.config, polygon=self.standing_polygon,
@@ -501,7 +467,7 @@ class Runtime:
             q=self._obs.q, loop=self.timer.stats(), backend=self.backend_name, status=status,
             error=self._error or step.fault,
             trial=trial, body_poses=self._body_poses(), armed=getattr(self.backend, "armed", None),
-            backend_status=self.backend.status() if hasattr(self.backend, "status") else None,
+            backend_status=status_of_backend(self.backend),
             blend=step.blend, capture_region=self.controller.capture_region(),
             step=step_dict(step.step),
         )
@@ -513,7 +479,8 @@ class Runtime:
         self._fallen = True
         self._enabled_before_fall = self.controller.enabled
         self.controller.enabled = False
-        if not isinstance(self.backend, SimulationExtras) and self.on_fall_hardware == "torque_off":
+        if (self.backend is not None and not isinstance(self.backend, SimulationExtras)
+                and self.on_fall_hardware == "torque_off"):
             self.backend.stop()
             self._event("fall", "the robot fell: torque off")
         else:

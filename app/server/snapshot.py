@@ -104,6 +104,12 @@ def fault_kind(fault: str | None) -> str | None:
 
 
 
+def status_of_backend(backend: object) -> dict | None:
+    """A hardware backend's bus status (failed cycles, servo errors), or None."""
+    status = getattr(backend, "status", None)
+    return status() if callable(status) else None
+
+
 def status_of(*, fault: bool, estop: bool, armed: bool | None, fallen: bool, recovering: bool) -> str:
     """The one word the dashboard and ``/api/state`` show, most urgent first."""
     if fault:

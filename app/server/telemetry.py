@@ -10,11 +10,15 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import threading
 
 import numpy as np
 
+from backends.base import GroundTruth
+from controller.balance import ControlStep
 from controller.config import RobotConfig
+from controller.estimator import Estimate
 
 BASE_COLUMNS = (
     "t", "com_x", "com_y", "com_z", "cp_est_x", "cp_est_y", "cp_true_x", "cp_true_y", "cp_ref_x", "cp_ref_y",
@@ -24,7 +28,24 @@ BASE_COLUMNS = (
 
 
 def telemetry_columns(config: RobotConfig) -> tuple[str, ...]:
+    """The columns of a telemetry row: :data:`BASE_COLUMNS`, then each joint group's output [rad]."""
     return BASE_COLUMNS + tuple(f"offset_{k}" for k in config.group_keys)
+
+
+_NAN2 = (math.nan, math.nan)
+
+
+def fill_row(row: np.ndarray, *, t: float, step: ControlStep, est: Estimate, truth: GroundTruth | None,
+             fallen: bool, gains_version: int, lateness: float, group_keys: tuple[str, ...]) -> None:
+    """Write one tick into ``row`` (a view of the ring), in :func:`telemetry_columns` order:
+    the estimate's CP and CMP, the simulation's truth where there is one (NaN on hardware)."""
+    row[:] = (
+        t, *(truth.com if truth is not None else est.com), *est.cp,
+        *(truth.cp if truth is not None else _NAN2), *step.cp_ref, *(truth.cop if truth is not None else _NAN2),
+        *est.cmp, *(truth.cmp if truth is not None else _NAN2), truth.tilt if truth is not None else est.tilt,
+        float(fallen), *(truth.push_force[:2] if truth is not None else (0.0, 0.0)),
+        gains_version, lateness, *(step.group_output[k] for k in group_keys),
+    )
 
 
 class TelemetryRing:
@@ -93,11 +114,18 @@ def to_csv(columns: tuple[str, ...], rows: np.ndarray) -> str:
     return out.getvalue()
 
 
+def _with_nulls(rows: np.ndarray) -> list:
+    """Rows as lists of floats, NaN and inf as None (JSON's null)."""
+    out = rows.astype(object)
+    out[~np.isfinite(rows)] = None
+    return out.tolist()
+
+
 def to_json(columns: tuple[str, ...], rows: np.ndarray) -> dict:
     """Columns and rows, NaN/inf as null (JSON has no NaN). Vectorised: a poll of the last
     seconds must not hold the interpreter (and so the control loop) for milliseconds."""
     rows = np.asarray(rows, dtype=float)
-    return {"columns": list(columns), "rows": np.where(np.isfinite(rows), rows, None).tolist()}
+    return {"columns": list(columns), "rows": _with_nulls(rows)}
 
 
 def iter_json(columns: tuple[str, ...], rows: np.ndarray, rows_per_chunk: int = 10):
@@ -110,7 +138,7 @@ def iter_json(columns: tuple[str, ...], rows: np.ndarray, rows_per_chunk: int = 
     yield '{"columns":' + json.dumps(list(columns)) + ',"rows":['
     for start in range(0, len(rows), rows_per_chunk):
         chunk = rows[start:start + rows_per_chunk]
-        text = json.dumps(np.where(np.isfinite(chunk), chunk, None).tolist(), allow_nan=False)[1:-1]
+        text = json.dumps(_with_nulls(chunk), allow_nan=False)[1:-1]
         yield ("," if start else "") + text
     yield "]}"
 

@@ -105,7 +105,7 @@ class RateLimiter:
         now = self._clock()
         remaining = self._next - now
         if remaining > 0:
-            if self.reserve:
+            if self.reserve and self._sleep_until is not None:
                 if remaining > self.reserve:
                     self._sleep(remaining - self.reserve)  # lets the lock go
                 self._sleep_until(self._next)  # keeps it

@@ -50,7 +50,7 @@ class Trial:
     onset_s: float | None = None
     metrics: dict | None = None
     columns: list[str] = field(default_factory=list)
-    rows: list[list[float]] | None = None
+    rows: list[list[float | None]] | None = None
 
     def summary(self) -> dict[str, Any]:
         out = {"id": self.id, "label": self.label, "status": self.status, "seconds": self.seconds,
@@ -81,12 +81,13 @@ class TrialBook:
         self._running: Trial | None = None
         if self.dir is not None:
             (self.dir / "trials").mkdir(parents=True, exist_ok=True)
-            self._load()
+            self._load(self.dir)
         self._next_id = max(self._trials, default=0) + 1
 
     # -- called from any thread -------------------------------------------------------------------
 
-    def list(self) -> list[dict]:
+    def summaries(self) -> list[dict[str, Any]]:
+        """Every trial's summary, oldest first."""
         with self._lock:
             return [t.summary() for t in sorted(self._trials.values(), key=lambda t: t.id)]
 
@@ -194,8 +195,8 @@ class TrialBook:
             f.flush()
             os.fsync(f.fileno())
 
-    def _load(self) -> None:
-        path = self.dir / "trials.jsonl"
+    def _load(self, folder: Path) -> None:
+        path = folder / "trials.jsonl"
         if not path.is_file():
             return
         for line in path.read_text().splitlines():
@@ -213,7 +214,7 @@ class TrialBook:
                           strategies=rec.get("strategies", []), enabled=rec.get("controller") == "on",
                           feet_displacement_start=0.0, wall_time=rec.get("wall_time", 0.0), status=rec.get("status", "done"),
                           pushes=rec.get("pushes", []), onset_s=rec.get("onset_s"), metrics=metrics)
-            trace = self.dir / "trials" / rec.get("trace_file", f"{trial.id}.csv")
+            trace = folder / "trials" / rec.get("trace_file", f"{trial.id}.csv")
             if trace.is_file():
                 lines = trace.read_text().splitlines()
                 trial.columns = lines[0].split(",") if lines else []

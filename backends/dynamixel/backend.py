@@ -24,11 +24,12 @@ import math
 import struct
 import time
 from dataclasses import dataclass, field
+from types import ModuleType
 
 import numpy as np
 
 from backends.base import Backend, BackendError
-from backends.dynamixel.config import DynamixelConfig, dynamixel_config
+from backends.dynamixel.config import DynamixelConfig, ImuField, dynamixel_config
 from backends.dynamixel.control_table import describe_hardware_error, rad_to_ticks, signed, ticks_to_rad
 from controller.config import RobotConfig
 from controller.errors import PushlabError, SafetyError
@@ -40,7 +41,7 @@ CURRENT_UNIT_A = 0.00269
 """X-series Present Current unit [A per LSB] (2.69 mA)."""
 
 
-def _sdk():  # noqa: ANN202
+def _sdk() -> ModuleType:
     try:
         import dynamixel_sdk
     except ImportError as exc:  # pragma: no cover - a declared dependency
@@ -168,7 +169,7 @@ class DynamixelBackend(Backend):
                         item = s.model.item(f"position_{name}_gain")
                         self._write(s.id, item.address, item.size, int(gains[name]))
 
-    def _build_groups(self, sdk) -> None:  # noqa: ANN001
+    def _build_groups(self, sdk: ModuleType) -> None:
         ct = self._servos[0].model
         self._pos_item = ct.item("present_position")
         self._vel_item = ct.item("present_velocity")
@@ -231,10 +232,9 @@ class DynamixelBackend(Backend):
             raise BackendError("the Dynamixel backend is closed")
         now = time.monotonic()
         gap = None if self._last_step is None else now - self._last_step
-        late = gap is not None and gap > self.control_period_s + self.dx.watchdog_margin_s
         self._last_step = now
         t0 = time.perf_counter()
-        if late:
+        if gap is not None and gap > self.control_period_s + self.dx.watchdog_margin_s:
             self.stats.watchdog_trips += 1
             self.stats.last_error = (f"watchdog: {1000 * gap:.1f} ms since the last tick "
                                      f"(period {1000 * self.control_period_s:.0f} ms); pose held")
@@ -393,7 +393,7 @@ class DynamixelBackend(Backend):
             raise _CommError(f"IMU read failed: {self.ph.getTxRxResult(result)}")
         raw = bytes(data)
 
-        def field(f) -> np.ndarray:  # noqa: ANN001
+        def field(f: ImuField) -> np.ndarray:
             fmt = "<" + ("i" if f.size == 4 else "h") * f.count
             off = f.address - imu.start
             return np.array(struct.unpack(fmt, raw[off:off + f.size * f.count]), dtype=float) * f.scale

@@ -94,7 +94,7 @@ class Parser:
 
     def feed(self, data: bytes) -> list[Instruction]:
         self._buf += data
-        out = []
+        out: list[Instruction] = []
         while True:
             start = self._buf.find(HEADER)
             if start < 0:

@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from backends.base import PushRequest
+from backends.base import GroundTruth, PushRequest
 from backends.dynamixel.config import DynamixelConfig, ImuConfig, ServoConfig, dynamixel_config
 from backends.dynamixel.control_table import rad_to_ticks, ticks_to_rad
 from backends.dynamixel.protocol2 import (
@@ -45,6 +45,7 @@ from backends.dynamixel.protocol2 import (
     SYNC_READ,
     SYNC_WRITE,
     WRITE,
+    Instruction,
     Parser,
     crc16,
     status_packet,
@@ -197,7 +198,7 @@ class VirtualRobot:
         """Stop answering and hang up the line (as when the USB adapter is pulled)."""
         self.faults.gone = True
 
-    def ground_truth(self):  # noqa: ANN201
+    def ground_truth(self) -> GroundTruth:
         with self._sim_lock:
             return self.sim.ground_truth()
 
@@ -325,7 +326,7 @@ class VirtualRobot:
                 for r in replies:
                     self._send(r)
 
-    def _handle(self, ins) -> list[bytes]:  # noqa: ANN001, C901 - one branch per instruction
+    def _handle(self, ins: Instruction) -> list[bytes]:
         broadcast = ins.id == BROADCAST_ID
         if not ins.crc_ok:
             dev = self._device(ins.id)
@@ -333,7 +334,8 @@ class VirtualRobot:
         p = ins.params
         if ins.instruction == PING:
             devs = self._devices() if broadcast else [d for d in [self._device(ins.id)] if d is not None]
-            return [status_packet(d.id, self._error_byte(d), d.read(0, 2) + bytes([FIRMWARE])) for d in devs]
+            return [status_packet(d.id, self._error_byte(d), (d.read(0, 2) or bytes(2)) + bytes([FIRMWARE]))
+                    for d in devs]
         if ins.instruction == READ and not broadcast:
             dev = self._device(ins.id)
             if dev is None:
@@ -385,6 +387,7 @@ class VirtualRobot:
         packet = bytearray(b"\xff\xff\xfd\x00" + bytes([BROADCAST_ID, total & 0xFF, total >> 8, 0x55]))
         for i in present:
             dev = self._device(i)
+            assert dev is not None
             packet += bytes([self._error_byte(dev), i]) + (dev.read(addr, length) or bytes(length))
             crc = crc16(packet)
             packet += bytes([crc & 0xFF, crc >> 8])

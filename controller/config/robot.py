@@ -260,7 +260,7 @@ def parse_robot_config(data: Mapping[str, Any], *, base_dir: Path, config_path: 
         imu_site=need(imu, "site", str, f"{where}.imu"),
         push_body=need(push, "body", str, f"{where}.push"),
         push_site=push.get("site"),
-        push_point=tuple(float(v) for v in point) if point is not None else None,
+        push_point=(float(point[0]), float(point[1]), float(point[2])) if point is not None else None,
         control_period_s=period,
         physics_dt_s=physics_dt,
         rate_limit_rad_s=number(control, "rate_limit_rad_s", f"{where}.control", 6.0, lo=0.0, lo_open=True),

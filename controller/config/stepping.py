@@ -183,9 +183,10 @@ def parse_stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], fee
             if j in seen:
                 raise ConfigError(f"{where}.legs: {j!r} is in both legs")
             seen.add(j)
+    values: dict[str, Any] = {k: number(table, k, where, d, lo=lo, hi=hi) for k, (d, lo, hi) in numbers().items()}
     out = SteppingConfig(
         legs=tuple(tuple(leg) for leg in legs),
-        **{k: number(table, k, where, d, lo=lo, hi=hi) for k, (d, lo, hi) in numbers().items()},
+        **values,
         max_steps=whole(table, "max_steps", where, MAX_STEPS, lo=1, hi=MAX_STEPS),
         lateral_steps=bool(need(table, "lateral_steps", bool, where)) if "lateral_steps" in table else True,
         keyframes=_keyframes(table, "keyframes", where, ()),
@@ -199,8 +200,9 @@ def parse_stepping(table: Mapping[str, Any] | None, joints: tuple[str, ...], fee
     back_table = need(table, "backward", dict, where)
     back_numbers = numbers(backward=True)
     check_keys(back_table, {"keyframes", "keyframes_soft", *back_numbers}, back_where)
-    back = dataclasses.replace(out, **{k: number(back_table, k, back_where, getattr(out, k), lo=lo, hi=hi)
-                                       for k, (_, lo, hi) in back_numbers.items()},
+    back_values: dict[str, Any] = {k: number(back_table, k, back_where, getattr(out, k), lo=lo, hi=hi)
+                                   for k, (_, lo, hi) in back_numbers.items()}
+    back = dataclasses.replace(out, **back_values,
                                keyframes=_keyframes(back_table, "keyframes", back_where, out.keyframes),
                                keyframes_soft=_keyframes(back_table, "keyframes_soft", back_where, out.keyframes_soft))
     if back.max_backward_m <= 0.0:

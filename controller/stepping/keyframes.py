@@ -60,13 +60,14 @@ def blend_weight(profile: SteppingConfig, toward_m: float) -> float:
 def play(step: Step) -> tuple[dict[int, np.ndarray], float]:
     """The leg angles {foot: (6,)} for this tick of a keyframed step, interpolated from those at
     the trigger through the keyframes; and when the last keyframe is reached [s]."""
-    knots = step.knots
+    knots, q_from = step.knots, step.q_from
+    assert knots is not None and q_from is not None, "a keyframed step has its knots from the trigger on"
     u = step.t / step.profile.keyframe_s
     i = int(u)
     if i >= len(knots):
         q = knots[-1].copy()
     else:
-        a = step.q_from if i == 0 else knots[i - 1]
+        a = q_from if i == 0 else knots[i - 1]
         q = a + (u - i) * (knots[i] - a)
     step.q_leg = [q[0], q[1]]
     return {0: q[0], 1: q[1]}, len(knots) * step.profile.keyframe_s

@@ -37,14 +37,17 @@ def land(step: Step, geo: StanceGeometry, est: Estimate) -> tuple[dict[int, np.n
     form, which holds for feet apart as well as together)."""
     sc = step.profile
     ik = geo.ik
+    pelvis_from, cp_touchdown, upright, sole_rot = step.pelvis_from, step.cp_touchdown, step.upright, step.sole_rot
+    assert pelvis_from is not None and cp_touchdown is not None and upright is not None and sole_rot is not None, \
+        "a landing starts at a touch-down"
     tau = min(1.0, step.t / sc.landing_s)
     s = min_jerk(tau)
     a, b = step.feet_at
     mid = 0.5 * (a + b)
-    x = min(max(mid[0] + sc.landing_mix * (step.cp_touchdown[0] - mid[0]), min(a[0], b[0])), max(a[0], b[0]))
+    x = min(max(mid[0] + sc.landing_mix * (cp_touchdown[0] - mid[0]), min(a[0], b[0])), max(a[0], b[0]))
     goal = np.array([x, mid[1], geo.pelvis_height_over(step.feet_at, step.stance_z, np.array([x, mid[1]]),
-                                                       step.upright) - sc.landing_drop_m])
-    pelvis = step.pelvis_from + (goal - step.pelvis_from) * s
+                                                       upright) - sc.landing_drop_m])
+    pelvis = pelvis_from + (goal - pelvis_from) * s
     cp_goal = goal[:2] + geo.com_from_pelvis
     if balancing(step):
         push = -(sc.landing_kp * (est.cp - cp_goal) + sc.landing_kd * est.cp_rate)
@@ -52,8 +55,8 @@ def land(step: Step, geo: StanceGeometry, est: Estimate) -> tuple[dict[int, np.n
         pelvis[:2] += np.clip(push, -MAX_BALANCE_SHIFT_M, MAX_BALANCE_SHIFT_M)
     out = {}
     for f in range(2):
-        target = step.upright.T @ (step.feet_at[f] - pelvis)
-        step.q_leg[f], _ = ik.solve(f, step.q_leg[f], target, step.upright.T @ step.sole_rot, iterations=10)
+        target = upright.T @ (step.feet_at[f] - pelvis)
+        step.q_leg[f], _ = ik.solve(f, step.q_leg[f], target, upright.T @ sole_rot, iterations=10)
         out[f] = step.q_leg[f]
     return out, tau, cp_goal
 

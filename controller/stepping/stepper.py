@@ -115,6 +115,7 @@ class Stepper:
             # at once, from where the landing has got to.
             self._begin(est, anchors, q_measured, follow_up=True)
         step = self.step
+        assert step is not None, "a step is under way in every phase but idle"
         step.t += dt
         step.dt = dt
         if step.knots is not None:
@@ -122,7 +123,7 @@ class Stepper:
         if self.phase == Phase.SWING:
             legs, s = swing(step, self.geometry, est, anchors, q_measured, self._held_yaw(step, est.base_rotation),
                             self.config.rate_limit_rad_s)
-            self._publish(Phase.SWING, s)
+            self._publish(step, Phase.SWING, s)
             if s >= 1.0:
                 self.phase = Phase.LANDING
                 self.trigger.clear()
@@ -199,12 +200,12 @@ class Stepper:
         out, end = play(step)
         sc = step.profile
         if self.phase == Phase.SWING:
-            self._publish(Phase.SWING, min(1.0, step.t / sc.swing_time_s))
+            self._publish(step, Phase.SWING, min(1.0, step.t / sc.swing_time_s))
             if step.t >= sc.swing_time_s:
                 self.phase = Phase.LANDING
                 step.flat = False
             return out, None
-        self._publish(Phase.LANDING, min(1.0, step.t / end))
+        self._publish(step, Phase.LANDING, min(1.0, step.t / end))
         if not step.flat:
             r = self.geometry.foot_now(step.stance_foot, est, q_measured)[1]
             step.flat = step.t >= end and self.geometry.is_flat(step.stance_foot, r, FLAT_RAD)
@@ -223,7 +224,7 @@ class Stepper:
         out, tau, cp_goal = land(step, self.geometry, est)
         if self.phase == Phase.BALANCE:
             return out, None
-        self._publish(Phase.LANDING, tau)
+        self._publish(step, Phase.LANDING, tau)
         if tau < 1.0:
             return out, None
         self.trigger.clear()
@@ -243,8 +244,7 @@ class Stepper:
             q_new[idx] = step.q_leg[f]
         return q_new
 
-    def _publish(self, phase: Phase, progress: float) -> None:
-        step = self.step
+    def _publish(self, step: Step, phase: Phase, progress: float) -> None:
         f = step.swing_foot
         self.plan = StepPlan(phase=phase, swing_foot=f, start_xy=step.start.copy(), target_xy=step.target.copy(),
                              foot_polygon=self.geometry.foot_outline[f] + step.target, progress=float(progress),

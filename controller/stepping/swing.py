@@ -50,10 +50,11 @@ def swing(step: Step, geo: StanceGeometry, est: Estimate, anchors: np.ndarray, q
     sc = step.profile
     ik = geo.ik
     f, stance = step.swing_foot, step.stance_foot
-    if step.lift_from is None:
+    if step.lift_from is None or step.sole_rot is None:
         step.lift_from, step.sole_rot = geo.foot_now(f, est, q_measured)
         step.stance_z = float(geo.foot_now(stance, est, q_measured)[0][2])
         step.height_at_liftoff = min(geo.stand_height[stance], float(est.base_position[2]) - step.stance_z)
+    lift_from, sole_rot = step.lift_from, step.sole_rot
     tau = step.t / sc.swing_time_s
     if tau < REPLAN_UNTIL:
         step.target = plan_target(step, geo, est, anchors)
@@ -61,10 +62,10 @@ def swing(step: Step, geo: StanceGeometry, est: Estimate, anchors: np.ndarray, q
     pelvis, rot = est.base_position, est.base_rotation
     down = ramp(1.0 - sc.lower_fraction, 1.0, s)
     height = sc.step_height_m * min(ramp(0.0, sc.lift_fraction, s), 1.0 - down) - SINK_PER_SWING_M * s
-    across = step.target + geo.body_offset[f][:2] - step.lift_from[:2]
-    goal = step.lift_from + np.array([across[0] * ramp(sc.travel_start, 1.0, s), across[1] * min_jerk(s), height])
+    across = step.target + geo.body_offset[f][:2] - lift_from[:2]
+    goal = lift_from + np.array([across[0] * ramp(sc.travel_start, 1.0, s), across[1] * min_jerk(s), height])
     goal = geo.within_reach(f, goal, pelvis, rot)
-    sole = step.sole_rot
+    sole = sole_rot
     if sc.swing_pitch_rad:
         # Toe down on the way back (heel up), toe up on the way forward, flat again at
         # touch-down: a lagging ankle leaves the trailing edge of the sole on the floor.
@@ -87,6 +88,6 @@ def swing(step: Step, geo: StanceGeometry, est: Estimate, anchors: np.ndarray, q
     # Sunk below the plan (the push carries the pelvis forward and down): up to sink_m of it
     # is let be, not pushed back up; lower hips let the swing foot reach further.
     at[2] = planned + min(max(float(at[2]) - planned, 0.0), sc.sink_m)
-    step.q_leg[stance], _ = ik.solve(stance, step.q_leg[stance], upright.T @ at, upright.T @ step.sole_rot,
+    step.q_leg[stance], _ = ik.solve(stance, step.q_leg[stance], upright.T @ at, upright.T @ sole_rot,
                                      iterations=10)
     return {f: step.q_leg[f], stance: step.q_leg[stance]}, s

@@ -103,15 +103,15 @@ def tuning(request: Request, study: str | None = None) -> dict:
         complete = [t for t in s.trials if t.state == optuna.trial.TrialState.COMPLETE]
         best_so_far, best = [], -math.inf
         for t in complete:
-            best = max(best, float(t.value))
+            best = max(best, float(t.value or 0.0))
             best_so_far.append(round(best, 4))
         entry = {"study": name, "trials": len(s.trials), "complete": len(complete),
                  "running": sum(t.state == optuna.trial.TrialState.RUNNING for t in s.trials),
                  "best_so_far": best_so_far,
-                 "values": [round(float(t.value), 4) for t in complete]}
+                 "values": [round(float(t.value or 0.0), 4) for t in complete]}
         if complete:
             bt = s.best_trial
-            entry.update(best_value=round(float(bt.value), 4), best_trial=bt.number, best_params=bt.params,
+            entry.update(best_value=round(float(bt.value or 0.0), 4), best_trial=bt.number, best_params=bt.params,
                          preset=f"tuned-{name}")
         out.append(entry)
     return {"storage": url, "studies": out}

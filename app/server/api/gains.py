@@ -9,6 +9,7 @@ from pydantic import Field
 
 from app.server.api.deps import RuntimeDep, TokenDep, run_command
 from app.server.api.models import GroupGainsIn, Strict
+from app.server.runtime import Runtime
 from controller.config import RobotConfig
 from controller.errors import ConfigError
 from controller.gains import Gains
@@ -16,7 +17,7 @@ from controller.gains import Gains
 router = APIRouter(prefix="/api/gains", tags=["gains"])
 
 
-def gains_view(runtime) -> dict:  # noqa: ANN001
+def gains_view(runtime: Runtime) -> dict:
     config = runtime.config
     return {
         "version": runtime.gains_version,

@@ -56,6 +56,7 @@ class BallIn(Strict):
 
 
 StrategyName = Literal["ankle", "hip", "arm", "step"]
+PAPER_STRATEGIES: tuple[StrategyName, ...] = ("ankle", "hip", "arm")
 """The paper's three and our stepping strategy (experimental)."""
 
 
@@ -75,7 +76,7 @@ class ExperimentIn(Strict):
     push: PushIn | None = None
     ball: BallIn | None = None
     controller: bool = True
-    strategies: list[StrategyName] = Field(default_factory=lambda: ["ankle", "hip", "arm"], max_length=4)
+    strategies: list[StrategyName] = Field(default_factory=lambda: list(PAPER_STRATEGIES), max_length=4)
     gains: dict[str, GroupGainsIn] | None = Field(None, description="whole set; the live gains when omitted")
     seconds: float = Field(4.0, ge=1.0, le=30, allow_inf_nan=False)
 

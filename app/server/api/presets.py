@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TypeVar
+
 from fastapi import APIRouter, HTTPException, Request, status
 
 from app.server.api.deps import PresetsDep, RuntimeDep, TokenDep, run_command
@@ -13,7 +16,10 @@ from controller.gains import Gains
 router = APIRouter(prefix="/api/presets", tags=["presets"])
 
 
-def _check(fn):  # noqa: ANN001, ANN202
+T = TypeVar("T")
+
+
+def _check(fn: Callable[[], T]) -> T:
     try:
         return fn()
     except PresetNotFound as exc:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Query, Request, Response
 
 from app.server.api.deps import RuntimeDep
+from controller.config import RobotConfig
 from controller.limits import capture_limits
 
 router = APIRouter(prefix="/api", tags=["status"])
@@ -35,7 +36,7 @@ def loop(runtime: RuntimeDep, seconds: float = Query(10.0, gt=0, le=20)) -> dict
     return {"seconds": seconds, **runtime.loop_stats(ticks).__dict__}
 
 
-def _stepping_view(config) -> dict | None:  # noqa: ANN001
+def _stepping_view(config: RobotConfig) -> dict | None:
     """Where the stepping strategy may put a foot, and which file's profile it runs."""
     sc = config.stepping
     if sc is None:
@@ -49,10 +50,10 @@ def _stepping_view(config) -> dict | None:  # noqa: ANN001
 
 
 @router.get("/robot")
-def robot(runtime: RuntimeDep) -> dict:
+def robot(request: Request, runtime: RuntimeDep) -> dict:
     """Name, joints (limits, nominal), joint groups (signs, gain bounds), foot polygon, capture limits."""
     config, rm = runtime.config, runtime.rm
-    cached = getattr(runtime, "_robot_view", None)
+    cached = getattr(request.app.state, "robot_view", None)
     if cached is None:
         limits = capture_limits(config, rm)
         cached = {
@@ -71,7 +72,7 @@ def robot(runtime: RuntimeDep) -> dict:
             "capture_limits": limits.to_dict(),
             "stepping": _stepping_view(config),
         }
-        runtime._robot_view = cached  # noqa: SLF001 - computed once
+        request.app.state.robot_view = cached  # computed once per server
     return cached
 
 
@@ -88,4 +89,4 @@ async def state(runtime: RuntimeDep) -> Response:
 @router.get("/events")
 def events(runtime: RuntimeDep, since: float = Query(0.0, allow_inf_nan=False)) -> list[dict]:
     """Falls, sensor faults, simulation resets, halts and backend switches (newest last)."""
-    return [e for e in list(runtime.events) if e["wall_time"] > since]
+    return [e for e in runtime.events if e["wall_time"] > since]

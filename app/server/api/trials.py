@@ -18,7 +18,7 @@ async def start_trial(runtime: RuntimeDep, body: TrialIn) -> dict:
 
 @router.get("")
 def list_trials(runtime: RuntimeDep) -> list[dict]:
-    return runtime.trials.list()
+    return runtime.trials.summaries()
 
 
 @router.get("/{trial_id}")

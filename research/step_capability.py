@@ -14,14 +14,14 @@ step, and for the arms throughout, the paper's controller (ankle, hip, arms) run
 The step starts ``delay`` ticks after the push begins, to ``dx`` ahead (``dy`` out) of the
 swing foot. This is the experiment that showed what one step can do; the stepping strategy
 (``controller/stepping.py``) is the same swing closed loop (the estimator, encoders and IMU,
-its own trigger), and ``examples/tune_stepping.py`` searches its profile. The stored
+its own trigger), and ``python -m research.tune_stepping`` searches its profile. The stored
 parameter sets were found with ``--search`` (Optuna, TPE); with them::
 
-    python examples/step_capability.py            # every stored set at its impulses
-    python examples/step_capability.py --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml
-    python examples/step_capability.py --set fwd_2.4 --impulses 2.4 --trace
-    python examples/step_capability.py --search 300 --impulses 2.4,2.6 [--direction 180] [--seed 0]
-    python examples/step_capability.py --set fwd_2.2 --direction 180 --strategies ankle,arm --trace
+    python -m research.step_capability            # every stored set at its impulses
+    python -m research.step_capability --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml
+    python -m research.step_capability --set fwd_2.4 --impulses 2.4 --trace
+    python -m research.step_capability --search 300 --impulses 2.4,2.6 [--direction 180] [--seed 0]
+    python -m research.step_capability --set fwd_2.2 --direction 180 --strategies ankle,arm --trace
 
 ``--strategies`` picks the balance strategies that run before and beside the step (without
 ``hip`` the torso is not bowed with the push). Prints, per run, whether the robot stood
@@ -34,18 +34,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from backends.base import Command, PushRequest  # noqa: E402
-from backends.mujoco_backend import MuJoCoBackend  # noqa: E402
-from controller.balance import BalanceController, CommandLimiter  # noqa: E402
-from controller.stepping import LegIK, min_jerk, ramp  # noqa: E402
-from robots import resolve_robot  # noqa: E402
+from backends.base import Command, PushRequest
+from backends.mujoco_backend import MuJoCoBackend
+from controller.balance import BalanceController, CommandLimiter
+from controller.stepping import LegIK, min_jerk, ramp
+from robots import resolve_robot
 
 # Found by --search (0.1 s pushes forward), per robot, each with the impulses it is shown at.
 # Times are fractions of the swing T [s]; lengths in metres; angles in rad.
@@ -79,7 +75,7 @@ PUSH_TICK = 50
 TICKS = 300
 
 
-def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool = False,  # noqa: ANN001
+def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool = False,
         strategies: str = "ankle,hip,arm") -> dict:
     """One push and one step with parameters ``p``; the outcome as a dict."""
     backend = MuJoCoBackend(config)
@@ -95,10 +91,10 @@ def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool
     limiter.reset(obs.q)
     phase, landed, triggered_at = "stand", None, None
 
-    def pose():  # noqa: ANN202 - the pelvis position and rotation the step works with
+    def pose():  # the pelvis position and rotation the step works with
         return d.xpos[root].copy(), d.xmat[root].reshape(3, 3).copy()
 
-    def foot(f: int):  # noqa: ANN202 - a foot body's position and rotation
+    def foot(f: int):  # a foot body's position and rotation
         return d.xpos[feet[f]].copy(), d.xmat[feet[f]].reshape(3, 3).copy()
 
     for k in range(TICKS):
@@ -154,7 +150,7 @@ def run(config, impulse: float, p: dict, direction_deg: float = 0.0, trace: bool
     return {"stood": True, "fell_after_s": None, "landed": landed, "step_at": triggered_at}
 
 
-def search(config, impulses: list[float], direction_deg: float, trials: int, seed: int,  # noqa: ANN001
+def search(config, impulses: list[float], direction_deg: float, trials: int, seed: int,
            strategies: str = "ankle,hip,arm") -> None:
     import optuna
 

@@ -18,9 +18,9 @@ first stayed zero, the clearance it had at the end of the lift, whether the robo
 (it need not: nothing balances it), and how far the lift bends the knee from the nominal
 pose, and how long that takes at the configured servo speed::
 
-    python examples/single_support.py --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml --shift-s 0
-    python examples/single_support.py --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml --lift-s 0.4
-    python examples/single_support.py --shift-s 0          # surena_mini
+    python -m research.single_support --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml --shift-s 0
+    python -m research.single_support --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml --lift-s 0.4
+    python -m research.single_support --shift-s 0          # surena_mini
 
 A 3 cm lift in 0.2 s, the time a step has, without a shift: the OP3 model's swing sole is
 1.1 mm clear at the end of it, ``surena_mini``'s 15.4 mm (README, "Stepping").
@@ -31,18 +31,15 @@ from __future__ import annotations
 import argparse
 import copy
 import sys
-from pathlib import Path
 
 import mujoco
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from backends.base import Command  # noqa: E402
-from backends.mujoco_backend import MuJoCoBackend  # noqa: E402
-from controller.balance import CommandLimiter  # noqa: E402
-from controller.stepping import LegIK, min_jerk  # noqa: E402
-from robots import resolve_robot  # noqa: E402
+from backends.base import Command
+from backends.mujoco_backend import MuJoCoBackend
+from controller.balance import CommandLimiter
+from controller.stepping import LegIK, min_jerk
+from robots import resolve_robot
 
 
 def foot_loads(model: mujoco.MjModel, state: mujoco.MjData, bodies: list[int]) -> list[float]:
@@ -64,7 +61,7 @@ def foot_loads(model: mujoco.MjModel, state: mujoco.MjData, bodies: list[int]) -
     return loads
 
 
-def run(config, shift_s: float, shift_share: float, lift_s: float, height: float, hold_s: float,  # noqa: ANN001
+def run(config, shift_s: float, shift_share: float, lift_s: float, height: float, hold_s: float,
         quiet: bool = False) -> dict:
     """One weight shift and lift; the outcome as a dict."""
     backend = MuJoCoBackend(config)

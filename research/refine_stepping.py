@@ -15,9 +15,9 @@ limits``, score 2), one that stood unsettled 0.3, one that fell up to 0.2 by how
 lasted. ``--realism-impulses`` adds pushes with a typical robot's imperfections (seeds 1
 and 2) and the ``--gains`` a real robot would run, 1.5 each.
 
-    python examples/refine_stepping.py --backward --start START --iterations 30 \
+    python -m research.refine_stepping --backward --start START --iterations 30 \
         --impulses 1.7,1.8,1.95,2.1,2.2,2.25,2.3,2.35 --limit 2.21
-    python examples/refine_stepping.py --backward --stepping robots/surena_mini/stepping-sim.toml \
+    python -m research.refine_stepping --backward --stepping robots/surena_mini/stepping-sim.toml \
         --iterations 30 --realism-impulses 1.4,1.6,1.8 --gains robots/surena_mini/gains-hardware.toml
 
 ``--start``: KEY=VALUE,... over the robot's own profile (or a file holding that line);
@@ -31,20 +31,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import random
-import sys
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from tune_stepping import profile  # noqa: E402 - the stepping values over a robot's, as tune_stepping lays them
-
-from app.lab.pushtest import PushTestSpec, run_push_test  # noqa: E402
-from backends.base import PushRequest  # noqa: E402
-from backends.mujoco_backend import Realism  # noqa: E402
-from controller.gains import Gains  # noqa: E402
-from robots import resolve_robot  # noqa: E402
+from app.lab.pushtest import PushTestResult, PushTestSpec, run_push_test
+from backends.base import PushRequest
+from backends.mujoco_backend import Realism
+from controller.gains import Gains
+from research.tune_stepping import profile
+from robots import resolve_robot
 
 SPACE = {  # key: (low, high), widened to take in the start; a step changes a key by a tenth of it (Gaussian)
     "max_backward_m": (0.12, 0.26), "max_forward_m": (0.08, 0.26), "landing_lean_rad": (-0.8, -0.1),
@@ -71,10 +67,10 @@ class Job:
     gains: dict | None
 
 
-def _points(r: dict) -> float:
-    if r["recovered"]:
+def _points(r: PushTestResult) -> float:
+    if r.recovered:
         return 1.0
-    return 0.3 if r["fell_at_s"] is None else 0.2 * min(1.0, (r["fell_at_s"] - 0.5) / 2.0)
+    return 0.3 if r.fell_at_s is None else 0.2 * min(1.0, (r.fell_at_s - 0.5) / 2.0)
 
 
 def score(job: Job, params: dict) -> tuple[float, str]:
@@ -87,9 +83,9 @@ def score(job: Job, params: dict) -> tuple[float, str]:
         for extra, ticks in PERTURBATIONS:
             r = run_push_test(config, PushTestSpec(
                 push=PushRequest(impulse=j + extra, duration=0.1, direction_deg=job.direction), strategies=STEP,
-                realism=Realism(encoder_ticks=ticks) if ticks else None))
+                realism=Realism(encoder_ticks=ticks) if ticks else Realism()))
             total += weight * _points(r)
-            mark += "1" if r["recovered"] else "0"
+            mark += "1" if r.recovered else "0"
         marks.append(mark)
     if job.realism_impulses:
         gains = Gains.from_dict(config, job.gains) if job.gains else None
@@ -100,7 +96,7 @@ def score(job: Job, params: dict) -> tuple[float, str]:
                     push=PushRequest(impulse=j, duration=0.1, direction_deg=job.direction), strategies=STEP,
                     gains=gains, realism=Realism.typical(seed=seed)))
                 total += 1.5 * _points(r)
-                mark += "1" if r["recovered"] else "0"
+                mark += "1" if r.recovered else "0"
         marks.append(mark)
     return total, " ".join(marks)
 

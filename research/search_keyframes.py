@@ -10,16 +10,16 @@ leg angles by the leg IK. This searches the rows with CMA-ES (the ``cmaes`` pack
 
 Every candidate is the stepping strategy as ``pushlab push-test --strategies
 ankle,hip,arm,step`` runs it (the estimator, encoders and IMU, the strategy's own trigger), on
-0.1 s pushes in one direction, scored as ``examples/tune_stepping.py`` scores them (3 per push
+0.1 s pushes in one direction, scored as ``python -m research.tune_stepping`` scores them (3 per push
 recovered, 1 for one that stood but did not settle, the time it lasted out of 4 s for one that
 fell; pushes the controller recovers without a step count double)::
 
-    python examples/search_keyframes.py --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml \\
+    python -m research.search_keyframes --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml \\
         --impulses 1.2,1.5,1.8,2.1,2.2 --generations 40 --workers 2 --start robots/robotis_op3/robot.toml
 
 A push forward (``--direction`` 0) searches the ``[stepping]`` profile instead. ``--start``
 takes the search's mean from a file with a ``[stepping.backward]`` (or ``[stepping]``) table
-that has keyframes (7 rows), or from the JSON ``--out`` or ``examples/free_step.py`` writes. Prints the best as
+that has keyframes (7 rows), or from the JSON ``--out`` or ``python -m research.free_step`` writes. Prints the best as
 ``[stepping.backward]`` TOML lines, and writes it to ``--out`` after each generation.
 """
 
@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
@@ -36,13 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from tune_stepping import outcome, profile, recovers_without_a_step  # noqa: E402
-
-from controller.config import KEYFRAME_BOUNDS, KEYFRAME_COLUMNS  # noqa: E402
-from robots import resolve_robot  # noqa: E402
+from controller.config import KEYFRAME_BOUNDS, KEYFRAME_COLUMNS
+from research.tune_stepping import outcome, profile, recovers_without_a_step
+from robots import resolve_robot
 
 ROWS = 7
 SCALE = np.array([0.03, 0.02, 0.15, 0.15, 0.05, 0.02, 0.2])  # per column: one unit of the search
@@ -171,7 +166,7 @@ def main() -> int:
 
 def _read(path: str, back: bool = True) -> dict:
     """The ``[stepping.backward]`` (``back``) or ``[stepping]`` values of a TOML file, or those of
-    a JSON file ``--out`` or ``examples/free_step.py`` wrote."""
+    a JSON file ``--out`` or ``python -m research.free_step`` wrote."""
     text = Path(path).read_text()
     if path.endswith(".json"):
         data = json.loads(text)

@@ -1,6 +1,6 @@
 """What holding or handing over Python's interpreter lock costs the control thread.
 
-    python examples/interpreter_lock.py
+    python -m research.interpreter_lock
 
 1. ``mj_step`` per call with one other busy Python thread: through the ``mujoco`` bindings
    (which release the lock around every call, so each call waits to get it back) and through
@@ -15,20 +15,17 @@ import json
 import sys
 import threading
 import time
-from pathlib import Path
 
 import mujoco
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from app.server.telemetry import iter_json, to_json  # noqa: E402
-from backends.mujoco_backend import MuJoCoBackend  # noqa: E402
-from controller.mjcalls import MjCalls  # noqa: E402
-from robots import resolve_robot  # noqa: E402
+from app.server.telemetry import iter_json, to_json
+from backends.mujoco_backend import MuJoCoBackend
+from controller.mjcalls import MjCalls
+from robots import resolve_robot
 
 
-def per_call_us(fn, n: int = 2000) -> float:  # noqa: ANN001
+def per_call_us(fn, n: int = 2000) -> float:
     t0 = time.perf_counter()
     for _ in range(n):
         fn()

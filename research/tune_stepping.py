@@ -7,8 +7,8 @@ the time it lasted (out of 4 s) for one that fell; each push once in the perfect
 and once with a typical robot's imperfections (``--no-realism``: only the first). Pushes the controller recovers without a
 step count double: a step must not lose what ankle, hip and arms already save.
 
-    python examples/tune_stepping.py --trials 400 --workers 2 --impulses 1.6,1.9,2.1,2.3,2.5
-    python examples/tune_stepping.py --backward --trials 600 --workers 2 --impulses 1.6,1.8,2.0,2.2,2.4
+    python -m research.tune_stepping --trials 400 --workers 2 --impulses 1.6,1.9,2.1,2.3,2.5
+    python -m research.tune_stepping --backward --trials 600 --workers 2 --impulses 1.6,1.8,2.0,2.2,2.4
 
 (``--backward``: the ``[stepping.backward]`` profile, on pushes back, the forward one fixed.)
 
@@ -22,15 +22,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import multiprocessing as mp
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from app.lab.pushtest import PushTestSpec, run_push_test  # noqa: E402
-from backends.base import PushRequest  # noqa: E402
-from backends.mujoco_backend import Realism  # noqa: E402
-from robots import resolve_robot  # noqa: E402
+from app.lab.pushtest import PushTestSpec, run_push_test
+from backends.base import PushRequest
+from backends.mujoco_backend import Realism
+from robots import resolve_robot
 
 SPACE = {  # [stepping] key: (low, high)
     "swing_time_s": (0.18, 0.34), "step_height_m": (0.015, 0.06), "lift_fraction": (0.1, 0.6),
@@ -60,24 +56,24 @@ def space(args: argparse.Namespace) -> dict:
     return {**SPACE, "max_backward_m": (0.05, 0.2)} if args.back_impulses else SPACE
 
 
-def outcome(config, impulse: float, direction: float, realism: Realism | None = None) -> tuple[float, str]:  # noqa: ANN001
+def outcome(config, impulse: float, direction: float, realism: Realism | None = None) -> tuple[float, str]:
     r = run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1, direction_deg=direction),
                                            strategies=STEP, realism=realism or Realism()))
-    if r["recovered"]:
-        return 3.0, f"recovered ({r['steps']} step{'s' if r['steps'] != 1 else ''})"
-    if r["fell_at_s"] is None:
+    if r.recovered:
+        return 3.0, f"recovered ({r.steps} step{'s' if r.steps != 1 else ''})"
+    if r.fell_at_s is None:
         return 1.0, "stood, not settled"
-    return r["fell_at_s"] / 4.0, f"fell at {r['fell_at_s']:.2f} s"
+    return r.fell_at_s / 4.0, f"fell at {r.fell_at_s:.2f} s"
 
 
-def recovers_without_a_step(config, impulse: float, direction: float) -> bool:  # noqa: ANN001
+def recovers_without_a_step(config, impulse: float, direction: float) -> bool:
     """Whether the paper's controller (ankle, hip, arms) recovers this 0.1 s push: a push a step
     must not lose, which the scores count double."""
     return bool(run_push_test(config, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1,
-                                                                    direction_deg=direction)))["recovered"])
+                                                                    direction_deg=direction))).recovered)
 
 
-def profile(base, params: dict, backward: bool = False):  # noqa: ANN001, ANN201 - the configuration with these values
+def profile(base, params: dict, backward: bool = False):  # the configuration with these values
     """``base`` with these ``[stepping]`` values, or (``backward``) these ``[stepping.backward]`` ones."""
     sc = base.stepping
     if not backward:

@@ -1,6 +1,6 @@
 """Can any motion save the robot? An open-loop search over leg motions, from the push's onset.
 
-``examples/step_capability.py`` asks whether a *planned swing* can save a push; on the OP3
+``python -m research.step_capability`` asks whether a *planned swing* can save a push; on the OP3
 no planned step back could (README, "Stepping"). This asks more freely: from the tick the
 push starts (``--delay`` ticks later), the legs play keyframes every 80 ms (the rows of
 ``keyframes`` in ``[stepping.backward]``: a pelvis pose and a swing foot pose relative to the
@@ -10,14 +10,14 @@ pose is held. CMA-ES (``pip install cmaes``) searches the rows for the longest s
 (2.5 s and up is standing; more the slower the CoM then). The servos get the joint-limit
 and rate clamp of the product::
 
-    python examples/free_step.py --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml \\
+    python -m research.free_step --robot robotis_op3 --model ../shared/robots/robotis_op3/scene.xml \\
         --impulses 2.15 --generations 300 --seed 1
 
 That run stands the 2.15 N*s push back it searched (from generation 235, 2.5 min on two
 cores), past the 2.09 N*s ankle+hip+arms limit of ``pushlab limits``; a motion searched at
 one impulse is narrow (2.1 and 2.2 fall). The first form of this script, which also moved
 the shoulders, found in the same run rows that stand every push back of 1.9-2.2 N*s; those
-rows started ``examples/search_keyframes.py``, which fits them to the stepping strategy's
+rows started ``python -m research.search_keyframes``, which fits them to the stepping strategy's
 own trigger and estimator (README, "The OP3's keyframed steps"). ``--show FILE`` replays a result
 at a set of impulses (``--delay`` ticks after the push's onset).
 """
@@ -27,23 +27,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from search_keyframes import BOUNDS, ROWS, SCALE  # noqa: E402  (the same rows, the same units)
-
-from backends.base import Command, PushRequest  # noqa: E402
-from backends.mujoco_backend import MuJoCoBackend  # noqa: E402
-from controller.balance import CommandLimiter  # noqa: E402
-from controller.stepping import Stepper  # noqa: E402
-from robots import resolve_robot  # noqa: E402
+from backends.base import Command, PushRequest
+from backends.mujoco_backend import MuJoCoBackend
+from controller.balance import CommandLimiter
+from controller.stepping import Stepper
+from research.search_keyframes import BOUNDS, ROWS, SCALE
+from robots import resolve_robot
 
 KEYFRAME_S = 0.08
 _WORKER: dict = {}
