@@ -55,17 +55,34 @@ def test_rate_limiter_does_not_burst_after_a_late_tick():
 
 def test_rate_limiter_with_a_lock_reserve_never_starts_a_tick_early():
     """With a reserve the limiter wakes early and waits out the rest holding the interpreter
-    lock; each tick must still start at or after its deadline, one period apart."""
-    import time
+    lock: on its own clock (injected, with sleeps that overrun as a busy machine's do) every
+    tick starts at or after its deadline, on time ones one period apart, and a late one starts
+    the schedule afresh instead of bursting."""
+    import random
 
-    lim = RateLimiter(0.01, reserve=0.002)
-    assert lim.reserve == 0.002  # Linux: the locked sleep is available
-    deadline = lim._next
-    for _ in range(20):
-        lim.sleep()
-        assert time.perf_counter() >= deadline
-        deadline += 0.01
-    assert lim._next == pytest.approx(deadline)
+    rng = random.Random(1)
+    now = [0.0]
+
+    def sleep(dt: float) -> None:  # wakes up to 3 ms late
+        now[0] += dt + rng.uniform(0.0, 0.003)
+
+    def sleep_until(t: float) -> None:  # holds the lock: wakes on time, or at once if past
+        now[0] = max(now[0], t)
+
+    lim = RateLimiter(0.01, clock=lambda: now[0], sleep=sleep, reserve=0.002, sleep_until=sleep_until)
+    assert lim.reserve == 0.002
+    starts = []
+    for k in range(200):
+        if k % 50 == 49:
+            now[0] += 0.015  # a tick whose work overran the period
+        deadline = lim._next
+        lateness = lim.sleep()
+        starts.append(now[0])
+        assert now[0] >= deadline - 1e-12, k  # never early
+        assert lateness == pytest.approx(max(0.0, now[0] - deadline), abs=1e-12)  # and says how late
+    # The four overruns are late ticks; the sleeps' jitter (under 1 ms past the 2 ms reserve) is not.
+    assert lim.late_ticks == 4
+    assert min(b - a for a, b in zip(starts, starts[1:], strict=False)) >= 0.01 - 0.001 - 1e-12  # no burst
 
 
 def test_health_robot_state(server):

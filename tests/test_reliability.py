@@ -239,3 +239,46 @@ def test_sigkill_loses_nothing_and_a_restart_comes_back(tmp_path):
         assert c.get("/api/recordings/..%2Fsecret.csv").status_code == 404
     finally:
         stop(proc)
+
+
+def test_the_live_recording_downloads_whole_while_it_is_written(tmp_path):
+    """Ten downloads of the recording the server is appending to: each body is whole rows of
+    the header's columns, exactly as long as its Content-Length says, and later ones are longer."""
+    proc, base = start_server(tmp_path)
+    try:
+        c = httpx.Client(base_url=base, timeout=10)
+        name = wait_until(lambda: (r := c.get("/api/recordings").json()) and r[-1]["bytes"] > 0 and r[-1]["name"])
+        sizes = []
+        for _ in range(10):
+            r = c.get(f"/api/recordings/{name}")
+            assert r.status_code == 200
+            body = r.content
+            assert int(r.headers["content-length"]) == len(body)
+            assert body.endswith(b"\n")
+            lines = body.decode().splitlines()
+            width = len(lines[0].split(","))
+            assert lines[0].startswith("t,") and all(len(ln.split(",")) == width for ln in lines[1:])
+            assert all(np.isfinite(float(ln.split(",")[0])) for ln in lines[1:])
+            sizes.append(len(body))
+            time.sleep(0.25)  # the recorder appends every 0.1 s
+        assert sizes == sorted(sizes) and sizes[-1] > sizes[0]
+    finally:
+        stop(proc)
+
+
+def test_a_second_server_on_one_data_directory_is_refused(tmp_path):
+    """Two servers on one data directory would append to each other's files: the second one
+    is refused with a message that names the first one's process, and exits with code 2."""
+    import subprocess
+    import sys
+
+    from support import REPO
+
+    proc, _ = start_server(tmp_path)
+    try:
+        second = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--no-browser-ui", "--port", "0",
+                                 "--data-dir", str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=REPO)
+        assert second.returncode == 2, second.stderr
+        assert f"is in use by pushlab serve (pid {proc.pid})" in second.stderr
+    finally:
+        stop(proc)

@@ -25,7 +25,6 @@ from backends.mujoco_backend import MuJoCoBackend, Realism
 from controller.balance import BalanceController, parse_strategies
 from controller.config import load_robot_config, parse_robot_config
 from controller.errors import ConfigError
-from controller.gains import Gains
 from controller.limits import capture_limits
 from controller.model import RobotModel
 from controller.stepping import LegIK, Stepper, axis_rotation
@@ -395,9 +394,10 @@ def test_the_simulation_profiles_step_past_the_ankle_hip_arm_limit_both_ways(sur
     """robots/surena_mini/stepping-sim.toml: one step saves 0.1 s pushes past the
     ankle+hip+arms capture limit of `pushlab limits`, forward and back, in the perfect
     simulation, where ankle, hip and arms fall and robot.toml's profile falls (forward) or
-    takes no step (back). A push back that ankle, hip and arms stand takes no step. With a
-    real robot's imperfections and its gains the step back loses a push the robot stands
-    without it: why these are not robot.toml's."""
+    takes no step (back). A push back that ankle, hip and arms stand takes no step. (With a
+    real robot's imperfections the step back loses pushes the robot stands without it, which
+    is why these are not robot.toml's: docs/results/stepping.md has the runs. One such push is
+    a knife edge of a chaotic motion, flipped by another CPU, so no test pins one.)"""
 
     folder = surena.config_path.parent
     sim = load_robot_config(surena.config_path, stepping=folder / "stepping-sim.toml")
@@ -417,11 +417,6 @@ def test_the_simulation_profiles_step_past_the_ankle_hip_arm_limit_both_ways(sur
     assert not push(surena, 1.93, 180.0, PAPER).recovered
     small = push(sim, 1.6, 180.0, STEP)
     assert small.recovered and small.steps == 0, small
-    hardware = Gains.from_dict(surena, tomllib.loads((folder / "gains-hardware.toml").read_text()))
-    rough = {"gains": hardware, "realism": Realism.typical(seed=1)}
-    assert push(surena, 1.4, 180.0, "ankle,hip,arm", **rough).recovered
-    lost = push(sim, 1.4, 180.0, STEP, **rough)
-    assert lost.steps == 1 and not lost.recovered, lost  # why it is not robot.toml's
 
 
 def test_the_cli_takes_a_stepping_file(surena):

@@ -20,6 +20,8 @@ def bench(args: argparse.Namespace) -> int:
         dashboard = why_not is None
         if why_not is not None:
             results["dashboard_skipped"] = why_not
+    if args.soak is not None and args.what != "server":
+        raise UsageError("--soak is for pushlab bench server")
     if args.what == "bus":
         results["bus"] = bench_bus(robot_from_args(args))
         print(json.dumps(results, indent=2) if args.json else format_bus(results["bus"]))
@@ -34,8 +36,9 @@ def bench(args: argparse.Namespace) -> int:
             results["server_alone"] = bench_server(seconds=args.seconds, clients=0, rate=0, robot_args=robot_args)
             if not args.json:
                 print(format_server(results["server_alone"]), flush=True)
-        results["server"] = bench_server(seconds=args.seconds, clients=args.clients, rate=args.rate,
-                                         robot_args=robot_args, slow_client=args.slow_client, dashboard=dashboard)
+        results["server"] = bench_server(seconds=args.soak or args.seconds, clients=args.clients, rate=args.rate,
+                                         robot_args=robot_args, slow_client=args.slow_client, dashboard=dashboard,
+                                         soak=args.soak is not None)
         if not args.json:
             print(format_server(results["server"]))
     if args.json:

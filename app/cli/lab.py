@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from app.cli.args import load_gains_file, realism_from_args, robot_from_args
@@ -106,11 +105,14 @@ def sweep(args: argparse.Namespace) -> int:
             pushes = [(float(d), float(j), float(t)) for d, j, t in (p.split(":") for p in args.pushes.split(","))]
         except ValueError:
             raise UsageError("--pushes expects DIRECTION:IMPULSE:DURATION,...") from None
-        results = random_search(config, args.plane, pushes, samples=args.random, seed=args.seed,
-                                log=lambda m: print(m, file=sys.stderr))
+        with Progress("random search") as progress:
+            results = random_search(config, args.plane, pushes, samples=args.random, seed=args.seed,
+                                    log=progress.log, progress=progress)
         print(json.dumps(results[:5], indent=2))
         return 0
-    gains = run_sweep(config, args.plane, default_grid(), tolerance=args.tolerance)
+    with Progress("sweep") as progress:
+        gains = run_sweep(config, args.plane, default_grid(), tolerance=args.tolerance, log=progress.log,
+                          progress=progress)
     print(json.dumps(gains.to_dict(), indent=2))
     return 0
 
@@ -121,8 +123,9 @@ def tune(args: argparse.Namespace) -> int:
     data_dir.mkdir(parents=True, exist_ok=True)
     storage = args.storage or f"sqlite:///{data_dir / 'tune.db'}"
     study = args.study or f"{config.name}-gains"
-    result = run_tune(config, storage=storage, study=study, trials=args.trials, workers=args.workers, seed=args.seed,
-                      seconds=args.seconds)
+    with Progress("tune", unit="trial") as progress:
+        result = run_tune(config, storage=storage, study=study, trials=args.trials, workers=args.workers,
+                          seed=args.seed, seconds=args.seconds, progress=progress)
     tuned = Gains.from_dict(config, result["gains"])
     preset = args.preset or f"tuned-{study}"
     PresetStore(data_dir, config).save(preset, tuned)

@@ -137,6 +137,9 @@ def _bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clients", type=int, default=5, help="WebSocket clients")
     p.add_argument("--rate", type=finite("--rate", 0, 1000), default=50.0, help="HTTP requests per second")
     p.add_argument("--slow-client", action="store_true", help="add a WebSocket client that stops reading for 10 s")
+    p.add_argument("--soak", type=finite("--soak", 10, 86400), default=None, metavar="SECONDS",
+                   help="server: run this long with pushes, gain changes, trials and downloads, and report the "
+                        "loop's worst periods, ticks over 20 ms, memory at start and end, and errors")
     p.add_argument("--dashboard", choices=("auto", "on", "off"), default="auto",
                    help="server: also keep the dashboard open in headless Chromium (auto: when it is installed)")
     p.add_argument("--json", action="store_true")

@@ -15,8 +15,9 @@ class Progress:
     and CI output stays clean.
     """
 
-    def __init__(self, what: str, *, enabled: bool = True) -> None:
+    def __init__(self, what: str, *, enabled: bool = True, unit: str = "push") -> None:
         self.what = what
+        self.unit = unit
         self.enabled = enabled and sys.stderr.isatty()
         self._bar: tqdm | None = None
 
@@ -24,10 +25,17 @@ class Progress:
         if not self.enabled:
             return
         if self._bar is None:
-            self._bar = tqdm(total=total, desc=self.what, unit="push", file=sys.stderr, dynamic_ncols=True)
+            self._bar = tqdm(total=total, desc=self.what, unit=self.unit, file=sys.stderr, dynamic_ncols=True)
         self._bar.total = total
         self._bar.n = done
         self._bar.refresh()
+
+    def log(self, message: str) -> None:
+        """A line on standard error, above the bar when there is one."""
+        if self._bar is not None:
+            self._bar.write(message, file=sys.stderr)
+        else:
+            print(message, file=sys.stderr)
 
     def __enter__(self) -> Progress:
         return self

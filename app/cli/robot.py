@@ -12,6 +12,8 @@ from backends.base import PushRequest
 from backends.dynamixel.virtual import VirtualRobot, parse_command
 from controller.errors import UsageError
 
+SWITCH_INTERVAL_S = 0.0005
+
 
 def _scheduled_pushes(specs: list[str]) -> list[tuple[float, float, float]]:
     pushes = []
@@ -27,6 +29,9 @@ def _scheduled_pushes(specs: list[str]) -> list[tuple[float, float, float]]:
 def virtual_robot(args: argparse.Namespace) -> int:
     config = robot_from_args(args)
     pushes = _scheduled_pushes(args.push_at)
+    # The bus thread answers within a millisecond of a request only if it gets the interpreter
+    # lock back that fast: Python hands it over every 5 ms by default.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     robot = VirtualRobot(config, seed=args.seed)
     robot.start()
     print(f"pushlab virtual-robot: {config.name} on {robot.device} (Protocol 2.0, "

@@ -14,6 +14,7 @@ import uvicorn
 from app.cli.args import load_gains_file, robot_from_args
 from app.server.app import create_app
 from app.server.dashboard import Dashboard
+from app.server.datadir import hold_data_dir
 from app.server.launch import backend_factory, build_runtime, freeze_start_up_objects, yield_to_the_control_loop
 from app.server.presets import ActivePreset, PresetStore
 from app.server.recording import Recorder
@@ -43,6 +44,7 @@ def serve(args: argparse.Namespace) -> int:
     where: dict[str, Any] = {"data_dir": Path(args.data_dir)} if args.data_dir else {}
     settings = Settings(host=args.host, port=http_port, viser_port=args.viser_port,
                         browser_ui=not args.no_browser_ui, token=args.token, cors_origins=args.cors_origin, **where)
+    _data_dir_lock = hold_data_dir(settings.data_dir)  # held for the life of the process
     token = settings.ensure_token()
     gains = load_gains_file(config, args.gains)
     active = ActivePreset(settings.data_dir, config)

@@ -64,7 +64,9 @@ async def _load(base: str, port: int, seconds: float, clients: int, rate: float,
         """Connects, then stops reading for 10 s (a frozen browser tab)."""
         async with websockets.connect(f"ws://127.0.0.1:{port}/ws/telemetry", max_queue=1) as ws:
             await ws.recv()
+            slow["stalled_from"] = time.monotonic()
             await asyncio.sleep(min(10.0, max(0.0, stop_at - time.monotonic() - 1.0)))
+            slow["stalled_to"] = time.monotonic()
             try:
                 async with asyncio.timeout(3.0):
                     while True:
@@ -75,6 +77,7 @@ async def _load(base: str, port: int, seconds: float, clients: int, rate: float,
                 slow["dropped_by_server"] = False
     counts = [0] * clients
     ticks: list[set] = [set() for _ in range(clients)]
+    arrivals: list[list[tuple[float, int]]] = [[] for _ in range(clients)]
 
     async def ws_client(i: int) -> None:
         async with websockets.connect(f"ws://127.0.0.1:{port}/ws/telemetry", max_queue=None) as ws:
@@ -82,6 +85,7 @@ async def _load(base: str, port: int, seconds: float, clients: int, rate: float,
                 frame = json.loads(await ws.recv())
                 counts[i] += 1
                 ticks[i].add(frame["tick"])
+                arrivals[i].append((time.monotonic(), frame["tick"]))
 
     status_codes: dict[int, int] = {}
     latencies: list[float] = []
@@ -113,7 +117,11 @@ async def _load(base: str, port: int, seconds: float, clients: int, rate: float,
         tasks.append(stalled_client())
     await asyncio.gather(*tasks)
     lat = sorted(latencies) or [0.0]
-    return {"ws_frames_per_s": [round(c / seconds, 1) for c in counts],
+    stall = (slow.get("stalled_from", 0.0), slow.get("stalled_to", 0.0))
+    during = [{tick for at, tick in a if stall[0] <= at <= stall[1]} for a in arrivals]
+    for key in ("stalled_from", "stalled_to"):
+        slow.pop(key, None)
+    return {"ws_distinct_ticks_during_stall": [len(d) for d in during] if slow_client else None,"ws_frames_per_s": [round(c / seconds, 1) for c in counts],
             "ws_distinct_ticks_per_s": [round(len(t) / seconds, 1) for t in ticks],
             "http_requests": sum(status_codes.values()), "http_status": status_codes,
             "http_rate_per_s": round(sum(status_codes.values()) / seconds, 1),
@@ -187,8 +195,51 @@ class _Browser:
         self._thread.join(timeout=30)
 
 
+async def _soak(base: str, seconds: float) -> dict:
+    """What a long session does to the server, over and over: a push every 2 s (alternating
+    directions), a gain change every 5 s, a trial every 10 s, the telemetry and the live
+    recording downloaded every 15 s; and the loop sampled every 10 s."""
+    stop_at = time.monotonic() + seconds
+    errors: list[str] = []
+    windows: list[dict] = []
+    async with httpx.AsyncClient(base_url=base, timeout=30) as c:
+        k = 0
+        while time.monotonic() < stop_at:
+            calls = [c.post("/api/push", json={"impulse_Ns": 0.6, "direction_deg": 90.0 * (k % 4)})]
+            if k % 5 == 2:
+                calls.append(c.patch("/api/gains", json={"sagittal.ankle": {"kd": 0.25 + 0.01 * (k % 3)}}))
+            if k % 5 == 0:
+                calls.append(c.post("/api/trials", json={"seconds": 4.0, "label": "soak"}))
+            if k % 8 == 7:
+                calls.append(c.get("/api/telemetry", params={"seconds": 10, "format": "csv"}))
+                names = (await c.get("/api/recordings")).json()
+                if names:
+                    calls.append(c.get(f"/api/recordings/{names[-1]['name']}"))
+            if k % 5 == 4:
+                calls.append(c.get("/api/loop", params={"seconds": 10}))
+            for r in await asyncio.gather(*calls, return_exceptions=True):
+                if isinstance(r, BaseException):
+                    errors.append(f"{type(r).__name__}: {r}")
+                elif r.status_code >= 400 and not (r.status_code == 409 and r.url.path == "/api/trials"):
+                    errors.append(f"{r.request.method} {r.url.path}: {r.status_code} {r.text[:120]}")
+                elif r.url.path == "/api/loop":
+                    windows.append(r.json())
+            k += 1
+            await asyncio.sleep(max(0.0, 2.0 - (time.monotonic() % 2.0)))
+        final = (await c.get("/api/state")).json()["loop"]
+    return {"soak_windows": len(windows), "soak_errors": errors[:20], "soak_error_count": len(errors),
+            "soak_period_p50_ms": float(np.median([w["period_p50_ms"] for w in windows])) if windows else None,
+            "soak_period_p99_ms": max((w["period_p99_ms"] for w in windows), default=None),
+            "soak_period_max_ms": max((w["period_max_ms"] for w in windows), default=None),
+            "soak_ticks_over_20ms": final.get("ticks_over_20ms")}
+
+
 def bench_server(*, seconds: float = 20.0, clients: int = 5, rate: float = 50.0,
-                 robot_args: list[str] | None = None, slow_client: bool = False, dashboard: bool = False) -> dict:
+                 robot_args: list[str] | None = None, slow_client: bool = False, dashboard: bool = False,
+                 soak: bool = False) -> dict:
+    """The live loop under load: ``clients`` WebSocket streams and ``rate`` HTTP requests a second
+    for ``seconds``; with ``soak`` also the pushes, gain changes, trials and downloads of a long
+    session (:func:`_soak`), reported with the loop's worst periods and the memory at both ends."""
     proc, base, port = _start_server(robot_args or [], viser_port=free_port() if dashboard else None)
     browser = None
     try:
@@ -198,7 +249,13 @@ def bench_server(*, seconds: float = 20.0, clients: int = 5, rate: float = 50.0,
         idle = httpx.get(base + "/api/state").json()["loop"]
         before = idle["late_ticks"], idle["ticks"]
         rss_before = _rss_mb(proc.pid)
-        load = asyncio.run(_load(base, port, seconds, clients, rate, slow_client))
+
+        async def run() -> dict:
+            tasks = [_load(base, port, seconds, clients, rate, slow_client), *([_soak(base, seconds)] if soak else [])]
+            done = await asyncio.gather(*tasks)
+            return {**done[0], **(done[1] if soak else {})}
+
+        load = asyncio.run(run())
         load["server_rss_before_MB"], load["server_rss_after_MB"] = rss_before, _rss_mb(proc.pid)
         loop = httpx.get(base + "/api/loop", params={"seconds": min(seconds, 20.0)}).json()  # the load window
         ui = httpx.get(base + "/api/ui").json()
@@ -243,6 +300,11 @@ def format_server(r: dict) -> str:
     lines.append(f"  server memory {r.get('server_rss_before_MB')} MB before, {r.get('server_rss_after_MB')} MB after")
     if r.get("dashboard_browser"):
         lines.append(f"  dashboard open in headless Chromium: viser scene updates {r['viser_scene_updates_per_s']}/s")
+    if r.get("soak_windows") is not None:
+        lines.append(f"  soak: loop period p50 {r['soak_period_p50_ms']} ms, worst 10 s p99 {r['soak_period_p99_ms']} ms, "
+                     f"max {r['soak_period_max_ms']} ms; ticks over 20 ms {r['soak_ticks_over_20ms']}; "
+                     f"memory {r['server_rss_before_MB']} -> {r['server_rss_after_MB']} MB; "
+                     f"errors {r['soak_error_count']}{': ' + '; '.join(r['soak_errors']) if r['soak_errors'] else ''}")
     return "\n".join(lines)
 
 

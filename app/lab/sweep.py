@@ -33,15 +33,20 @@ def plane_score(config: RobotConfig, gains: Gains, plane: str, tolerance: float,
 
 def sweep(config: RobotConfig, plane: str, grid: dict[str, list[tuple[float, float]]], *,
           tolerance: float = 0.05, seconds: float = 3.0,
-          log: Callable[[str], None] = print) -> Gains:
+          log: Callable[[str], None] = print, progress: Callable[[int, int], None] | None = None) -> Gains:
     gains = Gains.defaults(config)
-    for group in [k for k in config.group_keys if k.startswith(plane + ".")]:
+    groups = [k for k in config.group_keys if k.startswith(plane + ".")]
+    total, done = sum(len(grid.get(k.split(".")[1], [])) for k in groups), 0
+    for group in groups:
         name = group.split(".")[1]
         best: tuple[float, tuple[float, float]] | None = None
         for kp, kd in grid.get(name, []):
             g = gains.replace({group: {"kp": kp, "kd": kd}})
             score = plane_score(config, g, plane, tolerance, seconds)
             log(f"{group} kp={kp:g} kd={kd:g}: min recovered {score:.3f} N*s")
+            done += 1
+            if progress is not None:
+                progress(done, total)
             if best is None or score > best[0] + 1e-9:
                 best = (score, (kp, kd))
         if best is not None:
@@ -60,7 +65,8 @@ def default_grid() -> dict[str, list[tuple[float, float]]]:
 
 
 def random_search(config: RobotConfig, plane: str, pushes: list[tuple[float, float, float]], *, samples: int,
-                  seed: int, seconds: float = 3.0, log: Callable[[str], None] = print) -> list[dict]:
+                  seed: int, seconds: float = 3.0, log: Callable[[str], None] = print,
+                  progress: Callable[[int, int], None] | None = None) -> list[dict]:
     """Seeded random search over one plane's gains, within each group's bounds.
 
     ``pushes`` are (direction_deg, impulse_Ns, duration_s). A gain set scores the number
@@ -80,5 +86,7 @@ def random_search(config: RobotConfig, plane: str, pushes: list[tuple[float, flo
         results.append({"score": score, "max_cp_error_m": err, "gains": change,
                         "cp_max_outside_m": max(r.cp_max_outside_m or 0.0 for r in outcome)})
         log(f"{i + 1}/{samples}: {score}/{len(pushes)} recovered, {change}")
+        if progress is not None:
+            progress(i + 1, samples)
     results.sort(key=lambda r: (-r["score"], r["max_cp_error_m"]))
     return results

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
@@ -100,8 +101,10 @@ def worker(job: TuneJob) -> int:
 
 
 def tune(config: RobotConfig, *, storage: str, study: str, trials: int, workers: int = 1,
-         pushes: tuple[tuple[float, float], ...] = DEFAULT_PUSHES, seed: int = 0, seconds: float = 3.0) -> dict:
-    """Run the study with ``workers`` processes; return the best trial and its gains."""
+         pushes: tuple[tuple[float, float], ...] = DEFAULT_PUSHES, seed: int = 0, seconds: float = 3.0,
+         progress: Callable[[int, int], None] | None = None) -> dict:
+    """Run the study with ``workers`` processes; return the best trial and its gains.
+    ``progress(done, trials)`` is called as trials finish (polled from the study)."""
     optuna = _optuna()
     s = optuna.create_study(study_name=study, storage=storage, direction="maximize", load_if_exists=True)
     job = TuneJob(config, storage, study, trials, pushes, seed, seconds)
@@ -110,13 +113,17 @@ def tune(config: RobotConfig, *, storage: str, study: str, trials: int, workers:
         # Scored here, before any worker starts: with SQLite two workers can pop the same
         # waiting trial (no row locks) and the second one's result is refused.
         worker(dataclasses.replace(job, trials=1))
-    if workers > 1:
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(workers) as pool:
-            pool.map(worker, [job] * workers)
-    else:
-        worker(job)
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        running = pool.map_async(worker, [job] * workers)
+        while not running.ready():
+            if progress is not None:
+                progress(min(trials, len(s.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))), trials)
+            running.wait(1.0)
+        running.get()  # a worker's error, raised here
     s = optuna.load_study(study_name=study, storage=storage)
+    if progress is not None:
+        progress(min(trials, len(s.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))), trials)
     best = s.best_trial
     gains = Gains(config, {g.key: {"kp": best.params[f"{g.key}.kp"], "kd": best.params[f"{g.key}.kd"]}
                            for g in config.groups})

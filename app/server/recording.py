@@ -12,8 +12,9 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import TextIO
+from typing import BinaryIO, TextIO
 
 import numpy as np
 
@@ -89,6 +90,38 @@ class Recorder:
         self._file.write(lines)
         self._file.flush()
         os.fsync(self._file.fileno())
+
+
+def complete_length(f: BinaryIO, chunk: int = 65536) -> int:
+    """The length [bytes] of an open recording up to its last complete row (its last newline)
+    as it is now: a row being appended is left out."""
+    f.seek(0, os.SEEK_END)
+    end = f.tell()
+    pos = end
+    while pos > 0:
+        start = max(0, pos - chunk)
+        f.seek(start)
+        block = f.read(pos - start)
+        nl = block.rfind(b"\n")
+        if nl >= 0:
+            return start + nl + 1
+        pos = start
+    return 0
+
+
+def read_bytes(f: BinaryIO, length: int, chunk: int = 65536) -> Iterator[bytes]:
+    """The first ``length`` bytes of ``f`` in chunks, then closes it."""
+    try:
+        f.seek(0)
+        left = length
+        while left > 0:
+            block = f.read(min(chunk, left))
+            if not block:
+                break
+            left -= len(block)
+            yield block
+    finally:
+        f.close()
 
 
 def read_recording(path: str | Path) -> tuple[list[str], np.ndarray]:

@@ -83,18 +83,20 @@ class RateLimiter:
     Args:
         period: [s].
         clock, sleep: Injected for tests (a fake clock); ``time.perf_counter``/``time.sleep``.
+        sleep_until: Injected for tests: a sleep until an absolute ``clock`` time that keeps the
+            interpreter lock (libc's ``clock_nanosleep`` where available).
         late_tolerance: A tick that starts more than this after its deadline is late [s].
         reserve: How early to take the interpreter lock before each deadline [s]; 0 for none.
     """
 
     def __init__(self, period: float, *, clock: Callable[[], float] = time.perf_counter,
                  sleep: Callable[[float], None] = time.sleep, late_tolerance: float = 0.001,
-                 reserve: float = 0.0) -> None:
+                 reserve: float = 0.0, sleep_until: Callable[[float], None] | None = None) -> None:
         self.period = period
         self._clock = clock
         self._sleep = sleep
         self.late_tolerance = late_tolerance
-        self._sleep_until = _locked_sleep_until() if reserve > 0 else None
+        self._sleep_until = sleep_until or (_locked_sleep_until() if reserve > 0 else None)
         self.reserve = reserve if self._sleep_until is not None else 0.0
         self._next = clock() + period
         self.late_ticks = 0
@@ -102,6 +104,7 @@ class RateLimiter:
         """How late the last tick was [s] (0 when on time)."""
 
     def sleep(self) -> float:
+        """Wait for the next tick; returns how late it starts [s] (0 on time)."""
         now = self._clock()
         remaining = self._next - now
         if remaining > 0:
@@ -111,13 +114,13 @@ class RateLimiter:
                 self._sleep_until(self._next)  # keeps it
             else:
                 self._sleep(remaining)
-            self._next += self.period
-            self.lateness = 0.0
+            self.lateness = max(0.0, self._clock() - self._next)  # a sleep that overran
+            self._next += self.period  # on the grid: the next tick makes up a small overrun
         else:
             self.lateness = -remaining
-            if self.lateness > self.late_tolerance:
-                self.late_ticks += 1
             self._next = now + self.period  # start afresh: no burst of catch-up ticks
+        if self.lateness > self.late_tolerance:
+            self.late_ticks += 1
         return self.lateness
 
 
@@ -130,6 +133,8 @@ class LoopStats:
     period_max_ms: float
     step_p50_us: float
     step_p99_us: float
+    ticks_over_20ms: int = 0
+    """Periods over 20 ms since the start (two missed ticks and more on a robot)."""
 
 
 
@@ -148,12 +153,15 @@ class LoopTimer:
         self._last_start: float | None = None
         self._cached: LoopStats | None = None
         self.ticks = 0
+        self.over_20ms = 0
         self.limiter: RateLimiter | None = None
 
     def tick_started(self, t: float) -> None:
         """A tick began at ``t`` (``time.perf_counter()``) [s]."""
         if self._last_start is not None:
-            self._periods.append(t - self._last_start)
+            period = t - self._last_start
+            self._periods.append(period)
+            self.over_20ms += period > 0.020
         self._last_start = t
 
     def step_took(self, seconds: float) -> None:
@@ -166,7 +174,7 @@ class LoopTimer:
     def stats(self) -> LoopStats:
         """The statistics for this tick's snapshot (percentiles up to ``every`` ticks old)."""
         if self._cached is not None and self.ticks % self._every:
-            return replace(self._cached, ticks=self.ticks, late_ticks=self.late_ticks)
+            return replace(self._cached, ticks=self.ticks, late_ticks=self.late_ticks, ticks_over_20ms=self.over_20ms)
         self._cached = self.window()
         return self._cached
 
@@ -185,6 +193,7 @@ class LoopTimer:
             period_max_ms=round(float(p.max()), 3),
             step_p50_us=round(float(np.percentile(s, 50)), 1),
             step_p99_us=round(float(np.percentile(s, 99)), 1),
+            ticks_over_20ms=self.over_20ms,
         )
 
 

@@ -21,6 +21,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
+import stat
 import struct
 import time
 from dataclasses import dataclass, field
@@ -82,8 +84,13 @@ class DynamixelBackend(Backend):
         self.stats = BusStats()
         self.armed = False
         self._closed = False
-        # The SDK's timeouts busy-wait on this module global (16 ms by default).
-        sdk.port_handler.LATENCY_TIMER = self.dx.latency_timer_ms
+        # The SDK's timeouts busy-wait on this module global (16 ms by default): a reply is
+        # awaited for 2 latency timers + 2 ms + the bytes' time. A pseudo-terminal (the virtual
+        # robot) has no USB adapter's timer: its latency is the scheduler's, and on a busy
+        # computer a 1 ms timer times out replies that are on their way.
+        self.latency_timer_ms = (max(self.dx.latency_timer_ms, PTY_LATENCY_TIMER_MS)
+                                 if is_pseudo_terminal(self.dx.port) else self.dx.latency_timer_ms)
+        sdk.port_handler.LATENCY_TIMER = self.latency_timer_ms
         self.port = sdk.PortHandler(self.dx.port)
         self.ph = sdk.PacketHandler(self.dx.protocol)
         try:
@@ -222,10 +229,19 @@ class DynamixelBackend(Backend):
         self.armed = False
 
     def reset(self) -> Observation:
-        """A real robot is not reset by software: read where it is."""
-        obs = self._read()
-        self._last_obs = obs
-        return obs
+        """A real robot is not reset by software: read where it is (retried as a cycle's reads
+        are: a busy bus drops a reply now and then)."""
+        last: Exception | None = None
+        for _ in range(1 + max(self.dx.retries, 2)):
+            try:
+                obs = self._read()
+            except (_CommError, IndexError, OSError) as exc:
+                last = exc
+                self.stats.retries += 1
+                continue
+            self._last_obs = obs
+            return obs
+        raise BackendError(f"the first reading failed: {last}")
 
     def step(self, command: Command) -> Observation:
         if self._closed:
@@ -403,6 +419,20 @@ class DynamixelBackend(Backend):
         if not math.isfinite(norm) or norm < 0.5:
             raise _CommError(f"IMU orientation is not a unit quaternion: {quat}")
         return quat / norm, field(imu.gyro), field(imu.accel)
+
+
+PTY_LATENCY_TIMER_MS = 16.0
+"""The latency timer on a pseudo-terminal (dynamixel-sdk's default): replies are awaited 34 ms."""
+
+
+def is_pseudo_terminal(port: str) -> bool:
+    """Whether ``port`` is the slave side of a pseudo-terminal (Linux majors 136-143), as the
+    virtual robot's is, rather than a serial adapter."""
+    try:
+        st = os.stat(port)
+    except OSError:
+        return False
+    return stat.S_ISCHR(st.st_mode) and 136 <= os.major(st.st_rdev) <= 143
 
 
 class _CommError(BackendError):

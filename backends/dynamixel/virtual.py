@@ -26,6 +26,7 @@ import struct
 import threading
 import time
 import tty
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -103,6 +104,22 @@ class VirtualDevice:
 # jitters by a tenth of a milliradian.
 IMU_NOISE = (0.001, 0.015, 1e-4)
 
+NICE = -10
+"""The bus and simulation threads' nice value where allowed (root): a real robot's servos answer
+whatever else the host computer runs, so the virtual robot's threads go ahead of other work."""
+
+
+def _ahead_of_other_work(run: Callable[[], None]) -> Callable[[], None]:
+    """``run`` in a thread that first raises its own priority to :data:`NICE` (Linux sets nice per
+    thread; without the right to, it runs as it is)."""
+
+    def thread() -> None:
+        with contextlib.suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), NICE)
+        run()
+
+    return thread
+
 
 class VirtualRobot:
     """The simulated robot and its bus.
@@ -167,7 +184,7 @@ class VirtualRobot:
     def start(self) -> None:
         self._running.set()
         for target, name in ((self._serve, "virtual-bus"), (self._simulate, "virtual-sim")):
-            t = threading.Thread(target=target, name=name, daemon=True)
+            t = threading.Thread(target=_ahead_of_other_work(target), name=name, daemon=True)
             t.start()
             self._threads.append(t)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Query, Request, Response
 
 from app.server.api.deps import RuntimeDep
+from app.server.api.responses import RobotOut, StateOut
 from controller.config import RobotConfig
 from controller.limits import capture_limits
 
@@ -49,7 +50,7 @@ def _stepping_view(config: RobotConfig) -> dict | None:
             "file": str(config.stepping_path) if config.stepping_path else None}
 
 
-@router.get("/robot")
+@router.get("/robot", response_model=RobotOut)
 def robot(request: Request, runtime: RuntimeDep) -> dict:
     """Name, joints (limits, nominal), joint groups (signs, gain bounds), foot polygon, capture limits."""
     config, rm = runtime.config, runtime.rm
@@ -77,7 +78,7 @@ def robot(request: Request, runtime: RuntimeDep) -> dict:
 
 
 @router.get("/state", response_class=Response,
-            responses={200: {"content": {"application/json": {}}, "description": "the latest snapshot"}})
+            responses={200: {"model": StateOut, "description": "the latest snapshot"}})
 async def state(runtime: RuntimeDep) -> Response:
     """The latest snapshot (world frame, SI units).
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, status
-from fastapi.responses import FileResponse, PlainTextResponse, Response, StreamingResponse
+from fastapi.responses import PlainTextResponse, Response, StreamingResponse
 
 from app.server.api.deps import RuntimeDep
+from app.server.recording import complete_length, read_bytes
 from app.server.telemetry import iter_json, to_csv, to_mcap
 
 router = APIRouter(prefix="/api", tags=["telemetry"])
@@ -45,4 +46,10 @@ def recording(request: Request, name: str) -> Response:
     path = directory / name
     if "/" in name or name.startswith(".") or not name.endswith(".csv") or not path.is_file():
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no recording {name!r}")
-    return FileResponse(path, media_type="text/csv", filename=name)
+    # The recorder may be appending to this file now: serve it as it is at this moment, up to
+    # its last complete row, with a Content-Length that matches what is sent.
+    f = path.open("rb")
+    length = complete_length(f)
+    return StreamingResponse(read_bytes(f, length), media_type="text/csv",
+                             headers={"Content-Length": str(length),
+                                      "Content-Disposition": f'attachment; filename="{name}"'})
