@@ -170,6 +170,26 @@ def test_controller_and_estop(server):
     wait_until(lambda: not client.get("/api/state").json()["estop"])
 
 
+def test_an_engaged_estop_holds_through_a_reset_and_a_backend_switch(server):
+    """The e-stop is the user's to release: a reset, or a switch to another backend, keeps it
+    engaged (and the robot held); each of them, and the release, is an event."""
+    client, runtime = server
+    assert client.post("/api/estop").status_code == 200
+    assert client.post("/api/reset").status_code == 200
+    wait_until(lambda: client.get("/api/state").json()["estop"])
+    assert client.post("/api/push", json={"impulse_Ns": 0.5}).status_code == 409
+    assert client.post("/api/backend", json={"backend": "mujoco"}).status_code == 200
+    state = wait_until(lambda: (s := client.get("/api/state").json())["backend"] == "mujoco" and s)
+    assert state["estop"] and state["status"] == "e-stop"
+    assert client.post("/api/estop/release").status_code == 200
+    wait_until(lambda: not client.get("/api/state").json()["estop"])
+    kinds = [e["kind"] for e in client.get("/api/events").json()]
+    assert [k for k in kinds if k in ("estop", "reset", "backend", "estop_release")][-4:] == [
+        "estop", "reset", "backend", "estop_release"], kinds
+    messages = [e["message"] for e in client.get("/api/events").json()]
+    assert sum("the e-stop stays engaged" in m for m in messages) >= 2
+
+
 def test_strategy_priority_over_http(server):
     client, runtime = server
     assert client.get("/api/priority").json() == {"enabled": False, "start_m": 0.04, "full_m": 0.01}

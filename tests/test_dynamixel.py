@@ -287,6 +287,10 @@ def test_end_to_end_serve_on_the_virtual_robot(virtual_robot_process, tmp_path):
         halted = wait_until(lambda: (s := c.get("/api/state").json())["status"] == "halted" and s)
         assert "bus lost" in halted["error"] and "torque off" in halted["error"]
         assert c.get("/api/health").status_code == 200
+        # The e-stop still answers on a halted backend (and holds); a release needs a backend.
+        assert c.post("/api/estop").json() == {"estop": True}
+        release = c.post("/api/estop/release")
+        assert release.status_code == 409 and "halted" in release.json()["detail"], release.text
     finally:
         stop(server)
 

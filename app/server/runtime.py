@@ -207,6 +207,7 @@ class Runtime:
             if not isinstance(self.backend, SimulationExtras):
                 raise SafetyError("reset is only for simulations; stand the robot up by hand")
             self._reset_backend()
+            self._event("reset", "the simulation was reset" + ("; the e-stop stays engaged" if self._estop else ""))
             return {"time": self._now()}
 
         return self.submit(apply)
@@ -244,6 +245,7 @@ class Runtime:
                 raise SafetyError("e-stop is engaged; release it before arming")
             arm()
             self.controller.reset(self._obs.q)
+            self._event("arm", "torque on")
             return {"armed": True}
 
         return self.submit(apply)
@@ -254,6 +256,7 @@ class Runtime:
             if disarm is None:
                 raise SafetyError("this backend has no torque to switch off (a simulation)")
             disarm()
+            self._event("disarm", "torque off")
             return {"armed": False}
 
         return self.submit(apply)
@@ -293,13 +296,15 @@ class Runtime:
             self.backend_name = name
             self._obs = obs
             self.controller.reset(obs.q)
-            self._estop = False
-            self._hold = None
             self._fallen = False
             self.telemetry.clear()
             self._error = None
+            if self._estop:  # an e-stop is the user's to release, not a switch's
+                self._hold = obs.q.copy()
+                new.stop()
             self._event("backend", f"switched to {name}" + (" (disarmed)" if getattr(new, "armed", None)
-                                                              is False else ""))
+                                                              is False else "")
+                        + ("; the e-stop stays engaged" if self._estop else ""))
             return {"backend": name, "armed": getattr(new, "armed", None)}
 
         return self.submit(apply)
@@ -335,8 +340,9 @@ class Runtime:
             self.controller.enabled = self._enabled_before_fall
         self._fallen = False
         self._enabled_before_fall = None
-        self._estop = False
-        self._hold = None
+        if self._estop:  # the e-stop holds the new pose: it is the user's to release
+            self._hold = self._obs.q.copy()
+            self.backend.stop()
         self.telemetry.clear()
         self.trials.abort_running("reset")
 
@@ -344,8 +350,6 @@ class Runtime:
         self.backend = factory()
         self._obs = self.backend.reset()
         self.controller.reset(self._obs.q)
-        self._estop = False
-        self._hold = None
         self.telemetry.clear()
 
     def _halt(self, why: str) -> None:
@@ -398,14 +402,9 @@ class Runtime:
                 except BackendError as exc:
                     if isinstance(self.backend, SimulationExtras):
                         self._error = str(exc)
-                        stopped = self._estop
                         self._event("sim_reset", f"{exc}; the simulation was reset"
-                                    + ("; the e-stop stays engaged" if stopped else ""))
-                        self._reset_backend()  # a blown-up simulation starts over
-                        if stopped:  # an e-stop is the user's to release, not a blow-up's
-                            self._estop = True
-                            self._hold = self._obs.q.copy()
-                            self.backend.stop()
+                                    + ("; the e-stop stays engaged" if self._estop else ""))
+                        self._reset_backend()  # a blown-up simulation starts over, e-stop and all
                     else:
                         self._halt(str(exc))
                     continue
