@@ -17,6 +17,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.server.api import analysis, backend, control, experiments, gains, presets, status, telemetry, trials, ws
 from app.server.launch import BackendMaker, backend_factory
+from app.server.origin import SameOrigin
 from app.server.presets import ActivePreset, PresetStore
 from app.server.runtime import Runtime
 from app.server.settings import Settings
@@ -119,6 +120,7 @@ def create_app(settings: Settings, runtime: Runtime, *, make_backend: BackendMak
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["*"])
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
+    app.add_middleware(SameOrigin, allowed_origins=settings.cors_origins)
 
     if STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

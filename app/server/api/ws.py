@@ -8,6 +8,7 @@ import contextlib
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from app.server.api.deps import websocket_token_ok
+from app.server.origin import same_origin
 
 router = APIRouter(tags=["stream"])
 
@@ -18,18 +19,23 @@ SEND_TIMEOUT_S = 1.0
 @router.websocket("/ws/telemetry")
 async def telemetry_stream(ws: WebSocket) -> None:
     await ws.accept()
+    if not same_origin(ws.headers, "https" if ws.url.scheme == "wss" else "http", ws.app.state.settings.cors_origins):
+        await ws.close(code=4403, reason="cross-origin WebSocket refused")
+        return
     if not websocket_token_ok(ws):
         # Accept first so the client sees why: close code 4401 (an HTTP 401 in WebSocket terms).
         await ws.close(code=4401, reason="a valid token is required")
         return
     runtime = ws.app.state.runtime
     period = 1.0 / ws.app.state.settings.ws_rate_hz
-    last_tick = -1
+    last = None
     try:
         while True:
+            # A new tick, or a new state without one (a halted backend publishes its error once):
+            # either way a new immutable snapshot object.
             snap = runtime._snapshot  # noqa: SLF001 - the latest immutable value
-            if snap is not None and snap.tick != last_tick:
-                last_tick = snap.tick
+            if snap is not None and snap is not last:
+                last = snap
                 await asyncio.wait_for(ws.send_text(snap.to_json()), SEND_TIMEOUT_S)
             await asyncio.sleep(period)
     except (WebSocketDisconnect, TimeoutError, RuntimeError):
