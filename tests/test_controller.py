@@ -17,9 +17,13 @@ from controller.errors import ConfigError, GainsError, SafetyError
 from controller.gains import Gains
 from controller.types import Observation
 
-# The paper's experiment, reproduced on surena_mini (README, "The paper's experiment"):
-# a short, hard hit from behind like the ball's, 1.5 N*s over 20 ms at the torso.
+# The paper's experiment on surena_mini (docs/results/paper-experiment.md): a short, hard hit
+# from behind like the ball's, over 20 ms at the torso. Measured thresholds (python -m
+# research.margins): without the controller it falls from below 1.43 N*s; with it, it recovers up
+# to 1.50 and falls from 1.515. So the fall is asserted at 1.5 and the recovery at 1.4, each
+# more than 5 % from where its outcome flips.
 PAPER_PUSH = PushRequest(impulse=1.5, duration=0.02, direction_deg=0.0)
+PAPER_RECOVERED = PushRequest(impulse=1.4, duration=0.02, direction_deg=0.0)
 
 
 def _trace(tmp_path, config, spec):
@@ -112,7 +116,7 @@ def test_paper_experiment_falls_without_controller(surena):
 
 @pytest.fixture(scope="module")
 def paper_recovery(surena):
-    return run_push_test(surena, PushTestSpec(push=PAPER_PUSH, controller=True))
+    return run_push_test(surena, PushTestSpec(push=PAPER_RECOVERED, controller=True))
 
 
 @pytest.mark.slow
@@ -132,10 +136,11 @@ def test_paper_experiment_cmp_goes_beyond_the_foot_edge(paper_recovery):
 
 
 @pytest.mark.slow
-def test_paper_experiment_cp_leaves_the_support_polygon(paper_recovery):
-    # Only just (about 2 mm past the toe edge on this model): recovered pushes cannot throw it
-    # much further, the realised flywheel margin is a few mm (README, "The paper's experiment").
-    assert paper_recovery.cp_max_outside_m > 0.0
+def test_paper_experiment_cp_comes_near_the_edge_but_the_cop_stays_inside(paper_recovery):
+    # The CP comes within a centimetre of the toe edge (5.9 mm inside at 1.4 N*s; it leaves the
+    # polygon only in the last 2 % before the threshold, 1.7 mm at 1.5 N*s: too near the edge to
+    # pin), and the CoP never leaves the polygon.
+    assert -0.01 < paper_recovery.cp_max_outside_m < 0.0
 
 
 def _early_lead(tr, axis: str, sign: float) -> float:
@@ -176,9 +181,12 @@ def test_sign_lateral_push_moves_roll_joints(any_robot, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("direction", "impulse"), [(0.0, 1.6), (180.0, 1.1)])
+@pytest.mark.parametrize(("direction", "impulse"), [(180.0, 1.1)])
 def test_op3_recovers_pushes_its_passive_self_does_not(op3, direction, impulse):
-    """The same controller code on the OP3 (0.1 s pushes at the torso's CoM)."""
+    """The same controller code on the OP3 (0.1 s pushes at the torso's CoM). Back, the passive
+    robot falls and the controller recovers at least 5 % either side of 1.1 N*s (research.margins).
+    Forward the two thresholds are too close for such a test: passive it falls from 1.58 N*s,
+    with the controller from 1.66."""
     push = PushRequest(impulse=impulse, duration=0.1, direction_deg=direction)
     off = run_push_test(op3, PushTestSpec(push=push, controller=False, seconds=3.0))
     on = run_push_test(op3, PushTestSpec(push=push, controller=True, seconds=3.0))

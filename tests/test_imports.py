@@ -171,3 +171,17 @@ def test_the_walker_sees_a_forbidden_import_and_a_circle(tmp_path):
     assert ["app.cli.main", "controller.core"] in cycles(g)
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_module_of_the_product_is_over_500_lines():
+    long = {name: n for name, path in ours().items() if name.split(".")[0] in ("app", "controller", "backends")
+            and (n := len(path.read_text().splitlines())) > 500}
+    assert long == {}
+
+
+def test_nothing_edits_sys_path():
+    files = [*REPO.glob("*.py"), *(f for d in (*PACKAGES, "tests", "examples") for f in (REPO / d).rglob("*.py"))]
+    edits = [str(f.relative_to(REPO)) for f in files if f.exists()
+             and any(s in f.read_text() for s in ("sys.path.insert", "sys.path.append"))
+             and f.name != "test_imports.py"]
+    assert files and edits == []

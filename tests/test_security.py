@@ -8,7 +8,6 @@ import asyncio
 import httpx
 import pytest
 import websockets
-
 from support import start_server, stop
 
 
