@@ -10,20 +10,9 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
+from app.server.timing import LoopStats
+
 XY = list[float]
-
-
-class LoopOut(BaseModel):
-    """The control loop's timing."""
-
-    ticks: int
-    late_ticks: int
-    period_p50_ms: float
-    period_p99_ms: float
-    period_max_ms: float
-    step_p50_us: float
-    step_p99_us: float
-    ticks_over_20ms: int
 
 
 class StepOut(BaseModel):
@@ -60,7 +49,7 @@ class StateOut(BaseModel):
     estop: bool
     push_force: list[float] | None = Field(description="the push acting now [N], (3,)")
     group_output: dict[str, float] = Field(description="each joint group's law output [rad]")
-    loop: LoopOut
+    loop: LoopStats = Field(description="the control loop's timing")
     backend: str
     status: str = Field(description="standing, recovering, fell, e-stop, disarmed, halted, sensor fault")
     error: str | None
