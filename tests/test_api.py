@@ -216,6 +216,7 @@ def test_hardware_only_calls_are_refused_in_simulation(server):
 
 def test_telemetry_exports(server):
     client, runtime = server
+    wait_until(lambda: runtime.telemetry.total >= 100)  # a second of ticks since the last reset
     j = client.get("/api/telemetry", params={"seconds": 1}).json()
     assert j["columns"][0] == "t" and 50 <= len(j["rows"]) <= 101
     csv = client.get("/api/telemetry", params={"seconds": 1, "format": "csv"})
