@@ -12,4 +12,6 @@ as results with their commands; the start points of the keyframe searches are in
 - :mod:`research.search_keyframes`: keyframed steps fitted to the stepping strategy's own loop.
 - :mod:`research.tune_stepping`, :mod:`research.refine_stepping`: searches of the stepping profile.
 - :mod:`research.interpreter_lock`: what the interpreter lock costs the control thread.
+- :mod:`research.margins`: how far each push the tests assert lies from where its outcome flips.
+- :mod:`research.wire_oscillation`: how still the robot stands on the virtual Dynamixel bus.
 """
