@@ -181,7 +181,6 @@ def test_no_module_of_the_product_is_over_500_lines():
 
 def test_nothing_edits_sys_path():
     files = [*REPO.glob("*.py"), *(f for d in (*PACKAGES, "tests", "examples") for f in (REPO / d).rglob("*.py"))]
-    edits = [str(f.relative_to(REPO)) for f in files if f.exists()
-             and any(s in f.read_text() for s in ("sys.path.insert", "sys.path.append"))
-             and f.name != "test_imports.py"]
+    needles = tuple("sys.path." + verb for verb in ("insert", "append"))  # spelled so, not to match itself
+    edits = [str(f.relative_to(REPO)) for f in files if f.exists() and any(s in f.read_text() for s in needles)]
     assert files and edits == []
