@@ -197,8 +197,8 @@ class _Browser:
 
 async def _soak(base: str, seconds: float) -> dict:
     """What a long session does to the server, over and over: a push every 2 s (alternating
-    directions), a gain change every 5 s, a trial every 10 s, the telemetry and the live
-    recording downloaded every 15 s; and the loop sampled every 10 s."""
+    directions), a gain change and a trial every 10 s, the telemetry and the live recording
+    downloaded every 16 s; and the loop sampled every 10 s."""
     stop_at = time.monotonic() + seconds
     errors: list[str] = []
     windows: list[dict] = []
