@@ -85,6 +85,71 @@ def test_rate_limiter_with_a_lock_reserve_never_starts_a_tick_early():
     assert min(b - a for a, b in zip(starts, starts[1:], strict=False)) >= 0.01 - 0.001 - 1e-12  # no burst
 
 
+def test_the_stall_recorder_names_what_filled_a_long_period():
+    """Ticks on an injected clock: a period filled by publishing, one by a collection in another
+    thread (the loop waits for the interpreter lock inside its wake-up), and on-time ones that
+    are not kept."""
+    from app.server.stalls import StallRecorder
+
+    now = [0.0]
+    rec = StallRecorder(threshold=0.015, clock=lambda: now[0])
+    rec._thread_usage = lambda: (0, 0, 0)  # the kernel's counters are not under test here
+
+    def tick(step=0.001, publish=0.0005, wake_late=0.0, gc_at=None, gc_s=0.0, period=0.010):
+        start = now[0]
+        rec.tick_started(start, 0.0001)
+        if gc_at is not None:
+            now[0] = start + gc_at
+            rec._on_gc("start", {"generation": 2})
+            now[0] += gc_s
+            rec._on_gc("stop", {"generation": 2, "collected": 0})
+        rec.tick_done(step, publish, wake_late)
+        now[0] = start + period
+
+    for _ in range(5):
+        tick()
+    tick(publish=0.040, wake_late=0.031, period=0.045)  # a 40 ms publish
+    for _ in range(3):
+        tick()
+    tick(wake_late=0.060, gc_at=0.004, gc_s=0.058, period=0.070)  # a gen-2 collection meanwhile
+    tick()
+    tick()
+    report = rec.report()
+    assert report["causes"] == {"publishing": 1, "garbage collection": 1}
+    first, second = report["stalls"]
+    assert first["period_ms"] == pytest.approx(45.0) and first["publish_ms"] == pytest.approx(40.0)
+    assert second["gc_generations"] == [2] or second["gc_generations"] == (2,)
+    assert second["gc_ms"] == pytest.approx(58.0)
+
+
+def test_the_loop_collects_garbage_in_its_spare_time_only():
+    """While the loop runs automatic collection is off; a due collection runs when a tick has
+    spare time, waits when it has none, and runs anyway once far too much has piled up."""
+    import gc
+
+    from app.server.collector import LoopCollector
+
+    enabled = gc.isenabled()
+    collector = LoopCollector(min_slack=0.003)
+    collector.start()
+    try:
+        assert not gc.isenabled()
+        threshold = gc.get_threshold()[0]
+        junk = [[] for _ in range(2 * threshold)]  # tracked containers: counts toward generation 0
+        assert collector.due() is not None
+        collector.spare_time(0.001)  # no spare time: it waits
+        assert sum(collector.collections) == 0 and collector.due() is not None
+        collector.spare_time(0.005)
+        assert sum(collector.collections) == 1 and collector.due() is None
+        junk += [[] for _ in range(11 * threshold)]
+        collector.spare_time(0.0)  # ten thresholds piled up: it runs anyway
+        assert sum(collector.collections) == 2
+        del junk
+    finally:
+        collector.stop()
+    assert gc.isenabled() == enabled
+
+
 def test_health_robot_state(server):
     client, runtime = server
     assert client.get("/api/health").json()["status"] == "ok"
@@ -292,6 +357,12 @@ def test_trial_verdict_matches_the_headless_push_test(server, surena, impulse):
     # The onset found from the CP error is within a few ticks of when the push was sent.
     assert abs(done["onset_s"] - done["pushes"][0]["time"]) < 0.08
     assert len(done["trace"]["rows"]) == 350
+    # Written by the trials' writer thread, then served from disk: not held in memory.
+    runtime.trials.flush()
+    assert runtime.trials.get(trial_id).trace is None
+    again = client.get(f"/api/trials/{trial_id}").json()["trace"]
+    assert len(again["rows"]) == 350 and again["columns"] == done["trace"]["columns"]
+    assert again["rows"][-1][0] == pytest.approx(done["trace"]["rows"][-1][0], rel=1e-5)
     assert any(t["id"] == trial_id for t in client.get("/api/trials").json())
     assert client.get("/api/trials/9999").status_code == 404
 

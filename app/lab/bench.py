@@ -227,7 +227,8 @@ async def _soak(base: str, seconds: float) -> dict:
             k += 1
             await asyncio.sleep(max(0.0, 2.0 - (time.monotonic() % 2.0)))
         final = (await c.get("/api/state")).json()["loop"]
-    return {"soak_windows": len(windows), "soak_errors": errors[:20], "soak_error_count": len(errors),
+        stalls = (await c.get("/api/loop/stalls")).json()
+    return {"soak_stall_causes": stalls["causes"], "soak_stalls": stalls["stalls"][-40:],"soak_windows": len(windows), "soak_errors": errors[:20], "soak_error_count": len(errors),
             "soak_period_p50_ms": float(np.median([w["period_p50_ms"] for w in windows])) if windows else None,
             "soak_period_p99_ms": max((w["period_p99_ms"] for w in windows), default=None),
             "soak_period_max_ms": max((w["period_max_ms"] for w in windows), default=None),
@@ -305,6 +306,13 @@ def format_server(r: dict) -> str:
                      f"max {r['soak_period_max_ms']} ms; ticks over 20 ms {r['soak_ticks_over_20ms']}; "
                      f"memory {r['server_rss_before_MB']} -> {r['server_rss_after_MB']} MB; "
                      f"errors {r['soak_error_count']}{': ' + '; '.join(r['soak_errors']) if r['soak_errors'] else ''}")
+        causes = ", ".join(f"{k} {v}" for k, v in sorted(r["soak_stall_causes"].items(), key=lambda kv: -kv[1]))
+        lines.append(f"  periods over 15 ms by cause: {causes or 'none'}")
+        for s in sorted(r["soak_stalls"], key=lambda s: -s["period_ms"])[:5]:
+            lines.append(f"    {s['period_ms']} ms: {s['cause']} (step {s['step_ms']}, publish {s['publish_ms']}, "
+                         f"wake-up {s['wake_late_ms']} late, commands {s['drain_ms']}, gc {s['gc_ms']} "
+                         f"gen {list(s['gc_generations'])}, faults {s['minor_faults']}/{s['major_faults']}, "
+                         f"preempted {s['involuntary_switches']})")
     return "\n".join(lines)
 
 

@@ -28,7 +28,7 @@ from app.server.commands import CommandQueue
 from app.server.events import EventLog
 from app.server.snapshot import GainsChange, Snapshot, fault_kind, status_of, status_of_backend, step_dict
 from app.server.telemetry import TelemetryRing, fill_row, telemetry_columns
-from app.server.timing import LoopStats, LoopTimer, RateLimiter, raise_thread_priority
+from app.server.timing import LoopTimer, RateLimiter, raise_thread_priority
 from app.server.trials import TrialBook
 from backends.base import Backend, BackendError, PushRequest, SimulationExtras
 from controller.balance import BalanceController, ControlStep, Priority
@@ -110,6 +110,7 @@ class Runtime:
         if self._thread is not None:
             self._thread.join(timeout=10.0)
             self._thread = None
+        self.trials.close()  # the finished trials on disk
 
     def set_event_sink(self, fn: Callable[[dict], None]) -> None:
         """Called (in the loop thread) with every event, e.g. to append it to a file."""
@@ -142,8 +143,6 @@ class Runtime:
             fut.set_exception(RuntimeError("the runtime is not running"))
             return fut
         return self._commands.put(fn)
-        self._queue.put((fn, fut))
-        return fut
 
     def set_gains(self, gains: Gains, source: str = "api") -> Future:
         def apply() -> int:
@@ -383,18 +382,20 @@ class Runtime:
             self._running.clear()
             return
         self._started.set()
-        limiter = (RateLimiter(self.config.control_period_s, reserve=self.lock_reserve_s)
-                   if self.realtime else None)
+        limiter = RateLimiter(self.config.control_period_s, reserve=self.lock_reserve_s) if self.realtime else None
         self.timer.limiter = limiter
         try:
+            self.timer.start()
             while self._running.is_set():
+                t_drain = time.perf_counter()
                 self._commands.drain()
                 if self.backend is None:
                     self._publish_halted()
+                    self.timer.spare_time(None)
                     time.sleep(self.config.control_period_s)
                     continue
                 t0 = time.perf_counter()
-                self.timer.tick_started(t0)
+                self.timer.tick_started(t0, t0 - t_drain)
                 step = self.controller.step(self._obs)
                 command = Command(self._hold) if self._estop and self._hold is not None else step.command
                 try:
@@ -408,25 +409,25 @@ class Runtime:
                     else:
                         self._halt(str(exc))
                     continue
-                self.timer.step_took(time.perf_counter() - t0)
+                t1 = time.perf_counter()
                 self._publish(step, command, limiter.lateness if limiter else 0.0)
+                t2 = time.perf_counter()
+                self.timer.spare_time(limiter)
                 if limiter is not None:
                     limiter.sleep()
+                self.timer.tick_done(t1 - t0, t2 - t1, limiter.lateness if limiter else 0.0)
         except Exception as exc:  # noqa: BLE001
             self._error = f"runtime stopped: {exc}"
             log.exception("runtime stopped")
         finally:
             self._running.clear()
+            self.timer.stop()
             if self.backend is not None:
                 try:
                     self.backend.stop()
                 finally:
                     self.backend.close()
             self._commands.fail_pending("the runtime stopped")
-
-    def loop_stats(self, last_ticks: int | None = None) -> LoopStats:
-        """Loop statistics over the last ``last_ticks`` ticks (all kept, up to 2000, when None)."""
-        return self.timer.window(last_ticks)
 
     def _publish(self, step: ControlStep, command: Command | None, lateness: float) -> None:
         self.timer.ticks += 1

@@ -20,6 +20,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from app.server.collector import LoopCollector
+from app.server.stalls import StallRecorder
+
 log = logging.getLogger("pushlab.runtime")
 
 LOOP_NICE = -10
@@ -103,6 +106,10 @@ class RateLimiter:
         self.lateness = 0.0
         """How late the last tick was [s] (0 when on time)."""
 
+    def slack(self) -> float:
+        """Time left before the next tick's deadline [s] (negative when it has passed)."""
+        return self._next - self._clock()
+
     def sleep(self) -> float:
         """Wait for the next tick; returns how late it starts [s] (0 on time)."""
         now = self._clock()
@@ -155,9 +162,27 @@ class LoopTimer:
         self.ticks = 0
         self.over_20ms = 0
         self.limiter: RateLimiter | None = None
+        self.stalls = StallRecorder()
+        """The long periods and what filled them (:mod:`app.server.stalls`)."""
+        self.collector = LoopCollector()
+        """The garbage collector, run by the loop (:mod:`app.server.collector`)."""
 
-    def tick_started(self, t: float) -> None:
-        """A tick began at ``t`` (``time.perf_counter()``) [s]."""
+    def start(self) -> None:
+        """The loop starts: record its stalls, and collect garbage in its spare time only."""
+        self.stalls.install()
+        self.collector.start()
+
+    def stop(self) -> None:
+        self.collector.stop()
+        self.stalls.uninstall()
+
+    def spare_time(self, limiter: RateLimiter | None) -> None:
+        """Called after a tick's work, before its sleep: the collector may use the time left."""
+        self.collector.spare_time(limiter.slack() if limiter is not None else float("inf"))
+
+    def tick_started(self, t: float, drain: float = 0.0) -> None:
+        """A tick began at ``t`` (``time.perf_counter()``), after ``drain`` of commands [s]."""
+        self.stalls.tick_started(t, drain)
         if self._last_start is not None:
             period = t - self._last_start
             self._periods.append(period)
@@ -166,6 +191,11 @@ class LoopTimer:
 
     def step_took(self, seconds: float) -> None:
         self._steps_us.append(seconds * 1e6)
+
+    def tick_done(self, step: float, publish: float, wake_late: float) -> None:
+        """The tick stepped for ``step``, published for ``publish``, woke ``wake_late`` late [s]."""
+        self.step_took(step)
+        self.stalls.tick_done(step, publish, wake_late)
 
     @property
     def late_ticks(self) -> int:

@@ -5,14 +5,21 @@ A trial records a window of telemetry, finds the push onset from the CP error
 when it came), and scores recovery with the push-test metrics. Finished trials
 are appended to ``trials.jsonl`` (one JSON object per line, flushed and
 fsynced) with their trace beside it as CSV, so a crash loses at most the trial
-being recorded.
+being recorded (or the one being written, a few milliseconds after it ends).
+
+The control thread only scores a trial (vectorised, well under a tick). Writing it
+and its trace happens on a writer thread: formatting a 4 s trace as CSV took 40 ms,
+four missed ticks, when the control thread did it (``pushlab bench server --soak``).
+Finished traces live on disk, read back when asked for; only a book without a
+data directory keeps them in memory, the last :data:`MEMORY_TRACES` of them.
 """
 
 from __future__ import annotations
 
 import json
-import math
+import logging
 import os
+import queue
 import threading
 import time
 from collections.abc import Callable
@@ -23,10 +30,15 @@ from typing import Any
 import numpy as np
 
 from app.lab.metrics import feet_tolerance_m, score_recovery
-from app.server.telemetry import TelemetryRing, to_csv
+from app.server.telemetry import TelemetryRing, to_csv, to_json
 from backends.base import GroundTruth, PushRequest
 from controller.config import RobotConfig
 from controller.errors import SafetyError
+
+MEMORY_TRACES = 100
+"""Traces a book without a data directory keeps (older trials keep their metrics only)."""
+
+log = logging.getLogger("pushlab.trials")
 
 ONSET_THRESHOLD_M = 0.01
 """A push starts when the estimated CP error rises this far above its resting value [m]."""
@@ -50,7 +62,9 @@ class Trial:
     onset_s: float | None = None
     metrics: dict | None = None
     columns: list[str] = field(default_factory=list)
-    rows: list[list[float | None]] | None = None
+    trace: np.ndarray | None = field(default=None, repr=False)
+    """The recorded rows while in memory; None once they are only on disk (``trace_file``)."""
+    trace_file: Path | None = None
 
     def summary(self) -> dict[str, Any]:
         out = {"id": self.id, "label": self.label, "status": self.status, "seconds": self.seconds,
@@ -61,9 +75,15 @@ class Trial:
             out.update(self.metrics)
         return out
 
+    def rows(self) -> np.ndarray:
+        """The recorded trace, from memory or from its file (empty when neither has it)."""
+        trace = self.trace
+        if trace is None and self.trace_file is not None and self.trace_file.is_file():
+            trace = np.loadtxt(self.trace_file, delimiter=",", skiprows=1, ndmin=2)
+        return trace if trace is not None else np.zeros((0, len(self.columns)))
+
     def full(self) -> dict[str, Any]:
-        return {**self.summary(), "gains": self.gains,
-                "trace": {"columns": self.columns, "rows": self.rows or []}}
+        return {**self.summary(), "gains": self.gains, "trace": to_json(tuple(self.columns), self.rows())}
 
 
 class TrialBook:
@@ -79,6 +99,8 @@ class TrialBook:
         self._lock = threading.Lock()
         self._trials: dict[int, Trial] = {}
         self._running: Trial | None = None
+        self._writes: queue.Queue[Trial | None] = queue.Queue()
+        self._writer: threading.Thread | None = None
         if self.dir is not None:
             (self.dir / "trials").mkdir(parents=True, exist_ok=True)
             self._load(self.dir)
@@ -176,24 +198,60 @@ class TrialBook:
         trial.onset_s = onset
         trial.metrics = {**score.to_dict(), "push_detected": onset is not None}
         trial.columns = list(telemetry.columns)
-        trial.rows = [[float(v) if math.isfinite(v) else None for v in r] for r in rows]
+        trial.trace = rows
         trial.status = "done"
         with self._lock:
             self._running = None
-        self._persist(trial, rows)
+            if self.dir is None:
+                for old in [t for t in self._trials.values() if t.trace is not None][:-MEMORY_TRACES]:
+                    old.trace = None
+        if self.dir is not None:
+            if self._writer is None:  # started with the first trial, again after a close()
+                self._writer = threading.Thread(target=self._write_finished, name="pushlab-trials", daemon=True)
+                self._writer.start()
+            self._writes.put(trial)
 
     # -- disk ---------------------------------------------------------------------------------------
 
-    def _persist(self, trial: Trial, rows: np.ndarray) -> None:
-        if self.dir is None:
-            return
+    def _write_finished(self) -> None:
+        """The writer thread: each finished trial to disk, then its trace out of memory."""
+        while True:
+            trial = self._writes.get()
+            if trial is None:
+                return
+            try:
+                self._persist(trial)
+            except OSError:
+                log.exception("trial %d not written", trial.id)
+            finally:
+                self._writes.task_done()
+
+    def flush(self, timeout: float = 10.0) -> None:
+        """Wait until every finished trial is on disk (at most ``timeout`` [s])."""
+        deadline = time.monotonic() + timeout
+        while self._writes.unfinished_tasks and time.monotonic() < deadline:
+            time.sleep(0.005)
+
+    def close(self) -> None:
+        """Write what is finished and stop the writer."""
+        if self._writer is not None:
+            self._writes.put(None)
+            self._writer.join(timeout=10)
+            self._writer = None
+
+    def _persist(self, trial: Trial) -> None:
+        assert self.dir is not None and trial.trace is not None
         trace = self.dir / "trials" / f"{trial.id}.csv"
-        trace.write_text(to_csv(tuple(trial.columns), rows))
+        tmp = trace.with_suffix(".csv.tmp")
+        tmp.write_text(to_csv(tuple(trial.columns), trial.trace))
+        os.replace(tmp, trace)  # whole or absent
         record = {**trial.summary(), "gains": trial.gains, "trace_file": trace.name}
         with (self.dir / "trials.jsonl").open("a") as f:
             f.write(json.dumps(record) + "\n")
             f.flush()
             os.fsync(f.fileno())
+        trial.trace_file = trace
+        trial.trace = None
 
     def _load(self, folder: Path) -> None:
         path = folder / "trials.jsonl"
@@ -216,7 +274,7 @@ class TrialBook:
                           pushes=rec.get("pushes", []), onset_s=rec.get("onset_s"), metrics=metrics)
             trace = folder / "trials" / rec.get("trace_file", f"{trial.id}.csv")
             if trace.is_file():
-                lines = trace.read_text().splitlines()
-                trial.columns = lines[0].split(",") if lines else []
-                trial.rows = [[float(v) for v in ln.split(",")] for ln in lines[1:]]
+                with trace.open() as f:
+                    trial.columns = f.readline().strip().split(",")
+                trial.trace_file = trace  # read when asked for, not at start-up
             self._trials[trial.id] = trial

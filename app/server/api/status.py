@@ -34,7 +34,14 @@ def ui(request: Request) -> dict:
 def loop(runtime: RuntimeDep, seconds: float = Query(10.0, gt=0, le=20)) -> dict:
     """The control loop's period and step-cost statistics over the last ``seconds`` (at most 20 s)."""
     ticks = max(1, round(seconds / runtime.config.control_period_s))
-    return {"seconds": seconds, **runtime.loop_stats(ticks).__dict__}
+    return {"seconds": seconds, **runtime.timer.window(ticks).__dict__}
+
+
+@router.get("/loop/stalls")
+def loop_stalls(runtime: RuntimeDep) -> dict:
+    """The loop's periods over 15 ms (the last 500) with what filled each: the control step,
+    publishing, a late wake-up, commands, garbage collection, page faults, the kernel."""
+    return runtime.timer.stalls.report()
 
 
 def _stepping_view(config: RobotConfig) -> dict | None:
