@@ -2,10 +2,9 @@
 // Plain JS, no build step, nothing from a CDN. Every button here is an HTTP call of the API.
 "use strict";
 
-const params = new URLSearchParams(location.search);
-const token = params.get("token");
+// Off loopback the server's token travels in an HttpOnly cookie (set once by /?token=...):
+// this script never sees it, and every request and WebSocket below carries it.
 const headers = { "content-type": "application/json" };
-if (token) headers["authorization"] = "Bearer " + token;
 
 const $ = (id) => document.getElementById(id);
 
@@ -25,14 +24,13 @@ function say(text) { $("message").textContent = text; }
 async function init() {
   const ui = await api("GET", "/api/ui");
   if (ui.browser_ui) {
-    $("viser").src = `${location.protocol}//${location.hostname}:${ui.viser_port}/`;
+    $("viser").src = ui.viser_path;  // on this server's own port
   } else {
     $("viser").hidden = true;
     $("no-viewer").hidden = false;
   }
   const robot = await api("GET", "/api/robot");
   $("robot").textContent = `${robot.name} · ${robot.mass_kg.toFixed(2)} kg`;
-  if (token) for (const id of ["dl-csv", "dl-mcap", "dl-json"]) $(id).href += "&token=" + encodeURIComponent(token);
   connect();
   refreshTrials();
   setInterval(refreshTrials, 2000);
@@ -43,8 +41,7 @@ async function init() {
 function fmt(v, d = 3) { return v === null || v === undefined ? "–" : Number(v).toFixed(d); }
 
 function connect() {
-  const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/telemetry` +
-    (token ? "?token=" + encodeURIComponent(token) : "");
+  const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/telemetry`;
   const ws = new WebSocket(url);
   ws.onmessage = (ev) => {
     const s = JSON.parse(ev.data);

@@ -413,7 +413,9 @@ def test_token_rule_on_a_non_loopback_bind(surena, tmp_path):
         token = settings.ensure_token()
         assert token and settings.require_token()
         client = TestClient(create_app(settings, runtime))
-        assert client.get("/api/state").status_code == 200  # reading is open
+        assert client.get("/api/state").status_code == 401  # reading needs it too
+        assert client.get("/api/state", headers={"Authorization": f"Bearer {token}"}).status_code == 200
+        assert client.get("/api/health").status_code == 200  # the one open route
         for method, url, body in (("post", "/api/push", {"impulse_Ns": 0.1}), ("patch", "/api/gains", {}),
                                   ("post", "/api/estop", None), ("put", "/api/presets/x", None)):
             r = getattr(client, method)(url, **({"json": body} if body is not None else {}))
@@ -426,7 +428,7 @@ def test_token_rule_on_a_non_loopback_bind(surena, tmp_path):
         with pytest.raises(WebSocketDisconnect) as closed, client.websocket_connect("/ws/telemetry") as ws:
             ws.receive_text()
         assert closed.value.code == 4401
-        with client.websocket_connect(f"/ws/telemetry?token={token}") as ws:
+        with client.websocket_connect("/ws/telemetry", headers={"Authorization": f"Bearer {token}"}) as ws:
             assert "tick" in json.loads(ws.receive_text())
     finally:
         runtime.stop()

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from support import REPO, free_port, start_server, stop
+from support import REPO, start_server, stop
 
 ARTIFACTS = REPO / "artifacts"
 CHROMIUM = "/usr/bin/chromium"
@@ -41,7 +41,7 @@ def data_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def server(data_dir):
-    proc, base = start_server(data_dir, "--viser-port", str(free_port()), ui=True)
+    proc, base = start_server(data_dir, ui=True)
     yield base
     stop(proc)
 

@@ -11,7 +11,7 @@ import time
 import httpx
 import numpy as np
 import pytest
-from support import REPO, free_port, start_server, stop, wait_until
+from support import REPO, start_server, stop, wait_until
 
 dynamixel_sdk = pytest.importorskip("dynamixel_sdk")
 
@@ -298,8 +298,7 @@ def test_end_to_end_serve_on_the_virtual_robot(virtual_robot_process, tmp_path):
 @pytest.mark.slow
 def test_live_switch_mujoco_dynamixel_mujoco_keeps_the_gains(virtual_robot_process, tmp_path):
     vr, device = virtual_robot_process
-    viser_port = free_port()
-    server, base = _serve(tmp_path, "--viser-port", str(viser_port), ui=True)
+    server, base = _serve(tmp_path, ui=True)
     try:
         c = httpx.Client(base_url=base, timeout=20)
         assert c.patch("/api/gains", json={"sagittal.hip": {"kp": 6.5}}).status_code == 200
@@ -310,12 +309,12 @@ def test_live_switch_mujoco_dynamixel_mujoco_keeps_the_gains(virtual_robot_proce
         state = wait_until(lambda: (s := c.get("/api/state").json())["backend"] == "dynamixel" and s)
         assert state["armed"] is False
         assert c.get("/api/gains").json()["gains"] == gains
-        assert httpx.get(f"http://127.0.0.1:{viser_port}/", timeout=5).status_code == 200  # the dashboard serves
+        assert httpx.get(f"{base}/viser/", timeout=5).status_code == 200  # the dashboard serves
         r = c.post("/api/backend", json={"backend": "mujoco"})
         assert r.status_code == 200
         wait_until(lambda: c.get("/api/state").json()["backend"] == "mujoco")
         assert c.get("/api/gains").json()["gains"] == gains
-        assert httpx.get(f"http://127.0.0.1:{viser_port}/", timeout=5).status_code == 200
+        assert httpx.get(f"{base}/viser/", timeout=5).status_code == 200
         assert c.post("/api/backend", json={"backend": "dynamixel", "device": "/dev/nonexistent"}).status_code == 409
         assert c.get("/api/health").status_code == 200
     finally:

@@ -71,8 +71,8 @@ def test_token_required_on_a_non_loopback_bind(tmp_path):
         deadline = time.monotonic() + 60
         while token is None and time.monotonic() < deadline:
             line = proc.stdout.readline()
-            if "API token" in line:
-                token = line.split("API token", 1)[1].split()[0]
+            if "token: " in line:
+                token = line.rsplit("token: ", 1)[1].split()[0]
         assert token, "the server did not print a token"
         base = f"http://127.0.0.1:{port}"
         while time.monotonic() < deadline:
@@ -85,14 +85,15 @@ def test_token_required_on_a_non_loopback_bind(tmp_path):
         assert httpx.post(base + "/api/estop", headers={"Authorization": "Bearer nope"}).status_code == 401
         assert httpx.post(base + "/api/estop", headers={"Authorization": f"Bearer {token}"}).status_code == 200
 
-        async def ws(url: str) -> str:
-            async with websockets.connect(url) as s:
+        async def ws(url: str, headers: dict | None = None) -> str:
+            async with websockets.connect(url, additional_headers=headers) as s:
                 return await s.recv()
 
         with pytest.raises(websockets.exceptions.ConnectionClosed) as closed:
             asyncio.run(ws(f"ws://127.0.0.1:{port}/ws/telemetry"))
         assert closed.value.rcvd.code == 4401
-        assert "tick" in json.loads(asyncio.run(ws(f"ws://127.0.0.1:{port}/ws/telemetry?token={token}")))
+        bearer = {"Authorization": f"Bearer {token}"}
+        assert "tick" in json.loads(asyncio.run(ws(f"ws://127.0.0.1:{port}/ws/telemetry", bearer)))
     finally:
         proc.terminate()
         proc.wait(timeout=10)

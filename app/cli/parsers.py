@@ -157,9 +157,10 @@ def _serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--read-only", action="store_true", help="dynamixel: read everything, write nothing")
     p.add_argument("--latency-timer-ms", type=float, default=None,
                    help="dynamixel: the SDK's latency timer (default from the robot config; 4 for the virtual robot)")
-    p.add_argument("--viser-port", type=int, default=8080)
     p.add_argument("--no-browser-ui", action="store_true", help="no viser dashboard (headless API only)")
-    p.add_argument("--token", default=None, help="API token (generated and printed for a non-loopback bind)")
+    p.add_argument("--token-file", default=None, metavar="FILE",
+                   help="the token, for a non-loopback bind (else PUSHLAB_TOKEN, else one is generated and printed)")
+    p.add_argument("--token", default=None, help="the token itself (visible to other users in ps: prefer --token-file)")
     p.add_argument("--data-dir", default=None, help="presets, trials and recordings (default ~/.pushlab)")
     p.add_argument("--cors-origin", action="append", default=[], help="allow this browser origin (repeatable)")
     p.add_argument("--gains", help="initial gains file (TOML or JSON)")

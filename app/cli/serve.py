@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -19,6 +20,7 @@ from app.server.launch import backend_factory, build_runtime, freeze_start_up_ob
 from app.server.presets import ActivePreset, PresetStore
 from app.server.recording import Recorder
 from app.server.settings import Settings
+from app.server.viser_relay import MAX_MESSAGE_BYTES
 from backends.base import Backend
 from controller.errors import PushlabError, UsageError
 
@@ -28,6 +30,19 @@ SWITCH_INTERVAL_S = 0.0002
 """The control thread waits for the GIL whenever a server thread holds it; Python hands it over
 every 5 ms by default, half a control period. 0.2 ms keeps the wait small (measured: loop
 period p99 11.3 -> 10.6-11.1 ms under the server benchmark's load)."""
+
+
+def _token(args: argparse.Namespace) -> str | None:
+    """The token from --token-file, --token or PUSHLAB_TOKEN (None: generated if needed)."""
+    if args.token_file:
+        try:
+            token = Path(args.token_file).read_text().strip()
+        except OSError as exc:
+            raise UsageError(f"--token-file {args.token_file}: {exc.strerror}") from None
+        if len(token) < 16:
+            raise UsageError(f"--token-file {args.token_file}: a token of at least 16 characters is needed")
+        return token
+    return args.token or os.environ.get("PUSHLAB_TOKEN") or None
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -42,8 +57,8 @@ def serve(args: argparse.Namespace) -> int:
     else:
         raise UsageError(f"--port: expected an HTTP port number, got {args.port!r}")
     where: dict[str, Any] = {"data_dir": Path(args.data_dir)} if args.data_dir else {}
-    settings = Settings(host=args.host, port=http_port, viser_port=args.viser_port,
-                        browser_ui=not args.no_browser_ui, token=args.token, cors_origins=args.cors_origin, **where)
+    settings = Settings(host=args.host, port=http_port, browser_ui=not args.no_browser_ui, token=_token(args),
+                        cors_origins=args.cors_origin, **where)
     _data_dir_lock = hold_data_dir(settings.data_dir)  # held for the life of the process
     token = settings.ensure_token()
     gains = load_gains_file(config, args.gains)
@@ -81,10 +96,13 @@ def serve(args: argparse.Namespace) -> int:
     print(f"pushlab: {config.name} on {args.backend}; API http://{settings.host}:{settings.port}/ "
           f"(docs at /docs)", flush=True)
     if token and settings.require_token():
-        print(f"pushlab: API token {token}  (send it as 'Authorization: Bearer <token>')", flush=True)
+        shown = "the token from " + ("--token-file" if args.token_file else "PUSHLAB_TOKEN / --token") \
+            if args.token_file or args.token or os.environ.get("PUSHLAB_TOKEN") else token
+        print(f"pushlab: token needed: open http://{settings.host}:{settings.port}/?token=<token> once in a browser, "
+              f"send 'Authorization: Bearer <token>' from scripts; token: {shown}", flush=True)
     freeze_start_up_objects()
     try:
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", ws_max_size=MAX_MESSAGE_BYTES)
     finally:
         if dashboard is not None:
             dashboard.stop()

@@ -25,7 +25,7 @@ import numpy as np
 import websockets
 
 from app.lab.pushtest import PushTestSpec, run_push_test
-from app.lab.serving import free_port, start_server
+from app.lab.serving import start_server
 from backends.base import PushRequest
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config
@@ -50,9 +50,8 @@ def dashboard_available() -> str | None:
     return None
 
 
-def _start_server(robot_args: list[str], viser_port: int | None = None) -> tuple[subprocess.Popen, str, int]:
-    ui = ["--viser-port", str(viser_port)] if viser_port else []
-    proc, base = start_server(tempfile.mkdtemp(prefix="pushlab-bench-"), *ui, *robot_args, ui=bool(viser_port))
+def _start_server(robot_args: list[str], dashboard: bool = False) -> tuple[subprocess.Popen, str, int]:
+    proc, base = start_server(tempfile.mkdtemp(prefix="pushlab-bench-"), *robot_args, ui=dashboard)
     return proc, base, int(base.rsplit(":", 1)[1])
 
 
@@ -241,7 +240,7 @@ def bench_server(*, seconds: float = 20.0, clients: int = 5, rate: float = 50.0,
     """The live loop under load: ``clients`` WebSocket streams and ``rate`` HTTP requests a second
     for ``seconds``; with ``soak`` also the pushes, gain changes, trials and downloads of a long
     session (:func:`_soak`), reported with the loop's worst periods and the memory at both ends."""
-    proc, base, port = _start_server(robot_args or [], viser_port=free_port() if dashboard else None)
+    proc, base, port = _start_server(robot_args or [], dashboard=dashboard)
     browser = None
     try:
         if dashboard:

@@ -15,7 +15,9 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from app.server import viser_relay
 from app.server.api import analysis, backend, control, experiments, gains, presets, status, telemetry, trials, ws
+from app.server.auth import TokenGate
 from app.server.launch import BackendMaker, backend_factory
 from app.server.origin import SameOrigin
 from app.server.presets import ActivePreset, PresetStore
@@ -114,13 +116,15 @@ def create_app(settings: Settings, runtime: Runtime, *, make_backend: BackendMak
             return backend_factory(runtime.config, name, device=device)
     app.state.make_backend = make_backend
     for router in (status.router, gains.router, gains.priority_router, control.router, backend.router, trials.router,
-                   telemetry.router, experiments.router, analysis.router, presets.router, ws.router):
+                   telemetry.router, experiments.router, analysis.router, presets.router, ws.router,
+                   viser_relay.router):
         app.include_router(router)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["*"])
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
     app.add_middleware(SameOrigin, allowed_origins=settings.cors_origins)
+    app.add_middleware(TokenGate, settings=settings)  # outermost: nothing runs for a request without it
 
     if STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

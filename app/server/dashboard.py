@@ -26,6 +26,7 @@ from app.server.presets import ActivePreset, PresetStore
 from app.server.runtime import Runtime
 from app.server.settings import Settings
 from app.server.snapshot import Snapshot
+from app.server.viser_relay import open_viser
 from backends.base import PushRequest
 from controller.balance import Priority
 from controller.config import ALL_STRATEGIES
@@ -53,13 +54,14 @@ class Dashboard:
         self.runtime = runtime
         self.settings = settings
         self.make_backend = make_backend
-        self.server = viser.ViserServer(host=settings.host, port=settings.viser_port, label="pushlab",
-                                        verbose=False)
+        self.server, self.relay_secret = open_viser("pushlab")
+        self.viser_port = self.server.get_port()
+        """Where viser listens on 127.0.0.1, for the relay at ``/viser`` only."""
         self._running = threading.Event()
         self._thread: threading.Thread | None = None
         self._trails: dict[str, deque] = {k: deque(maxlen=45) for k in ("cp_est", "cop", "cmp_est")}
         self._gains_version_shown = -1
-        self._trial_shown: str | None = "none"
+        self._trials_shown = -1
         self._frames = 0
         self._frame_times: deque[float] = deque(maxlen=90)
         self._build_scene()
@@ -428,10 +430,9 @@ class Dashboard:
         for s, box in self.strategy_boxes.items():
             if bool(box.value) != (s in snap.strategies):
                 box.value = s in snap.strategies  # type: ignore[misc]  # as above
-        trial = snap.trial or {}
-        if trial.get("status") == self._trial_shown:
+        if rt.trials.finished == self._trials_shown:
             return
-        self._trial_shown = trial.get("status")
+        self._trials_shown = rt.trials.finished
         done = [t for t in rt.trials.summaries() if t.get("status") == "done"]
         if done:
             t = done[-1]

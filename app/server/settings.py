@@ -26,7 +26,6 @@ class Settings(BaseSettings):
 
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
-    viser_port: int = Field(8080, ge=0, le=65535)
     browser_ui: bool = True
     token: str | None = None
     cors_origins: list[str] = Field(default_factory=list)

@@ -7,9 +7,10 @@ are appended to ``trials.jsonl`` (one JSON object per line, flushed and
 fsynced) with their trace beside it as CSV, so a crash loses at most the trial
 being recorded (or the one being written, a few milliseconds after it ends).
 
-The control thread only scores a trial (vectorised, well under a tick). Writing it
-and its trace happens on a writer thread: formatting a 4 s trace as CSV took 40 ms,
-four missed ticks, when the control thread did it (``pushlab bench server --soak``).
+The control thread only copies a finished trial's rows; scoring it and writing it and
+its trace happen on a writer thread: formatting a 4 s trace as CSV took 40 ms, four
+missed ticks, and scoring it up to 18 ms, when the control thread did them
+(``pushlab bench server --soak``).
 Finished traces live on disk, read back when asked for; only a book without a
 data directory keeps them in memory, the last :data:`MEMORY_TRACES` of them.
 """
@@ -86,6 +87,20 @@ class Trial:
         return {**self.summary(), "gains": self.gains, "trace": to_json(tuple(self.columns), self.rows())}
 
 
+@dataclass
+class _Finished:
+    """A trial whose time is up, with what scoring it needs (taken in the control thread)."""
+
+    trial: Trial
+    rows: np.ndarray
+    index: dict[str, int]
+    columns: list[str]
+    config: RobotConfig
+    polygon: np.ndarray
+    steps: int
+    feet_displacement: float
+
+
 class TrialBook:
     """All trials of this server; the running one is updated by the runtime thread.
 
@@ -99,7 +114,9 @@ class TrialBook:
         self._lock = threading.Lock()
         self._trials: dict[int, Trial] = {}
         self._running: Trial | None = None
-        self._writes: queue.Queue[Trial | None] = queue.Queue()
+        self._writes: queue.Queue[_Finished | None] = queue.Queue()
+        self.finished = 0
+        """Trials scored since the start (a dashboard watches it to show the newest)."""
         self._writer: threading.Thread | None = None
         if self.dir is not None:
             (self.dir / "trials").mkdir(parents=True, exist_ok=True)
@@ -157,13 +174,22 @@ class TrialBook:
         if ticks < needed:
             return {"id": trial.id, "status": "recording", "elapsed": round(ticks * config.control_period_s, 2),
                     "seconds": trial.seconds}
-        self._finish(trial, telemetry, config, polygon(), steps, truth)
-        return {"id": trial.id, "status": trial.status, "recovered": (trial.metrics or {}).get("recovered")}
+        # The rows and the robot's state now; the scoring and the writing are the writer
+        # thread's (a trial's end must not cost the control loop a tick).
+        feet = (truth.feet_displacement - trial.feet_displacement_start) if truth is not None else 0.0
+        work = _Finished(trial, telemetry.since(trial.start_tick), dict(telemetry.index), list(telemetry.columns),
+                         config, polygon(), steps if trial.enabled and "step" in trial.strategies else 0, feet)
+        trial.status = "scoring"
+        with self._lock:
+            self._running = None
+        if self._writer is None:  # started with the first trial, again after a close()
+            self._writer = threading.Thread(target=self._write_finished, name="pushlab-trials", daemon=True)
+            self._writer.start()
+        self._writes.put(work)
+        return {"id": trial.id, "status": "scoring"}
 
-    def _finish(self, trial: Trial, telemetry: TelemetryRing, config: RobotConfig, polygon: np.ndarray,
-                steps_taken: int, truth: GroundTruth | None) -> None:
-        rows = telemetry.since(trial.start_tick)
-        c = telemetry.index
+    def _score(self, w: _Finished) -> None:
+        trial, rows, c, config = w.trial, w.rows, w.index, w.config
         t = rows[:, c["t"]]
         cp_est = rows[:, [c["cp_est_x"], c["cp_est_y"]]]
         cp_true = rows[:, [c["cp_true_x"], c["cp_true_y"]]]
@@ -182,47 +208,45 @@ class TrialBook:
         cp = cp_true if np.all(np.isfinite(cp_true)) else cp_est
         cmp_true = rows[:, [c["cmp_true_x"], c["cmp_true_y"]]]
         cmp = cmp_true if np.isfinite(cmp_true).any() else rows[:, [c["cmp_est_x"], c["cmp_est_y"]]]
-        feet = (truth.feet_displacement - trial.feet_displacement_start) if truth is not None else 0.0
         # Steps since the controller's last reset: after one, the CP reference moves with the
         # feet and lives in the estimate's frame, which the step has shifted against the world's
         # (as in pushlab push-test).
-        steps = steps_taken if trial.enabled and "step" in trial.strategies else 0
+        steps = w.steps
         score = score_recovery(
             t=t, cp=cp, cp_ref=rows[:, [c["cp_ref_x"], c["cp_ref_y"]]] if steps else cp_ref,
             tilt=rows[:, c["tilt"]], fallen=rows[:, c["fallen"]] > 0.5,
-            onset_s=onset if onset is not None else float(t[0]), polygon=polygon,
-            settle_radius_m=config.settle_radius_m, feet_displacement_m=max(feet, 0.0),
+            onset_s=onset if onset is not None else float(t[0]), polygon=w.polygon,
+            settle_radius_m=config.settle_radius_m, feet_displacement_m=max(w.feet_displacement, 0.0),
             feet_tolerance_m=feet_tolerance_m(config, trial.strategies if trial.enabled else (), steps),
             cop=rows[:, [c["cop_x"], c["cop_y"]]], cmp=cmp, cp_est=cp_est if steps else None,
         )
         trial.onset_s = onset
         trial.metrics = {**score.to_dict(), "push_detected": onset is not None}
-        trial.columns = list(telemetry.columns)
+        trial.columns = w.columns
         trial.trace = rows
         trial.status = "done"
         with self._lock:
-            self._running = None
+            self.finished += 1
             if self.dir is None:
                 for old in [t for t in self._trials.values() if t.trace is not None][:-MEMORY_TRACES]:
                     old.trace = None
-        if self.dir is not None:
-            if self._writer is None:  # started with the first trial, again after a close()
-                self._writer = threading.Thread(target=self._write_finished, name="pushlab-trials", daemon=True)
-                self._writer.start()
-            self._writes.put(trial)
 
     # -- disk ---------------------------------------------------------------------------------------
 
     def _write_finished(self) -> None:
-        """The writer thread: each finished trial to disk, then its trace out of memory."""
+        """The writer thread: each finished trial scored, written, then its trace out of memory."""
         while True:
-            trial = self._writes.get()
-            if trial is None:
+            work = self._writes.get()
+            if work is None:
+                self._writes.task_done()
                 return
             try:
-                self._persist(trial)
-            except OSError:
-                log.exception("trial %d not written", trial.id)
+                self._score(work)
+                if self.dir is not None:
+                    self._persist(work.trial)
+            except Exception:  # noqa: BLE001 - one bad trial must not stop the writer
+                work.trial.status = "failed: see the server log"
+                log.exception("trial %d not scored or not written", work.trial.id)
             finally:
                 self._writes.task_done()
 

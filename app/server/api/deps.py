@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import asyncio
-import secrets
 from concurrent.futures import Future
 from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Request, WebSocket, status
 
+from app.server.auth import presented_token, token_matches
 from app.server.presets import PresetStore
 from app.server.runtime import Runtime
 from app.server.settings import Settings
@@ -35,30 +35,22 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 PresetsDep = Annotated[PresetStore, Depends(get_presets)]
 
 
-def _token_from(headers: Any, query: Any) -> str | None:
-    auth = headers.get("authorization", "")
-    if auth.lower().startswith("bearer "):
-        return auth[7:].strip()
-    return headers.get("x-pushlab-token") or query.get("token")
-
-
-def token_ok(settings: Settings, headers: Any, query: Any) -> bool:
-    if not settings.require_token():
-        return True
-    given = _token_from(headers, query)
-    return given is not None and settings.token is not None and secrets.compare_digest(given, settings.token)
+def token_ok(settings: Settings, headers: Any) -> bool:
+    return token_matches(settings, presented_token(headers))
 
 
 def require_token(request: Request) -> None:
-    """Guard for every state-changing call when the server is reachable beyond loopback."""
-    if not token_ok(request.app.state.settings, request.headers, request.query_params):
+    """Guard for every state-changing call when the server is reachable beyond loopback (the
+    :class:`app.server.auth.TokenGate` in front already refuses every request without the token;
+    this keeps a route safe if it is ever mounted without it)."""
+    if not token_ok(request.app.state.settings, request.headers):
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "a valid token is required "
-                            "(Authorization: Bearer <token>, X-Pushlab-Token, or ?token=)",
+                            "(Authorization: Bearer <token>, X-Pushlab-Token, or the browser's cookie)",
                             headers={"WWW-Authenticate": "Bearer"})
 
 
 def websocket_token_ok(ws: WebSocket) -> bool:
-    return token_ok(ws.app.state.settings, ws.headers, ws.query_params)
+    return token_ok(ws.app.state.settings, ws.headers)
 
 
 TokenDep = Depends(require_token)

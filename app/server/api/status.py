@@ -22,10 +22,10 @@ def health(runtime: RuntimeDep) -> dict:
 
 @router.get("/ui")
 def ui(request: Request) -> dict:
-    """What the page at / needs: where the viser dashboard listens, whether a token is needed."""
+    """What the page at / needs: whether the viser dashboard runs (at /viser/), whether a token is needed."""
     settings = request.app.state.settings
     dashboard = getattr(request.app.state, "dashboard", None)
-    return {"viser_port": settings.viser_port, "browser_ui": settings.browser_ui,
+    return {"viser_path": "/viser/" if dashboard is not None else None, "browser_ui": settings.browser_ui,
             "token_required": settings.require_token(),
             "dashboard_fps": round(dashboard.fps, 1) if dashboard is not None else None}
 
