@@ -1,5 +1,6 @@
-// pushlab page: embeds the viser dashboard, shows the live state, trials and downloads.
-// Plain JS, no build step, nothing from a CDN. Every button here is an HTTP call of the API.
+// pushlab page: the one status line, the e-stop, pushes, trials, gain sliders, plots and
+// events; the viser frame shows the 3D view and the set-up controls.
+// Plain JS, no build step, nothing from a CDN. Every control here is an HTTP call of the API.
 "use strict";
 
 // Off loopback the server's token travels in an HttpOnly cookie (set once by /?token=...):
@@ -11,51 +12,229 @@ const $ = (id) => document.getElementById(id);
 async function api(method, path, body) {
   const r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
   const text = await r.text();
-  const data = text ? JSON.parse(text) : null;
+  let data = null;
+  try { data = text ? JSON.parse(text) : null; } catch (e) { data = { detail: text }; }
   if (!r.ok) {
     const detail = data && data.detail;
-    throw new Error(typeof detail === "string" ? detail : JSON.stringify(detail));
+    throw new Error(`${method} ${path}: ${r.status} ${typeof detail === "string" ? detail : JSON.stringify(detail)}`);
   }
   return data;
 }
 
-function say(text) { $("message").textContent = text; }
+function say(text, isError = false) {
+  const m = $("message");
+  m.textContent = text;
+  m.className = "message" + (isError ? " error" : "");
+}
 
+async function act(what, fn) {
+  try { const out = await fn(); say(what); return out; } catch (e) { say(e.message, true); return null; }
+}
+
+function fmt(v, d = 3) { return v === null || v === undefined ? "–" : Number(v).toFixed(d); }
+
+// -- the one status line -------------------------------------------------------------------------
+const pushlab = { state: null, connected: false, lastFall: null, plots: {} };
+window.pushlab = pushlab;
+
+function statusOf(s) {
+  if (!pushlab.connected || !s) return ["disconnected", "disconnected: reconnecting…"];
+  if (s.status === "halted") return ["halted", "halted" + (s.error ? `: ${s.error}` : "")];
+  if (s.estop) return ["estop", "e-stop engaged"];
+  if (s.status === "sensor fault") return ["fault", "sensor fault" + (s.error ? `: ${s.error}` : "")];
+  if (s.armed === false) return ["disarmed", "disarmed (torque off)"];
+  if (s.status === "fell" || s.fallen) return ["fell", "fell" + (pushlab.lastFall ? `: ${pushlab.lastFall}` : "")];
+  if (s.status === "recovering") return ["recovering", "recovering"];
+  return ["standing", s.status || "standing"];
+}
+
+function showStatus() {
+  const s = pushlab.state;
+  const [kind, text] = statusOf(s);
+  const st = $("status");
+  st.textContent = text;
+  st.className = "status " + kind;
+  st.dataset.state = kind;
+  const b = $("estop");
+  const engaged = !!(s && s.estop);
+  b.textContent = engaged ? "release e-stop" : "E-STOP";
+  b.setAttribute("aria-label", engaged ? "release e-stop" : "E-STOP");
+  b.className = engaged ? "estop engaged" : "estop";
+  b.dataset.engaged = engaged ? "1" : "";
+  if (s) {
+    $("numbers").textContent = `t ${fmt(s.time, 2)} s · ${s.backend} · gains v${s.gains_version} · ` +
+      `loop p99 ${fmt(s.loop && s.loop.period_p99_ms, 2)} ms` + (s.trial ? ` · trial ${s.trial.id} ${s.trial.status}` : "");
+  }
+}
+
+// -- plots ------------------------------------------------------------------------------------------
+const PLOT_KEYS = ["cp_est", "cp_true", "cop", "cmp_est", "cp_ref"];
+const SERIES = [
+  { key: "cp_est", label: "CP est", color: "#e63c3c", width: 2 },
+  { key: "cp_true", label: "CP true", color: "#781414", dash: [4, 3] },
+  { key: "cop", label: "CoP", color: "#1e6ee6" },
+  { key: "cmp_est", label: "CMP est", color: "#f0a014" },
+  { key: "cp_ref", label: "CP ref", color: "#28a028" },
+];
+const buffers = { x: new SampleBuffer(PLOT_KEYS), y: new SampleBuffer(PLOT_KEYS) };
+
+function addSample(time, sample, version) {
+  for (const [axis, i] of [["x", 0], ["y", 1]]) {
+    const v = {};
+    for (const k of PLOT_KEYS) v[k] = sample[k] ? sample[k][i] : null;
+    buffers[axis].push(time, v, version);
+  }
+}
+
+async function backfill() {
+  // The last 5 s from the server, so a page opened late draws at once.
+  try {
+    const tel = await api("GET", "/api/telemetry?seconds=5&format=json");
+    const c = Object.fromEntries(tel.columns.map((name, i) => [name, i]));
+    for (const axis of ["x", "y"]) buffers[axis].clear();
+    for (const r of tel.rows) {
+      const sample = {};
+      for (const k of PLOT_KEYS) sample[k] = [r[c[`${k}_x`]], r[c[`${k}_y`]]];
+      addSample(r[c.t], sample, r[c.gains_version]);
+    }
+  } catch (e) { /* the stream fills the plots anyway */ }
+}
+
+const PLOT_HZ = 15; // enough for a human eye; the 3D view beside it needs the CPU more
+function drawPlots() {
+  for (const axis of ["x", "y"]) pushlab.plots[axis].draw(buffers[axis]);
+  setTimeout(() => requestAnimationFrame(drawPlots), 1000 / PLOT_HZ);
+}
+
+// -- the stream -------------------------------------------------------------------------------------
+function connect() {
+  const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/telemetry`);
+  ws.onopen = () => { pushlab.connected = true; backfill(); };
+  ws.onmessage = (ev) => {
+    const s = JSON.parse(ev.data);
+    const before = pushlab.state;
+    pushlab.state = s;
+    if (typeof s.time === "number" && s.cp_est) addSample(s.time, s, s.gains_version);
+    if (s.gains) showGains(s.gains, s.gains_version);
+    if (before && before.status !== s.status && s.status === "fell") refreshEvents();
+    showStatus();
+  };
+  ws.onclose = () => { pushlab.connected = false; showStatus(); setTimeout(connect, 1000); };
+}
+
+// -- gains ------------------------------------------------------------------------------------------
+const sliders = {}; // "key.field" -> {input, out, dragging}
+let gainsShown = -1;
+
+function buildGains(robot, gains) {
+  const box = $("gains");
+  box.innerHTML = "";
+  for (const g of robot.groups) {
+    for (const field of ["kp", "kd"]) {
+      const name = `${g.key.replace(".", " ")} ${field}`; // "sagittal ankle kp"
+      const row = document.createElement("label");
+      row.className = "gain";
+      const input = document.createElement("input");
+      Object.assign(input, { type: "range", min: g[field].min, max: g[field].max,
+        step: g[field].max / 400, value: gains[g.key][field] });
+      input.setAttribute("aria-label", name);
+      const out = document.createElement("output");
+      out.textContent = fmt(gains[g.key][field], 3);
+      row.append(Object.assign(document.createElement("span"), { textContent: name }), input, out);
+      box.appendChild(row);
+      const entry = { input, out, dragging: false, pending: null, sending: false };
+      sliders[`${g.key}.${field}`] = entry;
+      input.addEventListener("pointerdown", () => { entry.dragging = true; });
+      input.addEventListener("pointerup", () => { entry.dragging = false; });
+      input.addEventListener("input", () => {
+        out.textContent = fmt(Number(input.value), 3);
+        sendGain(entry, g.key, field, Number(input.value));
+      });
+    }
+  }
+}
+
+async function sendGain(entry, key, field, value) {
+  // At most one request in flight per slider; the newest value always goes last.
+  entry.pending = value;
+  if (entry.sending) return;
+  entry.sending = true;
+  try {
+    while (entry.pending !== null) {
+      const v = entry.pending;
+      entry.pending = null;
+      try { await api("PATCH", "/api/gains", { [key]: { [field]: v } }); }
+      catch (e) { say(e.message, true); }
+    }
+  } finally { entry.sending = false; }
+}
+
+function showGains(gains, version) {
+  if (version < gainsShown) return;
+  gainsShown = version;
+  for (const [key, value] of Object.entries(gains)) {
+    for (const field of ["kp", "kd"]) {
+      const e = sliders[`${key}.${field}`];
+      if (!e || e.dragging || e.sending) continue;
+      if (Math.abs(Number(e.input.value) - value[field]) > 1e-9) e.input.value = value[field];
+      e.out.textContent = fmt(value[field], 3);
+    }
+  }
+}
+
+// -- events -----------------------------------------------------------------------------------------
+let eventsSince = 0;
+async function refreshEvents() {
+  try {
+    const events = await api("GET", `/api/events?since=${eventsSince}`);
+    const list = $("events");
+    for (const e of events) {
+      eventsSince = Math.max(eventsSince, e.wall_time);
+      if (e.kind === "fall") pushlab.lastFall = e.message;
+      if (e.kind === "reset") pushlab.lastFall = null;
+      const li = document.createElement("li");
+      li.className = "event " + e.kind;
+      li.textContent = `${fmt(e.time, 1)} s · ${e.kind}: ${e.message}`;
+      list.prepend(li);
+    }
+    while (list.children.length > 30) list.lastChild.remove();
+    if (events.length) showStatus();
+  } catch (e) { /* try again on the next tick */ }
+}
+
+// -- start ------------------------------------------------------------------------------------------
 async function init() {
+  pushlab.plots.x = new TimePlot($("plot-x"), $("legend-x"), SERIES, { seconds: 5 });
+  pushlab.plots.y = new TimePlot($("plot-y"), $("legend-y"), SERIES, { seconds: 5 });
   const ui = await api("GET", "/api/ui");
-  if (ui.browser_ui) {
-    $("viser").src = ui.viser_path;  // on this server's own port
+  if (ui.viser_path) {
+    $("viser").src = ui.viser_path; // on this server's own port
   } else {
     $("viser").hidden = true;
     $("no-viewer").hidden = false;
   }
-  const robot = await api("GET", "/api/robot");
+  const [robot, gains] = await Promise.all([api("GET", "/api/robot"), api("GET", "/api/gains")]);
   $("robot").textContent = `${robot.name} · ${robot.mass_kg.toFixed(2)} kg`;
+  buildGains(robot, gains.gains);
   connect();
+  requestAnimationFrame(drawPlots);
+  refreshEvents();
+  setInterval(refreshEvents, 1000);
   refreshTrials();
   setInterval(refreshTrials, 2000);
   refreshTuning();
   setInterval(refreshTuning, 5000);
 }
 
-function fmt(v, d = 3) { return v === null || v === undefined ? "–" : Number(v).toFixed(d); }
+document.querySelectorAll("button[data-dir]").forEach((b) => b.addEventListener("click", () =>
+  act(`pushed ${b.textContent}`, () => api("POST", "/api/push", { impulse_Ns: Number($("impulse").value),
+    duration_s: Number($("duration").value), direction_deg: Number(b.dataset.dir) }))));
+$("trial").addEventListener("click", () => act("trial recording", () => api("POST", "/api/trials", { seconds: 4 })));
+$("reset").addEventListener("click", () => act("reset", () => api("POST", "/api/reset")));
+$("estop").addEventListener("click", () => act($("estop").dataset.engaged ? "e-stop released" : "e-stop engaged",
+  () => api("POST", $("estop").dataset.engaged ? "/api/estop/release" : "/api/estop")));
 
-function connect() {
-  const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/telemetry`;
-  const ws = new WebSocket(url);
-  ws.onmessage = (ev) => {
-    const s = JSON.parse(ev.data);
-    const st = $("status");
-    st.textContent = s.status;
-    st.className = "pill " + s.status;
-    $("numbers").textContent =
-      `t ${fmt(s.time, 2)} s · CP ${fmt(s.cp_est && s.cp_est[0])}, ${fmt(s.cp_est && s.cp_est[1])} m · ` +
-      `gains v${s.gains_version} · loop p99 ${fmt(s.loop.period_p99_ms, 2)} ms`;
-    $("estop").textContent = s.estop ? "release e-stop" : "E-STOP";
-    $("estop").dataset.engaged = s.estop ? "1" : "";
-  };
-  ws.onclose = () => { $("status").textContent = "disconnected"; setTimeout(connect, 1000); };
-}
+init().catch((e) => say("could not load: " + e.message, true));
 
 async function refreshTrials() {
   try {
@@ -78,25 +257,6 @@ async function refreshTrials() {
     }
   } catch (e) { /* the next refresh will tell */ }
 }
-
-document.querySelectorAll("button[data-dir]").forEach((b) => b.addEventListener("click", async () => {
-  try {
-    await api("POST", "/api/push", { impulse_Ns: Number($("impulse").value), duration_s: Number($("duration").value),
-      direction_deg: Number(b.dataset.dir) });
-    say(`pushed ${b.textContent}`);
-  } catch (e) { say(e.message); }
-}));
-$("trial").addEventListener("click", async () => {
-  try { const t = await api("POST", "/api/trials", { seconds: 4 }); say(`trial ${t.id} recording`); }
-  catch (e) { say(e.message); }
-});
-$("reset").addEventListener("click", async () => { try { await api("POST", "/api/reset"); say("reset"); } catch (e) { say(e.message); } });
-$("estop").addEventListener("click", async () => {
-  try { await api("POST", $("estop").dataset.engaged ? "/api/estop/release" : "/api/estop"); }
-  catch (e) { say(e.message); }
-});
-
-init().catch((e) => say("could not load: " + e.message));
 
 // Recovery map: impulse (rows) x direction (columns) with the live gains, each cell one
 // headless push test in its own simulation (POST /api/recovery-map).

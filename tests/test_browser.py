@@ -10,7 +10,6 @@ import io
 import os
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -62,7 +61,8 @@ def page(browser, server):
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(server + "/")
     viser = page.frame_locator("#viser")
-    viser.get_by_text("hip kp", exact=True).first.wait_for(timeout=30_000)
+    viser.get_by_role("button", name="switch backend").wait_for(timeout=60_000)
+    page.get_by_role("slider", name="sagittal hip kp", exact=True).wait_for(timeout=30_000)
     page.wait_for_timeout(1500)
     # Headless Chromium renders WebGL in software; viser says so in a notification. Close it.
     close = viser.locator(".mantine-Notification-closeButton")
@@ -77,17 +77,31 @@ def _pixels(png: bytes):
     return img, len(set(img.get_flattened_data()))
 
 
-def _slider(viser, label: str):
-    row = viser.locator(f"div:has(> div > p > label:text-is('{label}'))").first
-    return row.locator("[role=slider]").first
+def _roles(page, role: str, name: str) -> int:
+    """How many controls of this role and accessible name the page has, its viser frame included."""
+    return (page.get_by_role(role, name=name, exact=True).count()
+            + page.frame_locator("#viser").get_by_role(role, name=name, exact=True).count())
+
+
+def _status(page) -> str:
+    return page.get_by_role("status", name="robot status").inner_text()
 
 
 def test_page_loads_without_console_errors(page):
     assert page.title() == "pushlab"
     page.wait_for_timeout(2000)
     assert page.errors == []
-    assert page.locator("#status").inner_text() in ("standing", "recovering")
+    assert _status(page) in ("standing", "recovering")
     assert page.locator("a[href='/docs']").count() == 1
+
+
+def test_each_control_is_on_the_page_once(page):
+    """One UI: the page's controls and the viser panel's together hold each control once."""
+    for role, name in (("button", "E-STOP"), ("button", "push forward"), ("button", "reset"),
+                       ("button", "push back"), ("button", "start a 4 s trial"),
+                       ("slider", "sagittal ankle kp"), ("slider", "lateral hip kd")):
+        assert _roles(page, role, name) == 1, (role, name)
+    assert page.frame_locator("#viser").get_by_role("button", name="switch backend").count() == 1
 
 
 def test_the_dashboard_streams_scene_updates(page, server):
@@ -111,82 +125,178 @@ def test_3d_canvas_is_drawn(page):
     assert colours > 50, "the 3D view is a flat colour"
 
 
-def test_dragging_a_slider_changes_the_gains(page, server):
-    viser = page.frame_locator("#viser")
-    viser.get_by_role("tab", name="Tune").click()
-    before = httpx.get(server + "/api/gains").json()["gains"]["sagittal.hip"]["kp"]
-    thumb = _slider(viser, "hip kp")
-    box = thumb.bounding_box()
-    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
-    page.mouse.down()
-    page.mouse.move(box["x"] + box["width"] / 2 + 40, box["y"] + box["height"] / 2, steps=5)
-    page.mouse.up()
+def _gain(server: str, key: str, field: str) -> float:
+    return httpx.get(server + "/api/gains").json()["gains"][key][field]
+
+
+def test_a_slider_move_reaches_the_api(page, server):
+    """Found by its accessible name, moved with the keyboard as a user would; the change is at
+    ``GET /api/gains`` soon after (the latency is printed: the target is 200 ms)."""
+    slider = page.get_by_role("slider", name="sagittal hip kp", exact=True)
+    before = _gain(server, "sagittal.hip", "kp")
+    slider.focus()
+    for _ in range(4):
+        page.keyboard.press("ArrowRight")  # warm: the first presses of a fresh page are slow
+    page.wait_for_timeout(500)
+    before = _gain(server, "sagittal.hip", "kp")
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 2.0:
-        after = httpx.get(server + "/api/gains").json()["gains"]["sagittal.hip"]["kp"]
-        if after != before:
-            break
-        time.sleep(0.02)
-    print(f"slider -> GET /api/gains in {1000 * (time.monotonic() - t0):.0f} ms")
+    page.keyboard.press("PageUp")  # one move of a tenth of the range
+    after = before
+    while time.monotonic() - t0 < 5.0 and after <= before:
+        after = _gain(server, "sagittal.hip", "kp")
+        time.sleep(0.005)
+    print(f"slider -> GET /api/gains in {1000 * (time.monotonic() - t0):.0f} ms (one key press)")
     assert after > before
+    page.wait_for_timeout(300)  # the last key press's request
+    assert float(slider.input_value()) == pytest.approx(_gain(server, "sagittal.hip", "kp"), rel=1e-6)
 
 
 def test_an_api_change_moves_the_slider(page, server):
-    viser = page.frame_locator("#viser")
-    thumb = _slider(viser, "hip kd")
-    handle = thumb.element_handle()
-    frame = handle.owner_frame()
-    # Watch the slider from inside the page, so the time measured is the page's, not polling's.
-    frame.evaluate("""(el) => { window.__moved = null; const t0 = performance.now();
-        new MutationObserver(() => { if (el.getAttribute('aria-valuenow') === '2.5' && window.__moved === null)
-            window.__moved = performance.now(); }).observe(el, {attributes: true});
-        window.__t0 = t0; }""", handle)
-    t_start = frame.evaluate("() => performance.now()")
-    r = httpx.patch(server + "/api/gains", json={"sagittal.hip": {"kd": 2.5}})
-    assert r.status_code == 200
-    frame.wait_for_function("() => window.__moved !== null", timeout=3000)
-    print(f"PATCH /api/gains -> slider moved in the page after {frame.evaluate('() => window.__moved') - t_start:.0f} ms")
-    assert thumb.get_attribute("aria-valuenow") == "2.5"
+    slider = page.get_by_role("slider", name="sagittal hip kd", exact=True)
+    handle = slider.element_handle()
+    t_start = page.evaluate("() => performance.now()")
+    page.evaluate("""(el) => { window.__moved = null;
+        const watch = () => { if (Math.abs(Number(el.value) - 2.5) < 1e-9) window.__moved = performance.now();
+                              else requestAnimationFrame(watch); };
+        watch(); }""", handle)
+    assert httpx.patch(server + "/api/gains", json={"sagittal.hip": {"kd": 2.5}}).status_code == 200
+    page.wait_for_function("() => window.__moved !== null", timeout=10_000)
+    print(f"PATCH /api/gains -> slider moved after {page.evaluate('() => window.__moved') - t_start:.0f} ms")
+    assert float(slider.input_value()) == pytest.approx(2.5)
     httpx.patch(server + "/api/gains", json={"sagittal.hip": {"kd": 0.75}})
 
 
-def test_push_button_moves_the_cp_in_state_and_plots(page, server):
-    httpx.post(server + "/api/reset")
-    viser = page.frame_locator("#viser")
-    viser.get_by_role("tab", name="Push").click()
-    plot = viser.locator(".uplot").first
-    plot.wait_for()
-    page.wait_for_timeout(1500)
-    plot_before = plot.screenshot()
-    x0 = httpx.get(server + "/api/state").json()["cp_est"][0]
-    # Poll /api/state from before the click: a software-rendered page can take seconds to
-    # deliver the click, and the CP excursion lasts a fraction of a second.
-    seen: list[float] = []
-    stop = threading.Event()
+def _drawn(page, axis: str) -> dict:
+    return page.evaluate(f"() => window.pushlab.plots['{axis}'].drawn")
 
-    def poll() -> None:
-        with httpx.Client(base_url=server) as c:
-            while not stop.is_set():
-                seen.append(c.get("/api/state").json()["cp_est"][0])
-                time.sleep(0.02)
 
-    poller = threading.Thread(target=poll)
-    poller.start()
-    try:
-        viser.get_by_role("button", name="forward", exact=True).click()
-        deadline = time.monotonic() + 8.0
-        while time.monotonic() < deadline and (not seen or max(seen) < x0 + 0.005):
-            time.sleep(0.02)
-        ARTIFACTS.mkdir(exist_ok=True)
-        page.screenshot(path=str(ARTIFACTS / "dashboard-mid-recovery.png"))
-        time.sleep(0.5)
-    finally:
-        stop.set()
-        poller.join()
-    assert max(seen) > x0 + 0.01, "the CP did not move forward in /api/state"
-    page.wait_for_timeout(500)
-    assert plot.screenshot() != plot_before, "the plot did not change"
+def test_after_a_minute_a_push_draws_inside_the_plot(page, server):
+    """At any simulation time: past 60 s, a push draws curves whose points (read from what the
+    page drew) lie in the plot's x-range, and the CP curve moves forward with the push."""
+    t = httpx.get(server + "/api/state").json()["time"]
+    deadline = time.monotonic() + 180
+    while t < 60.0 and time.monotonic() < deadline:
+        time.sleep(1.0)
+        t = httpx.get(server + "/api/state").json()["time"]
+    assert t >= 60.0, f"the simulation reached only {t} s"
+    before = _drawn(page, "x")
+    x0 = max(v for _, v in before["series"]["cp_est"][-20:])
+    page.get_by_role("spinbutton", name="push impulse [N·s]").fill("1.0")
+    page.get_by_role("button", name="push forward", exact=True).click()
+    page.wait_for_function(f"() => {{ const d = window.pushlab.plots.x.drawn;"
+                           f" return d && d.series.cp_est.some(([t, v]) => v > {x0} + 0.01); }}", timeout=15_000)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "dashboard-mid-recovery.png"))
+    for axis in ("x", "y"):
+        d = _drawn(page, axis)
+        assert d["xmin"] >= t - 10 and d["xmax"] - d["xmin"] == pytest.approx(5.0)
+        for key, points in d["series"].items():
+            if key == "cp_true" and not points:
+                continue
+            assert len(points) > 50, (axis, key)
+            assert all(d["xmin"] <= pt <= d["xmax"] for pt, _ in points), (axis, key)
+    legend = page.locator("#legend-x").inner_text()
+    assert "CP est" in legend and "CoP" in legend and "CMP est" in legend and "–" not in legend.split("CP est")[1][:12]
     assert (ARTIFACTS / "dashboard-mid-recovery.png").stat().st_size > 10_000
+
+
+def test_plots_draw_again_after_a_reset(page, server):
+    httpx.post(server + "/api/reset").raise_for_status()
+    page.wait_for_function("() => { const d = window.pushlab.plots.x.drawn;"
+                           " return d && d.xmax < 5 && d.series.cp_est.length > 20; }", timeout=15_000)
+    d = _drawn(page, "x")
+    assert all(d["xmin"] <= pt <= d["xmax"] for pt, _ in d["series"]["cp_est"])
+
+
+def _in_view(camera: dict, point: list[float]) -> bool:
+    """Whether a point is inside a camera's vertical field of view (a cone around its axis)."""
+    import numpy as np
+
+    pos, look = np.array(camera["position"]), np.array(camera["look_at"])
+    axis, to = look - pos, np.array(point) - pos
+    cos = float(axis @ to / (np.linalg.norm(axis) * np.linalg.norm(to)))
+    return cos > np.cos(0.5 * camera["fov_rad"])
+
+
+def test_a_fall_shows_fell_its_message_and_the_robot_stays_in_view(page, server):
+    httpx.post(server + "/api/reset").raise_for_status()
+    page.wait_for_timeout(1000)
+    assert httpx.post(server + "/api/push", json={"impulse_Ns": 8.0, "direction_deg": 0}).status_code == 200
+    page.wait_for_function("() => document.querySelector('#status').dataset.state === 'fell'", timeout=15_000)
+    page.wait_for_function("() => document.querySelector('#status').innerText.includes('fell: the robot fell')",
+                           timeout=5_000)
+    assert "recovery stopped" in _status(page)
+    page.wait_for_timeout(2000)  # the robot lies where it fell; the camera follows within 0.2 s
+    com = httpx.get(server + "/api/state").json()["com"]
+    cameras = httpx.get(server + "/api/ui").json()["cameras"]
+    assert cameras and all(_in_view(c, com) for c in cameras), (cameras, com)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "dashboard-fell.png"))
+    httpx.post(server + "/api/reset").raise_for_status()
+    page.wait_for_function("() => document.querySelector('#status').dataset.state !== 'fell'", timeout=10_000)
+
+
+def test_an_engaged_e_stop_survives_a_backend_switch(page, server):
+    page.get_by_role("button", name="E-STOP", exact=True).click()
+    page.wait_for_function("() => document.querySelector('#status').dataset.state === 'estop'", timeout=10_000)
+    assert page.get_by_role("button", name="release e-stop", exact=True).count() == 1
+    try:
+        r = httpx.post(server + "/api/backend", json={"backend": "mujoco"}, timeout=30)
+        assert r.status_code == 200, r.text
+        page.wait_for_timeout(1500)
+        assert httpx.get(server + "/api/state").json()["estop"]
+        assert page.locator("#status").get_attribute("data-state") == "estop"
+        assert "e-stop" in page.locator("#events").inner_text()
+    finally:
+        page.get_by_role("button", name="release e-stop", exact=True).click()
+    page.wait_for_function("() => document.querySelector('#status').dataset.state !== 'estop'", timeout=10_000)
+
+
+def test_a_failed_action_shows_its_error(page, server):
+    page.get_by_role("spinbutton", name="push impulse [N·s]").fill("-3")
+    page.get_by_role("button", name="push back", exact=True).click()
+    alert = page.get_by_role("alert")
+    alert.filter(has_text="422").wait_for(timeout=10_000)
+    assert "impulse" in alert.inner_text()
+    page.get_by_role("spinbutton", name="push impulse [N·s]").fill("1.0")
+    # Chromium logs the refused request itself; that one is expected, and nothing else.
+    assert all("422" in e for e in page.errors), page.errors
+    page.errors.clear()
+
+
+def test_a_lost_bus_shows_halted_with_its_error(page, server):
+    """The virtual Dynamixel robot, then its bus gone: the page says "halted" and why (the time
+    from the loss to the page is printed: the target is 1 s)."""
+    vr = subprocess.Popen([sys.executable, "-m", "app.cli", "virtual-robot"], stdin=subprocess.PIPE,
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+    try:
+        vr.stdout.readline()
+        device = vr.stdout.readline().strip()
+        assert device.startswith("/dev/"), device
+        r = httpx.post(server + "/api/backend", json={"backend": "dynamixel", "device": device}, timeout=60)
+        assert r.status_code == 200, r.text
+        page.wait_for_function("() => document.querySelector('#status').dataset.state === 'disarmed'",
+                               timeout=15_000)
+        page.evaluate("""() => { window.__halted = null; const st = document.querySelector('#status');
+            const watch = () => { if (st.dataset.state === 'halted') window.__halted = performance.now();
+                                  else requestAnimationFrame(watch); };
+            window.__lost = performance.now(); watch(); }""")
+        vr.kill()
+        try:
+            page.wait_for_function("() => window.__halted !== null", timeout=20_000)
+        except Exception:
+            raise AssertionError(f"page: {_status(page)!r}; server: "
+                                 f"{ {k: v for k, v in httpx.get(server + '/api/state').json().items() if k in ('status', 'error', 'backend', 'armed', 'estop', 'fallen', 'time')} }") from None
+        print(f"bus lost -> 'halted' on the page after {page.evaluate('() => window.__halted - window.__lost'):.0f} ms")
+        text = _status(page)
+        assert text.startswith("halted: ") and len(text) > len("halted: ") + 5, text
+    finally:
+        if vr.poll() is None:
+            vr.kill()
+        vr.wait(timeout=10)
+        httpx.post(server + "/api/backend", json={"backend": "mujoco"}, timeout=60)
+    page.wait_for_function("() => ['standing', 'recovering'].includes(document.querySelector('#status').dataset.state)",
+                           timeout=20_000)
 
 
 def test_recovery_map_and_tuning_progress_on_the_page(page, server, data_dir):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import struct
 import subprocess
 import sys
@@ -199,6 +200,19 @@ def test_the_port_disappearing_ends_in_a_safe_stop(surena, robot):
             obs = b.step(Command(obs.q))
     assert not b.armed
     b.close()
+
+
+def test_an_os_error_on_the_port_is_a_backend_error(surena, robot):
+    """The adapter gone under pyserial (here: its file descriptor closed, so the SDK's flush
+    before each packet fails in termios, as it does with EIO when the virtual robot's process
+    dies): a BackendError, which the runtime turns into a halt with the torque off, not an
+    exception that ends the control thread."""
+    b = _backend(surena, robot)
+    obs = b.reset()
+    os.close(b.port.ser.fd)
+    with pytest.raises(BackendError, match="bus lost"):
+        b.step(Command(obs.q))
+    b.close()  # closing a vanished port is quiet
 
 
 def test_a_pushed_robot_recovers_over_the_wire(surena, robot):

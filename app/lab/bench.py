@@ -312,6 +312,8 @@ def format_server(r: dict) -> str:
                          f"wake-up {s['wake_late_ms']} late, commands {s['drain_ms']}, gc {s['gc_ms']} "
                          f"gen {list(s['gc_generations'])}, faults {s['minor_faults']}/{s['major_faults']}, "
                          f"preempted {s['involuntary_switches']})")
+            for other in s.get("others", [])[:6]:
+                lines.append(f"      {other}")
     return "\n".join(lines)
 
 

@@ -1,20 +1,22 @@
-"""The viser dashboard: the robot in 3D with CP/CoP/CMP overlays, gain sliders, pushes, live plots.
+"""The viser dashboard: the robot in 3D with CP/CoP/CMP/CoM overlays, and the set-up controls.
 
-It is a client of the runtime like the HTTP API: GUI callbacks submit the same
-commands the API does, and a 30 Hz thread draws the latest snapshot. A change
-made through the API moves the sliders (the thread watches the gains version);
-a slider move goes to the runtime at once and is visible at ``GET /api/gains``.
+The page at ``/`` (``static/``) hosts the status line, the e-stop, pushes, reset, trials,
+the gain sliders and the plots; this viser panel, shown in a frame of that page at
+``/viser/``, the 3D view and the set-up controls (controller and strategies, strategy
+priority, backend and arming, servo gains, presets). Each control appears once.
+
+It is a client of the runtime like the HTTP API: GUI callbacks submit the same commands
+the API does, and a 30 Hz thread draws the latest snapshot. The camera starts framed on the
+robot and follows it when it leaves the view (after a fall too).
 """
-
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from concurrent.futures import Future
 
 import mujoco
 import numpy as np
@@ -27,7 +29,6 @@ from app.server.runtime import Runtime
 from app.server.settings import Settings
 from app.server.snapshot import Snapshot
 from app.server.viser_relay import open_viser
-from backends.base import PushRequest
 from controller.balance import Priority
 from controller.config import ALL_STRATEGIES
 from controller.model import signed_distance_to_polygon
@@ -35,8 +36,7 @@ from controller.model import signed_distance_to_polygon
 log = logging.getLogger("pushlab.dashboard")
 
 FRAME_HZ = 30.0
-PLOT_HZ = 10.0
-PLOT_SECONDS = 5.0
+FOLLOW_HZ = 5.0
 OVERLAY_LIFT = 0.002
 """Overlays are drawn this far above the top of the soles, so the feet do not hide them [m]."""
 
@@ -60,9 +60,8 @@ class Dashboard:
         self._running = threading.Event()
         self._thread: threading.Thread | None = None
         self._trails: dict[str, deque] = {k: deque(maxlen=45) for k in ("cp_est", "cop", "cmp_est")}
-        self._gains_version_shown = -1
-        self._trials_shown = -1
         self._frames = 0
+        self._next_follow = 0.0
         self._frame_times: deque[float] = deque(maxlen=90)
         self._build_scene()
         self._build_gui()
@@ -75,8 +74,9 @@ class Dashboard:
         s.set_up_direction("+z")
         s.add_grid("/ground", width=1.2, height=1.2, cell_size=0.05, section_size=0.25, position=(0, 0, 0))
         height = float(self.runtime.rm.standing_pose().com_height)
-        self.server.initial_camera.position = (1.1 * height * 2.2, -1.3 * height * 2.2, 1.2 * height * 2.2)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.7 * height)
+        # Framed on the robot: about three of its heights away, looking at its middle.
+        self.server.initial_camera.position = (1.5 * height, -1.8 * height, 1.4 * height)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.6 * height)
         self.body_frames = []
         bodies = self.runtime.rm.robot_bodies
         groups = [int(m.geom_group[g]) for g in range(m.ngeom)]
@@ -94,15 +94,25 @@ class Dashboard:
         self._set_bodies(np.concatenate([d.xpos[bodies], d.xquat[bodies]], axis=1))
         self.ground_z = float(self.runtime.rm.sole_corners_world(d)[:, :, 2].max()) + OVERLAY_LIFT
 
+        # Sizes from the robot's own height. At a small push CP, CoP, CMP and CoM lie within a
+        # few millimetres on the floor, so each stands on its own pin at its own height (CoP
+        # lowest, then CMP, CP, CoM), over the floor point it marks; the CP reference is a
+        # disc on the floor.
+        r = 0.026 * height
+        self.lifts = {"cop": 0.05 * height, "cmp_est": 0.10 * height, "cmp_true": 0.10 * height,
+                      "cp_est": 0.15 * height, "cp_true": 0.15 * height, "com": 0.20 * height, "cp_ref": 0.0}
         self.markers: dict[str, viser.SceneNodeHandle] = {
-            "cp_est": s.add_icosphere("/overlay/cp_est", radius=0.014, color=COLORS["cp_est"]),
-            "cp_true": s.add_icosphere("/overlay/cp_true", radius=0.008, color=COLORS["cp_true"]),
-            "cp_ref": s.add_cylinder("/overlay/cp_ref", radius=0.012, height=0.002, color=COLORS["cp_ref"]),
-            "cop": s.add_icosphere("/overlay/cop", radius=0.012, color=COLORS["cop"]),
-            "cmp_est": s.add_icosphere("/overlay/cmp_est", radius=0.012, color=COLORS["cmp_est"]),
-            "cmp_true": s.add_icosphere("/overlay/cmp_true", radius=0.007, color=COLORS["cmp_true"]),
-            "com": s.add_icosphere("/overlay/com_ground", radius=0.009, color=COLORS["com"]),
+            "cp_est": s.add_icosphere("/overlay/cp_est", radius=r, color=COLORS["cp_est"]),
+            "cp_true": s.add_icosphere("/overlay/cp_true", radius=0.55 * r, color=COLORS["cp_true"]),
+            "cp_ref": s.add_cylinder("/overlay/cp_ref", radius=0.9 * r, height=0.002, color=COLORS["cp_ref"]),
+            "cop": s.add_icosphere("/overlay/cop", radius=0.85 * r, color=COLORS["cop"]),
+            "cmp_est": s.add_icosphere("/overlay/cmp_est", radius=0.85 * r, color=COLORS["cmp_est"]),
+            "cmp_true": s.add_icosphere("/overlay/cmp_true", radius=0.5 * r, color=COLORS["cmp_true"]),
+            "com": s.add_icosphere("/overlay/com_ground", radius=0.7 * r, color=COLORS["com"]),
         }
+        self.pins = s.add_line_segments("/overlay/pins", points=np.zeros((1, 2, 3)), colors=(120, 120, 120),
+                                        thickness=0.0015)
+        self.view_height = height
         self.polygon = s.add_line_segments("/overlay/support_polygon", points=np.zeros((1, 2, 3)),
                                            colors=COLORS["polygon"], thickness=0.003)
         # The 0-step capture region (where the CP may go before only a step saves the robot)
@@ -131,92 +141,64 @@ class Dashboard:
     def _build_gui(self) -> None:
         gui, rt = self.server.gui, self.runtime
         config = rt.config
-        self.status = gui.add_markdown("**status**: starting")
-        tabs = gui.add_tab_group()
-        with tabs.add_tab("Tune"):
-            self.sliders: dict[tuple[str, str], viser.GuiSliderHandle[float]] = {}
-            for plane in ("sagittal", "lateral"):
-                with gui.add_folder(f"{plane.capitalize()} ({'x, pitch' if plane == 'sagittal' else 'y, roll'})"):
-                    for g in (g for g in config.groups if g.plane == plane):
-                        for field, hi, unit in (("kp", g.kp_max, "rad/m"), ("kd", g.kd_max, "rad·s/m")):
-                            value = getattr(rt.gains[g.key], field)
-                            slider = gui.add_slider(f"{g.name} {field}", min=0.0, max=float(hi),
-                                                    step=float(hi) / 400.0, initial_value=float(value),
-                                                    hint=f"{g.key}.{field} [{unit}]")
-                            slider.on_update(self._on_slider(g.key, field))
-                            self.sliders[(g.key, field)] = slider
-            with gui.add_folder("Controller"):
-                self.enabled = gui.add_checkbox("controller on", rt.controller.enabled)
-                self.enabled.on_update(self._on_enabled)
-                self.strategy_boxes: dict[str, viser.GuiCheckboxHandle] = {}
-                for s in ALL_STRATEGIES:
-                    if s == "step" and rt.config.stepping is None:
-                        continue
-                    label = "step strategy (experimental)" if s == "step" else f"{s} strategy"
-                    box = gui.add_checkbox(label, s in rt.controller.strategies)
-                    box.on_update(self._on_strategy)
-                    self.strategy_boxes[s] = box
-            with gui.add_folder("Strategy priority"):
-                pr = rt.controller.priority
-                self.priority_on = gui.add_checkbox("priority on", pr.enabled,
-                                                    hint="ankle alone deep inside; hip and arms near the edge")
-                self.priority_start = gui.add_slider("start [m inside]", min=0.0, max=0.1, step=0.001,
-                                                     initial_value=pr.start_m)
-                self.priority_full = gui.add_slider("full [m inside]", min=0.0, max=0.1, step=0.001,
-                                                    initial_value=pr.full_m)
-                for handle in (self.priority_on, self.priority_start, self.priority_full):
-                    handle.on_update(self._on_priority)
-            with gui.add_folder("Robot (backend)"):
-                self.backend_choice = gui.add_dropdown("backend", options=["mujoco", "dynamixel"],
-                                                       initial_value=rt.backend_name)
-                self.device = gui.add_text("device", "", hint="the Dynamixel bus; the robot config's when empty")
-                switch = gui.add_button("switch backend")
-                switch.on_click(self._on_switch)
-                self.arm_button = gui.add_button("arm (torque on)", color="orange")
-                self.arm_button.on_click(self._on_arm)
-            with gui.add_folder("Servo gains (hardware)", expand_by_default=False):
-                self.servo_sliders: dict[tuple[str, str], viser.GuiSliderHandle[float]] = {}
-                for g in config.groups:
-                    for field, initial in (("p", 800), ("i", 0), ("d", 0)):
-                        slider = gui.add_slider(f"{g.key} {field.upper()}", min=0, max=16383, step=1,
-                                                initial_value=initial, hint="the servos' own units")
-                        slider.on_update(self._on_servo_gain(g.key, field))
-                        self.servo_sliders[(g.key, field)] = slider
-            with gui.add_folder("Presets"):
-                self.preset_name = gui.add_text("name", "my-gains")
-                save = gui.add_button("save preset")
-                save.on_click(self._on_save_preset)
-                self.preset_list = gui.add_dropdown("saved", options=self._preset_names() or ["(none)"])
-                load = gui.add_button("load preset")
-                load.on_click(self._on_load_preset)
-        with tabs.add_tab("Push"):
-            self.impulse = gui.add_slider("impulse [N·s]", min=0.0, max=5.0, step=0.05, initial_value=1.0)
-            self.duration = gui.add_slider("duration [s]", min=0.01, max=0.5, step=0.01, initial_value=0.1)
-            self.push_buttons = gui.add_button_group("push", options=["forward", "back", "left", "right"])
-            self.push_buttons.on_click(self._on_push)
-            self.trial_button = gui.add_button("start trial (4 s)")
-            self.trial_button.on_click(self._on_trial)
-            self.reset_button = gui.add_button("reset robot")
-            self.reset_button.on_click(self._on_reset)
-            self.estop_button = gui.add_button("E-STOP", color="red")
-            self.estop_button.on_click(self._on_estop)
-            self.trial_md = gui.add_markdown("no trial yet")
-            empty = tuple(np.zeros(2) for _ in range(7))
-            series: tuple[Any, ...] = ({"label": "t [s]"}, {"label": "CP est", "stroke": "#e63c3c", "width": 2},
-                      {"label": "CP true", "stroke": "#781414", "dash": (4, 3)}, {"label": "CoP", "stroke": "#1e6ee6"},
-                      {"label": "CMP est", "stroke": "#f0a014"}, {"label": "CP ref", "stroke": "#28a028"},
-                      {"label": "gains v", "stroke": "#999999", "scale": "v", "width": 1})
-            scales: dict[str, Any] = {"x": {"time": False}, "v": {"auto": True}}
-            axes: tuple[Any, ...] = ({}, {"label": "m"}, {"side": 1, "scale": "v", "label": "gains version", "grid": {"show": False}})
-            self.plot_x = gui.add_uplot(empty, series, title="x: CP, CoP, CMP (last 5 s)", scales=scales, axes=axes,
-                                        aspect=1.6)
-            self.plot_y = gui.add_uplot(empty, series, title="y: CP, CoP, CMP (last 5 s)", scales=scales, axes=axes,
-                                        aspect=1.6)
-            keys = config.group_keys
-            off_series: tuple[Any, ...] = ({"label": "t [s]"}, *({"label": k, "stroke": c} for k, c in zip(
-                keys, ("#e63c3c", "#1e6ee6", "#f0a014", "#28a028", "#a040c0", "#00a0a0", "#808000"), strict=False)))
-            self.plot_off = gui.add_uplot(tuple(np.zeros(2) for _ in range(len(keys) + 1)), off_series,
-                                          title="joint group outputs [rad]", scales={"x": {"time": False}}, aspect=1.6)
+        gui.configure_theme(control_layout="collapsible", control_width="small")
+        # The page around this frame has the status, the e-stop, pushes, trials, the gain
+        # sliders and the plots; this panel the set-up controls, each once.
+        self.status = gui.add_markdown("set-up: controller, strategies, backend, servo gains, presets")
+        """What the last action here did, or why it failed."""
+        self.hardware = gui.add_markdown("")
+        with gui.add_folder("Controller"):
+            self.enabled = gui.add_checkbox("controller on", rt.controller.enabled)
+            self.enabled.on_update(self._on_enabled)
+            self.strategy_boxes: dict[str, viser.GuiCheckboxHandle] = {}
+            for s in ALL_STRATEGIES:
+                if s == "step" and rt.config.stepping is None:
+                    continue
+                label = "step strategy (experimental)" if s == "step" else f"{s} strategy"
+                box = gui.add_checkbox(label, s in rt.controller.strategies)
+                box.on_update(self._on_strategy)
+                self.strategy_boxes[s] = box
+        with gui.add_folder("Strategy priority"):
+            pr = rt.controller.priority
+            self.priority_on = gui.add_checkbox("priority on", pr.enabled,
+                                                hint="ankle alone deep inside; hip and arms near the edge")
+            self.priority_start = gui.add_slider("start [m inside]", min=0.0, max=0.1, step=0.001,
+                                                 initial_value=pr.start_m)
+            self.priority_full = gui.add_slider("full [m inside]", min=0.0, max=0.1, step=0.001,
+                                                initial_value=pr.full_m)
+            for handle in (self.priority_on, self.priority_start, self.priority_full):
+                handle.on_update(self._on_priority)
+        with gui.add_folder("Robot (backend)"):
+            self.backend_choice = gui.add_dropdown("backend", options=["mujoco", "dynamixel"],
+                                                   initial_value=rt.backend_name)
+            self.device = gui.add_text("device", "", hint="the Dynamixel bus; the robot config's when empty")
+            switch = gui.add_button("switch backend")
+            switch.on_click(self._on_switch)
+            self.arm_button = gui.add_button("arm (torque on)", color="orange")
+            self.arm_button.on_click(self._on_arm)
+        with gui.add_folder("Servo gains (hardware)", expand_by_default=False):
+            self.servo_sliders: dict[tuple[str, str], viser.GuiSliderHandle[int]] = {}
+            for g in config.groups:
+                for field, initial in (("p", 800), ("i", 0), ("d", 0)):
+                    slider = gui.add_slider(f"{g.key} {field.upper()}", min=0, max=16383, step=1,
+                                            initial_value=initial, hint="the servos' own units")
+                    slider.on_update(self._on_servo_gain(g.key, field))
+                    self.servo_sliders[(g.key, field)] = slider
+        with gui.add_folder("Presets"):
+            self.preset_name = gui.add_text("name", "my-gains")
+            save = gui.add_button("save preset")
+            save.on_click(self._on_save_preset)
+            self.preset_list = gui.add_dropdown("saved", options=self._preset_names() or ["(none)"])
+            load = gui.add_button("load preset")
+            load.on_click(self._on_load_preset)
+
+    def _report(self, fut: Future, done: str, failed: str) -> None:
+        """Show what an action did, or its error, when the loop has run it."""
+        def show(f: Future) -> None:
+            exc = f.exception()
+            self.status.content = f"**{failed}**: {exc}" if exc is not None else done
+
+        fut.add_done_callback(show)
 
     def _preset_names(self) -> list[str]:
         presets = getattr(self, "_presets", None)
@@ -224,23 +206,9 @@ class Dashboard:
             presets = self._presets = PresetStore(self.settings.data_dir, self.runtime.config)
         return presets.names()
 
-    def _on_slider(self, key: str, field: str) -> Callable[[viser.GuiEvent], None]:
-        def cb(event: viser.GuiEvent) -> None:
-            if event.client is None:  # our own sync from the runtime, not a user's move
-                return
-            self.runtime.patch_gains({key: {field: float(self.sliders[(key, field)].value)}}, source="dashboard")
-
-        return cb
-
     def _on_enabled(self, event: viser.GuiEvent) -> None:
         if event.client is not None:  # a user's click, not our own sync
             self.runtime.set_controller(enabled=bool(self.enabled.value))
-
-    def _on_trial(self, event: viser.GuiEvent) -> None:
-        self.runtime.start_trial(4.0, "dashboard")
-
-    def _on_reset(self, event: viser.GuiEvent) -> None:
-        self.runtime.reset()
 
     def _on_strategy(self, event: viser.GuiEvent) -> None:
         if event.client is None:
@@ -269,13 +237,14 @@ class Dashboard:
         except Exception as exc:  # noqa: BLE001 - shown to the user
             self.status.content = f"**cannot switch**: {exc}"
             return
-        self.runtime.switch_backend(factory, name)
+        self.status.content = f"switching to {name}…"
+        self._report(self.runtime.switch_backend(factory, name), f"backend: {name}", "cannot switch")
 
     def _on_arm(self, event: viser.GuiEvent) -> None:
         if self.runtime.snapshot.armed:
-            self.runtime.disarm()
+            self._report(self.runtime.disarm(), "disarmed: torque off", "cannot disarm")
         else:
-            self.runtime.arm()
+            self._report(self.runtime.arm(), "armed: torque on", "cannot arm")
 
     def _on_servo_gain(self, key: str, field: str) -> Callable[[viser.GuiEvent], None]:
         def cb(event: viser.GuiEvent) -> None:
@@ -284,17 +253,6 @@ class Dashboard:
             self.runtime.set_servo_gains({key: {field: int(self.servo_sliders[(key, field)].value)}})
 
         return cb
-
-    def _on_push(self, event: viser.GuiEvent) -> None:
-        direction = {"forward": 0.0, "left": 90.0, "back": 180.0, "right": 270.0}[self.push_buttons.value]
-        self.runtime.push(PushRequest(impulse=float(self.impulse.value), duration=float(self.duration.value),
-                                      direction_deg=direction))
-
-    def _on_estop(self, event: viser.GuiEvent) -> None:
-        if self.runtime.snapshot.estop:
-            self.runtime.estop_release()
-        else:
-            self.runtime.estop()
 
     def _on_save_preset(self, event: viser.GuiEvent) -> None:
         try:
@@ -329,7 +287,6 @@ class Dashboard:
 
     def _loop(self) -> None:
         period = 1.0 / FRAME_HZ
-        next_plot = 0.0
         while self._running.is_set():
             t0 = time.monotonic()
             try:
@@ -340,14 +297,45 @@ class Dashboard:
                 self._sync_controls(snap)  # first: a gain change from the API reaches the sliders soonest
                 with self.server.atomic():
                     self._draw(snap)
-                if t0 >= next_plot:
-                    self._plots()
-                    next_plot = t0 + 1.0 / PLOT_HZ
+                if t0 >= self._next_follow:
+                    self._follow(snap)
+                    self._next_follow = t0 + 1.0 / FOLLOW_HZ
                 self._frames += 1
                 self._frame_times.append(time.monotonic())
             except Exception:  # noqa: BLE001 - the dashboard never takes the server down
                 log.exception("dashboard frame failed")
             time.sleep(max(0.0, period - (time.monotonic() - t0)))
+
+    def _follow(self, snap: Snapshot) -> None:
+        """Keep the robot in every browser's view: when it leaves a ball of 0.4 of its height
+        around where a camera looks (a push that walks it off, a fall), move that camera by the
+        same offset, so the user's orbit and zoom stay."""
+        if snap.body_poses is None or not np.all(np.isfinite(snap.body_poses[0, :3])):
+            return
+        h = self.view_height
+        root = snap.body_poses[0, :3]
+        target = np.array([root[0], root[1], float(np.clip(root[2], 0.15 * h, 0.6 * h))])
+        default_offset = np.array([1.5 * h, -1.8 * h, 0.8 * h])
+        for client in self.server.get_clients().values():
+            camera = client.camera
+            look = np.asarray(camera.look_at, dtype=float)
+            if np.linalg.norm((target - look)[:2]) > 0.4 * h or abs(target[2] - look[2]) > 0.5 * h:
+                offset = np.asarray(camera.position, dtype=float) - look
+                if not 0.5 * h < np.linalg.norm(offset) < 8.0 * h:
+                    offset = default_offset  # a camera not framed on this robot yet
+                with client.atomic():
+                    camera.look_at = target
+                    camera.position = target + offset
+
+    def cameras(self) -> list[dict]:
+        """Where each connected browser's camera is and looks [m], and its vertical field of view [rad]."""
+        out = []
+        for client in self.server.get_clients().values():
+            camera = client.camera
+            out.append({"position": np.asarray(camera.position, dtype=float).round(4).tolist(),
+                        "look_at": np.asarray(camera.look_at, dtype=float).round(4).tolist(),
+                        "fov_rad": round(float(camera.fov), 4)})
+        return out
 
     @property
     def frames(self) -> int:
@@ -365,13 +353,18 @@ class Dashboard:
         if snap.body_poses is not None:
             self._set_bodies(snap.body_poses)
 
+        pins: list[np.ndarray] = []
+
         def place(key: str, xy: np.ndarray | None) -> None:
             handle = self.markers[key]
             if xy is None or not np.all(np.isfinite(xy)):
                 handle.visible = False
                 return
             handle.visible = True
-            handle.position = (float(xy[0]), float(xy[1]), self.ground_z)
+            lift = self.lifts[key]
+            handle.position = (float(xy[0]), float(xy[1]), self.ground_z + lift)
+            if lift > 0:
+                pins.append(np.array([[xy[0], xy[1], self.ground_z], [xy[0], xy[1], self.ground_z + lift]]))
 
         outside = len(snap.support_polygon) >= 3 and signed_distance_to_polygon(snap.cp_est, snap.support_polygon) > 0
         cp_marker = self.markers["cp_est"]
@@ -381,6 +374,8 @@ class Dashboard:
                            ("cmp_est", snap.cmp_est), ("cmp_true", snap.cmp_true), ("com", snap.com[:2]),
                            ("cp_ref", snap.cp_ref)):
             place(key, value)
+        if pins:
+            self.pins.points = np.stack(pins)
         self.polygon.points = polygon_segments(snap.support_polygon, self.ground_z)
         region = snap.capture_region
         self.capture_region.visible = region is not None
@@ -405,53 +400,17 @@ class Dashboard:
             self.push_arrow.visible = True
         else:
             self.push_arrow.visible = False
-        trial = snap.trial or {}
-        self.status.content = (f"**{snap.status}** · t = {snap.time:.1f} s · backend {snap.backend} · "
-                               f"gains v{snap.gains_version} · loop p99 {snap.loop.period_p99_ms:.2f} ms"
-                               + (f" · trial {trial.get('id')} {trial.get('status')}" if trial else "")
-                               + (f"  \n**error**: {snap.error}" if snap.error else ""))
-        self.estop_button.label = "release e-stop" if snap.estop else "E-STOP"
         self.arm_button.visible = snap.armed is not None
         self.arm_button.label = "disarm (torque off)" if snap.armed else "arm (torque on)"
-        if snap.backend_status and snap.backend_status.get("hardware_errors"):
-            self.status.content += f"  \n**servo errors**: {snap.backend_status['hardware_errors']}"
+        errors = (snap.backend_status or {}).get("hardware_errors")
+        self.hardware.content = f"**servo errors**: {errors}" if errors else ""
 
     def _sync_controls(self, snap: Snapshot) -> None:
-        rt = self.runtime
-        if snap.gains_version != self._gains_version_shown:
-            gains = rt.gains
-            for (key, field), slider in self.sliders.items():
-                value = float(getattr(gains[key], field))
-                if abs(float(slider.value) - value) > 1e-9:
-                    slider.value = value  # type: ignore[misc]  # viser 1.1 types .value read-only; it is set
-            self._gains_version_shown = snap.gains_version
+        if self.backend_choice.value != snap.backend and snap.backend in self.backend_choice.options:
+            self.backend_choice.value = snap.backend  # type: ignore[misc]  # the backend in force, not the last pick
         if bool(self.enabled.value) != snap.controller_enabled:
             self.enabled.value = snap.controller_enabled  # type: ignore[misc]  # as above
         for s, box in self.strategy_boxes.items():
             if bool(box.value) != (s in snap.strategies):
                 box.value = s in snap.strategies  # type: ignore[misc]  # as above
-        if rt.trials.finished == self._trials_shown:
-            return
-        self._trials_shown = rt.trials.finished
-        done = [t for t in rt.trials.summaries() if t.get("status") == "done"]
-        if done:
-            t = done[-1]
-            settle = "-" if t.get("settle_time_s") is None else f"{t['settle_time_s']:.2f} s"
-            self.trial_md.content = (
-                f"**trial {t['id']}**: {'recovered' if t.get('recovered') else 'not recovered'} · "
-                f"max CP error {t.get('max_cp_error_m', 0):.3f} m · settle {settle} · max tilt "
-                f"{math.degrees(t.get('max_tilt_rad') or 0):.1f}°")
 
-    def _plots(self) -> None:
-        rt = self.runtime
-        n = int(PLOT_SECONDS / rt.config.control_period_s)
-        rows = rt.telemetry.last(n)[::2]
-        if len(rows) < 2:
-            return
-        c = rt.telemetry.index
-        t = rows[:, c["t"]]
-        version = rows[:, c["gains_version"]]
-        for plot, axis in ((self.plot_x, "x"), (self.plot_y, "y")):
-            plot.data = (t, rows[:, c[f"cp_est_{axis}"]], rows[:, c[f"cp_true_{axis}"]], rows[:, c[f"cop_{axis}"]],
-                         rows[:, c[f"cmp_est_{axis}"]], rows[:, c[f"cp_ref_{axis}"]], version)
-        self.plot_off.data = (t, *(rows[:, c[f"offset_{k}"]] for k in rt.config.group_keys))

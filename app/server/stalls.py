@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import gc
 import resource
+import sys
 import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 _RUSAGE_THREAD = getattr(resource, "RUSAGE_THREAD", None)
@@ -47,6 +49,27 @@ class Stall:
     involuntary_switches: int
     """Times the kernel took the loop thread off its core during the period."""
     cause: str
+    others: tuple[str, ...] = ()
+    """Where each other Python thread was when the late tick started (its innermost frames):
+    after a late wake-up with no collection and no preemption, the thread that held the
+    interpreter lock has just let it go, so it is usually at or just past the call that held it."""
+
+
+def _other_threads(depth: int = 3) -> tuple[str, ...]:
+    """Each other thread's name and its innermost ``depth`` frames, as ``file:line function``."""
+    names = {t.ident: t.name for t in threading.enumerate()}
+    me = threading.get_ident()
+    out = []
+    for ident, frame in sys._current_frames().items():  # noqa: SLF001 - the stdlib's way to sample threads
+        if ident == me:
+            continue
+        where: list[str] = []
+        f: Any = frame
+        while f is not None and len(where) < depth:
+            where.append(f"{Path(f.f_code.co_filename).name}:{f.f_lineno} {f.f_code.co_name}")
+            f = f.f_back
+        out.append(f"{names.get(ident, ident)}: " + " < ".join(where))
+    return tuple(out)
 
 
 class StallRecorder:
@@ -119,11 +142,12 @@ class StallRecorder:
             cause = "garbage collection"
         elif cause == "a late wake-up" and usage[2] > before[2]:
             cause = "the kernel (preempted)"
+        others = _other_threads() if cause in ("a late wake-up", "the control step", "publishing") else ()
         stall = Stall(at_s=round(start, 4), period_ms=round(period * 1e3, 2), step_ms=round(last[1] * 1e3, 2),
                       publish_ms=round(last[2] * 1e3, 2), wake_late_ms=round(last[3] * 1e3, 2),
                       drain_ms=round(drain * 1e3, 2), gc_ms=round(gc_s * 1e3, 2),
                       gc_generations=tuple(g for _, _, g in gcs), minor_faults=usage[0] - before[0],
-                      major_faults=usage[1] - before[1], involuntary_switches=usage[2] - before[2], cause=cause)
+                      major_faults=usage[1] - before[1], involuntary_switches=usage[2] - before[2], cause=cause, others=others)
         self.stalls.append(stall)
         self.causes[cause] += 1
 

@@ -19,6 +19,7 @@ Safety:
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import os
@@ -27,6 +28,7 @@ import struct
 import time
 from dataclasses import dataclass, field
 from types import ModuleType
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -36,6 +38,29 @@ from backends.dynamixel.control_table import describe_hardware_error, rad_to_tic
 from controller.config import RobotConfig
 from controller.errors import PushlabError, SafetyError
 from controller.types import Command, Observation
+
+try:
+    from termios import error as _TermiosError  # what pyserial raises when the device is gone
+except ImportError:  # not POSIX
+    class _TermiosError(Exception):  # type: ignore[no-redef]
+        pass
+
+_F = TypeVar("_F")
+
+
+def _bus_errors(fn: _F) -> _F:
+    """An operating-system error on the bus (the adapter unplugged, the virtual robot gone: EIO
+    from the port, a termios error from pyserial) is a :class:`BackendError`, so the runtime
+    halts with the torque off and keeps serving, instead of losing its control thread."""
+
+    @functools.wraps(fn)  # type: ignore[arg-type]
+    def wrapper(self: Any, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(self, *args, **kwargs)  # type: ignore[operator]
+        except (OSError, _TermiosError) as exc:
+            raise BackendError(f"Dynamixel bus lost: {type(exc).__name__}: {exc}") from exc
+
+    return wrapper  # type: ignore[return-value]
 
 log = logging.getLogger("pushlab.dynamixel")
 
@@ -119,8 +144,10 @@ class DynamixelBackend(Backend):
 
     def _check_devices(self) -> None:
         problems = []
-        for s in self._servos:
-            number, result, error = self._ping(s.id)
+        for k, s in enumerate(self._servos):
+            # The first device gets up to FIRST_ANSWER_S to answer: a servo boots for a few
+            # hundred ms after power-on, and the virtual robot starts up on a busy computer.
+            number, result, error = self._ping(s.id, patience_s=FIRST_ANSWER_S if k == 0 else 0.0)
             if result != 0:
                 problems.append(f"{s.joint} (id {s.id}): no answer ({self.ph.getTxRxResult(result)})")
             elif number != s.model.model_number:
@@ -135,14 +162,17 @@ class DynamixelBackend(Backend):
         if problems:
             raise BackendError("Dynamixel bus check failed: " + "; ".join(problems))
 
-    def _ping(self, dxl_id: int) -> tuple[int, int, int]:
-        """A ping, tried three times before a device counts as missing (a busy bus drops one)."""
-        for _ in range(3):
+    def _ping(self, dxl_id: int, patience_s: float = 0.0) -> tuple[int, int, int]:
+        """A ping, tried three times (and for at least ``patience_s``) before a device counts as
+        missing (a busy bus drops one)."""
+        deadline = time.monotonic() + patience_s
+        tries = 0
+        while True:
             number, result, error = self.ph.ping(self.port, dxl_id)
-            if result == 0:
+            tries += 1
+            if result == 0 or (tries >= 3 and time.monotonic() >= deadline):
                 return number, result, error
             self.stats.retries += 1
-        return number, result, error
 
     def _write(self, dxl_id: int, address: int, size: int, value: int) -> None:
         fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}[size]
@@ -164,6 +194,7 @@ class DynamixelBackend(Backend):
         for joint_group, gains in (self.dx.servo_gains or {}).items():
             self.set_servo_gains(joint_group, gains)
 
+    @_bus_errors
     def set_servo_gains(self, group: str, gains: dict[str, int]) -> None:
         """Servo position P/I/D gains (the servos' own units) for the joints of a group key."""
         if self.read_only:
@@ -213,6 +244,7 @@ class DynamixelBackend(Backend):
 
     # -- Backend -----------------------------------------------------------------------------------
 
+    @_bus_errors
     def arm(self) -> None:
         """Torque on, holding the present pose first (never a jump to an old goal)."""
         if self.read_only:
@@ -224,10 +256,12 @@ class DynamixelBackend(Backend):
         self.armed = True
         log.info("Dynamixel servos armed (torque on)")
 
+    @_bus_errors
     def disarm(self) -> None:
         self._torque_off_quietly()
         self.armed = False
 
+    @_bus_errors
     def reset(self) -> Observation:
         """A real robot is not reset by software: read where it is (retried as a cycle's reads
         are: a busy bus drops a reply now and then)."""
@@ -243,6 +277,7 @@ class DynamixelBackend(Backend):
             return obs
         raise BackendError(f"the first reading failed: {last}")
 
+    @_bus_errors
     def step(self, command: Command) -> Observation:
         if self._closed:
             raise BackendError("the Dynamixel backend is closed")
@@ -420,6 +455,9 @@ class DynamixelBackend(Backend):
             raise _CommError(f"IMU orientation is not a unit quaternion: {quat}")
         return quat / norm, field(imu.gyro), field(imu.accel)
 
+
+FIRST_ANSWER_S = 2.0
+"""How long the bus check waits for the first device's answer [s]."""
 
 PTY_LATENCY_TIMER_MS = 16.0
 """The latency timer on a pseudo-terminal (dynamixel-sdk's default): replies are awaited 34 ms."""

@@ -27,7 +27,8 @@ def ui(request: Request) -> dict:
     dashboard = getattr(request.app.state, "dashboard", None)
     return {"viser_path": "/viser/" if dashboard is not None else None, "browser_ui": settings.browser_ui,
             "token_required": settings.require_token(),
-            "dashboard_fps": round(dashboard.fps, 1) if dashboard is not None else None}
+            "dashboard_fps": round(dashboard.fps, 1) if dashboard is not None else None,
+            "cameras": dashboard.cameras() if dashboard is not None else []}
 
 
 @router.get("/loop")

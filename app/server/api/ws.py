@@ -1,9 +1,11 @@
-"""``/ws/telemetry``: the snapshot as JSON frames, at ``ws_rate_hz`` (50 Hz by default)."""
+"""``/ws/telemetry``: the snapshot as JSON frames, at ``ws_rate_hz`` (50 Hz by default); the
+first frame and each frame after a gain change also carry ``gains``."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
@@ -35,8 +37,13 @@ async def telemetry_stream(ws: WebSocket) -> None:
             # either way a new immutable snapshot object.
             snap = runtime._snapshot  # noqa: SLF001 - the latest immutable value
             if snap is not None and snap is not last:
+                text = snap.to_json()
+                if last is None or snap.gains_version != last.gains_version:
+                    # The gains themselves ride along when they change, so a page's sliders
+                    # follow an API change without a second request.
+                    text = text[:-1] + ',"gains":' + json.dumps(runtime.gains.to_dict()) + "}"
                 last = snap
-                await asyncio.wait_for(ws.send_text(snap.to_json()), SEND_TIMEOUT_S)
+                await asyncio.wait_for(ws.send_text(text), SEND_TIMEOUT_S)
             await asyncio.sleep(period)
     except (WebSocketDisconnect, TimeoutError, RuntimeError):
         pass
