@@ -47,6 +47,7 @@ def _token(args: argparse.Namespace) -> str | None:
 
 def serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.getLogger("websockets.server").setLevel(logging.WARNING)  # viser's internal port: nobody's to use
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     config = robot_from_args(args)
     device = args.device

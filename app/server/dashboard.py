@@ -141,7 +141,7 @@ class Dashboard:
     def _build_gui(self) -> None:
         gui, rt = self.server.gui, self.runtime
         config = rt.config
-        gui.configure_theme(control_layout="collapsible", control_width="small")
+        gui.configure_theme(control_layout="collapsible", control_width="small", show_share_button=False)
         # The page around this frame has the status, the e-stop, pushes, trials, the gain
         # sliders and the plots; this panel the set-up controls, each once.
         self.status = gui.add_markdown("set-up: controller, strategies, backend, servo gains, presets")

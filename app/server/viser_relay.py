@@ -20,6 +20,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import http
+import io
+import logging
 import secrets
 from collections.abc import Iterator
 from pathlib import Path
@@ -33,6 +35,8 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, RedirectResponse, Response
 
 from app.server.origin import same_origin
+
+log = logging.getLogger("pushlab.dashboard")
 
 RELAY_HEADER = "X-Pushlab-Relay"
 CLIENT_PAGE = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
@@ -64,10 +68,21 @@ def _guarded_serve(secret: str) -> Iterator[None]:
 
 
 def open_viser(label: str) -> tuple[viser.ViserServer, str]:
-    """A viser server on 127.0.0.1 that answers only the relay; returns it and its secret."""
+    """A viser server on 127.0.0.1 that answers only the relay; returns it and its secret.
+
+    Its banner (which names the internal port, useless to anyone) is not printed, and its
+    share-URL feature is off: a browser could otherwise ask viser to publish the dashboard
+    through viser's public tunnel service, around the token.
+    """
     secret = secrets.token_urlsafe(32)
-    with _guarded_serve(secret):
+    with _guarded_serve(secret), contextlib.redirect_stdout(io.StringIO()):
         server = viser.ViserServer(host="127.0.0.1", port=0, label=label, verbose=False)
+
+    def no_share_url(verbose: bool = True) -> None:
+        log.warning("a browser asked for a viser share URL: refused (the dashboard is served at /viser/ only)")
+
+    server.request_share_url = no_share_url  # type: ignore[method-assign]  # viser's handler calls this
+    server.gui.configure_theme(show_share_button=False)
     return server, secret
 
 
