@@ -34,7 +34,7 @@ async function act(what, fn) {
 function fmt(v, d = 3) { return v === null || v === undefined ? "–" : Number(v).toFixed(d); }
 
 // -- the one status line -------------------------------------------------------------------------
-const pushlab = { state: null, connected: false, lastFall: null, plots: {} };
+const pushlab = { state: null, connected: false, lastFall: null, plots: {}, gainLatencyMs: [] };
 window.pushlab = pushlab;
 
 function statusOf(s) {
@@ -148,6 +148,7 @@ function buildGains(robot, gains) {
       input.addEventListener("pointerup", () => { entry.dragging = false; });
       input.addEventListener("input", () => {
         out.textContent = fmt(Number(input.value), 3);
+        entry.movedAt = performance.now();
         sendGain(entry, g.key, field, Number(input.value));
       });
     }
@@ -162,9 +163,14 @@ async function sendGain(entry, key, field, value) {
   try {
     while (entry.pending !== null) {
       const v = entry.pending;
+      const movedAt = entry.movedAt;
       entry.pending = null;
-      try { await api("PATCH", "/api/gains", { [key]: { [field]: v } }); }
-      catch (e) { say(e.message, true); }
+      // The PATCH is answered once the control loop runs the new gains: from then on
+      // GET /api/gains has them. The time from the move to that answer is kept for the curious.
+      try {
+        await api("PATCH", "/api/gains", { [key]: { [field]: v } });
+        pushlab.gainLatencyMs.push(performance.now() - movedAt);
+      } catch (e) { say(e.message, true); }
     }
   } finally { entry.sending = false; }
 }

@@ -145,8 +145,11 @@ def test_a_slider_move_reaches_the_api(page, server):
     while time.monotonic() - t0 < 5.0 and after <= before:
         after = _gain(server, "sagittal.hip", "kp")
         time.sleep(0.005)
-    print(f"slider -> GET /api/gains in {1000 * (time.monotonic() - t0):.0f} ms (one key press)")
-    assert after > before
+    page.wait_for_timeout(300)
+    in_page = page.evaluate("() => window.pushlab.gainLatencyMs")
+    print(f"slider -> GET /api/gains: {1000 * (time.monotonic() - t0):.0f} ms from the test's key press; "
+          f"in the page, from the input event to the PATCH answered: {[round(v) for v in in_page[-5:]]} ms")
+    assert after > before and in_page
     page.wait_for_timeout(300)  # the last key press's request
     assert float(slider.input_value()) == pytest.approx(_gain(server, "sagittal.hip", "kp"), rel=1e-6)
 

@@ -227,6 +227,14 @@ class LoopTimer:
         )
 
 
+def lower_thread_priority(nice: int = SERVER_NICE) -> None:
+    """Run the calling thread at the server's lower priority. A thread inherits the priority of
+    the thread that starts it, so one started from the control thread (the trials' writer)
+    would otherwise compete with the loop at the loop's own priority. Lowering is always allowed."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+
+
 def raise_thread_priority(nice: int | None) -> None:
     """Give the calling (control) thread a higher CPU priority than the rest of the machine
     when allowed (root, or CAP_SYS_NICE): on a busy computer the kernel then wakes it first.

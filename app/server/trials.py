@@ -32,6 +32,7 @@ import numpy as np
 
 from app.lab.metrics import feet_tolerance_m, score_recovery
 from app.server.telemetry import TelemetryRing, to_csv, to_json
+from app.server.timing import lower_thread_priority
 from backends.base import GroundTruth, PushRequest
 from controller.config import RobotConfig
 from controller.errors import SafetyError
@@ -235,6 +236,7 @@ class TrialBook:
 
     def _write_finished(self) -> None:
         """The writer thread: each finished trial scored, written, then its trace out of memory."""
+        lower_thread_priority()  # started from the control thread: not at its priority
         while True:
             work = self._writes.get()
             if work is None:
