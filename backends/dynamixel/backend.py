@@ -113,8 +113,12 @@ class DynamixelBackend(Backend):
         # awaited for 2 latency timers + 2 ms + the bytes' time. A pseudo-terminal (the virtual
         # robot) has no USB adapter's timer: its latency is the scheduler's, and on a busy
         # computer a 1 ms timer times out replies that are on their way.
-        self.latency_timer_ms = (max(self.dx.latency_timer_ms, PTY_LATENCY_TIMER_MS)
-                                 if is_pseudo_terminal(self.dx.port) else self.dx.latency_timer_ms)
+        pty = is_pseudo_terminal(self.dx.port)
+        self.latency_timer_ms = max(self.dx.latency_timer_ms, PTY_LATENCY_TIMER_MS) if pty else self.dx.latency_timer_ms
+        # Set-up (pings and configuration writes, not the loop's reads) keeps trying for this
+        # long on a pseudo-terminal: the virtual robot's late answers on a busy computer are
+        # late, not lost. A real bus gets its three tries.
+        self._setup_patience_s = PTY_SETUP_PATIENCE_S if pty else 0.0
         sdk.port_handler.LATENCY_TIMER = self.latency_timer_ms
         self.port = sdk.PortHandler(self.dx.port)
         self.ph = sdk.PacketHandler(self.dx.protocol)
@@ -147,14 +151,14 @@ class DynamixelBackend(Backend):
         for k, s in enumerate(self._servos):
             # The first device gets up to FIRST_ANSWER_S to answer: a servo boots for a few
             # hundred ms after power-on, and the virtual robot starts up on a busy computer.
-            number, result, error = self._ping(s.id, patience_s=FIRST_ANSWER_S if k == 0 else 0.0)
+            number, result, error = self._ping(s.id, patience_s=FIRST_ANSWER_S if k == 0 else self._setup_patience_s)
             if result != 0:
                 problems.append(f"{s.joint} (id {s.id}): no answer ({self.ph.getTxRxResult(result)})")
             elif number != s.model.model_number:
                 problems.append(f"{s.joint} (id {s.id}): model {number}, expected {s.model.name} "
                                 f"({s.model.model_number})")
         if self.dx.imu is not None:
-            number, result, _ = self._ping(self.dx.imu.id)
+            number, result, _ = self._ping(self.dx.imu.id, patience_s=self._setup_patience_s)
             if result != 0:
                 problems.append(f"IMU (id {self.dx.imu.id}): no answer")
             elif number != self.dx.imu.model_number:
@@ -176,10 +180,15 @@ class DynamixelBackend(Backend):
 
     def _write(self, dxl_id: int, address: int, size: int, value: int) -> None:
         fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}[size]
-        for _ in range(1 + max(self.dx.retries, 2)):
+        deadline = time.monotonic() + self._setup_patience_s
+        tries = 0
+        while True:
             result, error = fn(self.port, dxl_id, address, value)
+            tries += 1
             if result == 0:
                 return
+            if tries >= 1 + max(self.dx.retries, 2) and time.monotonic() >= deadline:
+                break
             self.stats.retries += 1
         raise BackendError(f"write to id {dxl_id} @{address} failed: {self.ph.getTxRxResult(result)}")
 
@@ -455,6 +464,9 @@ class DynamixelBackend(Backend):
             raise _CommError(f"IMU orientation is not a unit quaternion: {quat}")
         return quat / norm, field(imu.gyro), field(imu.accel)
 
+
+PTY_SETUP_PATIENCE_S = 1.0
+"""How long a set-up ping or write keeps trying on a pseudo-terminal [s]."""
 
 FIRST_ANSWER_S = 2.0
 """How long the bus check waits for the first device's answer [s]."""
