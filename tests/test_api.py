@@ -118,7 +118,7 @@ def test_the_stall_recorder_names_what_filled_a_long_period():
     assert report["causes"] == {"publishing": 1, "garbage collection": 1}
     first, second = report["stalls"]
     assert first["period_ms"] == pytest.approx(45.0) and first["publish_ms"] == pytest.approx(40.0)
-    assert second["gc_generations"] == [2] or second["gc_generations"] == (2,)
+    assert list(second["gc_generations"]) == [2]
     assert second["gc_ms"] == pytest.approx(58.0)
 
 

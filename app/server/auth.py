@@ -16,6 +16,7 @@ from __future__ import annotations
 import secrets
 from collections.abc import Mapping
 from http.cookies import SimpleCookie
+from urllib.parse import parse_qs
 
 from starlette.responses import HTMLResponse, JSONResponse, RedirectResponse
 from starlette.types import ASGIApp, Receive, Scope, Send
@@ -96,8 +97,6 @@ class TokenGate:
 
     async def _exchange(self, scope: Scope, receive: Receive, send: Send) -> None:
         """``/?token=...``: a good token becomes the cookie, and the browser goes to ``/``."""
-        from urllib.parse import parse_qs
-
         given = parse_qs(scope.get("query_string", b"").decode("latin-1")).get("token", [None])[0]
         if not token_matches(self.settings, given):
             await HTMLResponse(_LOGIN_PAGE, status_code=401)(scope, receive, send)
