@@ -25,6 +25,7 @@ import numpy as np
 
 from backends import mujoco_kernels
 from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequest, SimulationExtras
+from backends.scene import add_floor_if_missing
 from controller.config import RobotConfig
 from controller.errors import ConfigError, RequestError
 from controller.kernels import as_f64, as_slice
@@ -148,6 +149,7 @@ def _compile_model(config: RobotConfig, ball: BallPush | None) -> mujoco.MjModel
                     # after mj_step2, like the foot sensors (found alone is counted in mj_step1)
                     intprm=[_CONTACT_FOUND | _CONTACT_FORCE, _REDUCE_NONE, 1])
     spec.option.timestep = config.physics_dt_s
+    add_floor_if_missing(spec, config.model_path.name)
     if ball is not None:
         _add_ball(spec, config, ball)
     try:

@@ -45,6 +45,44 @@ class FlywheelLimit:
     omega_max: float
     margin_m: float
     ceiling_m: float
+    tau_source: str = ""
+    omega_source: str = ""
+
+
+DEFAULT_TORQUE_NM = 10.0
+"""Per joint, when the model limits neither the actuator's force nor the joint's (announced)."""
+
+
+def joint_torque_limits(m: mujoco.MjModel, actuator_ids: np.ndarray, joint_ids: np.ndarray) -> tuple[np.ndarray, str]:
+    """Per joint the largest torque [N*m] its actuator can apply, and where the numbers came from:
+    the actuator's ``forcerange`` (times its gear), else the joint's ``actuatorfrcrange``, else
+    :data:`DEFAULT_TORQUE_NM`."""
+    tau = np.full(len(joint_ids), DEFAULT_TORQUE_NM)
+    sources = []
+    for i, (a, j) in enumerate(zip(actuator_ids, joint_ids, strict=True)):
+        if m.actuator_forcelimited[a]:
+            tau[i] = float(np.max(np.abs(m.actuator_forcerange[a]))) * abs(float(m.actuator_gear[a, 0]))
+            sources.append("actuator forcerange")
+        elif m.jnt_actfrclimited[j]:
+            tau[i] = float(np.max(np.abs(m.jnt_actfrcrange[j])))
+            sources.append("joint actuatorfrcrange")
+        else:
+            sources.append(f"none in the model: {DEFAULT_TORQUE_NM:g} N*m assumed")
+    return tau, ", ".join(sorted(set(sources)))
+
+
+def joint_speed_limits(m: mujoco.MjModel, joint_ids: np.ndarray, tau: np.ndarray,
+                       fallback: float) -> tuple[np.ndarray, str]:
+    """Per joint the no-load speed [rad/s] of the torque-speed line, ``tau / damping``, where the
+    joint is damped (a servo's back-EMF modelled as joint damping); else ``fallback`` (the
+    configuration's command rate limit). And where the numbers came from. (A position actuator's
+    own ``kv`` is inside its force limit, part of the servo's control law: it limits no speed.)"""
+    damping = m.dof_damping[m.jnt_dofadr[joint_ids]]
+    omega = np.where(damping > 0, tau / np.maximum(damping, 1e-9), fallback)
+    source = ("torque / joint damping" if (damping > 0).all() else
+              "control.rate_limit_rad_s (the model's joints are undamped)" if not (damping > 0).any() else
+              "torque / joint damping, else control.rate_limit_rad_s")
+    return omega, source
 
 
 @dataclass(frozen=True)
@@ -158,11 +196,10 @@ def _group_flywheel(rm: RobotModel, d: mujoco.MjData, config: RobotConfig, key: 
         per_joint = [_turn_inertias(m, d, _descendants(m, int(m.jnt_bodyid[j])), d.xanchor[j],
                                     d.xaxis[j] / np.linalg.norm(d.xaxis[j]), com) for j in jids]
         inertia, centroidal = (float(sum(x)) for x in zip(*per_joint, strict=True))
-    acts = rm.actuator_ids[idx]
-    tau = float(np.sum(np.where(m.actuator_forcelimited[acts].astype(bool),
-                                np.abs(m.actuator_forcerange[acts, 1]), 10.0)))
-    damping = m.dof_damping[m.jnt_dofadr[jids]]
-    omega_max = float(np.min(np.where(damping > 0, tau / len(jids) / np.maximum(damping, 1e-9), 10.0)))
+    per_joint_tau, tau_source = joint_torque_limits(m, rm.actuator_ids[idx], jids)
+    tau = float(np.sum(per_joint_tau))
+    speeds, omega_source = joint_speed_limits(m, jids, per_joint_tau, config.rate_limit_rad_s)
+    omega_max = float(np.min(speeds))
     q0 = rm.q_nominal[idx]
     signs = np.array(g.signs)
     # Usable range: from nominal to the nearer joint limit in the direction the law drives.
@@ -172,7 +209,8 @@ def _group_flywheel(rm: RobotModel, d: mujoco.MjData, config: RobotConfig, key: 
     # The centroidal momentum can point against the turn (an arm hanging below its shoulder
     # but above the CoM); the joint turns either way within its range, so its size counts.
     return FlywheelLimit(inertia=float(inertia), centroidal_inertia=abs(float(centroidal)), tau_max=tau,
-                         theta_max=theta_max, omega_max=omega_max, margin_m=0.0, ceiling_m=0.0)
+                         theta_max=theta_max, omega_max=omega_max, margin_m=0.0, ceiling_m=0.0,
+                         tau_source=tau_source, omega_source=omega_source)
 
 
 def duration_factor(omega: float, duration_s: float) -> float:

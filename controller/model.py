@@ -8,6 +8,7 @@ It never steps physics.
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass
 
 import mujoco
@@ -66,13 +67,13 @@ class RobotModel:
         self.model = model if model is not None else load_mj_model(config)
         m = self.model
 
-        def _id(kind: mujoco.mjtObj, name: str, what: str) -> int:
+        def _id(kind: mujoco.mjtObj, name: str, what: str, key: str) -> int:
             i = mujoco.mj_name2id(m, kind, name)
             if i < 0:
-                raise ConfigError(f"{config.name}: the model has no {what} named {name!r}")
+                raise ConfigError(missing_name(m, config, kind, name, what, key))
             return i
 
-        joint_ids = [_id(mujoco.mjtObj.mjOBJ_JOINT, j, "joint") for j in config.joints]
+        joint_ids = [_id(mujoco.mjtObj.mjOBJ_JOINT, j, "joint", "joints") for j in config.joints]
         for j, jid in zip(config.joints, joint_ids, strict=True):
             if m.jnt_type[jid] != mujoco.mjtJoint.mjJNT_HINGE:
                 raise ConfigError(f"{config.name}: joint {j!r} is not a hinge")
@@ -102,28 +103,28 @@ class RobotModel:
         """The names of the robot's bodies (the floating base's subtree)."""
         self.total_mass = float(m.body_subtreemass[self.root_body])
 
-        self.foot_body_ids = np.array([_id(mujoco.mjtObj.mjOBJ_BODY, b, "body") for b in config.foot_bodies])
+        self.foot_body_ids = np.array([_id(mujoco.mjtObj.mjOBJ_BODY, b, "body", "feet.bodies")
+                                       for b in config.foot_bodies])
+        feet = set(self.foot_body_ids.tolist())
         if config.sole_geoms:
-            soles = [_id(mujoco.mjtObj.mjOBJ_GEOM, g, "geom") for g in config.sole_geoms]
+            soles = [_id(mujoco.mjtObj.mjOBJ_GEOM, g, "geom", "feet.soles") for g in config.sole_geoms]
         else:
-            soles = [g for g in range(m.ngeom) if m.geom_bodyid[g] in set(self.foot_body_ids.tolist())
-                     and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX]
+            soles = default_soles(m, feet)
             if not soles:
-                raise ConfigError(f"{config.name}: the foot bodies have no box geoms to use as soles")
+                raise ConfigError(f"{config.name}: the foot bodies {', '.join(config.foot_bodies)} have no "
+                                  "collision geoms to stand on (name them in feet.soles)")
         for g in soles:
-            if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
-                raise ConfigError(f"{config.name}: sole geom {m.geom(g).name!r} is not a box")
-            if m.geom_bodyid[g] not in set(self.foot_body_ids.tolist()):
-                raise ConfigError(f"{config.name}: sole geom {m.geom(g).name!r} is not on a foot body")
+            if m.geom_bodyid[g] not in feet:
+                raise ConfigError(f"{config.name}: feet.soles: geom {m.geom(g).name!r} is not on a foot body")
         self.sole_geom_ids = np.array(soles)
         # Which foot each sole belongs to (index into foot_body_ids).
         self.sole_foot = np.array([list(self.foot_body_ids).index(m.geom_bodyid[g]) for g in soles])
         # Corners of every sole in its geom frame, shape (n_soles, 8, 3).
-        self.sole_corners_local = _BOX_CORNERS[None, :, :] * m.geom_size[self.sole_geom_ids][:, None, :]
+        self.sole_corners_local = np.stack([sole_corners(m, g) for g in soles])
 
-        self.imu_site = _id(mujoco.mjtObj.mjOBJ_SITE, config.imu_site, "site")
-        self.push_body = _id(mujoco.mjtObj.mjOBJ_BODY, config.push_body, "body")
-        self.push_site = (_id(mujoco.mjtObj.mjOBJ_SITE, config.push_site, "site")
+        self.imu_site = _id(mujoco.mjtObj.mjOBJ_SITE, config.imu_site, "site", "imu.site")
+        self.push_body = _id(mujoco.mjtObj.mjOBJ_BODY, config.push_body, "body", "push.body")
+        self.push_site = (_id(mujoco.mjtObj.mjOBJ_SITE, config.push_site, "site", "push.site")
                           if config.push_site else None)
 
         # Joint limits [rad], intersected with the actuator control range.
@@ -188,6 +189,41 @@ class RobotModel:
             self._standing = StandingPose(qpos=qpos, com=com, feet_center_xy=corners[:, :2].mean(axis=0),
                                           com_height=float(com[2]), support_polygon=convex_hull_xy(corners[:, :2]))
         return self._standing
+
+
+def missing_name(m: mujoco.MjModel, config: RobotConfig, kind: mujoco.mjtObj, name: str, what: str,
+                 key: str) -> str:
+    """The error for a configured name the model lacks: the file, the key and the nearest names."""
+    names = [mujoco.mj_id2name(m, kind, i) or "" for i in range(_count(m, kind))]
+    near = difflib.get_close_matches(name, [n for n in names if n], n=3, cutoff=0.5)
+    where = f"{config.config_path}: {key}" if config.config_path else f"{config.name}: {key}"
+    hint = f"; nearest: {', '.join(near)}" if near else ""
+    return f"{where}: the model {config.model_path.name} has no {what} named {name!r}{hint}"
+
+
+def _count(m: mujoco.MjModel, kind: mujoco.mjtObj) -> int:
+    return {mujoco.mjtObj.mjOBJ_JOINT: m.njnt, mujoco.mjtObj.mjOBJ_BODY: m.nbody,
+            mujoco.mjtObj.mjOBJ_GEOM: m.ngeom, mujoco.mjtObj.mjOBJ_SITE: m.nsite}[kind]
+
+
+def default_soles(m: mujoco.MjModel, feet: set[int]) -> list[int]:
+    """The geoms a foot stands on when none are named: its box geoms (a sole plate), or else
+    every collision geom of the foot bodies (the G1's contact spheres, a mesh)."""
+    on_feet = [g for g in range(m.ngeom) if m.geom_bodyid[g] in feet]
+    boxes = [g for g in on_feet if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX]
+    return boxes or [g for g in on_feet if m.geom_contype[g] or m.geom_conaffinity[g]]
+
+
+def sole_corners(m: mujoco.MjModel, g: int) -> np.ndarray:
+    """Eight points in a sole geom's frame that bound where it touches the floor, shape (8, 3):
+    a box's corners, a sphere's lowest point, or the corners of any other geom's bounding box."""
+    kind = m.geom_type[g]
+    if kind == mujoco.mjtGeom.mjGEOM_BOX:
+        return _BOX_CORNERS * m.geom_size[g]
+    if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return np.tile([0.0, 0.0, -float(m.geom_size[g, 0])], (8, 1))
+    centre, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
+    return centre + _BOX_CORNERS * half
 
 
 def convex_hull_xy(points: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+import warnings
 
 from app.cli.parsers import build_parser
 from controller.errors import PushlabError
@@ -22,11 +23,17 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     module, function = args.handler.split(":")
     run = getattr(importlib.import_module(module), function)
-    try:
-        return int(run(args) or 0)
-    except PushlabError as exc:
-        print(f"pushlab {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+
+    def show(message: Warning | str, category: type[Warning], *_: object, **__: object) -> None:
+        print(f"pushlab {args.command}: warning: {message}", file=sys.stderr)
+
+    with warnings.catch_warnings():  # restored on return (main also runs inside tests)
+        warnings.showwarning = show  # one line a user can read, not the line of code that warned
+        try:
+            return int(run(args) or 0)
+        except PushlabError as exc:
+            print(f"pushlab {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
 
 
 __all__ = ["EXIT_USAGE", "build_parser", "main"]

@@ -60,6 +60,9 @@ def limits(args: argparse.Namespace) -> int:
         print(f"  flywheel {name:<18} I {fw.inertia:.4f} kg*m^2 (centroidal {fw.centroidal_inertia:.4f}),"
               f" tau {fw.tau_max:.2f} N*m, theta {fw.theta_max:.2f} rad,"
               f" speed {fw.omega_max:.2f} rad/s -> margin {1000 * fw.margin_m:.1f} mm")
+    sources = sorted({(fw.tau_source, fw.omega_source) for fw in {**lim.hip, **lim.arm}.values()})
+    for tau_source, omega_source in sources:
+        print(f"  torque from {tau_source}; speed from {omega_source}")
     what = "instantaneous pushes" if not args.duration else f"{args.duration:g} s pushes"
     print(f"  largest impulses [N*s] for {what}:")
     print(f"  {'direction':>9} {'edge [m]':>9} {'ankle':>8} {'+hip':>8} {'+arms':>8} {'1 step':>8}")

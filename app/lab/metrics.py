@@ -31,6 +31,8 @@ class RecoveryScore:
     cop_max_outside_m: float
     cmp_max_outside_m: float
     feet_displacement_m: float
+    reason: str | None = None
+    """Why it did not recover (None when it did): fell, a foot slid, or the CP never settled."""
 
     def to_dict(self) -> dict:
         def clean(v: object) -> object:
@@ -102,7 +104,18 @@ def score_recovery(*, t: np.ndarray, cp: np.ndarray, cp_ref: np.ndarray, tilt: n
     cop_exc, cop_out = excursion(cop)
     cmp_exc, cmp_out = excursion(cmp)
     recovered = fell_at is None and feet_displacement_m <= feet_tolerance_m and settle is not None
+    reason = None
+    if fell_at is not None:
+        reason = f"fell at {fell_at:.2f} s"
+    elif feet_displacement_m > feet_tolerance_m:
+        reason = (f"a foot moved {1000 * feet_displacement_m:.0f} mm (tolerance {1000 * feet_tolerance_m:.0f} mm, "
+                  "recovery.feet_tolerance_m)")
+    elif settle is None:
+        last = float(settle_err[-1]) if len(settle_err) else math.nan
+        reason = (f"the CP did not settle within {1000 * settle_radius_m:.0f} mm of the reference by the end "
+                  f"(last {1000 * last:.0f} mm; recovery.settle_radius_m, or a longer run)")
     return RecoveryScore(
+        reason=reason,
         recovered=bool(recovered),
         fell_at_s=fell_at,
         max_cp_error_m=float(err[after].max()) if after.any() else 0.0,

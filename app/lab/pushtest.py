@@ -98,6 +98,8 @@ class PushTestResult:
     cp_estimate_error_standing_max_m: float | None
     cp_estimate_error_after_push_max_m: float | None
     gains: dict[str, dict[str, float]]
+    reason: str | None = None
+    """Why the push was not recovered (None when it was); an unstable simulation says so."""
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -110,6 +112,8 @@ class PushTestResult:
             verdict = f"FELL at {self.fell_at_s:.2f} s"
         else:
             verdict = "NOT RECOVERED"
+        if self.reason and not self.recovered and self.fell_at_s is None:
+            verdict += f" ({self.reason})"
         imp = "None" if self.impulse_Ns is None else f"{self.impulse_Ns:.3f}"
         settle = "never" if self.settle_time_s is None else f"after {self.settle_time_s:.2f} s"
         steps = f", {self.steps} step{'s' if self.steps != 1 else ''}" if "step" in self.strategies else ""
@@ -213,7 +217,7 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
     result = PushTestResult(
         robot=config.name, controller="on" if spec.controller else "off",
         strategies=sorted(spec.strategies) if spec.controller else [], priority=spec.priority,
-        **score.to_dict(),
+        **{**score.to_dict(), **({"reason": f"the simulation became unstable: {unstable}"} if unstable else {})},
         impulse_Ns=push.impulse_ns if push else backend.ball_impulse,
         force_N=push.force_n if push else None,
         direction_deg=spec.direction_deg,
