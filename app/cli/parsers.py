@@ -127,6 +127,24 @@ def _virtual_robot(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler="app.cli.robot:virtual_robot")
 
 
+def _robot(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("robot", help="a robot's configuration: draft it from the model, check it")
+    rs = p.add_subparsers(dest="robot_command", required=True)
+    init = rs.add_parser("init", help="write a complete, commented robot.toml from a MuJoCo model alone")
+    init.add_argument("model", help="the robot's MJCF (a MuJoCo Menagerie scene.xml, or the robot file)")
+    init.add_argument("-o", "--output", default="robot.toml", help="where to write it (default %(default)s)")
+    init.add_argument("--name", help="the robot's name (default: from the model's file or folder)")
+    init.add_argument("--force", action="store_true", help="overwrite the output file")
+    init.add_argument("--quick", action="store_true",
+                      help="write the model's gains as computed, without trying them at a few scales")
+    init.add_argument("--workers", type=int, default=1, help="processes for trying the gains")
+    init.set_defaults(handler="app.cli.robotcfg:robot_init")
+    check = rs.add_parser("check", help="validate, stand the robot, check every sign, print the limits")
+    add_robot_args(check)
+    check.add_argument("--seconds", type=finite("--seconds", 1, 60), default=10.0, help="how long it stands")
+    check.set_defaults(handler="app.cli.robotcfg:robot_check")
+
+
 def _bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks that print numbers")
     p.add_argument("what", nargs="?", choices=("all", "sim", "server", "bus"), default="all",
@@ -172,7 +190,7 @@ def _serve(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler="app.cli.serve:serve")
 
 
-COMMANDS = (_push_test, _limits, _envelope, _sweep, _tune, _serve, _virtual_robot, _bench)
+COMMANDS = (_push_test, _limits, _envelope, _sweep, _tune, _serve, _virtual_robot, _robot, _bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

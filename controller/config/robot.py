@@ -123,6 +123,12 @@ class RobotConfig:
         """Nominal pose [rad] in joint order; joints not named are at 0."""
         return [float(self.nominal.get(j, 0.0)) for j in self.joints]
 
+    def with_signs_flipped(self, key: str, flip: int = -1) -> RobotConfig:
+        """The same configuration with every sign of group ``key`` times ``flip`` (+1: unchanged)."""
+        self.group(key)
+        return dataclasses.replace(self, groups=tuple(
+            dataclasses.replace(g, signs=tuple(flip * s for s in g.signs)) if g.key == key else g for g in self.groups))
+
     def with_model(self, model_path: str | Path) -> RobotConfig:
         """The same configuration on another model file (``--model``)."""
         path = Path(model_path).expanduser().resolve()
