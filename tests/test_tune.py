@@ -35,6 +35,6 @@ def test_the_cli_saves_the_best_gains_as_a_preset(surena, tmp_path):
     from app.cli import main
 
     code = main(["tune", "--trials", "2", "--storage", f"sqlite:///{tmp_path / 's.db'}", "--seconds", "1.5",
-                 "--data-dir", str(tmp_path), "--preset", "best"])
+                 "--data-dir", str(tmp_path), "--preset", "best", "--no-envelope"])
     assert code == 0
     assert PresetStore(tmp_path, surena).load("best") is not None

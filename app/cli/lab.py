@@ -12,11 +12,12 @@ from app.lab.envelope import STRATEGY_SETS, compute_envelope, format_envelope, s
 from app.lab.pushtest import PushTestSpec, run_push_test
 from app.lab.sweep import default_grid, random_search
 from app.lab.sweep import sweep as run_sweep
-from app.lab.tune import HELD_OUT_PUSHES, score
+from app.lab.tune import HELD_OUT, ladder_score
 from app.lab.tune import tune as run_tune
 from app.server.presets import PresetStore
 from backends.base import BallPush, PushRequest
 from controller.balance import parse_strategies
+from controller.config import RobotConfig
 from controller.errors import UsageError
 from controller.gains import Gains
 from controller.limits import capture_limits
@@ -120,12 +121,20 @@ def sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _envelope_row(config: RobotConfig, gains: Gains, workers: int) -> dict[float, tuple[float, float]]:
+    env = compute_envelope(config, strategy_sets=("ankle+hip+arm",), gains=gains, workers=workers,
+                           tolerance_Ns=max(0.02, 0.005 * min(d.ankle_hip_arm_Ns for d in
+                                                               capture_limits(config, duration_s=0.1).directions)))
+    return {r["direction_deg"]: (r["recovered_Ns"], r["ratio"]) for r in env["rows"]}
+
+
 def tune(args: argparse.Namespace) -> int:
     config = robot_from_args(args)
     data_dir = Path(args.data_dir).expanduser() if args.data_dir else Path.home() / ".pushlab"
     data_dir.mkdir(parents=True, exist_ok=True)
     storage = args.storage or f"sqlite:///{data_dir / 'tune.db'}"
     study = args.study or f"{config.name}-gains"
+    before = None if args.no_envelope else _envelope_row(config, Gains.defaults(config), args.workers)
     with Progress("tune", unit="trial") as progress:
         result = run_tune(config, storage=storage, study=study, trials=args.trials, workers=args.workers,
                           seed=args.seed, seconds=args.seconds, progress=progress)
@@ -134,11 +143,17 @@ def tune(args: argparse.Namespace) -> int:
     PresetStore(data_dir, config).save(preset, tuned)
     result["preset"] = preset
     if args.holdout:
-        result["held_out_pushes"] = [list(p) for p in HELD_OUT_PUSHES]
-        result["held_out_score_default"] = round(score(config, Gains.defaults(config), HELD_OUT_PUSHES,
-                                                       seed=1000, seconds=args.seconds), 4)
-        result["held_out_score_tuned"] = round(score(config, tuned, HELD_OUT_PUSHES, seed=1000,
-                                                     seconds=args.seconds), 4)
+        result["held_out"] = {"directions": list(HELD_OUT.directions), "fractions": list(HELD_OUT.fractions)}
+        result["held_out_score_default"] = round(ladder_score(config, Gains.defaults(config), HELD_OUT,
+                                                              seed=1000, seconds=args.seconds), 4)
+        result["held_out_score_tuned"] = round(ladder_score(config, tuned, HELD_OUT, seed=1000,
+                                                            seconds=args.seconds), 4)
+    if before is not None:
+        after = _envelope_row(config, tuned, args.workers)
+        result["envelope"] = {f"{d:g}": {"limit_Ns": round(capture_limits(config, directions_deg=(d,), duration_s=0.1)
+                                                           .directions[0].ankle_hip_arm_Ns, 3),
+                                         "defaults_Ns": before[d][0], "defaults_ratio": before[d][1],
+                                         "tuned_Ns": after[d][0], "tuned_ratio": after[d][1]} for d in before}
     print(json.dumps(result, indent=2))
     return 0
 

@@ -115,6 +115,8 @@ def _tune(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default=None, help="save the best gains as this preset (default tuned-<study>)")
     p.add_argument("--data-dir", default=None)
     p.add_argument("--holdout", action="store_true", help="score default and tuned gains on held-out pushes")
+    p.add_argument("--no-envelope", action="store_true",
+                   help="skip the envelope (0.1 s pushes, 4 directions) of the defaults and of the tuned gains")
     p.set_defaults(handler="app.cli.lab:tune")
 
 

@@ -1,9 +1,13 @@
-"""Automatic gain tuning with Optuna (``pushlab tune``).
+"""Automatic gain tuning with Optuna (``pushlab tune``), sized by the robot's own limits.
 
-Each trial samples every group's kp and kd within the configuration's bounds and
-scores a robust recovery over a set of pushes (directions x impulses) with the
-MuJoCo backend's realism on (encoder quantisation, IMU noise and bias, a tick
-of latency, deadband), so the gains do not overfit a perfect simulation.
+Each trial samples every group's kp and kd in bounds scaled from the model's first gains
+(:mod:`app.lab.firstgains`) and the configured defaults, and scores them by the share of each
+direction's capture limit they recover: per direction (both planes and the diagonals), pushes
+climb a ladder of fractions of the ankle+hip+arm limit of ``pushlab limits`` (0.1 s pushes)
+until one is lost, and the score is the mean of the largest fraction recovered. The MuJoCo
+backend's realism is on (encoder quantisation, IMU noise and bias, a tick of latency,
+deadband), so the gains do not overfit a perfect simulation. A held-out plan (other
+directions, rungs between the training ones) scores the result.
 
 The study lives in a storage: a SQLite file by default; any SQLAlchemy URL (a
 PostgreSQL server, say) lets workers on many machines share one study, which is
@@ -16,20 +20,34 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
+from app.lab.firstgains import first_gains
 from app.lab.pushtest import PushTestSpec, run_push_test
 from backends.base import PushRequest
 from backends.mujoco_backend import Realism
 from controller.config import RobotConfig
 from controller.errors import PushlabError
 from controller.gains import Gains
+from controller.limits import capture_limits
 
-DEFAULT_PUSHES = ((0.0, 0.9), (0.0, 1.3), (180.0, 0.9), (180.0, 1.2), (90.0, 1.2), (270.0, 1.2))
-HELD_OUT_PUSHES = ((0.0, 1.1), (180.0, 1.0), (45.0, 1.1), (135.0, 1.0), (90.0, 1.4), (315.0, 1.1))
+
+@dataclass(frozen=True)
+class LadderPlan:
+    """Directions [deg] and rungs (fractions of each direction's ankle+hip+arm limit)."""
+
+    directions: tuple[float, ...]
+    fractions: tuple[float, ...]
+
+
+TRAINING = LadderPlan(directions=(0.0, 45.0, 90.0, 180.0, 270.0, 135.0),
+                      fractions=(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0))
+HELD_OUT = LadderPlan(directions=(315.0, 225.0, 0.0, 90.0, 180.0, 270.0),
+                      fractions=(0.15, 0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95))
 
 
 def _optuna() -> ModuleType:
@@ -55,24 +73,59 @@ def score(config: RobotConfig, gains: Gains, pushes: tuple[tuple[float, float], 
     return total / len(pushes)
 
 
+def limit_impulses(config: RobotConfig, directions: tuple[float, ...], duration: float = 0.1) -> dict[float, float]:
+    """Per direction, the ankle+hip+arm capture limit [N*s] of ``duration`` pushes."""
+    lim = capture_limits(config, directions_deg=directions, duration_s=duration)
+    return {d.direction_deg: d.ankle_hip_arm_Ns for d in lim.directions}
+
+
+def ladder_score(config: RobotConfig, gains: Gains, plan: LadderPlan, *, seed: int = 0, seconds: float = 3.0,
+                 duration: float = 0.1, limits: dict[float, float] | None = None) -> float:
+    """The mean over ``plan``'s directions of the largest rung (fraction of that direction's
+    limit) recovered, climbing until one is lost; realism on, a seed per push."""
+    limits = limits or limit_impulses(config, plan.directions, duration)
+    total, k = 0.0, 0
+    for direction in plan.directions:
+        best = 0.0
+        for fraction in plan.fractions:
+            r = run_push_test(config, PushTestSpec(
+                push=PushRequest(impulse=fraction * limits[direction], duration=duration, direction_deg=direction),
+                gains=gains, realism=Realism.typical(seed=seed + k), seconds=seconds))
+            k += 1
+            if not r.recovered:
+                break
+            best = fraction
+        total += best
+    return total / len(plan.directions)
+
+
 @dataclass(frozen=True)
 class TuneJob:
     config: RobotConfig
     storage: str
     study: str
     trials: int
-    pushes: tuple[tuple[float, float], ...]
+    pushes: tuple[tuple[float, float], ...] | None
+    """Fixed (direction, impulse) pushes scored by :func:`score`; None: the limit ladder."""
     seed: int
     seconds: float
+    plan: LadderPlan = TRAINING
+
+
+SPACE_FACTOR = 3.0
+"""The search reaches this many times the larger of a group's model gain and its default."""
 
 
 def search_space(config: RobotConfig) -> dict[str, tuple[float, float]]:
-    """Per gain, [0, hi]: up to 2.5x the default (at least a tenth of the bound), within the bound.
-    Random gains over the whole bounds almost all fall; this keeps the search near sense."""
+    """Per gain, [0, hi]: up to SPACE_FACTOR times the larger of the model's first gain and the
+    configured default (at least a tenth of the bound), within the bound. Random gains over the
+    whole bounds almost all fall; scaled so, the search suits a 3 kg robot and a 33 kg one."""
+    model = first_gains(config)
     space = {}
     for g in config.groups:
-        space[f"{g.key}.kp"] = (0.0, min(g.kp_max, max(2.5 * g.kp_default, 0.1 * g.kp_max)))
-        space[f"{g.key}.kd"] = (0.0, min(g.kd_max, max(2.5 * g.kd_default, 0.1 * g.kd_max)))
+        m = model[g.key]
+        space[f"{g.key}.kp"] = (0.0, min(g.kp_max, max(SPACE_FACTOR * max(m.kp, g.kp_default), 0.1 * g.kp_max)))
+        space[f"{g.key}.kd"] = (0.0, min(g.kd_max, max(SPACE_FACTOR * max(m.kd, g.kd_default), 0.1 * g.kd_max)))
     return space
 
 
@@ -83,16 +136,39 @@ def _sample(trial: Any, config: RobotConfig) -> Gains:
     return Gains(config, values)
 
 
+def open_study(storage: str, study: str, seed: int | None = None) -> Any:
+    """Create or load the study. Machines that start at once race to create the storage's
+    tables (PostgreSQL refuses the second ``CREATE TYPE``): the loser waits and tries again."""
+    optuna = _optuna()
+    sampler = optuna.samplers.TPESampler(seed=seed) if seed is not None else None
+    for attempt in range(STUDY_ATTEMPTS):
+        try:
+            return optuna.create_study(study_name=study, storage=storage, direction="maximize", load_if_exists=True,
+                                       sampler=sampler)
+        except Exception as exc:  # sqlalchemy's IntegrityError/ProgrammingError, by the driver's name
+            if attempt == STUDY_ATTEMPTS - 1 or "already exists" not in str(exc) and "duplicate" not in str(exc):
+                raise
+            time.sleep(0.5 * (attempt + 1))
+    raise AssertionError("unreachable")
+
+
+STUDY_ATTEMPTS = 6
+
+
 def worker(job: TuneJob) -> int:
     """Run trials of a shared study until it holds ``job.trials`` finished ones."""
     optuna = _optuna()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(study_name=job.study, storage=job.storage, direction="maximize",
-                                load_if_exists=True, sampler=optuna.samplers.TPESampler(seed=job.seed + os.getpid()))
+    study = open_study(job.storage, job.study, seed=job.seed + os.getpid())
 
     def objective(trial: Any) -> float:
         trial.set_user_attr("worker_pid", os.getpid())
-        return score(job.config, _sample(trial, job.config), job.pushes, seed=job.seed, seconds=job.seconds)
+        gains = _sample(trial, job.config)
+        if job.pushes is not None:
+            return score(job.config, gains, job.pushes, seed=job.seed, seconds=job.seconds)
+        return ladder_score(job.config, gains, job.plan, seed=job.seed, seconds=job.seconds, limits=limits)
+
+    limits = limit_impulses(job.config, job.plan.directions) if job.pushes is None else None
 
     done = optuna.study.MaxTrialsCallback(job.trials, states=(optuna.trial.TrialState.COMPLETE,))
     if len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))) < job.trials:
@@ -101,12 +177,13 @@ def worker(job: TuneJob) -> int:
 
 
 def tune(config: RobotConfig, *, storage: str, study: str, trials: int, workers: int = 1,
-         pushes: tuple[tuple[float, float], ...] = DEFAULT_PUSHES, seed: int = 0, seconds: float = 3.0,
+         pushes: tuple[tuple[float, float], ...] | None = None, seed: int = 0, seconds: float = 3.0,
          progress: Callable[[int, int], None] | None = None) -> dict:
-    """Run the study with ``workers`` processes; return the best trial and its gains.
+    """Run the study with ``workers`` processes; return the best trial and its gains. The trials
+    climb the :data:`TRAINING` limit ladder, or score fixed ``pushes`` when given.
     ``progress(done, trials)`` is called as trials finish (polled from the study)."""
     optuna = _optuna()
-    s = optuna.create_study(study_name=study, storage=storage, direction="maximize", load_if_exists=True)
+    s = open_study(storage, study)
     job = TuneJob(config, storage, study, trials, pushes, seed, seconds)
     if not s.trials:  # start from the configuration's defaults: the tuner only has to beat them
         s.enqueue_trial({f"{g.key}.{f}": getattr(g, f"{f}_default") for g in config.groups for f in ("kp", "kd")})
