@@ -17,7 +17,6 @@ from __future__ import annotations
 import collections
 import copy
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
@@ -25,6 +24,7 @@ import numpy as np
 
 from backends import mujoco_kernels
 from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequest, SimulationExtras
+from backends.realism import Realism, noise_draws
 from backends.scene import add_floor_if_missing
 from controller.config import RobotConfig
 from controller.errors import ConfigError, RequestError
@@ -32,6 +32,8 @@ from controller.kernels import as_f64, as_slice
 from controller.mjcalls import MjCalls
 from controller.model import RobotModel
 from controller.types import Command, Observation
+
+__all__ = ["MuJoCoBackend", "Realism", "build_model"]  # Realism lives in backends.realism
 
 IMU_SENSORS = ("pushlab_imu_quat", "pushlab_imu_gyro", "pushlab_imu_accel")
 FLOOR_SENSOR = "pushlab_floor_contacts"
@@ -48,55 +50,6 @@ for _a, _b in ((1, 2), (2, 1)):
     _PAIR_KIND[_a * 4 + _b] = 1
 for _a, _b in ((1, 3), (3, 1)):
     _PAIR_KIND[_a * 4 + _b] = 2
-
-
-@dataclass(frozen=True)
-class Realism:
-    """Imperfections of a real robot, each off by default.
-
-    Attributes:
-        encoder_ticks: Encoder resolution [ticks/rev] (4096 on Dynamixel X/MX); 0 = exact.
-        gyro_noise: Gyro white noise std [rad/s].
-        accel_noise: Accelerometer white noise std [m/s^2].
-        tilt_noise: Orientation noise std [rad] (small random rotation per sample).
-        gyro_bias: Std of a constant gyro bias drawn at reset [rad/s].
-        latency_ticks: Commands take effect this many control ticks late (0 to 3).
-        deadband: Servo deadband [rad]: a target closer than this to the last one is ignored.
-        seed: Seed of the noise generator.
-    """
-
-    encoder_ticks: int = 0
-    gyro_noise: float = 0.0
-    accel_noise: float = 0.0
-    tilt_noise: float = 0.0
-    gyro_bias: float = 0.0
-    latency_ticks: int = 0
-    deadband: float = 0.0
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if self.latency_ticks not in (0, 1, 2, 3):
-            raise RequestError("latency_ticks must be 0, 1, 2 or 3")
-        if self.encoder_ticks < 0 or min(self.gyro_noise, self.accel_noise, self.tilt_noise,
-                                         self.gyro_bias, self.deadband) < 0:
-            raise RequestError("realism settings must be >= 0")
-
-    @classmethod
-    def typical(cls, seed: int = 0) -> Realism:
-        """What a Dynamixel humanoid with a MEMS IMU is like."""
-        return cls(encoder_ticks=4096, gyro_noise=0.01, accel_noise=0.05, tilt_noise=0.003,
-                   gyro_bias=0.005, latency_ticks=1, deadband=0.002, seed=seed)
-
-
-def tilted(quat: np.ndarray, rng: np.random.Generator, std: float) -> np.ndarray:
-    """An orientation (wxyz) turned by a small random rotation: about a random axis, by an
-    angle of ``std`` [rad] standard deviation (an IMU's orientation noise)."""
-    axis = rng.normal(0.0, 1.0, 3)
-    dq = np.empty(4)
-    mujoco.mju_axisAngle2Quat(dq, axis / np.linalg.norm(axis), rng.normal(0.0, std))
-    out = np.empty(4)
-    mujoco.mju_mulQuat(out, quat, dq)
-    return out
 
 
 _COMPILED: dict[tuple, mujoco.MjModel] = {}
@@ -474,11 +427,15 @@ class MuJoCoBackend(Backend, SimulationExtras):
         if r.encoder_ticks:
             res = 2.0 * math.pi / r.encoder_ticks
             q = np.round(q / res) * res
-            qd = np.round(qd / 0.024) * 0.024  # Dynamixel velocity unit, 0.229 rpm
-        if r.gyro_noise or r.gyro_bias:
-            gyro = gyro + self._gyro_bias + self._rng.normal(0.0, r.gyro_noise, 3)
-        if r.accel_noise:
-            acc = acc + self._rng.normal(0.0, r.accel_noise, 3)
-        if r.tilt_noise:
-            quat = tilted(quat, self._rng, r.tilt_noise)
+            qd = np.round(qd / 0.024) * 0.024  # Dynamixel velocity unit, 0.229 rpm (mujoco_loop.VELOCITY_UNIT)
+        if r.gyro_noise or r.gyro_bias or r.accel_noise or r.tilt_noise:
+            gyro_noise, acc_noise, turn = noise_draws(self._rng, r)
+            if r.gyro_noise or r.gyro_bias:
+                gyro = gyro + self._gyro_bias + gyro_noise
+            if r.accel_noise:
+                acc = acc + acc_noise
+            if r.tilt_noise:
+                out = np.empty(4)
+                mujoco.mju_mulQuat(out, quat, turn)
+                quat = out
         return Observation(time=float(d.time), q=q, qd=qd, imu_quat=quat, gyro=gyro, accel=acc)

@@ -8,7 +8,9 @@ one compiled call: the controller's own kernels (:mod:`controller.kernels`: sens
 estimator, CP filter, group laws, limiter) and MuJoCo's C functions, called through
 function pointers (so the compiled code is cacheable and keeps the interpreter lock).
 
-It covers the common case: a force push, no realism, no strategy priority, no stepping.
+It covers the common case: a force push, no strategy priority, no stepping, with or without
+realism (the observation's noise is drawn ahead, in the order the backend draws it, and added
+here; the command's latency and deadband are applied as the backend applies them).
 Anything else, and anything unusual on the way (a sensor fault, a non-finite value, an
 unstable simulation), is left to the Python loop of :func:`app.lab.pushtest.run_push_test`,
 which reruns the test from the start. ``tests/test_backend_and_estimator.py`` checks that
@@ -26,6 +28,7 @@ from numba import njit
 from backends import mujoco_kernels
 from backends.base import PushRequest
 from backends.mujoco_backend import FLOOR_SENSOR, FOOT_SENSOR, MuJoCoBackend
+from backends.realism import noise_draws
 from controller import kernels
 from controller.balance import BalanceController
 from controller.mjcalls import mujoco_library
@@ -34,22 +37,26 @@ _MJ = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)
 _LIB = mujoco_library()
 MJ_STEP, MJ_STEP1, MJ_STEP2 = _MJ(("mj_step", _LIB)), _MJ(("mj_step1", _LIB)), _MJ(("mj_step2", _LIB))
 MJ_KINEMATICS, MJ_SUBTREE_VEL = _MJ(("mj_kinematics", _LIB)), _MJ(("mj_subtreeVel", _LIB))
+MJU_MULQUAT = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)(("mju_mulQuat", _LIB))
+VELOCITY_UNIT = 0.024
+"""[rad/s] a Dynamixel's velocity register unit (0.229 rpm), as the backend quantises it."""
 
 DONE, FALLEN, GAVE_UP = 0, 1, 2
 """How :func:`run_ticks` ended: all ticks done; fallen for good; something for the Python loop."""
 
 
 @njit(cache=True, error_model="numpy")
-def run_ticks(k0: int, k1: int, push_tick: int, fns, sim, est, ctrl, push, truth, rows: np.ndarray):
+def run_ticks(k0: int, k1: int, push_tick: int, fns, sim, est, ctrl, push, truth, real, rows: np.ndarray):
     """Ticks ``k0 .. k1 - 1`` of a push test; returns (status, ticks done up to).
 
-    ``fns``: the MuJoCo function pointers (step, step1, step2, kinematics, subtreeVel).
+    ``fns``: the MuJoCo function pointers (step, step1, step2, kinematics, subtreeVel, mulQuat).
     ``sim``: the simulation's pointers, views and indices; ``est``: the estimator's; ``ctrl``:
     the controller's gains, limits and state; ``push``: the push and its state (updated in
-    place); ``truth``: what the scoring needs. Each row of ``rows`` is the push test's trace
-    row of that tick.
+    place); ``truth``: what the scoring needs; ``real``: the realism (resolutions, the noise of
+    every tick's observation, the latency ring and the last applied command, updated in place).
+    Each row of ``rows`` is the push test's trace row of that tick.
     """
-    step, step1, step2, kinematics, subtree_vel = fns
+    step, step1, step2, kinematics, subtree_vel, mul_quat = fns
     (m, d, clock, n_substeps, qpos, qvel, sensordata, ctrl_view, xfrc, xpos, xmat, xipos, subtree_com, subtree_linvel,
      warning_number, bad_warnings, q_adr, qd_adr, act_adr, s_quat, s_gyro, s_acc, ctrl_lo, ctrl_hi) = sim
     m_est, d_est, est_qpos, est_q_adr, kin, alpha_vel, alpha_rate, omega, dt, foot_anchor, filt = est
@@ -57,14 +64,29 @@ def run_ticks(k0: int, k1: int, push_tick: int, fns, sim, est, ctrl, push, truth
      imu_prev, max_joint_step, frozen_ticks) = ctrl
     push_force, push_point, push_body, push_state = push
     (root, feet, feet_xy0, truth_omega, fall_tilt, min_com_z, foot_sensors, floor_sensor) = truth
+    (enc_res, vel_res, gyro_on, gyro_bias, gyro_noise, acc_on, acc_noise, tilt_on, turns, latency, ring, ring_state,
+     applied, deadband) = real
     n_feet = feet.shape[0]
     for k in range(k0, k1):
-        # -- the controller (BalanceController.step) ------------------------------------------
+        # -- the observation (MuJoCoBackend._observe) -----------------------------------------
         q = qpos[q_adr]
         qd = qvel[qd_adr]
         quat = sensordata[s_quat:s_quat + 4].copy()
         gyro = sensordata[s_gyro:s_gyro + 3].copy()
         accel = sensordata[s_acc:s_acc + 3].copy()
+        if enc_res > 0.0:
+            q = np.rint(q / enc_res) * enc_res
+            qd = np.rint(qd / vel_res) * vel_res
+        if gyro_on:
+            gyro = gyro + gyro_bias + gyro_noise[k]
+        if acc_on:
+            accel = accel + acc_noise[k]
+        if tilt_on:
+            turned = np.empty(4)
+            turn = turns[k].copy()
+            mul_quat(turned.ctypes.data, quat.ctypes.data, turn.ctypes.data)
+            quat = turned
+        # -- the controller (BalanceController.step) ------------------------------------------
         code, _i, _v = kernels.check_sensors(q, qd, quat, gyro, accel, q_prev, imu_prev, sensor_state,
                                              max_joint_step, frozen_ticks)
         if code != 0:
@@ -87,6 +109,21 @@ def run_ticks(k0: int, k1: int, push_tick: int, fns, sim, est, ctrl, push, truth
         finite, q_act = mujoco_kernels.command(q_cmd, ctrl_lo, ctrl_hi)
         if not finite:
             return GAVE_UP, k
+        if latency > 0:  # the command takes effect `latency` ticks late; until then the last one holds
+            size = latency + 1
+            ring[(ring_state[0] + ring_state[1]) % size] = q_act
+            ring_state[1] += 1
+            if ring_state[1] > latency:
+                q_act = ring[ring_state[0]].copy()
+                ring_state[0] = (ring_state[0] + 1) % size
+                ring_state[1] -= 1
+            else:
+                q_act = applied.copy()
+        if deadband > 0.0:
+            for i in range(q_act.shape[0]):
+                if abs(q_act[i] - applied[i]) < deadband:
+                    q_act[i] = applied[i]
+        applied[:] = q_act
         for i in range(act_adr.shape[0]):
             ctrl_view[act_adr[i]] = q_act[i]
         if push_state[0] > 0 or push_state[1] != 0.0:
@@ -176,9 +213,10 @@ def run_push_ticks(backend: MuJoCoBackend, ctrl: BalanceController, push: PushRe
              float(backend.config.fall_tilt_rad), 0.5 * backend._standing_com_z,
              np.array([m.sensor(FOOT_SENSOR.format(f)).adr[0] for f in backend.config.foot_bodies], dtype=i64),
              int(m.sensor(FLOOR_SENSOR).adr[0]))
-    fns = (MJ_STEP, MJ_STEP1, MJ_STEP2, MJ_KINEMATICS, MJ_SUBTREE_VEL)
+    fns = (MJ_STEP, MJ_STEP1, MJ_STEP2, MJ_KINEMATICS, MJ_SUBTREE_VEL, MJU_MULQUAT)
+    real = _realism(backend, len(rows))
     idle = (np.zeros(3), np.zeros(3), int(rm.push_body), np.zeros(2))
-    status, k = run_ticks(0, min(push_tick, len(rows)), push_tick, fns, sim, est_t, ctrl_t, idle, truth, rows)
+    status, k = run_ticks(0, min(push_tick, len(rows)), push_tick, fns, sim, est_t, ctrl_t, idle, truth, real, rows)
     if status == GAVE_UP:
         return None
     if status == FALLEN or k >= len(rows):
@@ -187,9 +225,30 @@ def run_push_ticks(backend: MuJoCoBackend, ctrl: BalanceController, push: PushRe
     state = np.array([float(backend._push_steps_left), 0.0])
     pushing = (backend._push_force.astype(float), backend._push_point_local.astype(float), int(backend._push_body),
                state)
-    status, k = run_ticks(push_tick, len(rows), push_tick, fns, sim, est_t, ctrl_t, pushing, truth, rows)
+    status, k = run_ticks(push_tick, len(rows), push_tick, fns, sim, est_t, ctrl_t, pushing, truth, real, rows)
     if status == GAVE_UP:
         return None
     # Leave the backend as the Python loop would (the scoring reads the final state).
     backend._push_steps_left, backend._wrench_on = int(state[0]), bool(state[1])
     return k
+
+
+def _realism(backend: MuJoCoBackend, n_ticks: int) -> tuple:
+    """The backend's realism for :func:`run_ticks`: every tick's observation noise drawn ahead
+    from a generator seeded as the backend's reset seeds its own, in the same order (the gyro
+    bias at reset, then each observation's draws), so both loops add the same noise."""
+    r = backend.realism
+    rng = np.random.default_rng(r.seed)
+    bias = rng.normal(0.0, r.gyro_bias, 3) if r.gyro_bias else np.zeros(3)
+    noisy = bool(r.gyro_noise or r.gyro_bias or r.accel_noise or r.tilt_noise)
+    gyro, acc, turns = np.zeros((n_ticks, 3)), np.zeros((n_ticks, 3)), np.zeros((n_ticks, 4))
+    turns[:, 0] = 1.0
+    if noisy:
+        for k in range(n_ticks):
+            gyro[k], acc[k], turns[k] = noise_draws(rng, r)
+    n = backend.rm.n_joints
+    latency = int(r.latency_ticks)
+    return (2.0 * math.pi / r.encoder_ticks if r.encoder_ticks else 0.0, VELOCITY_UNIT,
+            bool(r.gyro_noise or r.gyro_bias), bias, gyro, bool(r.accel_noise), acc, bool(r.tilt_noise), turns,
+            latency, np.zeros((latency + 1, n)), np.zeros(2, dtype=np.int64), backend._applied.astype(float).copy(),
+            float(r.deadband))

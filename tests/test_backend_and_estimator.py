@@ -225,18 +225,24 @@ def test_compiled_estimator_equals_mujoco_jacobians(any_robot, swing):
     assert worst_v < 1e-9 and worst_c < 1e-9
 
 
-@pytest.mark.parametrize(("impulse", "direction", "controller"), [(1.0, 0.0, True), (1.3, 120.0, False),
-                                                                  (2.2, 0.0, True)])
-def test_compiled_push_test_equals_the_python_loop(any_robot, tmp_path, impulse, direction, controller):
+@pytest.mark.parametrize(("impulse", "direction", "controller", "realism"),
+                         [(1.0, 0.0, True, None), (1.3, 120.0, False, None), (2.2, 0.0, True, None),
+                          (1.0, 30.0, True, (3, 1)), (1.2, 200.0, True, (5, 2)), (0.9, 90.0, True, (7, 0))])
+def test_compiled_push_test_equals_the_python_loop(any_robot, tmp_path, impulse, direction, controller, realism):
     """The compiled closed loop (backends.mujoco_loop) runs the controller's kernels and MuJoCo
     without the interpreter; it must give the Python loop's trace bit for bit, recovered or
-    fallen. The ground reaction force and the CoP are read another way (MuJoCo's contact sensors
-    instead of decoding the contacts), so the CoP and the true CMP agree to within a tenth of a
-    millimetre, not to the bit; they are scored, not fed back."""
+    fallen, with realism on too (its noise drawn ahead in the backend's order; latency and
+    deadband as the backend applies them). The ground reaction force and the CoP are read
+    another way (MuJoCo's contact sensors instead of decoding the contacts), so the CoP and the
+    true CMP agree to within a tenth of a millimetre, not to the bit; they are scored, not fed back."""
+    import dataclasses
+
     from app.lab.pushtest import PushTestSpec, compilable, run_push_test
 
+    real = Realism() if realism is None else dataclasses.replace(Realism.typical(seed=realism[0]),
+                                                                 latency_ticks=realism[1])
     spec = PushTestSpec(push=PushRequest(impulse=impulse, direction_deg=direction, duration=0.1),
-                        controller=controller, seconds=3.0)
+                        controller=controller, seconds=3.0, realism=real)
     assert compilable(spec)
     fast = run_push_test(any_robot, spec, trace=tmp_path / "fast.csv")
     slow = run_push_test(any_robot, spec, trace=tmp_path / "slow.csv", compiled=False)
@@ -260,7 +266,7 @@ def test_pushes_the_compiled_loop_leaves_to_python(surena):
     from app.lab.pushtest import PushTestSpec, compilable
 
     push = PushRequest(impulse=1.0)
-    assert not compilable(PushTestSpec(push=push, realism=Realism.typical()))
+    assert compilable(PushTestSpec(push=push, realism=Realism.typical()))  # realism is compiled too
     assert not compilable(PushTestSpec(push=push, priority=True))
     assert not compilable(PushTestSpec(push=push, strategies=frozenset({"ankle", "hip", "arm", "step"})))
     assert compilable(PushTestSpec(push=push, controller=False, strategies=frozenset({"ankle", "step"})))

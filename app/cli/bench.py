@@ -6,7 +6,8 @@ import argparse
 import json
 
 from app.cli.args import robot_argv, robot_from_args
-from app.lab.bench import bench_bus, bench_server, bench_sim, dashboard_available, format_bus, format_server, format_sim
+from app.lab.bench import bench_bus, bench_server, dashboard_available, format_bus, format_server
+from app.lab.bench_sim import bench_sim, format_sim
 from controller.errors import UsageError
 
 

@@ -160,9 +160,8 @@ def _build(config: RobotConfig, spec: PushTestSpec) -> tuple[MuJoCoBackend, Bala
 
 def compilable(spec: PushTestSpec) -> bool:
     """Whether the compiled loop (:mod:`backends.mujoco_loop`) covers this test: a force push
-    without realism, strategy priority or stepping."""
-    return (spec.push is not None and spec.realism == Realism() and not spec.priority
-            and not (spec.controller and STEP in spec.strategies))
+    (with or without realism) without strategy priority or stepping."""
+    return spec.push is not None and not spec.priority and not (spec.controller and STEP in spec.strategies)
 
 
 def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path | None = None,

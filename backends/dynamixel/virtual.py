@@ -51,7 +51,8 @@ from backends.dynamixel.protocol2 import (
     crc16,
     status_packet,
 )
-from backends.mujoco_backend import MuJoCoBackend, tilted
+from backends.mujoco_backend import MuJoCoBackend
+from backends.realism import tilted
 from controller.config import RobotConfig
 from controller.estimator import quat_to_mat
 from controller.types import Command
