@@ -55,12 +55,13 @@ for _a, _b in ((1, 3), (3, 1)):
 _COMPILED: dict[tuple, mujoco.MjModel] = {}
 
 
-def build_model(config: RobotConfig, ball: BallPush | None = None) -> mujoco.MjModel:
+def build_model(config: RobotConfig, ball: BallPush | None = None, *, shared: bool = False) -> mujoco.MjModel:
     """Compile the robot's model with pushlab's IMU sensors (and a push ball).
 
-    Without a ball, a copy of a model compiled before from the same file (unchanged on disk)
-    with the same IMU site, feet and time step: push tests build one simulation each, and
-    compiling took a tenth of a short test's time."""
+    Without a ball, a model compiled before from the same file (unchanged on disk) with the
+    same IMU site, feet and time step: push tests build one simulation each, and compiling
+    took a tenth of a short test's time. A copy of it, unless ``shared`` (for a caller that
+    never writes to the model: copying the G1's, meshes and all, took a third of its push test)."""
     if ball is not None:
         return _compile_model(config, ball)
     path = Path(config.model_path)
@@ -73,7 +74,7 @@ def build_model(config: RobotConfig, ball: BallPush | None = None) -> mujoco.MjM
     model = _COMPILED.get(key)
     if model is None:
         model = _COMPILED[key] = _compile_model(config, ball)
-    return copy.copy(model)
+    return model if shared else copy.copy(model)
 
 
 def _compile_model(config: RobotConfig, ball: BallPush | None) -> mujoco.MjModel:
@@ -161,14 +162,16 @@ class MuJoCoBackend(Backend, SimulationExtras):
         config: The robot configuration.
         realism: Imperfections to simulate (none by default).
         ball: Build the model with the paper's swinging ball (released by :meth:`release_ball`).
+        shared_model: Use the process's compiled model itself, not a copy: for a caller that
+            never writes to ``self.model`` (the push test; the virtual robot changes its gains).
     """
 
     def __init__(self, config: RobotConfig, *, realism: Realism | None = None,
-                 ball: BallPush | None = None, keep_lock: bool = True) -> None:
+                 ball: BallPush | None = None, keep_lock: bool = True, shared_model: bool = False) -> None:
         self.config = config
         self.realism = realism or Realism()
         self.ball = ball
-        self.model = build_model(config, ball)
+        self.model = build_model(config, ball, shared=shared_model)
         self.data = mujoco.MjData(self.model)
         self.rm = RobotModel(config, self.model)
         self.joint_names = config.joints

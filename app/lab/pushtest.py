@@ -147,7 +147,7 @@ def trace_columns(config: RobotConfig) -> list[str]:
 
 
 def _build(config: RobotConfig, spec: PushTestSpec) -> tuple[MuJoCoBackend, BalanceController, Observation]:
-    backend = MuJoCoBackend(config, realism=spec.realism, ball=spec.ball)
+    backend = MuJoCoBackend(config, realism=spec.realism, ball=spec.ball, shared_model=True)
     ctrl = BalanceController(config, gains=spec.gains, strategies=spec.strategies,
                              enabled=spec.controller, robot_model=backend.rm)
     if spec.priority:
