@@ -45,9 +45,11 @@ class LadderPlan:
 
 
 TRAINING = LadderPlan(directions=(0.0, 45.0, 90.0, 180.0, 270.0, 135.0),
-                      fractions=(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0))
+                      fractions=tuple(round(0.05 * k, 2) for k in range(1, 21)))
 HELD_OUT = LadderPlan(directions=(315.0, 225.0, 0.0, 90.0, 180.0, 270.0),
-                      fractions=(0.15, 0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95))
+                      fractions=tuple(round(0.025 + 0.05 * k, 3) for k in range(1, 20)))
+STARTS = ((1.0, 1.0), (0.5, 0.5), (1.5, 1.5), (1.0, 0.0), (0.5, 0.0))
+"""The first trials: the configured defaults at these (kp, kd) scales, within the search space."""
 
 
 def _optuna() -> ModuleType:
@@ -186,10 +188,14 @@ def tune(config: RobotConfig, *, storage: str, study: str, trials: int, workers:
     s = open_study(storage, study)
     job = TuneJob(config, storage, study, trials, pushes, seed, seconds)
     if not s.trials:  # start from the configuration's defaults: the tuner only has to beat them
-        s.enqueue_trial({f"{g.key}.{f}": getattr(g, f"{f}_default") for g in config.groups for f in ("kp", "kd")})
-        # Scored here, before any worker starts: with SQLite two workers can pop the same
-        # waiting trial (no row locks) and the second one's result is refused.
-        worker(dataclasses.replace(job, trials=1))
+        space = search_space(config)
+        for n, (kp_scale, kd_scale) in enumerate(STARTS[:max(1, min(len(STARTS), trials // 4))]):
+            s.enqueue_trial({f"{g.key}.{f}": min(getattr(g, f"{f}_default") * (kp_scale if f == "kp" else kd_scale),
+                                                 space[f"{g.key}.{f}"][1])
+                             for g in config.groups for f in ("kp", "kd")})
+            # Scored here, before any worker starts: with SQLite two workers can pop the same
+            # waiting trial (no row locks) and the second one's result is refused.
+            worker(dataclasses.replace(job, trials=n + 1))
     ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(workers) as pool:
         running = pool.map_async(worker, [job] * workers)
