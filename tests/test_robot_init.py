@@ -135,3 +135,17 @@ def test_a_name_the_model_lacks_is_reported_with_the_key_and_the_nearest_names(t
     message = str(err.value)
     assert str(tmp_path / "robot.toml") in message and "feet.bodies" in message
     assert "'l_foot_link'" in message and "nearest: l_foot" in message
+
+
+@pytest.mark.slow
+def test_the_first_gains_it_writes_recover_no_less_than_the_passive_robot(tmp_path):
+    """surena_mini from its model alone: the gains robot init writes, tried on the model, recover
+    at least what the passive robot does in each direction (here far more: 1.78 against 1.23 N*s
+    forward), and the tries are in the file."""
+    draft = draft_config(SURENA_MODEL, tmp_path / "robot.toml", workers=2)
+    assert [c.plane for c in draft.choices] == ["sagittal", "lateral"]
+    final = draft.choices[-1]
+    for d, passive in final.passive_Ns.items():
+        assert final.chosen_Ns[d] >= passive - 0.02, (d, final.chosen_Ns, final.passive_Ns)
+    assert final.chosen_Ns[0.0] > 1.2 * final.passive_Ns[0.0]
+    assert "<- written below" in draft.text and "passive (controller off)" in draft.text
