@@ -229,7 +229,18 @@ def test_a_fall_shows_fell_its_message_and_the_robot_stays_in_view(page, server)
     page.wait_for_function("() => document.querySelector('#status').innerText.includes('fell: the robot fell')",
                            timeout=5_000)
     assert "recovery stopped" in _status(page)
-    page.wait_for_timeout(2000)  # the robot lies where it fell; the camera follows within 0.2 s
+    # The robot lies where it fell; the camera follows it (within 0.2 s when the browser has the
+    # CPU; the camera is what the browser reports, so a browser starved beside two CPU-bound
+    # processes takes longer). The robot must come into view and stay there.
+    deadline = time.monotonic() + 20.0
+    while True:
+        com = httpx.get(server + "/api/state").json()["com"]
+        cameras = httpx.get(server + "/api/ui").json()["cameras"]
+        if cameras and all(_in_view(c, com) for c in cameras):
+            break
+        assert time.monotonic() < deadline, (cameras, com)
+        page.wait_for_timeout(200)
+    page.wait_for_timeout(1000)
     com = httpx.get(server + "/api/state").json()["com"]
     cameras = httpx.get(server + "/api/ui").json()["cameras"]
     assert cameras and all(_in_view(c, com) for c in cameras), (cameras, com)

@@ -12,6 +12,7 @@ robot and follows it when it leaves the view (after a fall too).
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -37,6 +38,7 @@ log = logging.getLogger("pushlab.dashboard")
 
 FRAME_HZ = 30.0
 FOLLOW_HZ = 5.0
+FOLLOW_GRACE_S = 1.0
 OVERLAY_LIFT = 0.002
 """Overlays are drawn this far above the top of the soles, so the feet do not hide them [m]."""
 
@@ -62,6 +64,7 @@ class Dashboard:
         self._trails: dict[str, deque] = {k: deque(maxlen=45) for k in ("cp_est", "cop", "cmp_est")}
         self._frames = 0
         self._next_follow = 0.0
+        self._moved_at: dict[int, float] = {}  # client id -> when _follow last moved its camera
         self._frame_times: deque[float] = deque(maxlen=90)
         self._build_scene()
         self._build_gui()
@@ -309,17 +312,23 @@ class Dashboard:
     def _follow(self, snap: Snapshot) -> None:
         """Keep the robot in every browser's view: when it leaves a ball of 0.4 of its height
         around where a camera looks (a push that walks it off, a fall), move that camera by the
-        same offset, so the user's orbit and zoom stay."""
+        same offset, so the user's orbit and zoom stay. A camera just moved is left alone for
+        FOLLOW_GRACE_S: a busy browser reports its old camera for a while before it draws the new
+        one, and moving it again on each stale report only queued more moves."""
         if snap.body_poses is None or not np.all(np.isfinite(snap.body_poses[0, :3])):
             return
         h = self.view_height
         root = snap.body_poses[0, :3]
         target = np.array([root[0], root[1], float(np.clip(root[2], 0.15 * h, 0.6 * h))])
         default_offset = np.array([1.5 * h, -1.8 * h, 0.8 * h])
-        for client in self.server.get_clients().values():
+        now = time.monotonic()
+        for client_id, client in self.server.get_clients().items():
+            if now - self._moved_at.get(client_id, -math.inf) < FOLLOW_GRACE_S:
+                continue
             camera = client.camera
             look = np.asarray(camera.look_at, dtype=float)
             if np.linalg.norm((target - look)[:2]) > 0.4 * h or abs(target[2] - look[2]) > 0.5 * h:
+                self._moved_at[client_id] = now
                 offset = np.asarray(camera.position, dtype=float) - look
                 if not 0.5 * h < np.linalg.norm(offset) < 8.0 * h:
                     offset = default_offset  # a camera not framed on this robot yet
