@@ -12,7 +12,7 @@ bisection's tolerance). This is a check of the first gains, not a tuner: ``pushl
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from app.lab.envelope import compute_envelope
 from controller.config import PLANES, RobotConfig
@@ -31,6 +31,8 @@ class PlaneChoice:
     """Largest recovered impulse [N*s] per direction (all four), controller off."""
     measured_Ns: dict[tuple[float, float], dict[float, float]]
     """Per candidate scale of this plane's gains, per direction, the largest recovered impulse [N*s]."""
+    beside: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """The other planes' scales while these were tried."""
 
     @property
     def chosen_Ns(self) -> dict[float, float]:
@@ -49,8 +51,10 @@ def _scaled(config: RobotConfig, scales: dict[str, tuple[float, float]]) -> Gain
 def choose_scales(config: RobotConfig, *, workers: int = 1,
                   progress: Callable[[str], None] | None = None) -> list[PlaneChoice]:
     """The candidate scale of each plane's first gains that recovers best in all four directions:
-    the sagittal one first with the lateral gains off, then the lateral one beside it (a push in
-    one plane also stirs the other plane's laws)."""
+    the sagittal one first with the lateral gains off, then the lateral one beside it, then the
+    sagittal one again beside that (a push in one plane also stirs the other plane's laws: on
+    the OP3 the sagittal gains cost a little sideways, which the lateral gains then make up).
+    One choice per plane, in PLANES order, each from the last pass that chose it."""
     lim = capture_limits(config, duration_s=0.1)
     tolerance = max(0.02, 0.01 * min(d.ankle_Ns for d in lim.directions))
     directions = (0.0, 90.0, 180.0, 270.0)
@@ -65,8 +69,8 @@ def choose_scales(config: RobotConfig, *, workers: int = 1,
     passive = envelope(("off",), None)
     planes = [p for p in PLANES if any(k.startswith(p) for k in config.group_keys)]
     scales = {p: (0.0, 0.0) for p in planes}
-    out = []
-    for plane in planes:
+    chosen: dict[str, PlaneChoice] = {}
+    for plane in planes + planes[:1] * (len(planes) > 1):
         measured = {}
         for candidate in CANDIDATES:
             if progress:
@@ -75,5 +79,6 @@ def choose_scales(config: RobotConfig, *, workers: int = 1,
         worst = {s: min(measured[s][d] / max(passive[d], tolerance) for d in directions) for s in CANDIDATES}
         best = max(CANDIDATES, key=lambda s: (round(worst[s], 3), s))  # ties: the larger gains
         scales[plane] = best
-        out.append(PlaneChoice(plane=plane, scale=best, passive_Ns=passive, measured_Ns=measured))
-    return out
+        chosen[plane] = PlaneChoice(plane=plane, scale=best, passive_Ns=passive, measured_Ns=measured,
+                                    beside={p: v for p, v in scales.items() if p != plane})
+    return [chosen[p] for p in planes]

@@ -262,8 +262,8 @@ def _render(data: dict, an: Anatomy, name: str, model: Path, rate_note: str, tau
         if plane in chosen:
             c = chosen[plane]
             dirs = sorted(c.passive_Ns)
-            beside = "the lateral gains off" if plane == "sagittal" else "the sagittal gains as written"
-            lines += ["", f"# {plane}: the model's gains tried at a few scales, {beside} (largest recovered "
+            beside = ", ".join(f"the {p} gains x{kp:g} (kd x{kd:g})" for p, (kp, kd) in c.beside.items())
+            lines += ["", f"# {plane}: the model's gains tried at a few scales beside {beside} (largest recovered "
                           "0.1 s push [N*s], " + " / ".join(f"{d:g} deg" for d in dirs) + "):",
                       "#   passive (controller off): " + " / ".join(f"{c.passive_Ns[d]:.2f}" for d in dirs)]
             for (kp_s, kd_s), row in c.measured_Ns.items():
