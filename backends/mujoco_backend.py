@@ -24,7 +24,7 @@ import numpy as np
 
 from backends import mujoco_kernels
 from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequest, SimulationExtras
-from backends.realism import Realism, noise_draws
+from backends.realism import VELOCITY_UNIT, Realism, noise_draws
 from backends.scene import add_floor_if_missing
 from controller.config import RobotConfig
 from controller.errors import ConfigError, RequestError
@@ -430,9 +430,10 @@ class MuJoCoBackend(Backend, SimulationExtras):
         if r.encoder_ticks:
             res = 2.0 * math.pi / r.encoder_ticks
             q = np.round(q / res) * res
-            qd = np.round(qd / 0.024) * 0.024  # Dynamixel velocity unit, 0.229 rpm (mujoco_loop.VELOCITY_UNIT)
+            qd = np.round(qd / VELOCITY_UNIT) * VELOCITY_UNIT
         if r.gyro_noise or r.gyro_bias or r.accel_noise or r.tilt_noise:
-            gyro_noise, acc_noise, turn = noise_draws(self._rng, r)
+            gyro_noises, acc_noises, turns = noise_draws(self._rng, r)
+            gyro_noise, acc_noise, turn = gyro_noises[0], acc_noises[0], turns[0]
             if r.gyro_noise or r.gyro_bias:
                 gyro = gyro + self._gyro_bias + gyro_noise
             if r.accel_noise:

@@ -22,13 +22,13 @@ from __future__ import annotations
 import ctypes
 import math
 
-import mujoco
 import numpy as np
 from numba import njit
 
 from backends import mujoco_kernels
 from backends.base import PushRequest
 from backends.mujoco_backend import FLOOR_SENSOR, FOOT_SENSOR, MuJoCoBackend
+from backends.realism import VELOCITY_UNIT, noise_draws
 from controller import kernels
 from controller.balance import BalanceController
 from controller.mjcalls import mujoco_library
@@ -38,8 +38,6 @@ _LIB = mujoco_library()
 MJ_STEP, MJ_STEP1, MJ_STEP2 = _MJ(("mj_step", _LIB)), _MJ(("mj_step1", _LIB)), _MJ(("mj_step2", _LIB))
 MJ_KINEMATICS, MJ_SUBTREE_VEL = _MJ(("mj_kinematics", _LIB)), _MJ(("mj_subtreeVel", _LIB))
 MJU_MULQUAT = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)(("mju_mulQuat", _LIB))
-VELOCITY_UNIT = 0.024
-"""[rad/s] a Dynamixel's velocity register unit (0.229 rpm), as the backend quantises it."""
 
 DONE, FALLEN, GAVE_UP = 0, 1, 2
 """How :func:`run_ticks` ended: all ticks done; fallen for good; something for the Python loop."""
@@ -236,30 +234,12 @@ def run_push_ticks(backend: MuJoCoBackend, ctrl: BalanceController, push: PushRe
 def _realism(backend: MuJoCoBackend, n_ticks: int) -> tuple:
     """The backend's realism for :func:`run_ticks`: every tick's observation noise drawn ahead
     from a generator seeded as the backend's reset seeds its own, in the same order (the gyro
-    bias at reset, then each observation's draws, as :func:`backends.realism.noise_draws`
-    makes them), so both loops add the same noise."""
+    bias at reset, then each observation's draws: :func:`backends.realism.noise_draws` serves
+    both), so both loops add the same noise."""
     r = backend.realism
     rng = np.random.default_rng(r.seed)
     bias = rng.normal(0.0, r.gyro_bias, 3) if r.gyro_bias else np.zeros(3)
-    noisy = bool(r.gyro_noise or r.gyro_bias or r.accel_noise or r.tilt_noise)
-    gyro, acc, turns = np.zeros((n_ticks, 3)), np.zeros((n_ticks, 3)), np.zeros((n_ticks, 4))
-    turns[:, 0] = 1.0
-    if noisy:
-        # noise_draws' normals, all at once: a Generator's normal(loc, scale) is loc + scale *
-        # standard_normal(), one standard normal per value, in the order asked, whatever the size.
-        cols = [(r.gyro_noise or r.gyro_bias, 3), (r.accel_noise, 3), (r.tilt_noise, 4)]
-        z = rng.standard_normal((n_ticks, sum(width for on, width in cols if on)))
-        at = 0
-        if r.gyro_noise or r.gyro_bias:
-            gyro[:] = 0.0 + r.gyro_noise * z[:, at:at + 3]
-            at += 3
-        if r.accel_noise:
-            acc[:] = 0.0 + r.accel_noise * z[:, at:at + 3]
-            at += 3
-        if r.tilt_noise:
-            for k in range(n_ticks):  # as tilt_turn, row by row (the same norm, MuJoCo's own turn)
-                axis = z[k, at:at + 3]
-                mujoco.mju_axisAngle2Quat(turns[k], axis / np.linalg.norm(axis), 0.0 + r.tilt_noise * z[k, at + 3])
+    gyro, acc, turns = noise_draws(rng, r, n_ticks)
     n = backend.rm.n_joints
     latency = int(r.latency_ticks)
     return (2.0 * math.pi / r.encoder_ticks if r.encoder_ticks else 0.0, VELOCITY_UNIT,

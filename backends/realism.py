@@ -48,6 +48,10 @@ class Realism:
                    gyro_bias=0.005, latency_ticks=1, deadband=0.002, seed=seed)
 
 
+VELOCITY_UNIT = 0.024
+"""[rad/s] a Dynamixel's velocity register unit (0.229 rpm): what encoder realism rounds speeds to."""
+
+
 def tilt_turn(rng: np.random.Generator, std: float) -> np.ndarray:
     """A small random rotation (wxyz): about a random axis, by an angle of ``std`` [rad]
     standard deviation (an IMU's orientation noise)."""
@@ -64,11 +68,26 @@ def tilted(quat: np.ndarray, rng: np.random.Generator, std: float) -> np.ndarray
     return out
 
 
-def noise_draws(rng: np.random.Generator, r: Realism) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One observation's random draws, in the order :meth:`MuJoCoBackend._observe` makes them:
-    gyro noise, accelerometer noise, the orientation's turn (zeros, and the identity turn, for
-    what ``r`` leaves exact). Drawn ahead, they let the compiled loop add the same noise."""
-    gyro = rng.normal(0.0, r.gyro_noise, 3) if (r.gyro_noise or r.gyro_bias) else np.zeros(3)
-    acc = rng.normal(0.0, r.accel_noise, 3) if r.accel_noise else np.zeros(3)
-    turn = tilt_turn(rng, r.tilt_noise) if r.tilt_noise else np.array([1.0, 0.0, 0.0, 0.0])
-    return gyro, acc, turn
+def noise_draws(rng: np.random.Generator, r: Realism, n: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The random draws of ``n`` observations, in the order :meth:`MuJoCoBackend._observe`
+    consumes them, one observation after the other: gyro noise (n, 3), accelerometer noise
+    (n, 3), the orientation's turn (n, 4; the identity where ``r`` leaves it exact). A
+    Generator's ``normal(loc, scale)`` is ``loc + scale`` times one standard normal per value,
+    in the order asked whatever the size, so the backend drawing one observation at a time and
+    the compiled loop drawing a whole test ahead get the same numbers from the same seed."""
+    widths = [3 if (r.gyro_noise or r.gyro_bias) else 0, 3 if r.accel_noise else 0, 4 if r.tilt_noise else 0]
+    z = rng.standard_normal((n, sum(widths)))
+    gyro, acc, turns = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 4))
+    turns[:, 0] = 1.0
+    at = 0
+    if widths[0]:
+        gyro[:] = 0.0 + r.gyro_noise * z[:, at:at + 3]
+        at += 3
+    if widths[1]:
+        acc[:] = 0.0 + r.accel_noise * z[:, at:at + 3]
+        at += 3
+    if widths[2]:
+        for k in range(n):  # as tilt_turn: a random axis, then the angle
+            axis = z[k, at:at + 3]
+            mujoco.mju_axisAngle2Quat(turns[k], axis / np.linalg.norm(axis), 0.0 + r.tilt_noise * z[k, at + 3])
+    return gyro, acc, turns

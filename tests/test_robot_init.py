@@ -8,8 +8,10 @@ import sys
 import tomllib
 import warnings
 
+import numpy as np
 import pytest
 
+from app.lab.metrics import score_recovery
 from app.lab.pushtest import PushTestSpec, run_push_test
 from app.lab.robot_check import check_robot
 from app.lab.robot_init import draft_config
@@ -110,9 +112,19 @@ def test_a_robot_file_without_a_floor_gets_one_and_a_warning():
 def test_an_unrecovered_push_says_why(surena):
     fell = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=4.0, duration=0.1), seconds=2.0))
     assert not fell.recovered and fell.reason and fell.reason.startswith("fell at")
-    unsettled = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=0.5, duration=0.1), seconds=1.0,
-                                                   controller=False))
-    assert unsettled.fell_at_s is None and (unsettled.recovered or "did not settle" in (unsettled.reason or ""))
+    # The other two reasons, from the scoring itself on made-up runs (a chaotic sway is no
+    # place to pin "not settled yet" or "slid 11 mm").
+    t = np.arange(0.0, 2.0, 0.01)
+    polygon = np.array([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]])
+    common = {"t": t, "cp_ref": np.zeros(2), "tilt": np.zeros_like(t), "fallen": np.zeros(len(t), dtype=bool),
+              "onset_s": 0.5, "polygon": polygon, "settle_radius_m": 0.02, "feet_tolerance_m": 0.01}
+    swaying = np.stack([0.05 * np.cos(3 * t), np.zeros_like(t)], axis=1)  # never within 20 mm for good
+    unsettled = score_recovery(cp=swaying, feet_displacement_m=0.0, **common)
+    assert not unsettled.recovered and "did not settle within 20 mm" in (unsettled.reason or "")
+    slid = score_recovery(cp=np.zeros((len(t), 2)), feet_displacement_m=0.05, **common)
+    assert not slid.recovered and (slid.reason or "").startswith("a foot moved 50 mm")
+    still = score_recovery(cp=np.zeros((len(t), 2)), feet_displacement_m=0.0, **common)
+    assert still.recovered and still.reason is None
 
 
 def test_limits_read_the_joints_actuatorfrcrange(tmp_path):

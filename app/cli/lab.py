@@ -121,11 +121,10 @@ def sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def _envelope_row(config: RobotConfig, gains: Gains, workers: int) -> dict[float, tuple[float, float]]:
+def _envelope_row(config: RobotConfig, gains: Gains, workers: int, tolerance: float) -> dict[float, dict]:
     env = compute_envelope(config, strategy_sets=("ankle+hip+arm",), gains=gains, workers=workers,
-                           tolerance_Ns=max(0.02, 0.005 * min(d.ankle_hip_arm_Ns for d in
-                                                               capture_limits(config, duration_s=0.1).directions)))
-    return {r["direction_deg"]: (r["recovered_Ns"], r["ratio"]) for r in env["rows"]}
+                           tolerance_Ns=tolerance)
+    return {r["direction_deg"]: r for r in env["rows"]}
 
 
 def tune(args: argparse.Namespace) -> int:
@@ -134,7 +133,9 @@ def tune(args: argparse.Namespace) -> int:
     data_dir.mkdir(parents=True, exist_ok=True)
     storage = args.storage or f"sqlite:///{data_dir / 'tune.db'}"
     study = args.study or f"{config.name}-gains"
-    before = None if args.no_envelope else _envelope_row(config, Gains.defaults(config), args.workers)
+    # Bisected to 0.5 % of the smallest limit: a G1's 20 N*s need no 0.02 N*s steps.
+    tolerance = max(0.02, 0.005 * min(d.ankle_hip_arm_Ns for d in capture_limits(config, duration_s=0.1).directions))
+    before = None if args.no_envelope else _envelope_row(config, Gains.defaults(config), args.workers, tolerance)
     with Progress("tune", unit="trial") as progress:
         result = run_tune(config, storage=storage, study=study, trials=args.trials, workers=args.workers,
                           seed=args.seed, seconds=args.seconds, progress=progress)
@@ -149,11 +150,11 @@ def tune(args: argparse.Namespace) -> int:
         result["held_out_score_tuned"] = round(ladder_score(config, tuned, HELD_OUT, seed=1000,
                                                             seconds=args.seconds), 4)
     if before is not None:
-        after = _envelope_row(config, tuned, args.workers)
-        result["envelope"] = {f"{d:g}": {"limit_Ns": round(capture_limits(config, directions_deg=(d,), duration_s=0.1)
-                                                           .directions[0].ankle_hip_arm_Ns, 3),
-                                         "defaults_Ns": before[d][0], "defaults_ratio": before[d][1],
-                                         "tuned_Ns": after[d][0], "tuned_ratio": after[d][1]} for d in before}
+        after = _envelope_row(config, tuned, args.workers, tolerance)
+        result["envelope"] = {f"{d:g}": {"limit_Ns": row["limit_Ns"],
+                                         "defaults_Ns": row["recovered_Ns"], "defaults_ratio": row["ratio"],
+                                         "tuned_Ns": after[d]["recovered_Ns"], "tuned_ratio": after[d]["ratio"]}
+                              for d, row in before.items()}
     print(json.dumps(result, indent=2))
     return 0
 

@@ -33,6 +33,9 @@ class RecoveryScore:
     feet_displacement_m: float
     reason: str | None = None
     """Why it did not recover (None when it did): fell, a foot slid, or the CP never settled."""
+    cp_error_integral_m_s: float = 0.0
+    """The CP's distance from the reference integrated from the push on [m*s] (until the run
+    ended: a fall ends it early): how much, and how long, the push moved it."""
 
     def to_dict(self) -> dict:
         def clean(v: object) -> object:
@@ -114,8 +117,10 @@ def score_recovery(*, t: np.ndarray, cp: np.ndarray, cp_ref: np.ndarray, tilt: n
         last = float(settle_err[-1]) if len(settle_err) else math.nan
         reason = (f"the CP did not settle within {1000 * settle_radius_m:.0f} mm of the reference by the end "
                   f"(last {1000 * last:.0f} mm; recovery.settle_radius_m, or a longer run)")
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
     return RecoveryScore(
         reason=reason,
+        cp_error_integral_m_s=float(np.nansum(err[after]) * dt),
         recovered=bool(recovered),
         fell_at_s=fell_at,
         max_cp_error_m=float(err[after].max()) if after.any() else 0.0,

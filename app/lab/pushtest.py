@@ -100,6 +100,8 @@ class PushTestResult:
     gains: dict[str, dict[str, float]]
     reason: str | None = None
     """Why the push was not recovered (None when it was); an unstable simulation says so."""
+    cp_error_integral_m_s: float = 0.0
+    """The CP's distance from the reference integrated from the push on [m*s]."""
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

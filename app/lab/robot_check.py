@@ -47,7 +47,6 @@ class CheckReport:
 def check_robot(config: RobotConfig, *, stand_s: float = STAND_S) -> CheckReport:
     report = CheckReport(config.name)
     rm = RobotModel(config)  # names, actuators, limits: raises a ConfigError naming the key
-    m = rm.model
     report.add("ok", f"{config.config_path or config.name}: valid against {config.model_path.name} "
                      f"({rm.n_joints} joints, {len(config.groups)} groups, {rm.total_mass:.2f} kg)")
     if has_floor(mujoco.MjSpec.from_file(str(config.model_path))):
@@ -91,7 +90,7 @@ def check_robot(config: RobotConfig, *, stand_s: float = STAND_S) -> CheckReport
         elif r.agrees:
             report.add("ok" if r.clear else "warn", f"{text}: the signs are right" if r.clear
                        else f"{text}: the sign makes little difference")
-        elif math.isinf(r.error_configured):
+        elif math.isinf(r.error_configured) and r.group.endswith(".ankle"):
             report.add("FAIL", f"{text}: the signs are BACKWARDS: it falls with them and not flipped "
                                "(flip every sign of the group)")
         else:
@@ -107,7 +106,6 @@ def check_robot(config: RobotConfig, *, stand_s: float = STAND_S) -> CheckReport
     for key, fw in {**lim.hip, **lim.arm}.items():
         report.add("ok", f"{key}: torque {fw.tau_max:.1f} N*m from {fw.tau_source}, speed {fw.omega_max:.2f} rad/s "
                          f"from {fw.omega_source}, swing {fw.theta_max:.2f} rad")
-    del m
     return report
 
 

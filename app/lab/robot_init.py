@@ -144,29 +144,29 @@ def draft_config(model_path: str | Path, out_path: str | Path, *, name: str | No
         plane, gname = key.split(".")
         data["groups"].setdefault(plane, {})[gname] = {"joints": dict(signs), "kp": 0.0, "kd": 0.0,
                                                        "kp_max": 1.0, "kd_max": 1.0}
-    config = parse_robot_config(data, base_dir=out.parent, config_path=out)
-    rm = RobotModel(config)
+
+    def parse() -> RobotConfig:
+        return parse_robot_config(data, base_dir=out.parent, config_path=out)
+
+    # The model binding (names, indices, the standing pose) does not change below: made once.
+    rm = RobotModel(parse())
     # Standing still, the CP rests over the CoM, which need not be over the middle of the feet.
     stand = rm.standing_pose()
     offset = stand.com[:2] - stand.feet_center_xy
     data["control"]["cp_ref_offset_xy"] = [round(float(v), 3) for v in offset]
     half_length = float(np.min(np.abs(stand.support_polygon[:, 0] - stand.com[0])))
     data["recovery"] = {"settle_radius_m": round(max(0.01, 0.25 * half_length), 3)}
-    config = parse_robot_config(data, base_dir=out.parent, config_path=out)
-    rm = RobotModel(config)
-    gains = first_gains(config, rm)
+    gains = first_gains(parse(), rm)
     for key, fg in gains.items():
         plane, gname = key.split(".")
         data["groups"][plane][gname].update(kp=fg.kp, kd=fg.kd, kp_max=fg.kp_max, kd_max=fg.kd_max)
-    config = parse_robot_config(data, base_dir=out.parent, config_path=out)
     choices: list[PlaneChoice] = []
     if imu is not None:
         if progress:
             progress("standing it unpushed")
         _stabilise(data, out, warnings)
-        config = parse_robot_config(data, base_dir=out.parent, config_path=out)
         if try_gains:
-            choices = choose_scales(config, workers=workers, progress=progress)
+            choices = choose_scales(parse(), workers=workers, progress=progress)
             for choice in choices:
                 kp_scale, kd_scale = choice.scale
                 for table in data["groups"].get(choice.plane, {}).values():
@@ -175,9 +175,9 @@ def draft_config(model_path: str | Path, out_path: str | Path, *, name: str | No
                 if choice.scale == (0.0, 0.0):
                     warnings.append(f"{choice.plane}: at no scale did the first gains beat the passive robot; "
                                     "its gains are 0 (pushlab tune may find better)")
-            config = parse_robot_config(data, base_dir=out.parent, config_path=out)
-    text = _render(data, an, config.name, model, rate_note, tau_source, gains, warnings, imu, choices)
-    tomllib.loads(text)  # what we write must read back
+    text = _render(data, an, name, model, rate_note, tau_source, gains, warnings, imu, choices)
+    parse()  # what we write must validate
+    tomllib.loads(text)  # and read back
     return Draft(text=text, name=name, groups={k: dict(v) for k, v in _groups(data).items()}, warnings=warnings,
                  choices=choices)
 

@@ -11,14 +11,12 @@ integrated over the run says which sign brings the CP back; a fall counts as end
 from __future__ import annotations
 
 import math
-import tempfile
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from app.lab.pushtest import PushTestSpec, run_push_test, trace_columns
+from app.lab.pushtest import PushTestSpec, run_push_test
 from backends.base import PushRequest
 from controller.config import RobotConfig
 from controller.gains import Gains
@@ -54,26 +52,19 @@ class SignResponse:
         return math.isinf(hi) and not math.isinf(lo) or (not math.isinf(hi) and hi > CLEAR * max(lo, 1e-12))
 
 
-def _error(config: RobotConfig, gains: Gains, push: PushRequest, tmp: Path) -> float:
-    trace = tmp / "trace.csv"
-    result = run_push_test(config, PushTestSpec(push=push, gains=gains, seconds=SECONDS), trace=trace)
-    if result.fell_at_s is not None:
-        return math.inf
-    cols = trace_columns(config)
-    rows = np.loadtxt(trace, delimiter=",", skiprows=1, ndmin=2)
-    c = {n: i for i, n in enumerate(cols)}
-    err = np.hypot(rows[:, c["cp_true_x"]] - rows[:, c["cp_ref_x"]], rows[:, c["cp_true_y"]] - rows[:, c["cp_ref_y"]])
-    return float(np.nansum(err) * config.control_period_s)
+def _error(config: RobotConfig, gains: Gains, push: PushRequest) -> float:
+    result = run_push_test(config, PushTestSpec(push=push, gains=gains, seconds=SECONDS))
+    return math.inf if result.fell_at_s is not None else result.cp_error_integral_m_s
 
 
 def check_group(config: RobotConfig, key: str) -> SignResponse:
     """The closed-loop response of group ``key``, its signs as configured and flipped."""
-    with warnings.catch_warnings(), tempfile.TemporaryDirectory() as tmp:
+    with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # a model without a floor was reported where it was loaded
-        return _check_group(config, key, Path(tmp))
+        return _check_group(config, key)
 
 
-def _check_group(config: RobotConfig, key: str, tmp: Path) -> SignResponse:
+def _check_group(config: RobotConfig, key: str) -> SignResponse:
     group = config.group(key)
     ankle = f"{group.plane}.ankle"
     active = {key, ankle} & set(config.group_keys)
@@ -88,7 +79,7 @@ def _check_group(config: RobotConfig, key: str, tmp: Path) -> SignResponse:
     for flip in (1, -1):
         flipped = config.with_signs_flipped(key, flip)
         gains = Gains(flipped, gains_of)
-        errors.append(sum(_error(flipped, gains, p, tmp) for p in pushes))
+        errors.append(sum(_error(flipped, gains, p) for p in pushes))
     return SignResponse(group=key, error_configured=errors[0], error_flipped=errors[1],
                         push_Ns=float(np.mean([p.impulse_ns for p in pushes])))
 

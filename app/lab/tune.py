@@ -138,23 +138,24 @@ def _sample(trial: Any, config: RobotConfig) -> Gains:
     return Gains(config, values)
 
 
+STUDY_ATTEMPTS = 6
+
+
 def open_study(storage: str, study: str, seed: int | None = None) -> Any:
     """Create or load the study. Machines that start at once race to create the storage's
     tables (PostgreSQL refuses the second ``CREATE TYPE``): the loser waits and tries again."""
     optuna = _optuna()
     sampler = optuna.samplers.TPESampler(seed=seed) if seed is not None else None
-    for attempt in range(STUDY_ATTEMPTS):
+    attempt = 0
+    while True:
         try:
             return optuna.create_study(study_name=study, storage=storage, direction="maximize", load_if_exists=True,
                                        sampler=sampler)
         except Exception as exc:  # sqlalchemy's IntegrityError/ProgrammingError, by the driver's name
-            if attempt == STUDY_ATTEMPTS - 1 or "already exists" not in str(exc) and "duplicate" not in str(exc):
+            attempt += 1
+            if attempt == STUDY_ATTEMPTS or "already exists" not in str(exc) and "duplicate" not in str(exc):
                 raise
-            time.sleep(0.5 * (attempt + 1))
-    raise AssertionError("unreachable")
-
-
-STUDY_ATTEMPTS = 6
+            time.sleep(0.5 * attempt)
 
 
 def worker(job: TuneJob) -> int:
@@ -162,6 +163,7 @@ def worker(job: TuneJob) -> int:
     optuna = _optuna()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = open_study(job.storage, job.study, seed=job.seed + os.getpid())
+    limits = limit_impulses(job.config, job.plan.directions) if job.pushes is None else None
 
     def objective(trial: Any) -> float:
         trial.set_user_attr("worker_pid", os.getpid())
@@ -169,8 +171,6 @@ def worker(job: TuneJob) -> int:
         if job.pushes is not None:
             return score(job.config, gains, job.pushes, seed=job.seed, seconds=job.seconds)
         return ladder_score(job.config, gains, job.plan, seed=job.seed, seconds=job.seconds, limits=limits)
-
-    limits = limit_impulses(job.config, job.plan.directions) if job.pushes is None else None
 
     done = optuna.study.MaxTrialsCallback(job.trials, states=(optuna.trial.TrialState.COMPLETE,))
     if len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))) < job.trials:

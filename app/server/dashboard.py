@@ -322,7 +322,9 @@ class Dashboard:
         target = np.array([root[0], root[1], float(np.clip(root[2], 0.15 * h, 0.6 * h))])
         default_offset = np.array([1.5 * h, -1.8 * h, 0.8 * h])
         now = time.monotonic()
-        for client_id, client in self.server.get_clients().items():
+        clients = self.server.get_clients()
+        self._moved_at = {cid: t for cid, t in self._moved_at.items() if cid in clients}  # gone: forgotten
+        for client_id, client in clients.items():
             if now - self._moved_at.get(client_id, -math.inf) < FOLLOW_GRACE_S:
                 continue
             camera = client.camera
