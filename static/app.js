@@ -208,11 +208,59 @@ async function refreshEvents() {
   } catch (e) { /* try again on the next tick */ }
 }
 
+// -- the 3D view in a browser without a GPU ---------------------------------------------------------
+// The viser frame shares this page's main thread (same origin, one renderer process). Where WebGL
+// is drawn in software (SwiftShader, llvmpipe: a headless browser, a remote desktop) one frame of
+// the 3D view takes 100-200 ms of that thread on two cores, so a slider's input event and the
+// answer to its PATCH wait behind it: 0.5-1.9 s from a key press to the PATCH answered. With the
+// view capped at SOFTWARE_3D_FPS: 20-46 ms (docs/benchmarks.md, "The dashboard's latency").
+const SOFTWARE_3D_FPS = 5;
+
+function softwareWebGL() {
+  try {
+    const gl = document.createElement("canvas").getContext("webgl");
+    if (!gl) return true;
+    const info = gl.getExtension("WEBGL_debug_renderer_info");
+    const renderer = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+    const lose = gl.getExtension("WEBGL_lose_context");
+    if (lose) lose.loseContext();
+    pushlab.webglRenderer = renderer;
+    return /swiftshader|llvmpipe|softpipe|software/i.test(renderer);
+  } catch (e) { return false; }
+}
+
+function capViewFrames() {
+  // The frame's own requestAnimationFrame, wrapped: a frame is drawn at most every 1/fps s.
+  // Installed on each load of the frame; the checkbox turns it off and on.
+  const w = $("viser").contentWindow;
+  if (!w || w.__pushlabRaf) return;
+  const raf = w.requestAnimationFrame.bind(w);
+  w.__pushlabRaf = raf;
+  let last = 0;
+  const capped = (cb) => raf((t) => {
+    const fps = pushlab.view3dFps;
+    if (!fps || t - last >= 1000 / fps - 2) { last = t; cb(t); } else capped(cb);
+  });
+  w.requestAnimationFrame = capped;
+}
+
+function setUpViewCap() {
+  pushlab.view3dFps = null;
+  if (!softwareWebGL()) return;
+  pushlab.view3dFps = SOFTWARE_3D_FPS;
+  const box = $("cap3d");
+  box.checked = true;
+  $("cap3d-row").hidden = false;
+  box.addEventListener("change", () => { pushlab.view3dFps = box.checked ? SOFTWARE_3D_FPS : null; });
+  $("viser").addEventListener("load", capViewFrames);
+}
+
 // -- start ------------------------------------------------------------------------------------------
 async function init() {
   pushlab.plots.x = new TimePlot($("plot-x"), $("legend-x"), SERIES, { seconds: 5 });
   pushlab.plots.y = new TimePlot($("plot-y"), $("legend-y"), SERIES, { seconds: 5 });
   const ui = await api("GET", "/api/ui");
+  setUpViewCap();
   if (ui.viser_path) {
     $("viser").src = ui.viser_path; // on this server's own port
   } else {

@@ -125,6 +125,20 @@ def test_3d_canvas_is_drawn(page):
     assert colours > 50, "the 3D view is a flat colour"
 
 
+def test_software_webgl_caps_the_3d_view_and_says_so(page):
+    """Headless Chromium draws WebGL with SwiftShader: the page says so, caps the 3D view's frames
+    (they share its main thread with the sliders), and lets the user lift the cap."""
+    assert "SwiftShader" in page.evaluate("() => window.pushlab.webglRenderer")
+    box = page.get_by_role("checkbox", name="3D view at 5 frames/s (WebGL in software)")
+    assert box.is_visible() and box.is_checked()
+    assert page.evaluate("() => window.pushlab.view3dFps") == 5
+    assert page.evaluate("() => !!document.getElementById('viser').contentWindow.__pushlabRaf")
+    box.uncheck()
+    assert page.evaluate("() => window.pushlab.view3dFps") is None
+    box.check()
+    assert page.evaluate("() => window.pushlab.view3dFps") == 5
+
+
 def _gain(server: str, key: str, field: str) -> float:
     return httpx.get(server + "/api/gains").json()["gains"][key][field]
 
@@ -139,12 +153,13 @@ def test_a_slider_move_reaches_the_api(page, server):
         page.keyboard.press("ArrowRight")  # warm: the first presses of a fresh page are slow
     page.wait_for_timeout(500)
     before = _gain(server, "sagittal.hip", "kp")
-    t0 = time.monotonic()
-    page.keyboard.press("PageUp")  # one move of a tenth of the range
-    after = before
-    while time.monotonic() - t0 < 5.0 and after <= before:
-        after = _gain(server, "sagittal.hip", "kp")
-        time.sleep(0.005)
+    with httpx.Client(base_url=server) as c:  # one connection: a new client per poll costs 30 ms
+        t0 = time.monotonic()
+        page.keyboard.press("PageUp")  # one move of a tenth of the range
+        after = before
+        while time.monotonic() - t0 < 5.0 and after <= before:
+            after = c.get("/api/gains").json()["gains"]["sagittal.hip"]["kp"]
+            time.sleep(0.005)
     page.wait_for_timeout(300)
     in_page = page.evaluate("() => window.pushlab.gainLatencyMs")
     print(f"slider -> GET /api/gains: {1000 * (time.monotonic() - t0):.0f} ms from the test's key press; "
@@ -281,7 +296,7 @@ def test_a_failed_action_shows_its_error(page, server):
 def test_a_lost_bus_shows_halted_with_its_error(page, server):
     """The virtual Dynamixel robot, then its bus gone: the page says "halted" and why (the time
     from the loss to the page is printed: the target is 1 s)."""
-    vr = subprocess.Popen([sys.executable, "-m", "app.cli", "virtual-robot"], stdin=subprocess.PIPE,
+    vr = subprocess.Popen([sys.executable, "-m", "app.cli", "virtual-robot"], stdin=subprocess.PIPE, start_new_session=True,
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
     try:
         vr.stdout.readline()

@@ -250,7 +250,7 @@ def test_a_pushed_robot_recovers_over_the_wire(surena, robot):
 
 @pytest.fixture()
 def virtual_robot_process():
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "virtual-robot"], stdin=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "virtual-robot"], stdin=subprocess.PIPE, start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
     proc.stdout.readline()
     device = proc.stdout.readline().strip()

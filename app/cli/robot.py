@@ -9,7 +9,8 @@ import time
 
 from app.cli.args import robot_from_args
 from backends.base import PushRequest
-from backends.dynamixel.virtual import VirtualRobot, parse_command
+from backends.dynamixel.virtual import NICE, VirtualRobot, parse_command
+from backends.priority import set_session_priority
 from controller.errors import UsageError
 
 SWITCH_INTERVAL_S = 0.0005
@@ -32,6 +33,7 @@ def virtual_robot(args: argparse.Namespace) -> int:
     # The bus thread answers within a millisecond of a request only if it gets the interpreter
     # lock back that fast: Python hands it over every 5 ms by default.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    set_session_priority(NICE)  # its threads' nice values count beyond its own session too
     robot = VirtualRobot(config, seed=args.seed)
     robot.start()
     print(f"pushlab virtual-robot: {config.name} on {robot.device} (Protocol 2.0, "

@@ -76,6 +76,7 @@ def serve(args: argparse.Namespace) -> int:
                             gains=gains, data_dir=settings.data_dir, device=device,
                             read_only=args.read_only, latency_timer_ms=args.latency_timer_ms,
                             loop_nice=args.loop_nice, lock_reserve_ms=args.lock_reserve_ms)
+    freeze_start_up_objects()  # before the loop starts: the full collection is a stall once it runs
     try:
         runtime.start()
     except RuntimeError as exc:
@@ -101,7 +102,7 @@ def serve(args: argparse.Namespace) -> int:
             if args.token_file or args.token or os.environ.get("PUSHLAB_TOKEN") else token
         print(f"pushlab: token needed: open http://{settings.host}:{settings.port}/?token=<token> once in a browser, "
               f"send 'Authorization: Bearer <token>' from scripts; token: {shown}", flush=True)
-    freeze_start_up_objects()
+    freeze_start_up_objects(collect=False)
     try:
         uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", ws_max_size=MAX_MESSAGE_BYTES)
     finally:

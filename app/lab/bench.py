@@ -167,7 +167,7 @@ class _Browser:
         wrapper = Path(tempfile.mkdtemp(prefix="pushlab-bench-")) / "chromium-nice"
         # SCHED_IDLE where chrt exists (as root Chromium renices itself back up otherwise).
         idle = "chrt --idle 0 " if shutil.which("chrt") else ""
-        wrapper.write_text(f'#!/bin/sh\nexec {idle}nice -n 19 {CHROMIUM} "$@"\n')
+        wrapper.write_text(f'#!/bin/sh\necho 19 > /proc/self/autogroup 2>/dev/null\nexec {idle}nice -n 19 {CHROMIUM} "$@"\n')
         wrapper.chmod(0o755)
         try:
             with sync_playwright() as pw:
@@ -320,7 +320,7 @@ def bench_bus(config: RobotConfig, *, cycles: int = 500, latency_timer_ms: float
     """Bus cycle time (sync write + fast sync read + IMU read) on the virtual robot, in its own process."""
     cmd = [sys.executable, "-m", "app.cli", "virtual-robot", "--robot-config", str(config.config_path),
            "--model", str(config.model_path)]
-    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, start_new_session=True)
     assert proc.stdin is not None and proc.stdout is not None
     try:
         proc.stdout.readline()

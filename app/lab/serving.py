@@ -38,8 +38,10 @@ def start_server(data_dir: str | Path, *args: str, ui: bool = False, port: int |
     port = port or free_port()
     cmd = [*(command or [sys.executable, "-m", "app.cli"]), "serve", *([] if ui else ["--no-browser-ui"]),
            "--port", str(port), "--data-dir", str(data_dir), *args]
+    # In a session of its own, so that it may raise its session's CPU share (backends.priority)
+    # without raising the caller's.
     proc = subprocess.Popen(cmd, stdout=output, stderr=subprocess.STDOUT if output is not None else None,
-                            text=True, cwd=cwd)
+                            text=True, cwd=cwd, start_new_session=True)
     base = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -67,10 +67,16 @@ def yield_to_the_control_loop() -> None:
         log.info("could not lower the server's priority: %s", exc)
 
 
-def freeze_start_up_objects() -> None:
+def freeze_start_up_objects(collect: bool = True) -> None:
     """Move everything built at start-up (modules, the model, FastAPI's and numba's objects) out
     of the garbage collector's reach. A full collection otherwise walks all of it, with the
     interpreter lock held, and the control thread waits: 20-80 ms on this server, a stall of
-    several ticks. What is allocated later is still collected as usual."""
-    gc.collect()
+    several ticks. What is allocated later is still collected as usual.
+
+    The collection itself is such a walk: with ``collect`` it runs before the control loop
+    starts. Once the loop runs, call it with ``collect=False`` for what was built since (the web
+    app, the dashboard): frozen as it is, a start-up's worth of garbage kept for good rather
+    than a 90 ms stall (``pushlab bench server --soak``, 2026-12-18)."""
+    if collect:
+        gc.collect()
     gc.freeze()

@@ -22,6 +22,7 @@ import numpy as np
 
 from app.server.collector import LoopCollector
 from app.server.stalls import StallRecorder
+from backends.priority import set_session_priority
 
 log = logging.getLogger("pushlab.runtime")
 
@@ -247,3 +248,6 @@ def raise_thread_priority(nice: int | None) -> None:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
     except (AttributeError, OSError) as exc:
         log.info("control loop keeps its priority (could not set nice %d: %s)", nice, exc)
+    # With autogroup scheduling a nice value counts only within the session: raise the session
+    # too where this server leads its own (backends.priority).
+    set_session_priority(nice)
