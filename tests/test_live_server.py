@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -21,12 +23,12 @@ PUSHLAB = [sys.executable, "-m", "app.cli"]
 def live(tmp_path_factory):
     port = free_port()
     proc, base = start_server(tmp_path_factory.mktemp("live"), port=port)
-    yield base, port
+    yield base, port, proc.pid
     stop(proc)
 
 
 def test_endpoints_over_http(live):
-    base, _ = live
+    base, _, _ = live
     with httpx.Client(base_url=base, timeout=30) as c:
         assert c.get("/api/robot").json()["name"] == "surena_mini"
         assert c.get("/docs").status_code == 200
@@ -47,7 +49,7 @@ def test_endpoints_over_http(live):
 
 
 def test_the_websocket_streams_fresh_snapshots(live):
-    _, port = live
+    _, port, _ = live
 
     async def collect() -> list[dict]:
         async with websockets.connect(f"ws://127.0.0.1:{port}/ws/telemetry") as ws:
@@ -59,6 +61,31 @@ def test_the_websocket_streams_fresh_snapshots(live):
     ticks = [f["tick"] for f in frames]
     assert ticks == sorted(ticks) and len(set(ticks)) >= 10, ticks
     assert {"cp_est", "cop", "cmp_est", "support_polygon"} <= set(frames[-1])
+
+
+def test_the_server_raises_its_own_session_and_no_other(live):
+    """With autogroup scheduling the kernel shares the CPU between sessions before threads, so
+    the loop's nice value counts beyond its session only if the session has it too
+    (``backends.priority``). A process leading its own session sets it; one that shares its
+    caller's session leaves the caller's alone; the server, started in a session of its own,
+    has the loop's priority where it may raise it (root)."""
+    from app.server.timing import LOOP_NICE
+    from backends.priority import autogroup_nice
+
+    mine = autogroup_nice()
+    if mine is None:
+        pytest.skip("no autogroup scheduling on this kernel")
+    code = "from backends.priority import autogroup_nice, set_session_priority as s; print(s(7), autogroup_nice())"
+    led = subprocess.run([sys.executable, "-c", code], start_new_session=True, capture_output=True, text=True, cwd=REPO)
+    assert led.stdout.split() == ["True", "7"], led.stderr
+    shared = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert shared.stdout.split() == ["False", str(mine)], shared.stderr
+    assert autogroup_nice() == mine
+    server = int(Path(f"/proc/{live[2]}/autogroup").read_text().split("nice")[1])
+    if os.geteuid() == 0:
+        assert server == LOOP_NICE
+    else:  # raising needs the right: the session keeps its nice
+        assert server >= 0
 
 
 def test_token_required_on_a_non_loopback_bind(tmp_path):

@@ -23,6 +23,15 @@ def bench(args: argparse.Namespace) -> int:
             results["dashboard_skipped"] = why_not
     if args.soak is not None and args.what != "server":
         raise UsageError("--soak is for pushlab bench server")
+    if args.what == "ui":
+        why_not = dashboard_available()
+        if why_not is not None:
+            raise UsageError(f"pushlab bench ui: {why_not}")
+        from app.lab.bench_ui import bench_ui, format_ui
+
+        results["ui"] = bench_ui(robot_argv(args), presses=args.presses)
+        print(json.dumps(results, indent=2) if args.json else format_ui(results["ui"]))
+        return 0
     if args.what == "bus":
         results["bus"] = bench_bus(robot_from_args(args))
         print(json.dumps(results, indent=2) if args.json else format_bus(results["bus"]))

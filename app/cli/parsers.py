@@ -149,9 +149,10 @@ def _robot(sub: argparse._SubParsersAction) -> None:
 
 def _bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks that print numbers")
-    p.add_argument("what", nargs="?", choices=("all", "sim", "server", "bus"), default="all",
-                   help="sim: throughput and step costs; server: the live loop alone and under load; "
-                        "bus: the Dynamixel bus cycle on the virtual robot")
+    p.add_argument("what", nargs="?", choices=("all", "sim", "server", "bus", "ui"),
+                   default="all", help="sim: throughput and step costs; server: the live loop alone and under load; "
+                                       "bus: the Dynamixel bus cycle on the virtual robot; ui: a dashboard slider "
+                                       "to the API, in headless Chromium")
     add_robot_args(p)
     p.add_argument("--seconds", type=finite("--seconds", 1, 600), default=20.0)
     p.add_argument("--clients", type=int, default=5, help="WebSocket clients")
@@ -162,6 +163,7 @@ def _bench(sub: argparse._SubParsersAction) -> None:
                         "loop's worst periods, ticks over 20 ms, memory at start and end, and errors")
     p.add_argument("--dashboard", choices=("auto", "on", "off"), default="auto",
                    help="server: also keep the dashboard open in headless Chromium (auto: when it is installed)")
+    p.add_argument("--presses", type=int, default=20, help="ui: slider moves per measurement")
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler="app.cli.bench:bench")
 

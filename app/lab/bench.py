@@ -188,6 +188,28 @@ class _Browser:
         self._thread.join(timeout=30)
 
 
+def _cpu_times() -> list[int] | None:
+    """The machine's CPU time by kind (``/proc/stat``: user nice system idle iowait irq softirq
+    steal), None where there is none."""
+    try:
+        return [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
+    except (OSError, ValueError):
+        return None
+
+
+QUIET_STEAL_PERCENT = 1.0
+"""A soak window counts as quiet when the hypervisor took less than this share of the CPU [%]."""
+
+
+def _steal_percent(before: list[int] | None, after: list[int] | None) -> float | None:
+    """The share of the CPU the hypervisor gave to other machines between two readings [%]: on
+    a virtual machine a loop that is not run for 30 ms may be the host's, not this code's."""
+    if before is None or after is None or len(before) < 8 or len(after) < 8:
+        return None
+    d = [b - a for a, b in zip(before, after, strict=True)]
+    return round(100.0 * d[7] / max(sum(d), 1), 2)
+
+
 async def _soak(base: str, seconds: float) -> dict:
     """What a long session does to the server, over and over: a push every 2 s (alternating
     directions), a gain change and a trial every 10 s, the telemetry and the live recording
@@ -195,6 +217,7 @@ async def _soak(base: str, seconds: float) -> dict:
     stop_at = time.monotonic() + seconds
     errors: list[str] = []
     windows: list[dict] = []
+    start_cpu = window_cpu = _cpu_times()
     async with httpx.AsyncClient(base_url=base, timeout=30) as c:
         k = 0
         while time.monotonic() < stop_at:
@@ -216,12 +239,32 @@ async def _soak(base: str, seconds: float) -> dict:
                 elif r.status_code >= 400 and not (r.status_code == 409 and r.url.path == "/api/trials"):
                     errors.append(f"{r.request.method} {r.url.path}: {r.status_code} {r.text[:120]}")
                 elif r.url.path == "/api/loop":
-                    windows.append(r.json())
+                    now_cpu = _cpu_times()
+                    windows.append({**r.json(), "steal_percent": _steal_percent(window_cpu, now_cpu)})
+                    window_cpu = now_cpu
             k += 1
             await asyncio.sleep(max(0.0, 2.0 - (time.monotonic() % 2.0)))
         final = (await c.get("/api/state")).json()["loop"]
         stalls = (await c.get("/api/loop/stalls")).json()
-    return {"soak_stall_causes": stalls["causes"], "soak_stalls": stalls["stalls"][-40:],"soak_windows": len(windows), "soak_errors": errors[:20], "soak_error_count": len(errors),
+    steals = [w["steal_percent"] for w in windows if w.get("steal_percent") is not None]
+    worst = max(windows, key=lambda w: w["period_p99_ms"], default=None)
+    # Each 10 s window: its steal, p99, max and ticks over 20 ms (the loop's count is cumulative).
+    rows, last = [], None
+    for w in windows:
+        over = w.get("ticks_over_20ms")
+        rows.append({"steal_percent": w.get("steal_percent"), "p99_ms": w["period_p99_ms"], "max_ms": w["period_max_ms"],
+                     "over_20ms": None if over is None or last is None else over - last})
+        last = over
+    quiet = [q for q in rows[1:] if q["steal_percent"] is not None and q["steal_percent"] < QUIET_STEAL_PERCENT]
+    return {"soak_steal_percent": _steal_percent(start_cpu, _cpu_times()),
+            "soak_window_rows": rows,
+            "soak_quiet_windows": len(quiet),
+            "soak_quiet_ticks_over_20ms": sum(q["over_20ms"] or 0 for q in quiet),
+            "soak_quiet_period_max_ms": max((q["max_ms"] for q in quiet), default=None),
+            "soak_steal_percent_max_window": max(steals, default=None),
+            "soak_worst_window": None if worst is None else {k: worst.get(k) for k in (
+                "period_p99_ms", "period_max_ms", "steal_percent")},
+            "soak_stall_causes": stalls["causes"], "soak_stalls": stalls["stalls"][-40:],"soak_windows": len(windows), "soak_errors": errors[:20], "soak_error_count": len(errors),
             "soak_period_p50_ms": float(np.median([w["period_p50_ms"] for w in windows])) if windows else None,
             "soak_period_p99_ms": max((w["period_p99_ms"] for w in windows), default=None),
             "soak_period_max_ms": max((w["period_max_ms"] for w in windows), default=None),
@@ -299,6 +342,11 @@ def format_server(r: dict) -> str:
                      f"max {r['soak_period_max_ms']} ms; ticks over 20 ms {r['soak_ticks_over_20ms']}; "
                      f"memory {r['server_rss_before_MB']} -> {r['server_rss_after_MB']} MB; "
                      f"errors {r['soak_error_count']}{': ' + '; '.join(r['soak_errors']) if r['soak_errors'] else ''}")
+        lines.append(f"  CPU time the hypervisor gave elsewhere (steal): {r['soak_steal_percent']} % over the soak, "
+                     f"{r['soak_steal_percent_max_window']} % in its worst 10 s; the window with the worst p99: "
+                     f"{r['soak_worst_window']}")
+        lines.append(f"  in the {r['soak_quiet_windows']} quiet 10 s windows (steal under {QUIET_STEAL_PERCENT:g} %): "
+                     f"{r['soak_quiet_ticks_over_20ms']} ticks over 20 ms, max period {r['soak_quiet_period_max_ms']} ms")
         causes = ", ".join(f"{k} {v}" for k, v in sorted(r["soak_stall_causes"].items(), key=lambda kv: -kv[1]))
         lines.append(f"  periods over 15 ms by cause: {causes or 'none'}")
         for s in sorted(r["soak_stalls"], key=lambda s: -s["period_ms"])[:5]:
