@@ -210,7 +210,7 @@ def _steal_percent(before: list[int] | None, after: list[int] | None) -> float |
     return round(100.0 * d[7] / max(sum(d), 1), 2)
 
 
-async def _soak(base: str, seconds: float) -> dict:
+async def _soak(base: str, seconds: float, pid: int | None = None) -> dict:
     """What a long session does to the server, over and over: a push every 2 s (alternating
     directions), a gain change and a trial every 10 s, the telemetry and the live recording
     downloaded every 16 s; and the loop sampled every 10 s."""
@@ -240,7 +240,8 @@ async def _soak(base: str, seconds: float) -> dict:
                     errors.append(f"{r.request.method} {r.url.path}: {r.status_code} {r.text[:120]}")
                 elif r.url.path == "/api/loop":
                     now_cpu = _cpu_times()
-                    windows.append({**r.json(), "steal_percent": _steal_percent(window_cpu, now_cpu)})
+                    windows.append({**r.json(), "steal_percent": _steal_percent(window_cpu, now_cpu),
+                                    "rss_MB": _rss_mb(pid) if pid is not None else None})
                     window_cpu = now_cpu
             k += 1
             await asyncio.sleep(max(0.0, 2.0 - (time.monotonic() % 2.0)))
@@ -253,11 +254,12 @@ async def _soak(base: str, seconds: float) -> dict:
     for w in windows:
         over = w.get("ticks_over_20ms")
         rows.append({"steal_percent": w.get("steal_percent"), "p99_ms": w["period_p99_ms"], "max_ms": w["period_max_ms"],
-                     "over_20ms": None if over is None or last is None else over - last})
+                     "over_20ms": None if over is None or last is None else over - last, "rss_MB": w.get("rss_MB")})
         last = over
     quiet = [q for q in rows[1:] if q["steal_percent"] is not None and q["steal_percent"] < QUIET_STEAL_PERCENT]
     return {"soak_steal_percent": _steal_percent(start_cpu, _cpu_times()),
             "soak_window_rows": rows,
+            "soak_rss_MB_after_60s": rows[5]["rss_MB"] if len(rows) > 6 else None,
             "soak_quiet_windows": len(quiet),
             "soak_quiet_ticks_over_20ms": sum(q["over_20ms"] or 0 for q in quiet),
             "soak_quiet_period_max_ms": max((q["max_ms"] for q in quiet), default=None),
@@ -288,7 +290,7 @@ def bench_server(*, seconds: float = 20.0, clients: int = 5, rate: float = 50.0,
         rss_before = _rss_mb(proc.pid)
 
         async def run() -> dict:
-            tasks = [_load(base, port, seconds, clients, rate, slow_client), *([_soak(base, seconds)] if soak else [])]
+            tasks = [_load(base, port, seconds, clients, rate, slow_client), *([_soak(base, seconds, proc.pid)] if soak else [])]
             done = await asyncio.gather(*tasks)
             return {**done[0], **(done[1] if soak else {})}
 
@@ -345,6 +347,8 @@ def format_server(r: dict) -> str:
         lines.append(f"  CPU time the hypervisor gave elsewhere (steal): {r['soak_steal_percent']} % over the soak, "
                      f"{r['soak_steal_percent_max_window']} % in its worst 10 s; the window with the worst p99: "
                      f"{r['soak_worst_window']}")
+        lines.append(f"  server memory after the first minute {r['soak_rss_MB_after_60s']} MB, at the end "
+                     f"{r['server_rss_after_MB']} MB")
         lines.append(f"  in the {r['soak_quiet_windows']} quiet 10 s windows (steal under {QUIET_STEAL_PERCENT:g} %): "
                      f"{r['soak_quiet_ticks_over_20ms']} ticks over 20 ms, max period {r['soak_quiet_period_max_ms']} ms")
         causes = ", ".join(f"{k} {v}" for k, v in sorted(r["soak_stall_causes"].items(), key=lambda kv: -kv[1]))
