@@ -231,7 +231,9 @@ function softwareWebGL() {
 
 function capViewFrames() {
   // The frame's own requestAnimationFrame, wrapped: a frame is drawn at most every 1/fps s.
-  // Installed on each load of the frame; the checkbox turns it off and on.
+  // Every callback of a frame that is drawn runs (they share its timestamp), so none of the
+  // view's several loops starves behind another. Installed on each load of the frame; the
+  // checkbox turns it off and on.
   const w = $("viser").contentWindow;
   if (!w || w.__pushlabRaf) return;
   const raf = w.requestAnimationFrame.bind(w);
@@ -239,7 +241,7 @@ function capViewFrames() {
   let last = 0;
   const capped = (cb) => raf((t) => {
     const fps = pushlab.view3dFps;
-    if (!fps || t - last >= 1000 / fps - 2) { last = t; cb(t); } else capped(cb);
+    if (!fps || t === last || t - last >= 1000 / fps - 2) { last = t; cb(t); } else capped(cb);
   });
   w.requestAnimationFrame = capped;
 }

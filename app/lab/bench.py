@@ -165,7 +165,9 @@ class _Browser:
         # another computer; here it shares two cores with the server and renders WebGL in
         # software, and the benchmark is of the server, not of SwiftShader.
         wrapper = Path(tempfile.mkdtemp(prefix="pushlab-bench-")) / "chromium-nice"
-        # SCHED_IDLE where chrt exists (as root Chromium renices itself back up otherwise).
+        # SCHED_IDLE where chrt exists (as root Chromium renices itself back up otherwise), and
+        # its session's group at nice 19: Playwright starts it in a session of its own, and with
+        # autogroup scheduling a session competes with the server's as a whole (backends.priority).
         idle = "chrt --idle 0 " if shutil.which("chrt") else ""
         wrapper.write_text(f'#!/bin/sh\necho 19 > /proc/self/autogroup 2>/dev/null\nexec {idle}nice -n 19 {CHROMIUM} "$@"\n')
         wrapper.chmod(0o755)
@@ -264,7 +266,7 @@ async def _soak(base: str, seconds: float, pid: int | None = None) -> dict:
             "soak_quiet_ticks_over_20ms": sum(q["over_20ms"] or 0 for q in quiet),
             "soak_quiet_period_max_ms": max((q["max_ms"] for q in quiet), default=None),
             "soak_steal_percent_max_window": max(steals, default=None),
-            "soak_worst_window": None if worst is None else {k: worst.get(k) for k in (
+            "soak_worst_window": None if worst is None else {key: worst.get(key) for key in (
                 "period_p99_ms", "period_max_ms", "steal_percent")},
             "soak_stall_causes": stalls["causes"], "soak_stalls": stalls["stalls"][-40:],"soak_windows": len(windows), "soak_errors": errors[:20], "soak_error_count": len(errors),
             "soak_period_p50_ms": float(np.median([w["period_p50_ms"] for w in windows])) if windows else None,
