@@ -136,6 +136,18 @@ class Backend(ABC):
     def step(self, command: Command) -> Observation:
         """Send joint targets, advance one control period, return the new observation."""
 
+    def sense(self) -> Observation | None:
+        """Read the robot now, at the start of a tick, before the controller computes.
+
+        A real robot moves on while the controller computes and the loop sleeps, so a reading
+        taken at the end of the last tick is a tick old by the time its command goes out: a
+        hardware backend reads here and its next :meth:`step` only writes, so that a reading
+        reaches the servos within the tick (read, compute, write) instead of one period later.
+        A simulation returns ``None``: its time stands still between steps, so the observation
+        its ``step`` returned is the current state.
+        """
+        return None
+
     @abstractmethod
     def stop(self) -> None:
         """Stop driving: hold position (simulation) or torque off (hardware)."""

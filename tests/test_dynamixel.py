@@ -215,6 +215,39 @@ def test_an_os_error_on_the_port_is_a_backend_error(surena, robot):
     b.close()  # closing a vanished port is quiet
 
 
+def test_a_tick_reads_then_writes_what_it_computed_from_that_reading(surena, robot):
+    """On hardware the runtime senses at the start of a tick and the step only writes: the
+    command built from a reading reaches the servos within the tick, not one period later
+    (the order that kept a 10 Hz oscillation going on the wire; docs/hardware.md)."""
+    b = _backend(surena, robot, watchdog_margin_s=30.0)  # this test waits between its ticks
+    try:
+        b.reset()
+        b.arm()
+        knee = robot.dx.servo("l_knee")
+        j = surena.joints.index("l_knee")
+        for _ in range(3):
+            before = robot.packets
+            obs = b.sense()
+            read = robot.packets - before
+            assert read >= 2  # the servos' sync read and the IMU
+            q = obs.q.copy()
+            q[j] += 0.01
+            before = robot.packets
+            b.step(Command(q))
+            # A sync write has no reply: wait for the virtual robot to take it, then for nothing more.
+            wait_until(lambda: robot.packets - before >= 1, timeout=2)  # noqa: B023
+            time.sleep(0.05)
+            assert robot.packets - before == 1  # one sync write, no second reading
+            goal = struct.unpack("<i", robot.servos[knee.id][1].mem[116:120])[0]
+            assert ticks_to_rad(goal, knee.model, knee.direction, knee.offset) == pytest.approx(q[j], abs=2e-3)
+        # A caller that only steps still gets a fresh reading from each step.
+        before = robot.packets
+        b.step(Command(obs.q))
+        assert robot.packets - before >= 3
+    finally:
+        b.close()
+
+
 def test_a_pushed_robot_recovers_over_the_wire(surena, robot):
     """The controller, unchanged, balancing the virtual robot through the SDK (reading the
     servos' currents too)."""
@@ -236,7 +269,8 @@ def test_a_pushed_robot_recovers_over_the_wire(surena, robot):
         for k in range(250):
             if k == 100:
                 robot.push(PushRequest(impulse=1.0))
-            obs = b.step(ctrl.step(obs).command)
+            obs = b.sense()  # as the runtime ticks: read, compute, write
+            b.step(ctrl.step(obs).command)
             limiter.sleep()
         truth = robot.ground_truth()
         assert not truth.fallen and math.degrees(truth.tilt) < 5
@@ -281,7 +315,7 @@ def test_end_to_end_serve_on_the_virtual_robot(virtual_robot_process, tmp_path):
         assert c.post("/api/push", json={"impulse_Ns": 1}).status_code == 409  # pushes on hardware are physical
         assert c.post("/api/arm").json() == {"armed": True}
         time.sleep(1.0)
-        # Over the wire the loop sees the robot 1-2 ticks late: the gains tuned with latency on.
+        # The gains tuned with the simulation's realism on (latency, quantisation, noise).
         trial = c.post("/api/trials", json={"seconds": 6.0}).json()
         time.sleep(0.4)
         vr.stdin.write("push 0.8 0\n")
@@ -289,12 +323,15 @@ def test_end_to_end_serve_on_the_virtual_robot(virtual_robot_process, tmp_path):
         done = wait_until(lambda: (t := c.get(f"/api/trials/{trial['id']}").json())["status"] == "done" and t, timeout=15)
         summary = {k: v for k, v in done.items() if k not in ("trace", "gains")}
         print(summary)
-        # The robot stays up through the push, and the trial finds the push from the CP alone.
-        # Whether the CP then settles within 2 cm is not asserted: on the wire these gains keep a
-        # 10 Hz oscillation going (CP error std 18 mm standing, arm gains or not; docs/hardware.md),
-        # so the settle lands anywhere in the window and the verdict flips from run to run.
+        # The robot stays up through the push, the trial finds the push from the CP alone, and
+        # the CP settles within the 2 cm recovery radius. Measured (research/wire_push_spread.py,
+        # 2026-12-18, 12 runs, alone and beside two CPU hogs): peak CP error 16-21 mm, tilt
+        # 0.085-0.096 rad, the CP standing within 2 mm at the end; the simulation gives 19 mm
+        # for the same push (push-test --realism). The bounds are 2.4x and 2x those, and 0.8 N*s
+        # is under half of what these gains recover in simulation.
         assert done["push_detected"] and done["fell_at_s"] is None, (summary, c.get("/api/events").json())
-        assert done["max_tilt_rad"] < 0.3 and done["max_cp_error_m"] < 0.1, summary
+        assert done["recovered"], summary
+        assert done["max_tilt_rad"] < 0.2 and done["max_cp_error_m"] < 0.05, summary
         # Faults end in a safe state with a clear message, and the server keeps serving.
         vr.stdin.write("disappear\n")
         vr.stdin.flush()

@@ -396,9 +396,12 @@ class Runtime:
                     continue
                 t0 = time.perf_counter()
                 self.timer.tick_started(t0, t0 - t_drain)
-                step = self.controller.step(self._obs)
-                command = Command(self._hold) if self._estop and self._hold is not None else step.command
                 try:
+                    # Hardware reads here, so that what it reads goes out within this tick.
+                    if (sensed := self.backend.sense()) is not None:
+                        self._obs = sensed
+                    step = self.controller.step(self._obs)
+                    command = Command(self._hold) if self._estop and self._hold is not None else step.command
                     self._obs = self.backend.step(command)
                 except BackendError as exc:
                     if isinstance(self.backend, SimulationExtras):

@@ -142,6 +142,7 @@ class DynamixelBackend(Backend):
             raise
         self._last_step: float | None = None
         self._last_obs: Observation | None = None
+        self._sensed_ms: float | None = None  # this tick's reading, when sense took it [ms]
         self._t0 = time.monotonic()
 
     # -- set-up ------------------------------------------------------------------------------------
@@ -287,12 +288,25 @@ class DynamixelBackend(Backend):
         raise BackendError(f"the first reading failed: {last}")
 
     @_bus_errors
+    def sense(self) -> Observation:
+        """Read the servos and the IMU now; the next :meth:`step` writes its goals without reading
+        again (read, compute, write in one tick: :meth:`Backend.sense`)."""
+        if self._closed:
+            raise BackendError("the Dynamixel backend is closed")
+        t0 = time.perf_counter()
+        obs = self._read_with_retries()
+        self._sensed_ms = (time.perf_counter() - t0) * 1000.0
+        self._last_obs = obs
+        return obs
+
+    @_bus_errors
     def step(self, command: Command) -> Observation:
         if self._closed:
             raise BackendError("the Dynamixel backend is closed")
         now = time.monotonic()
         gap = None if self._last_step is None else now - self._last_step
         self._last_step = now
+        sensed_ms, self._sensed_ms = self._sensed_ms, None
         t0 = time.perf_counter()
         if gap is not None and gap > self.control_period_s + self.dx.watchdog_margin_s:
             self.stats.watchdog_trips += 1
@@ -305,8 +319,10 @@ class DynamixelBackend(Backend):
             if q.shape != (len(self.joint_names),) or not np.all(np.isfinite(q)):
                 raise BackendError("command must be finite joint targets")
             self._send_goals(q)
-        obs = self._read_with_retries()
-        self.stats.cycle_ms = (time.perf_counter() - t0) * 1000.0
+        # Read here only when this tick was not sensed first (a caller that only steps).
+        obs = self._read_with_retries() if sensed_ms is None else self._last_obs
+        assert obs is not None
+        self.stats.cycle_ms = (time.perf_counter() - t0) * 1000.0 + (sensed_ms or 0.0)  # the bus's time
         self.stats.cycles += 1
         self._last_obs = obs
         return obs

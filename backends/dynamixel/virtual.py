@@ -122,6 +122,35 @@ def _ahead_of_other_work(run: Callable[[], None]) -> Callable[[], None]:
     return thread
 
 
+MAX_CATCH_UP_S = 0.05
+"""How far behind the wall clock the simulation steps back-to-back to catch up [s]; beyond
+it that time is given up (:class:`SimTiming` counts both)."""
+
+
+@dataclass
+class SimTiming:
+    """How well the simulation kept up with the wall clock."""
+
+    steps: int = 0
+    late_steps: int = 0
+    """Steps run behind the wall clock, back-to-back to catch up."""
+    worst_behind_s: float = 0.0
+    lost_s: float = 0.0
+    """Wall time the simulated robot did not live through (given up beyond :data:`MAX_CATCH_UP_S`)."""
+
+    def behind(self, seconds: float) -> None:
+        self.late_steps += 1
+        self.worst_behind_s = max(self.worst_behind_s, seconds)
+
+    def lose(self, seconds: float) -> None:
+        self.behind(seconds)
+        self.lost_s += seconds
+
+    def summary(self) -> str:
+        return (f"{self.steps} steps, {self.late_steps} behind the clock (worst {1e3 * self.worst_behind_s:.1f} ms), "
+                f"{1e3 * self.lost_s:.1f} ms lost")
+
+
 class VirtualRobot:
     """The simulated robot and its bus.
 
@@ -176,6 +205,7 @@ class VirtualRobot:
         tty.setraw(self.slave_fd)
         self.device = os.ttyname(self.slave_fd)
         self.packets = 0
+        self.timing = SimTiming()
         self._write_registers()
         for _, dev in self.servos.values():
             dev.mem[116:120] = dev.mem[132:136]  # at power-up a servo's goal is where it is
@@ -245,11 +275,22 @@ class VirtualRobot:
                     self._obs = self.sim.step(Command(self._command(target)))
             with self._lock:
                 self._write_registers()
+            self.timing.steps += 1
             next_t += period
             delay = next_t - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
+            elif -delay <= MAX_CATCH_UP_S:
+                # Behind the wall clock (the host gave this thread no CPU for a while): step again
+                # at once, reading the goals each time, until caught up. Physics does not wait for
+                # a busy computer; a simulation that paused instead would freeze the robot
+                # mid-push and then let it go, which no real robot does.
+                self.timing.behind(-delay)
             else:
+                # Too far behind to catch up in a few milliseconds: that time is lost (the robot
+                # moves slower than a real one would for a moment), counted so that a run can
+                # say whether it kept up.
+                self.timing.lose(-delay)
                 next_t = time.perf_counter()
 
     def _command(self, target_by_servo: np.ndarray) -> np.ndarray:
@@ -444,7 +485,7 @@ def parse_command(robot: VirtualRobot, line: str) -> str:
         if cmd == "state":
             gt = robot.ground_truth()
             return (f"t {gt.time:.2f} s, armed {robot.armed}, fallen {gt.fallen}, tilt {math.degrees(gt.tilt):.1f} deg, "
-                    f"cp {gt.cp[0]:+.3f} {gt.cp[1]:+.3f} m")
+                    f"cp {gt.cp[0]:+.3f} {gt.cp[1]:+.3f} m; simulation {robot.timing.summary()}")
     except (IndexError, ValueError, KeyError) as exc:
         return f"error: {exc}"
     return "commands: push J [DIR_DEG [DURATION]] | drop RATE | corrupt [N] | error ID [BIT] | clear | disappear | state"
