@@ -126,6 +126,10 @@ def _virtual_robot(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--push-at", action="append", default=[], metavar="T:J:DIR",
                    help="push J N*s at DIR deg T s after start (repeatable); or type 'push J DIR' on stdin")
     p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    p.add_argument("--plant", metavar="FILE|random:SEED",
+                   help="the robot as it really is, hidden from the host: a plant file (TOML) or a random draw "
+                        "(docs/hardware.md, 'The hidden plant')")
+    p.add_argument("--print-plant", action="store_true", help="print the plant as JSON and exit")
     p.set_defaults(handler="app.cli.robot:virtual_robot")
 
 

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import json
 import select
 import sys
 import time
 
 from app.cli.args import robot_from_args
 from backends.base import PushRequest
-from backends.dynamixel.virtual import NICE, VirtualRobot, parse_command
+from backends.dynamixel.console import parse_command
+from backends.dynamixel.virtual import NICE, VirtualRobot
 from backends.priority import set_session_priority
 from controller.errors import UsageError
 
@@ -34,10 +36,15 @@ def virtual_robot(args: argparse.Namespace) -> int:
     # lock back that fast: Python hands it over every 5 ms by default.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     set_session_priority(NICE)  # its threads' nice values count beyond its own session too
-    robot = VirtualRobot(config, seed=args.seed)
+    robot = VirtualRobot(config, seed=args.seed, plant=args.plant)
+    if args.print_plant:
+        print(json.dumps(robot.plant.to_dict(), indent=2))
+        robot.stop()
+        return 0
     robot.start()
     print(f"pushlab virtual-robot: {config.name} on {robot.device} (Protocol 2.0, "
-          f"{len(robot.servos)} servos + IMU id {robot.dx.imu.id if robot.dx.imu else '-'})", flush=True)
+          f"{len(robot.servos)} servos + IMU id {robot.dx.imu.id if robot.dx.imu else '-'}; "
+          f"plant {robot.plant.source})", flush=True)
     print(robot.device, flush=True)
     start = time.monotonic()
     try:

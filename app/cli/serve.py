@@ -16,7 +16,13 @@ from app.cli.args import load_gains_file, robot_from_args
 from app.server.app import create_app
 from app.server.dashboard import Dashboard
 from app.server.datadir import hold_data_dir
-from app.server.launch import backend_factory, build_runtime, freeze_start_up_objects, yield_to_the_control_loop
+from app.server.launch import (
+    backend_factory,
+    build_runtime,
+    freeze_start_up_objects,
+    limit_malloc_arenas,
+    yield_to_the_control_loop,
+)
 from app.server.presets import ActivePreset, PresetStore
 from app.server.recording import Recorder
 from app.server.settings import Settings
@@ -49,6 +55,7 @@ def serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     logging.getLogger("websockets.server").setLevel(logging.WARNING)  # viser's internal port: nobody's to use
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    limit_malloc_arenas()  # before any thread starts
     config = robot_from_args(args)
     device = args.device
     if args.port.isdigit():

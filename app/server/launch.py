@@ -3,6 +3,7 @@ process set-up that keeps the control loop first on a busy computer."""
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import logging
 import os
@@ -80,3 +81,27 @@ def freeze_start_up_objects(collect: bool = True) -> None:
     if collect:
         gc.collect()
     gc.freeze()
+
+
+MALLOC_ARENAS = 2
+"""How many malloc arenas the server's threads share (glibc's default: 8 per core)."""
+
+
+def limit_malloc_arenas(arenas: int = MALLOC_ARENAS) -> bool:
+    """Have glibc's malloc share ``arenas`` arenas between all threads; call it before threads
+    start. By default each thread that allocates under contention gets an arena of its own and
+    the memory freed in one is not given back while any of it is in use: a long-running server
+    with a dozen threads (uvicorn, viser, the writers, the experiment pool) grows its resident
+    memory that way though its Python heap stays flat (``python -m research.memory_growth``).
+    ``MALLOC_ARENA_MAX`` in the environment wins. Returns whether the limit was set."""
+    if os.environ.get("MALLOC_ARENA_MAX"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(libc.mallopt(M_ARENA_MAX, arenas))
+    except (OSError, AttributeError):  # not glibc: its allocator, its rules
+        return False
+
+
+M_ARENA_MAX = -8
+"""glibc's mallopt parameter number for the arena limit (malloc.h)."""

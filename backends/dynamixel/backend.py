@@ -22,8 +22,6 @@ import contextlib
 import functools
 import logging
 import math
-import os
-import stat
 import struct
 import time
 from dataclasses import dataclass, field
@@ -35,6 +33,7 @@ import numpy as np
 from backends.base import Backend, BackendError
 from backends.dynamixel.config import DynamixelConfig, ImuField, dynamixel_config
 from backends.dynamixel.control_table import describe_hardware_error, rad_to_ticks, signed, ticks_to_rad
+from backends.dynamixel.ports import FIRST_ANSWER_S, PTY_LATENCY_TIMER_MS, PTY_SETUP_PATIENCE_S, is_pseudo_terminal
 from controller.config import RobotConfig
 from controller.errors import PushlabError, SafetyError
 from controller.types import Command, Observation
@@ -289,8 +288,7 @@ class DynamixelBackend(Backend):
 
     @_bus_errors
     def sense(self) -> Observation:
-        """Read the servos and the IMU now; the next :meth:`step` writes its goals without reading
-        again (read, compute, write in one tick: :meth:`Backend.sense`)."""
+        """Read now; the next :meth:`step` only writes (:meth:`Backend.sense`)."""
         if self._closed:
             raise BackendError("the Dynamixel backend is closed")
         t0 = time.perf_counter()
@@ -319,8 +317,7 @@ class DynamixelBackend(Backend):
             if q.shape != (len(self.joint_names),) or not np.all(np.isfinite(q)):
                 raise BackendError("command must be finite joint targets")
             self._send_goals(q)
-        # Read here only when this tick was not sensed first (a caller that only steps).
-        obs = self._read_with_retries() if sensed_ms is None else self._last_obs
+        obs = self._read_with_retries() if sensed_ms is None else self._last_obs  # read unless sensed
         assert obs is not None
         self.stats.cycle_ms = (time.perf_counter() - t0) * 1000.0 + (sensed_ms or 0.0)  # the bus's time
         self.stats.cycles += 1
@@ -479,26 +476,6 @@ class DynamixelBackend(Backend):
         if not math.isfinite(norm) or norm < 0.5:
             raise _CommError(f"IMU orientation is not a unit quaternion: {quat}")
         return quat / norm, field(imu.gyro), field(imu.accel)
-
-
-PTY_SETUP_PATIENCE_S = 1.0
-"""How long a set-up ping or write keeps trying on a pseudo-terminal [s]."""
-
-FIRST_ANSWER_S = 2.0
-"""How long the bus check waits for the first device's answer [s]."""
-
-PTY_LATENCY_TIMER_MS = 16.0
-"""The latency timer on a pseudo-terminal (dynamixel-sdk's default): replies are awaited 34 ms."""
-
-
-def is_pseudo_terminal(port: str) -> bool:
-    """Whether ``port`` is the slave side of a pseudo-terminal (Linux majors 136-143), as the
-    virtual robot's is, rather than a serial adapter."""
-    try:
-        st = os.stat(port)
-    except OSError:
-        return False
-    return stat.S_ISCHR(st.st_mode) and 136 <= os.major(st.st_rdev) <= 143
 
 
 class _CommError(BackendError):

@@ -16,9 +16,9 @@ servo's hardware error bit, and the whole bus disappearing.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
-import math
 import os
 import random
 import select
@@ -34,6 +34,17 @@ import numpy as np
 from backends.base import GroundTruth, PushRequest
 from backends.dynamixel.config import DynamixelConfig, ImuConfig, ServoConfig, dynamixel_config
 from backends.dynamixel.control_table import rad_to_ticks, ticks_to_rad
+from backends.dynamixel.plant import (
+    MAX_CATCH_UP_S,
+    Plant,
+    SimTiming,
+    apply_to_model,
+    group_of_joint,
+    load_plant,
+    mount_quat,
+    nominal_plant,
+    rotated,
+)
 from backends.dynamixel.protocol2 import (
     BROADCAST_ID,
     ERR_ALERT,
@@ -122,35 +133,6 @@ def _ahead_of_other_work(run: Callable[[], None]) -> Callable[[], None]:
     return thread
 
 
-MAX_CATCH_UP_S = 0.05
-"""How far behind the wall clock the simulation steps back-to-back to catch up [s]; beyond
-it that time is given up (:class:`SimTiming` counts both)."""
-
-
-@dataclass
-class SimTiming:
-    """How well the simulation kept up with the wall clock."""
-
-    steps: int = 0
-    late_steps: int = 0
-    """Steps run behind the wall clock, back-to-back to catch up."""
-    worst_behind_s: float = 0.0
-    lost_s: float = 0.0
-    """Wall time the simulated robot did not live through (given up beyond :data:`MAX_CATCH_UP_S`)."""
-
-    def behind(self, seconds: float) -> None:
-        self.late_steps += 1
-        self.worst_behind_s = max(self.worst_behind_s, seconds)
-
-    def lose(self, seconds: float) -> None:
-        self.behind(seconds)
-        self.lost_s += seconds
-
-    def summary(self) -> str:
-        return (f"{self.steps} steps, {self.late_steps} behind the clock (worst {1e3 * self.worst_behind_s:.1f} ms), "
-                f"{1e3 * self.lost_s:.1f} ms lost")
-
-
 class VirtualRobot:
     """The simulated robot and its bus.
 
@@ -158,13 +140,16 @@ class VirtualRobot:
         config: The robot configuration (with its ``[dynamixel]`` table).
         dx: The bus configuration (parsed from ``config`` when omitted).
         seed: Seed of the fault injection's random numbers and of the IMU's noise.
+        plant: The hidden plant (:mod:`backends.dynamixel.plant`): a :class:`Plant`, a plant
+            file's path or ``random:SEED``; the model as it is when omitted.
 
     The IMU reads as a MEMS one does, with white noise on every sample (``IMU_NOISE``): a
     simulated IMU would otherwise repeat its registers bit for bit while the robot is held
     still on its stand, which is how a frozen sensor looks, and the controller refuses that.
     """
 
-    def __init__(self, config: RobotConfig, dx: DynamixelConfig | None = None, *, seed: int = 0) -> None:
+    def __init__(self, config: RobotConfig, dx: DynamixelConfig | None = None, *, seed: int = 0,
+                 plant: Plant | str | None = None) -> None:
         self.config = config
         self.dx = dx or dynamixel_config(config)
         self.faults = Faults()
@@ -174,6 +159,12 @@ class VirtualRobot:
         # values every step: servos act on a goal within a millisecond, not at the next 10 ms.
         # keep_lock=False: the bus thread answers the SDK while the physics steps.
         self.sim = MuJoCoBackend(replace(config, control_period_s=config.physics_dt_s), keep_lock=False)
+        # The hidden plant goes into the simulated robot before its first step; the host never sees it.
+        if isinstance(plant, str):
+            plant = load_plant(plant, config, self.sim.model)
+        self.plant = plant if plant is not None else nominal_plant(config, self.sim.model)
+        if plant is not None:
+            apply_to_model(plant, config, self.sim.model)
         # One step before the bus opens: the first loads the backend's compiled kernels (a few
         # hundred ms with the interpreter lock held), which would time out the first packets.
         self.sim.step(Command(self.sim.rm.q_nominal))
@@ -190,6 +181,19 @@ class VirtualRobot:
         if self.dx.imu is not None:
             self.imu = (self.dx.imu, VirtualDevice(self.dx.imu.id, self.dx.imu.model_number))
         self._servo_joint = np.array([config.joints.index(s.joint) for s in self.dx.servos])
+        joints = [s.joint for s in self.dx.servos]
+        pl = self.plant
+        groups = group_of_joint(config)
+        # Per servo: how its encoder sees its joint (reading = sign * q + offset) and its play.
+        self._sign = np.array([-1.0 if j in pl.reversed_joints else 1.0 for j in joints])
+        self._zero = np.array([pl.zero_offset_rad.get(j, 0.0) for j in joints])
+        self._deadband = np.array([pl.servo[groups[j]].deadband_rad for j in joints])
+        self._backlash = np.array([pl.servo[groups[j]].backlash_rad for j in joints])
+        self._held_target: np.ndarray | None = None  # after the deadband
+        self._output_target: np.ndarray | None = None  # after the backlash
+        self._imu_mount = quat_to_mat(mount_quat(*pl.tilt_bias_rad))
+        self._imu_delay_steps = int(round(pl.imu_latency_s / config.physics_dt_s))
+        self._imu_history: collections.deque = collections.deque(maxlen=self._imu_delay_steps + 1)
         self._act = self.sim.rm.actuator_ids
         m = self.sim.model
         self._kp = m.actuator_gainprm[self._act, 0].copy()
@@ -271,7 +275,7 @@ class VirtualRobot:
                     goals = np.array([ticks_to_rad(t, s.model, s.direction, s.offset)
                                       for t, s in zip(goal_ticks, self.dx.servos, strict=True)])
                     # A limp servo's target does not matter (its gain is zero): keep it where it is.
-                    target = np.where(self._torque, goals, self._obs.q[self._servo_joint])
+                    target = np.where(self._torque, self._through_the_gears(goals), self._obs.q[self._servo_joint])
                     self._obs = self.sim.step(Command(self._command(target)))
             with self._lock:
                 self._write_registers()
@@ -293,6 +297,20 @@ class VirtualRobot:
                 self.timing.lose(-delay)
                 next_t = time.perf_counter()
 
+    def _through_the_gears(self, goals: np.ndarray) -> np.ndarray:
+        """Goals (what each servo's encoder is to read) -> the joints' targets: through the
+        encoder's zero and mounting, a deadband (a goal that close to the held one is ignored)
+        and the gears' backlash (the output follows within half the play either side)."""
+        q = self._sign * (goals - self._zero)
+        if self._held_target is None or self._output_target is None:
+            self._held_target, self._output_target = q.copy(), q.copy()
+        moved = np.abs(q - self._held_target) >= self._deadband
+        self._held_target = np.where(moved, q, self._held_target)
+        half = 0.5 * self._backlash
+        out = np.clip(self._output_target, self._held_target - half, self._held_target + half)
+        self._output_target = out
+        return out
+
     def _command(self, target_by_servo: np.ndarray) -> np.ndarray:
         """Servo-ordered targets -> the simulation's joint order."""
         q = np.empty(len(self.config.joints))
@@ -311,24 +329,31 @@ class VirtualRobot:
 
     def _write_registers(self) -> None:
         obs = self._obs
-        for (s, dev), j in zip(self.servos.values(), self._servo_joint.tolist(), strict=True):
-            dev.mem[132:136] = struct.pack("<i", rad_to_ticks(float(obs.q[j]), s.model, s.direction, s.offset))
-            vel = s.direction * obs.qd[j] / s.model.rad_s_per_tick
+        for k, ((s, dev), j) in enumerate(zip(self.servos.values(), self._servo_joint.tolist(), strict=True)):
+            sign = float(self._sign[k])
+            reading = sign * float(obs.q[j]) + float(self._zero[k])
+            dev.mem[132:136] = struct.pack("<i", rad_to_ticks(reading, s.model, s.direction, s.offset))
+            vel = s.direction * sign * obs.qd[j] / s.model.rad_s_per_tick
             dev.mem[128:132] = struct.pack("<i", int(round(vel)))
             force = float(self.sim.data.actuator_force[self._act[j]]) if self._armed_once else 0.0
             # Torque -> current through a torque constant of about 1 N*m/A (XM430-W350: 1.0 at 12 V).
-            current = force / 1.0 / 0.00269
+            current = sign * force / 1.0 / 0.00269
             dev.mem[126:128] = struct.pack("<h", int(max(-32768, min(32767, round(s.direction * current)))))
         if self.imu is not None:
             cfg, dev = self.imu
             accel = obs.accel
             if not self._armed_once:  # held still on the stand: the accelerometer feels gravity only
                 accel = quat_to_mat(obs.imu_quat).T @ np.array([0.0, 0.0, 9.81])
-            gyro_std, accel_std, tilt_std = IMU_NOISE
+            # The board as mounted (its tilt), its latency, its bias, then its noise.
+            mount = self._imu_mount
+            self._imu_history.append((mount.T @ obs.gyro, mount.T @ accel, rotated(obs.imu_quat, mount)))
+            gyro, accel, quat = self._imu_history[0]
+            scale = self.plant.imu_noise_scale
+            gyro_std, accel_std, tilt_std = (scale * v for v in IMU_NOISE)
             rng = self._imu_rng
-            gyro = obs.gyro + rng.normal(0.0, gyro_std, 3)
+            gyro = gyro + np.asarray(self.plant.gyro_bias_rad_s) + rng.normal(0.0, gyro_std, 3)
             accel = accel + rng.normal(0.0, accel_std, 3)
-            quat = tilted(obs.imu_quat, rng, tilt_std)
+            quat = tilted(quat, rng, tilt_std)
             for field, values in ((cfg.gyro, gyro), (cfg.accel, accel), (cfg.quat, quat)):
                 fmt = "<i" if field.size == 4 else "<h"
                 for k, v in enumerate(values):
@@ -382,6 +407,8 @@ class VirtualRobot:
                 self.packets += 1
                 with self._lock:
                     replies = self._handle(ins)
+                if replies and self.plant.response_delay_s > 0:
+                    time.sleep(self.plant.response_delay_s)  # the servo's Return Delay Time
                 for r in replies:
                     self._send(r)
 
@@ -451,41 +478,3 @@ class VirtualRobot:
             crc = crc16(packet)
             packet += bytes([crc & 0xFF, crc >> 8])
         return bytes(packet)
-
-
-def parse_command(robot: VirtualRobot, line: str) -> str:
-    """The small local command language of ``pushlab virtual-robot`` (one per line on stdin)."""
-    words = line.split()
-    if not words:
-        return ""
-    cmd, args = words[0], words[1:]
-    try:
-        if cmd == "push":
-            impulse = float(args[0])
-            direction = float(args[1]) if len(args) > 1 else 0.0
-            duration = float(args[2]) if len(args) > 2 else 0.1
-            robot.push(PushRequest(impulse=impulse, direction_deg=direction, duration=duration))
-            return f"pushed {impulse} N*s at {direction} deg"
-        if cmd == "drop":
-            robot.faults.drop_rate = float(args[0])
-            return f"dropping {robot.faults.drop_rate:.0%} of replies"
-        if cmd == "corrupt":
-            robot.faults.corrupt_next = int(args[0]) if args else 1
-            return f"corrupting the next {robot.faults.corrupt_next} replies"
-        if cmd == "error":
-            robot.set_hardware_error(int(args[0]), int(args[1]) if len(args) > 1 else 5)
-            return f"servo {args[0]} reports a hardware error"
-        if cmd == "clear":
-            robot.clear_hardware_errors()
-            robot.faults = Faults()
-            return "faults cleared"
-        if cmd == "disappear":
-            robot.disappear()
-            return "the bus is gone"
-        if cmd == "state":
-            gt = robot.ground_truth()
-            return (f"t {gt.time:.2f} s, armed {robot.armed}, fallen {gt.fallen}, tilt {math.degrees(gt.tilt):.1f} deg, "
-                    f"cp {gt.cp[0]:+.3f} {gt.cp[1]:+.3f} m; simulation {robot.timing.summary()}")
-    except (IndexError, ValueError, KeyError) as exc:
-        return f"error: {exc}"
-    return "commands: push J [DIR_DEG [DURATION]] | drop RATE | corrupt [N] | error ID [BIT] | clear | disappear | state"

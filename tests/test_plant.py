@@ -1,0 +1,137 @@
+"""The hidden plant of the virtual robot: drawn in its documented ranges, applied behind the bus."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from support import REPO
+
+pytest.importorskip("dynamixel_sdk")
+
+from backends.dynamixel.backend import DynamixelBackend  # noqa: E402
+from backends.dynamixel.config import dynamixel_config  # noqa: E402
+from backends.dynamixel.plant import RANGES, nominal_plant, plant_from_dict, random_plant  # noqa: E402
+from backends.dynamixel.virtual import VirtualRobot  # noqa: E402
+from backends.mujoco_backend import build_model  # noqa: E402
+from controller.errors import ConfigError  # noqa: E402
+from controller.estimator import quat_to_mat  # noqa: E402
+from controller.types import Command  # noqa: E402
+
+
+def _print_plant(spec: str) -> dict:
+    out = subprocess.run([sys.executable, "-m", "app.cli", "virtual-robot", "--plant", spec, "--print-plant"],
+                         capture_output=True, text=True, cwd=REPO, timeout=120, check=True)
+    return json.loads(out.stdout)
+
+
+def _within(value: float, key: str, nominal: float = 1.0, unit: float = 1.0) -> bool:
+    lo, hi, _ = RANGES[key]
+    return nominal * lo * unit - 1e-9 <= value <= nominal * hi * unit + 1e-9
+
+
+def test_a_random_plant_is_drawn_in_its_ranges_and_printed_as_the_file_keys(surena):
+    seeds = random.Random().sample(range(10_000), 2)
+    printed = _print_plant(f"random:{seeds[0]}")
+    assert printed == _print_plant(f"random:{seeds[0]}")  # a seed is a plant
+    assert printed != _print_plant(f"random:{seeds[1]}")
+    model = build_model(surena)
+    nominal = nominal_plant(surena, model)
+    assert set(printed["servo"]) == set(nominal.servo) and {"sagittal.ankle", "l_knee"} <= set(printed["servo"])
+    for group, s in printed["servo"].items():
+        n = nominal.servo[group]
+        assert _within(s["stiffness_Nm_per_rad"], "stiffness", n.stiffness_Nm_per_rad), group
+        assert _within(s["damping_Nms_per_rad"], "damping", n.damping_Nms_per_rad), group
+        assert _within(s["torque_limit_Nm"], "torque_limit", n.torque_limit_Nm), group
+        assert _within(s["backlash_rad"], "backlash_deg", unit=math.pi / 180), group
+    assert _within(printed["bus"]["response_delay_s"], "response_delay_us", unit=1e-6)
+    assert all(_within(v, "tilt_bias_deg", unit=math.pi / 180) for v in printed["imu"]["tilt_bias_rad"])
+    assert set(printed["joints"]["zero_offset_rad"]) == set(surena.joints) and printed["joints"]["reversed"] == []
+    assert _within(printed["torso"]["mass_kg"], "torso_mass", nominal.torso_mass_kg)
+    # The printed keys are a plant file's: read back, the same plant.
+    assert plant_from_dict(printed, surena, model).to_dict() == printed
+
+
+def test_a_plant_file_with_a_wrong_key_or_joint_is_refused_by_name(surena):
+    model = build_model(surena)
+    with pytest.raises(ConfigError, match="stiffnes"):
+        plant_from_dict({"servo": {"sagittal.ankle": {"stiffnes": 3.0}}}, surena, model)
+    with pytest.raises(ConfigError, match="l_kneee"):
+        plant_from_dict({"joints": {"reversed": ["l_kneee"]}}, surena, model)
+    with pytest.raises(ConfigError, match="response_delay_s"):
+        plant_from_dict({"bus": {"response_delay_s": 0.5}}, surena, model)
+
+
+def _stand_reading(robot: VirtualRobot, surena) -> tuple[np.ndarray, np.ndarray]:
+    """Joint angles and IMU orientation as the host reads them, the robot on its stand."""
+    b = DynamixelBackend(surena, dynamixel_config(surena, port=robot.device))
+    try:
+        obs = b.reset()
+        return obs.q, obs.imu_quat
+    finally:
+        b.close()
+
+
+def test_the_host_reads_through_the_hidden_offsets_reversals_and_imu_mount(surena):
+    knee, elbow = surena.joints.index("l_knee"), surena.joints.index("r_elbow")
+    plant = {"joints": {"zero_offset_rad": {"l_knee": 0.03}, "reversed": ["r_elbow"]},
+             "imu": {"tilt_bias_rad": [0.02, -0.015]}}
+    readings = []
+    for spec in (None, plant):
+        robot = VirtualRobot(surena, plant=None if spec is None else plant_from_dict(spec, surena, build_model(surena)))
+        robot.start()
+        try:
+            readings.append(_stand_reading(robot, surena))
+        finally:
+            robot.stop()
+    (q0, quat0), (q1, quat1) = readings
+    assert q1[knee] - q0[knee] == pytest.approx(0.03, abs=0.003)  # encoder ticks are 1.5 mrad
+    assert q1[elbow] == pytest.approx(-q0[elbow], abs=0.003) and abs(q0[elbow]) > 0.1
+    others = [k for k in range(len(surena.joints)) if k not in (knee, elbow)]
+    assert np.allclose(q1[others], q0[others], atol=0.003)
+    # The board is mounted 0.02 rad about x, then -0.015 about y: the reading turns by that.
+    turn = quat_to_mat(quat0).T @ quat_to_mat(quat1)
+    assert turn[2, 1] == pytest.approx(0.02, abs=0.003) and turn[0, 2] == pytest.approx(-0.015, abs=0.003)
+
+
+def test_softer_servos_sag_more_under_the_robots_weight(surena):
+    """A standing robot's knees hold its weight: at half the stiffness they sag from their goal
+    more than twice as far (the knee bends further and its load grows), read over the bus as a
+    host would."""
+    sag = []
+    for factor in (1.0, 0.5):
+        model = build_model(surena)
+        n = nominal_plant(surena, model).servo
+        spec = {"servo": {k: {"stiffness_Nm_per_rad": n[k].stiffness_Nm_per_rad * factor} for k in ("l_knee", "r_knee")}}
+        robot = VirtualRobot(surena, plant=plant_from_dict(spec, surena, model))
+        robot.start()
+        b = DynamixelBackend(surena, dynamixel_config(surena, port=robot.device))
+        try:
+            obs = b.reset()
+            b.arm()
+            goal = np.array(surena.nominal_vector())
+            end = time.monotonic() + 1.5
+            while time.monotonic() < end:
+                obs = b.step(Command(goal))
+                time.sleep(0.01)
+            knees = [surena.joints.index(j) for j in ("l_knee", "r_knee")]
+            sag.append(float(np.mean(np.abs(obs.q[knees] - goal[knees]))))
+        finally:
+            b.close()
+            robot.stop()
+    assert sag[0] > 0.002  # the nominal knee holds its load a few mrad off its goal
+    print("knee sag at full and half stiffness [rad]:", sag)
+    assert 1.5 < sag[1] / sag[0] < 4.0, sag  # measured 2.7 (the knee bends, its load grows)
+
+
+def test_random_plants_differ_from_each_other_and_from_the_model(surena):
+    model = build_model(surena)
+    a, b = (random_plant(surena, model, s).to_dict() for s in (1, 2))
+    n = nominal_plant(surena, model).to_dict()
+    assert a["servo"] != b["servo"] and a["servo"] != n["servo"] and a["torso"] != n["torso"]
