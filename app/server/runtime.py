@@ -1,10 +1,10 @@
 """The live runtime: one thread owns the backend and runs the control loop.
 
-HTTP handlers and GUI callbacks never touch the backend or the controller.
-They call :meth:`Runtime.submit` (through the helpers below), which puts a
-command on a queue and returns a :class:`concurrent.futures.Future`; the loop
-applies queued commands at the start of a tick. Readers get the latest
-:class:`Snapshot`, an immutable value swapped once per tick.
+HTTP handlers and GUI callbacks never touch the backend or the controller. They call
+:meth:`Runtime.submit` (through the helpers below), which puts a command on a queue and
+returns a :class:`concurrent.futures.Future`; the loop applies queued commands at the start
+of a tick, then senses, computes and steps. Readers get the latest :class:`Snapshot`, an
+immutable value swapped once per tick.
 
 Pacing is real time through :class:`RateLimiter`, which never bursts to catch
 up after a late tick and counts late ticks.
@@ -397,9 +397,7 @@ class Runtime:
                 t0 = time.perf_counter()
                 self.timer.tick_started(t0, t0 - t_drain)
                 try:
-                    # Hardware reads here, so that what it reads goes out within this tick.
-                    if (sensed := self.backend.sense()) is not None:
-                        self._obs = sensed
+                    self._obs = self.backend.sense() or self._obs  # hardware reads now (Backend.sense)
                     step = self.controller.step(self._obs)
                     command = Command(self._hold) if self._estop and self._hold is not None else step.command
                     self._obs = self.backend.step(command)
