@@ -6,8 +6,7 @@ returns a :class:`concurrent.futures.Future`; the loop applies queued commands a
 of a tick, then senses, computes and steps. Readers get the latest :class:`Snapshot`, an
 immutable value swapped once per tick.
 
-Pacing is real time through :class:`RateLimiter`, which never bursts to catch
-up after a late tick and counts late ticks.
+Pacing is real time through :class:`RateLimiter`: no burst after a late tick, which it counts.
 """
 
 from __future__ import annotations
