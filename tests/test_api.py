@@ -466,6 +466,12 @@ def test_tuning_progress_reads_the_tuners_study(surena, tmp_path):
         client = TestClient(create_app(Settings(data_dir=tmp_path), runtime))
         assert client.get("/api/tuning").json()["studies"] == []  # no storage yet: nothing, and none created
         assert not (tmp_path / "tune.db").exists()
+        # A storage the tuner has opened but not yet filled (SQLite creates the file first) reads
+        # as no studies, and the server leaves it as it is: were it to create the tables, it would
+        # race the tuner doing the same (seen: UNIQUE constraint failed: alembic_version).
+        (tmp_path / "tune.db").touch()
+        assert client.get("/api/tuning").json()["studies"] == []
+        assert (tmp_path / "tune.db").stat().st_size == 0
         tune(surena, storage=f"sqlite:///{tmp_path / 'tune.db'}", study="s1", trials=3,
              pushes=((0.0, 0.8), (180.0, 0.8)), seconds=2.0)
         body = client.get("/api/tuning").json()

@@ -143,7 +143,8 @@ STUDY_ATTEMPTS = 6
 
 def open_study(storage: str, study: str, seed: int | None = None) -> Any:
     """Create or load the study. Machines that start at once race to create the storage's
-    tables (PostgreSQL refuses the second ``CREATE TYPE``): the loser waits and tries again."""
+    tables (PostgreSQL refuses the second ``CREATE TYPE``, SQLite the second schema version
+    row): the loser waits and tries again."""
     optuna = _optuna()
     sampler = optuna.samplers.TPESampler(seed=seed) if seed is not None else None
     attempt = 0
@@ -153,7 +154,8 @@ def open_study(storage: str, study: str, seed: int | None = None) -> Any:
                                        sampler=sampler)
         except Exception as exc:  # sqlalchemy's IntegrityError/ProgrammingError, by the driver's name
             attempt += 1
-            if attempt == STUDY_ATTEMPTS or "already exists" not in str(exc) and "duplicate" not in str(exc):
+            raced = any(m in str(exc) for m in ("already exists", "duplicate", "UNIQUE constraint failed"))
+            if attempt == STUDY_ATTEMPTS or not raced:
                 raise
             time.sleep(0.5 * attempt)
 

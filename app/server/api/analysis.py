@@ -11,7 +11,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+import sqlite3
 from pathlib import Path
 
 from fastapi import APIRouter, HTTPException, Request, status
@@ -79,11 +81,25 @@ def _storage(request: Request) -> tuple[str, Path | None]:
     return f"sqlite:///{path}", path
 
 
+def _sqlite_ready(path: Path) -> bool:
+    """Whether the tuner has finished creating its SQLite storage, read without writing: given a
+    file without its tables, optuna creates them, and the server doing that while ``pushlab
+    tune`` does made one of the two fail (``UNIQUE constraint failed: alembic_version``)."""
+    if not path.exists():
+        return False
+    try:
+        with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=2.0)) as db:
+            return db.execute("SELECT count(*) FROM alembic_version").fetchone()[0] > 0
+    except sqlite3.Error:  # no such table yet, or locked while it is being made
+        return False
+
+
 @router.get("/api/tuning")
 def tuning(request: Request, study: str | None = None) -> dict:
-    """Progress of the tuner's studies: trials, best-so-far after each, the best gains."""
+    """Progress of the tuner's studies: trials, best-so-far after each, the best gains. The
+    server only reads the storage: one still being created reads as no studies yet."""
     url, path = _storage(request)
-    if path is not None and not path.exists():
+    if path is not None and not _sqlite_ready(path):
         return {"storage": url, "studies": []}
     try:
         import optuna
