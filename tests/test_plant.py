@@ -135,3 +135,13 @@ def test_random_plants_differ_from_each_other_and_from_the_model(surena):
     a, b = (random_plant(surena, model, s).to_dict() for s in (1, 2))
     n = nominal_plant(surena, model).to_dict()
     assert a["servo"] != b["servo"] and a["servo"] != n["servo"] and a["torso"] != n["torso"]
+
+
+def test_a_model_without_torque_limits_prints_null_and_reads_back_unlimited(surena):
+    model = build_model(surena)
+    model.actuator_forcelimited[:] = 0
+    printed = json.loads(json.dumps(nominal_plant(surena, model).to_dict(), allow_nan=False))  # strict JSON
+    assert printed["servo"]["l_knee"]["torque_limit_Nm"] is None
+    knee = plant_from_dict({"servo": {"l_knee": {"stiffness_Nm_per_rad": 10.0}}}, surena, model).servo["l_knee"]
+    assert knee.torque_limit_Nm == math.inf and knee.stiffness_Nm_per_rad == 10.0
+    assert plant_from_dict(printed, surena, model).servo["l_knee"].torque_limit_Nm == math.inf

@@ -82,7 +82,9 @@ class Plant:
         """The plant as JSON-ready data: the keys and units of a plant file and of identification."""
         return {
             "source": self.source,
-            "servo": {g: {k: round(v, 6) for k, v in vars(s).items()} for g, s in self.servo.items()},
+            # An unlimited torque (a model without force ranges) is null: JSON has no infinity.
+            "servo": {g: {k: round(v, 6) if math.isfinite(v) else None for k, v in vars(s).items()}
+                      for g, s in self.servo.items()},
             "bus": {"response_delay_s": round(self.response_delay_s, 6)},
             "imu": {"gyro_bias_rad_s": [round(v, 6) for v in self.gyro_bias_rad_s],
                     "tilt_bias_rad": [round(v, 6) for v in self.tilt_bias_rad],
@@ -211,7 +213,9 @@ def plant_from_dict(data: dict, config: RobotConfig, model: mujoco.MjModel, wher
         if not isinstance(t, dict) or set(t) - servo_keys:
             raise ConfigError(f"{w}: expected a table of {', '.join(sorted(servo_keys))}")
         base = vars(nominal.servo[g])
-        servo[g] = ServoPlant(**{k: _number(t, k, w, 0.0, 1e4, base[k]) for k in servo_keys})
+        unlimited = t.get("torque_limit_Nm", base["torque_limit_Nm"]) in (None, math.inf)  # null: no limit
+        servo[g] = ServoPlant(**{k: math.inf if k == "torque_limit_Nm" and unlimited
+                                 else _number(t, k, w, 0.0, 1e4, base[k]) for k in servo_keys})
     bus = _section(data, "bus", {"response_delay_s"}, where)
     imu = _section(data, "imu", {"gyro_bias_rad_s", "tilt_bias_rad", "noise_scale", "latency_s"}, where)
     joints = _section(data, "joints", {"zero_offset_rad", "reversed"}, where)
@@ -292,38 +296,7 @@ def mount_quat(roll: float, pitch: float) -> np.ndarray:
 
 
 def rotated(quat: np.ndarray, mount: np.ndarray) -> np.ndarray:
-    """The orientation of a frame turned by ``mount`` (a rotation matrix) from ``quat``'s."""
-    m = np.empty(4)
-    mujoco.mju_mat2Quat(m, mount.reshape(-1))
+    """The orientation (wxyz) of a frame turned by ``mount`` (wxyz) from ``quat``'s."""
     out = np.empty(4)
-    mujoco.mju_mulQuat(out, quat, m)
+    mujoco.mju_mulQuat(out, quat, mount)
     return out
-
-
-MAX_CATCH_UP_S = 0.05
-"""How far behind the wall clock the simulation steps back-to-back to catch up [s]; beyond
-it that time is given up (:class:`SimTiming` counts both)."""
-
-
-@dataclass
-class SimTiming:
-    """How well the simulation kept up with the wall clock."""
-
-    steps: int = 0
-    late_steps: int = 0
-    """Steps run behind the wall clock, back-to-back to catch up."""
-    worst_behind_s: float = 0.0
-    lost_s: float = 0.0
-    """Wall time the simulated robot did not live through (given up beyond :data:`MAX_CATCH_UP_S`)."""
-
-    def behind(self, seconds: float) -> None:
-        self.late_steps += 1
-        self.worst_behind_s = max(self.worst_behind_s, seconds)
-
-    def lose(self, seconds: float) -> None:
-        self.behind(seconds)
-        self.lost_s += seconds
-
-    def summary(self) -> str:
-        return (f"{self.steps} steps, {self.late_steps} behind the clock (worst {1e3 * self.worst_behind_s:.1f} ms), "
-                f"{1e3 * self.lost_s:.1f} ms lost")

@@ -35,9 +35,7 @@ from backends.base import GroundTruth, PushRequest
 from backends.dynamixel.config import DynamixelConfig, ImuConfig, ServoConfig, dynamixel_config
 from backends.dynamixel.control_table import rad_to_ticks, ticks_to_rad
 from backends.dynamixel.plant import (
-    MAX_CATCH_UP_S,
     Plant,
-    SimTiming,
     apply_to_model,
     group_of_joint,
     load_plant,
@@ -62,6 +60,7 @@ from backends.dynamixel.protocol2 import (
     crc16,
     status_packet,
 )
+from backends.dynamixel.sim_clock import MAX_CATCH_UP_S, SimTiming
 from backends.mujoco_backend import MuJoCoBackend
 from backends.realism import tilted
 from controller.config import RobotConfig
@@ -191,7 +190,10 @@ class VirtualRobot:
         self._backlash = np.array([pl.servo[groups[j]].backlash_rad for j in joints])
         self._held_target: np.ndarray | None = None  # after the deadband
         self._output_target: np.ndarray | None = None  # after the backlash
-        self._imu_mount = quat_to_mat(mount_quat(*pl.tilt_bias_rad))
+        self._imu_mount_quat = mount_quat(*pl.tilt_bias_rad)
+        self._imu_mount = quat_to_mat(self._imu_mount_quat)
+        self._gyro_bias = np.asarray(pl.gyro_bias_rad_s, dtype=float)
+        self._imu_noise = tuple(pl.imu_noise_scale * v for v in IMU_NOISE)  # gyro, accel, orientation
         self._imu_delay_steps = int(round(pl.imu_latency_s / config.physics_dt_s))
         self._imu_history: collections.deque = collections.deque(maxlen=self._imu_delay_steps + 1)
         self._act = self.sim.rm.actuator_ids
@@ -346,12 +348,11 @@ class VirtualRobot:
                 accel = quat_to_mat(obs.imu_quat).T @ np.array([0.0, 0.0, 9.81])
             # The board as mounted (its tilt), its latency, its bias, then its noise.
             mount = self._imu_mount
-            self._imu_history.append((mount.T @ obs.gyro, mount.T @ accel, rotated(obs.imu_quat, mount)))
+            self._imu_history.append((mount.T @ obs.gyro, mount.T @ accel, rotated(obs.imu_quat, self._imu_mount_quat)))
             gyro, accel, quat = self._imu_history[0]
-            scale = self.plant.imu_noise_scale
-            gyro_std, accel_std, tilt_std = (scale * v for v in IMU_NOISE)
+            gyro_std, accel_std, tilt_std = self._imu_noise
             rng = self._imu_rng
-            gyro = gyro + np.asarray(self.plant.gyro_bias_rad_s) + rng.normal(0.0, gyro_std, 3)
+            gyro = gyro + self._gyro_bias + rng.normal(0.0, gyro_std, 3)
             accel = accel + rng.normal(0.0, accel_std, 3)
             quat = tilted(quat, rng, tilt_std)
             for field, values in ((cfg.gyro, gyro), (cfg.accel, accel), (cfg.quat, quat)):
