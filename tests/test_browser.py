@@ -7,6 +7,7 @@ page at / embeds the viser view. Screenshots land in ``artifacts/``.
 from __future__ import annotations
 
 import io
+import math
 import os
 import subprocess
 import sys
@@ -239,6 +240,7 @@ def _in_view(camera: dict, point: list[float]) -> bool:
 def test_a_fall_shows_fell_its_message_and_the_robot_stays_in_view(page, server):
     httpx.post(server + "/api/reset").raise_for_status()
     page.wait_for_timeout(1000)
+    standing_com_height = httpx.get(server + "/api/state").json()["com"][2]
     assert httpx.post(server + "/api/push", json={"impulse_Ns": 8.0, "direction_deg": 0}).status_code == 200
     page.wait_for_function("() => document.querySelector('#status').dataset.state === 'fell'", timeout=15_000)
     page.wait_for_function("() => document.querySelector('#status').innerText.includes('fell: the robot fell')",
@@ -259,6 +261,8 @@ def test_a_fall_shows_fell_its_message_and_the_robot_stays_in_view(page, server)
     com = httpx.get(server + "/api/state").json()["com"]
     cameras = httpx.get(server + "/api/ui").json()["cameras"]
     assert cameras and all(_in_view(c, com) for c in cameras), (cameras, com)
+    # and each looks at the robot (the follow's ball: 0.4 of the standing CoM height), not past it
+    assert all(math.dist(c["look_at"][:2], com[:2]) < 0.4 * standing_com_height for c in cameras), (cameras, com)
     ARTIFACTS.mkdir(exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "dashboard-fell.png"))
     httpx.post(server + "/api/reset").raise_for_status()

@@ -335,8 +335,11 @@ class Dashboard:
                 if not 0.5 * h < np.linalg.norm(offset) < 8.0 * h:
                     offset = default_offset  # a camera not framed on this robot yet
                 with client.atomic():
-                    camera.look_at = target
+                    # Position first: viser's position setter carries look_at along by the same
+                    # offset (which lands it on the target); look_at set first was then carried
+                    # past the target by the robot's displacement, and each follow flipped it.
                     camera.position = target + offset
+                    camera.look_at = target
 
     def cameras(self) -> list[dict]:
         """Where each connected browser's camera is and looks [m], and its vertical field of view [rad]."""
