@@ -114,9 +114,20 @@ def test_the_stall_recorder_names_what_filled_a_long_period():
     tick(wake_late=0.060, gc_at=0.004, gc_s=0.058, period=0.070)  # a gen-2 collection meanwhile
     tick()
     tick()
+    # a module imported during a long control step (another thread held the interpreter lock)
+    import importlib
+    import sys
+
+    fresh = next(m for m in ("colorsys", "sndhdr", "xdrlib", "netrc", "tabnanny") if m not in sys.modules)
+    rec.tick_started(now[0], 0.0001)
+    importlib.import_module(fresh)
+    rec.tick_done(0.030, 0.0005, 0.0)
+    now[0] += 0.032
+    tick()
     report = rec.report()
-    assert report["causes"] == {"publishing": 1, "garbage collection": 1}
-    first, second = report["stalls"]
+    assert report["causes"] == {"publishing": 1, "garbage collection": 1, "an import in another thread": 1}
+    assert report["stalls"][-1]["modules_imported"] >= 1
+    first, second = report["stalls"][:2]
     assert first["period_ms"] == pytest.approx(45.0) and first["publish_ms"] == pytest.approx(40.0)
     assert list(second["gc_generations"]) == [2]
     assert second["gc_ms"] == pytest.approx(58.0)

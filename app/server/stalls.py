@@ -4,10 +4,13 @@ The loop reports the parts of every tick (the command drain, the control step, p
 snapshot, the sleep and how late it woke); the interpreter's garbage collector reports each
 collection (:data:`gc.callbacks`, called in whichever thread triggered it, and holding the
 interpreter lock, so every thread waits); the kernel reports the loop thread's page faults
-and context switches (``getrusage(RUSAGE_THREAD)``). A period over ``threshold`` is kept with
+and context switches (``getrusage(RUSAGE_THREAD)``); ``sys.modules`` tells whether a module was
+imported meanwhile (an import runs its module's code and unmarshals its bytecode holding the
+interpreter lock: a first request that imports a library can stall the loop). A period over ``threshold`` is kept with
 the share of each, and a cause named from the largest.
 
-Cost per tick: two ``perf_counter`` calls and one ``getrusage`` (about 2 µs together).
+Cost per tick: two ``perf_counter`` calls, one ``getrusage`` and a ``len(sys.modules)``
+(about 2 µs together).
 """
 
 from __future__ import annotations
@@ -50,6 +53,8 @@ class Stall:
     """Times the kernel took the loop thread off its core during the period."""
     cause: str
     others: tuple[str, ...] = ()
+    modules_imported: int = 0
+    """Modules imported (by any thread) during the period."""
     """Where each other Python thread was when the late tick started (its innermost frames):
     after a late wake-up with no collection and no preemption, the thread that held the
     interpreter lock has just let it go, so it is usually at or just past the call that held it."""
@@ -88,6 +93,7 @@ class StallRecorder:
         self._gc_start: dict[int, float] = {}
         self._last: tuple[float, float, float, float] | None = None  # prev start, step, publish, wake late
         self._usage: tuple[int, int, int] | None = None
+        self._modules = len(sys.modules)
         self._started = 0.0
         self._installed = False
 
@@ -125,12 +131,14 @@ class StallRecorder:
         last one is long, keep it with what filled it."""
         usage = self._thread_usage()
         last, before, self._usage = self._last, self._usage, usage
+        modules, modules_before, self._modules = len(sys.modules), self._modules, len(sys.modules)
         self._started = start
         if last is None or before is None:
             return
         period = start - last[0]
         if period <= self.threshold:
             return
+        imported = modules - modules_before
         gcs = [(s, e, g) for s, e, g in self._gcs if e > last[0] and s < start]
         gc_s = sum(min(e, start) - max(s, last[0]) for s, e, _ in gcs)
         parts = {"the control step": last[1], "publishing": last[2], "a late wake-up": last[3],
@@ -140,14 +148,18 @@ class StallRecorder:
             # A collection in another thread holds the interpreter lock that the loop waits
             # for, inside its step or its wake-up: the part it lands in is not the cause.
             cause = "garbage collection"
+        elif imported > 0 and cause in ("a late wake-up", "the control step"):
+            cause = "an import in another thread"  # it held the interpreter lock the loop waited for
         elif cause == "a late wake-up" and usage[2] > before[2]:
             cause = "the kernel (preempted)"
-        others = _other_threads() if cause in ("a late wake-up", "the control step", "publishing") else ()
+        others = (_other_threads() if cause in ("a late wake-up", "the control step", "publishing",
+                                                "an import in another thread") else ())
         stall = Stall(at_s=round(start, 4), period_ms=round(period * 1e3, 2), step_ms=round(last[1] * 1e3, 2),
                       publish_ms=round(last[2] * 1e3, 2), wake_late_ms=round(last[3] * 1e3, 2),
                       drain_ms=round(drain * 1e3, 2), gc_ms=round(gc_s * 1e3, 2),
                       gc_generations=tuple(g for _, _, g in gcs), minor_faults=usage[0] - before[0],
-                      major_faults=usage[1] - before[1], involuntary_switches=usage[2] - before[2], cause=cause, others=others)
+                      major_faults=usage[1] - before[1], involuntary_switches=usage[2] - before[2], cause=cause, others=others,
+                      modules_imported=imported)
         self.stalls.append(stall)
         self.causes[cause] += 1
 

@@ -15,6 +15,11 @@ import threading
 
 import numpy as np
 
+# Imported with the server, not at the first export: the import takes about 170 ms of the
+# interpreter lock, and inside a request it stalled the control loop for a tick (the one tick
+# over 20 ms of a 600 s soak: MainThread in importlib while the step waited).
+from mcap.writer import Writer
+
 from backends.base import GroundTruth
 from controller.balance import ControlStep
 from controller.config import RobotConfig
@@ -148,10 +153,6 @@ MCAP_TOPIC = "/pushlab/telemetry"
 
 def to_mcap(columns: tuple[str, ...], rows: np.ndarray, *, robot: str) -> bytes:
     """An MCAP file with one JSON message per row (JSON-schema channel)."""
-    try:
-        from mcap.writer import Writer
-    except ImportError as exc:  # pragma: no cover - a declared dependency
-        raise RuntimeError("MCAP export needs the 'mcap' package (pip install mcap)") from exc
     buf = io.BytesIO()
     writer = Writer(buf)
     writer.start(profile="", library="pushlab")

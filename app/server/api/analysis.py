@@ -16,6 +16,10 @@ import math
 import sqlite3
 from pathlib import Path
 
+# Imported with the server: optuna's import takes about 0.4 s of the interpreter lock, which
+# inside the dashboard's first tuning poll stalled the control loop (an import in a request
+# was the one tick over 20 ms of a 600 s soak).
+import optuna
 from fastapi import APIRouter, HTTPException, Request, status
 from pydantic import Field, model_validator
 
@@ -101,10 +105,6 @@ def tuning(request: Request, study: str | None = None) -> dict:
     url, path = _storage(request)
     if path is not None and not _sqlite_ready(path):
         return {"storage": url, "studies": []}
-    try:
-        import optuna
-    except ImportError as exc:  # pragma: no cover - a declared dependency
-        raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED, "optuna is not installed") from exc
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     try:
         summaries = optuna.get_all_study_summaries(storage=url)
