@@ -124,8 +124,12 @@ class SteppingConfig:
 def numbers(*, backward: bool = False) -> dict[str, tuple[float, float, float]]:
     """The bounded numbers of a ``[stepping]`` table (``backward``: of a ``[stepping.backward]``
     one): key -> (default, low, high)."""
-    return {f.name: (f.default, *f.metadata["bounds"]) for f in dataclasses.fields(SteppingConfig)
-            if "bounds" in f.metadata and (f.metadata["backward"] or not backward)}
+    out: dict[str, tuple[float, float, float]] = {}
+    for f in dataclasses.fields(SteppingConfig):
+        if "bounds" in f.metadata and (f.metadata["backward"] or not backward):
+            lo, hi = f.metadata["bounds"]
+            out[f.name] = (float(f.default), float(lo), float(hi))  # type: ignore[arg-type]  # bounded: a number
+    return out
 
 
 KEYFRAME_COLUMNS = ("pelvis_in_m", "pelvis_up_m", "pelvis_roll_rad", "pelvis_pitch_rad",
