@@ -310,7 +310,7 @@ class Dashboard:
             time.sleep(max(0.0, period - (time.monotonic() - t0)))
 
     def _follow(self, snap: Snapshot) -> None:
-        """Keep the robot in every browser's view: when it leaves a ball of 0.4 of its height
+        """Keep the robot in every browser's view: when its CoM leaves a ball of 0.4 of its height
         around where a camera looks (a push that walks it off, a fall), move that camera by the
         same offset, so the user's orbit and zoom stay. A camera just moved is left alone for
         FOLLOW_GRACE_S: a busy browser reports its old camera for a while before it draws the new
@@ -318,8 +318,9 @@ class Dashboard:
         if snap.body_poses is None or not np.all(np.isfinite(snap.body_poses[0, :3])):
             return
         h = self.view_height
-        root = snap.body_poses[0, :3]
-        target = np.array([root[0], root[1], float(np.clip(root[2], 0.15 * h, 0.6 * h))])
+        # The CoM, where it is finite (the middle of a robot lying down), else the root body.
+        middle = snap.com if np.all(np.isfinite(snap.com)) else snap.body_poses[0, :3]
+        target = np.array([middle[0], middle[1], float(np.clip(middle[2], 0.15 * h, 0.6 * h))])
         default_offset = np.array([1.5 * h, -1.8 * h, 0.8 * h])
         now = time.monotonic()
         clients = self.server.get_clients()
