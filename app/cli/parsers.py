@@ -133,6 +133,25 @@ def _virtual_robot(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler="app.cli.robot:virtual_robot")
 
 
+def _identify(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("identify", help="measure the robot on the bus and fit the simulation's plant to it "
+                                        "(servo stiffness and damping, torso mass, gyro bias, bus delay)")
+    add_robot_args(p)
+    p.add_argument("--backend", choices=("dynamixel",), default="dynamixel", help="the robot's bus (only dynamixel)")
+    p.add_argument("--port", required=True, metavar="DEVICE", help="the bus: /dev/ttyUSB0, or the virtual robot's pty")
+    p.add_argument("--arm", action="store_true",
+                   help="torque on and move: the robot stands on its feet, free to move, with a hand near it")
+    p.add_argument("--step-deg", type=finite("--step-deg", 0.5, 8), default=4.0,
+                   help="each joint group's step either way (at most 0.4 of its torque limit) [deg]")
+    p.add_argument("--lean-deg", type=finite("--lean-deg", 0, 15), default=8.0,
+                   help="the torso's largest lean by the hips, for its mass (0: not measured) [deg]")
+    p.add_argument("--groups", default=None, help="comma list of the plant groups to step (default all)")
+    p.add_argument("-o", "--output", metavar="FILE", help="write the identified plant here (TOML; --plant FILE)")
+    p.add_argument("--save-recording", metavar="FILE", help="write the raw experiments here (.npz)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON (the keys of --print-plant)")
+    p.set_defaults(handler="app.cli.identify:identify")
+
+
 def _robot(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("robot", help="a robot's configuration: draft it from the model, check it")
     rs = p.add_subparsers(dest="robot_command", required=True)
@@ -198,7 +217,7 @@ def _serve(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler="app.cli.serve:serve")
 
 
-COMMANDS = (_push_test, _limits, _envelope, _sweep, _tune, _serve, _virtual_robot, _robot, _bench)
+COMMANDS = (_push_test, _limits, _envelope, _sweep, _tune, _serve, _virtual_robot, _identify, _robot, _bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,19 +1,17 @@
 """The Dynamixel backend: the controller's joint targets on a real bus of servos.
 
-It talks through dynamixel-sdk's ``PortHandler``/``PacketHandler`` and its group
-sync read/write (never hand-built packets). Each tick: one sync write of goal
-positions (when armed) and one sync read of present velocity and position
-(fast sync read where every servo supports it), and one read of the IMU.
+It talks through dynamixel-sdk's ``PortHandler``/``PacketHandler`` and its group sync
+read/write (never hand-built packets). Each tick: :meth:`~DynamixelBackend.sense` reads (one
+sync read of present current, velocity and position, fast where every servo supports it, and
+one read of the IMU), the controller computes, and :meth:`~DynamixelBackend.step` writes one
+sync write of goal positions (when armed).
 
-Safety:
-* Torque goes on only in :meth:`DynamixelBackend.arm`; the backend starts disarmed.
-* ``read_only``: read everything, write nothing (not even torque).
-* :meth:`stop` (e-stop), :meth:`close` and any unhandled error: torque off.
-* A watchdog: a tick later than the period plus a margin holds the pose (or
-  turns torque off, as configured) instead of sending a target computed late.
-* Communication errors are retried and counted; after ``max_failed_cycles``
-  consecutive failed cycles the backend stops safely with a clear error.
-* Servo hardware error bits (overload, overheating, voltage) are read and surfaced.
+Safety: torque goes on only in :meth:`DynamixelBackend.arm` (the backend starts disarmed);
+``read_only`` writes nothing, not even torque; :meth:`stop` (e-stop), :meth:`close` and any
+unhandled error turn torque off; a tick later than the period plus a margin holds the pose (or
+turns torque off) instead of sending a target computed late; failed cycles are retried and
+counted, and ``max_failed_cycles`` in a row stop safely with a clear error; servo hardware
+error bits (overload, overheating, voltage) are read and surfaced.
 """
 
 from __future__ import annotations
@@ -32,7 +30,14 @@ import numpy as np
 
 from backends.base import Backend, BackendError
 from backends.dynamixel.config import DynamixelConfig, ImuField, dynamixel_config
-from backends.dynamixel.control_table import describe_hardware_error, rad_to_ticks, signed, ticks_to_rad
+from backends.dynamixel.control_table import (
+    CURRENT_UNIT_A,
+    TORQUE_PER_AMP_NM,
+    describe_hardware_error,
+    rad_to_ticks,
+    signed,
+    ticks_to_rad,
+)
 from backends.dynamixel.ports import FIRST_ANSWER_S, PTY_LATENCY_TIMER_MS, PTY_SETUP_PATIENCE_S, is_pseudo_terminal
 from controller.config import RobotConfig
 from controller.errors import PushlabError, SafetyError
@@ -62,10 +67,6 @@ def _bus_errors(fn: _F) -> _F:
     return wrapper  # type: ignore[return-value]
 
 log = logging.getLogger("pushlab.dynamixel")
-
-CURRENT_UNIT_A = 0.00269
-"""X-series Present Current unit [A per LSB] (2.69 mA)."""
-
 
 def _sdk() -> ModuleType:
     try:
@@ -223,8 +224,7 @@ class DynamixelBackend(Backend):
         self._goal_item = ct.item("goal_position")
         self._protocol2 = self.dx.protocol == 2.0
         self._cur_item = ct.items.get("present_current")
-        self.present_current_A = np.zeros(len(self._servos))
-        """Per servo, the last present current [A] (read when ``read_current`` is set; X-series)."""
+        self.present_current_A = np.zeros(len(self._servos))  # per servo [A], with read_current (X-series)
         if self._protocol2:
             start = self._vel_item.address if self.dx.read_velocity else self._pos_item.address
             if self.dx.read_current and self._cur_item is not None:
@@ -340,6 +340,24 @@ class DynamixelBackend(Backend):
         self._closed = True
         with contextlib.suppress(Exception):  # closing a vanished port
             self.port.closePort()
+
+    def present_torque_Nm(self) -> np.ndarray:
+        """Each joint's torque from its servo's last present current [N*m] (NaN: not read)."""
+        out = np.full(len(self.joint_names), np.nan)
+        if self.dx.read_current and self._cur_item is not None:
+            out[self._order] = self.present_current_A * TORQUE_PER_AMP_NM
+        return out
+
+    @_bus_errors
+    def time_single_reads(self, n: int) -> list[float]:
+        """``n`` reads of the first servo's present position, each timed [s]: the bus's round trip."""
+        s, out = self._servos[0], []
+        read = self.ph.read4ByteTxRx if self._pos_item.size == 4 else self.ph.read2ByteTxRx
+        for _ in range(n):
+            t0 = time.perf_counter()
+            if read(self.port, s.id, self._pos_item.address)[1] == 0:
+                out.append(time.perf_counter() - t0)
+        return out
 
     def status(self) -> dict:
         out = {"armed": self.armed, "read_only": self.read_only, "port": self.dx.port,

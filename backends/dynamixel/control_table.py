@@ -65,11 +65,17 @@ class ControlTable:
         return self.rpm_per_tick * 2.0 * math.pi / 60.0
 
 
+CURRENT_UNIT_A = 0.00269
+"""X-series Present Current unit [A per LSB] (2.69 mA)."""
+TORQUE_PER_AMP_NM = 1.0
+"""Torque per ampere of an X-series servo near its rated point [N*m/A] (XM430-W350 at 12 V:
+about 1.0; the e-manual's performance graph). Both sides of the virtual bus use it."""
+
 _X_ITEMS = {
     "model_number": Item(0, 2), "return_delay_time": Item(9, 1), "operating_mode": Item(11, 1),
     "torque_enable": Item(64, 1), "hardware_error_status": Item(70, 1), "position_d_gain": Item(80, 2),
     "position_i_gain": Item(82, 2), "position_p_gain": Item(84, 2), "goal_position": Item(116, 4),
-    "present_current": Item(126, 2), "present_velocity": Item(128, 4), "present_position": Item(132, 4),
+    "realtime_tick": Item(120, 2), "present_current": Item(126, 2), "present_velocity": Item(128, 4), "present_position": Item(132, 4),
     "present_input_voltage": Item(144, 2), "present_temperature": Item(146, 1),
 }
 _P1_MX_ITEMS = {

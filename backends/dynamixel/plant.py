@@ -14,6 +14,7 @@ yaw joints, the head) is a group of its own. A servo value is the group's for ea
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -300,3 +301,29 @@ def rotated(quat: np.ndarray, mount: np.ndarray) -> np.ndarray:
     out = np.empty(4)
     mujoco.mju_mulQuat(out, quat, mount)
     return out
+
+
+def plant_to_toml(plant: Plant) -> str:
+    """A plant file (:func:`load_plant` reads it back); a value JSON writes as null (an
+    unlimited torque, an unknown torso mass) is left out: the model's own value stands."""
+
+    def value(v: Any) -> str:
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return repr(float(v)) if isinstance(v, float) else str(v)
+
+    def table(name: str, t: dict) -> list[str]:
+        out = [f"[{name}]"]
+        out += [f"{k} = {value(v)}" for k, v in t.items() if v is not None and not isinstance(v, dict)]
+        for k, v in t.items():
+            if isinstance(v, dict):
+                out += ["", *table(f"{name}.{json.dumps(k) if '.' in k else k}", v)]
+        return out
+
+    data = plant.to_dict()
+    lines = [f"# pushlab plant: {plant.source}", f"source = {value(data.pop('source'))}"]
+    for section, t in data.items():
+        lines += ["", *table(section, t)]
+    return "\n".join(lines) + "\n"

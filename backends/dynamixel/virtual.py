@@ -33,7 +33,7 @@ import numpy as np
 
 from backends.base import GroundTruth, PushRequest
 from backends.dynamixel.config import DynamixelConfig, ImuConfig, ServoConfig, dynamixel_config
-from backends.dynamixel.control_table import rad_to_ticks, ticks_to_rad
+from backends.dynamixel.control_table import CURRENT_UNIT_A, TORQUE_PER_AMP_NM, rad_to_ticks, ticks_to_rad
 from backends.dynamixel.plant import (
     Plant,
     apply_to_model,
@@ -331,15 +331,16 @@ class VirtualRobot:
 
     def _write_registers(self) -> None:
         obs = self._obs
+        tick = struct.pack("<H", int(obs.time * 1000.0) % 32768)  # Realtime Tick: the servo's clock [ms]
         for k, ((s, dev), j) in enumerate(zip(self.servos.values(), self._servo_joint.tolist(), strict=True)):
             sign = float(self._sign[k])
             reading = sign * float(obs.q[j]) + float(self._zero[k])
             dev.mem[132:136] = struct.pack("<i", rad_to_ticks(reading, s.model, s.direction, s.offset))
+            dev.mem[120:122] = tick
             vel = s.direction * sign * obs.qd[j] / s.model.rad_s_per_tick
             dev.mem[128:132] = struct.pack("<i", int(round(vel)))
             force = float(self.sim.data.actuator_force[self._act[j]]) if self._armed_once else 0.0
-            # Torque -> current through a torque constant of about 1 N*m/A (XM430-W350: 1.0 at 12 V).
-            current = sign * force / 1.0 / 0.00269
+            current = sign * force / TORQUE_PER_AMP_NM / CURRENT_UNIT_A
             dev.mem[126:128] = struct.pack("<h", int(max(-32768, min(32767, round(s.direction * current)))))
         if self.imu is not None:
             cfg, dev = self.imu

@@ -1,0 +1,79 @@
+"""``pushlab identify``: the experiments on the bus, then the fit (:mod:`app.lab.identify`)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from app.cli.args import robot_from_args
+from app.lab.identify import Excitation, Experimenter, IdentifyError
+from app.lab.identify_fit import Replay, fit
+from backends.dynamixel.backend import DynamixelBackend
+from backends.dynamixel.config import dynamixel_config
+from backends.dynamixel.plant import nominal_plant, plant_to_toml
+from controller.errors import UsageError
+from controller.model import RobotModel
+
+
+def identify(args: argparse.Namespace) -> int:
+    config = robot_from_args(args)
+    if not args.arm:
+        raise UsageError("identify moves the robot: stand it on its feet, free to move, with a hand near it, "
+                         "and pass --arm (torque goes on; a fall or a servo at its torque limit turns it off)")
+    log = (lambda s: print(s, file=sys.stderr, flush=True)) if args.json else (lambda s: print(s, flush=True))
+    rm = RobotModel(config)
+    nominal = nominal_plant(config, rm.model)
+    groups = None
+    if args.groups:
+        groups = [g.strip() for g in args.groups.split(",") if g.strip()]
+        unknown = [g for g in groups if g not in nominal.servo]
+        if unknown:
+            raise UsageError(f"--groups: no plant group {', '.join(unknown)}; groups: {', '.join(nominal.servo)}")
+    dx = dataclasses.replace(dynamixel_config(config, port=args.port), read_current=True)
+    ex = Excitation(step_deg=args.step_deg, lean_deg=args.lean_deg)
+    backend = DynamixelBackend(config, dx)
+    try:
+        backend.reset()
+        backend.arm()
+        experimenter = Experimenter(backend, config, rm, ex, log=log, dry_run=Replay(config, nominal).dry_run)
+        recording = experimenter.everything(groups, lean=args.lean_deg > 0)
+    except IdentifyError as exc:
+        print(f"pushlab identify: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        backend.close()  # torque off
+    if args.save_recording:
+        arrays = {f"{name}/{k}": v for name, tr in recording.traces.items()
+                  for k, v in vars(tr).items() if isinstance(v, np.ndarray)}
+        np.savez_compressed(args.save_recording, **arrays)  # type: ignore[arg-type]
+    result = fit(recording, config, baudrate=dx.baudrate, log=log)
+    if args.output:
+        Path(args.output).write_text(plant_to_toml(result.plant))
+        log(f"identify: wrote {args.output}")
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2))
+        return 0
+    print(f"\n{'group':24s} {'stiffness N*m/rad':>18s} {'x model':>8s} {'backlash deg':>13s}"
+          f" {'eff. damping':>13s} {'replay error deg':>17s}")
+    for g, s in result.plant.servo.items():
+        e = result.errors.get(f"step {g}")
+        if e is None:
+            print(f"{g:24s} {'(not stepped)':>18s}")
+            continue
+        k0 = nominal.servo[g].stiffness_Nm_per_rad
+        print(f"{g:24s} {s.stiffness_Nm_per_rad:18.3f} {s.stiffness_Nm_per_rad / k0:8.2f} "
+              f"{math.degrees(s.backlash_rad):13.2f} {e['effective_damping_Nms_per_rad']:13.4f} "
+              f"{e['rms_error_deg']:17.3f}")
+    p = result.plant
+    if "torso.mass_kg" in result.identified and p.torso_mass_kg and nominal.torso_mass_kg:
+        print(f"torso mass {p.torso_mass_kg:.3f} kg ({p.torso_mass_kg / nominal.torso_mass_kg:.2f} of the model's)")
+    print("gyro bias " + ", ".join(f"{math.degrees(v):+.3f}" for v in p.gyro_bias_rad_s) + " deg/s; "
+          f"bus response {1e3 * p.response_delay_s:.2f} ms")
+    print("not identified (the model's values stand): " + ", ".join(result.not_identified))
+    return 0

@@ -1,0 +1,352 @@
+"""``pushlab identify``: what the robot on the wire is, measured through the real backend path.
+
+The robot stands, armed, on its feet; the experiments move it a little, one joint group at a
+time, through :class:`~backends.dynamixel.backend.DynamixelBackend` at the control rate
+(read, then write, as the live loop does), and record every reading and every goal sent:
+
+* ``still``: the nominal pose held (the gyro's zero-rate bias);
+* ``bus``: timed single reads of one servo (the bus's response time);
+* ``step <group>``: for each plant group (:func:`backends.dynamixel.plant.group_of_joint`),
+  steps of ``step_deg`` either way on its joints (their servos' stiffness and damping);
+* ``lean``: the torso leaned through five angles by the hip pitch joints, each held with a
+  small dither so that the gears' friction averages out (the torso's mass, from the hip
+  torques the servos' present current reports).
+
+Safety: nothing moves unless the caller confirms the robot stands free (``armed``); every goal
+is the nominal pose plus at most ``lean_deg`` inside the joint limits; a fall (the IMU tilted
+past ``tilt_limit_deg`` from where it started) or a servo past ``torque_fraction`` of its torque
+limit stops the experiment and turns the torque off. :mod:`app.lab.identify_fit` fits the
+simulation's plant to the recording.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from backends.dynamixel.backend import DynamixelBackend
+from backends.dynamixel.plant import group_of_joint
+from controller.config import RobotConfig
+from controller.errors import SafetyError
+from controller.model import RobotModel
+from controller.types import Command, Observation
+
+
+class IdentifyError(RuntimeError):
+    """An experiment stopped: the robot fell, a servo reached its torque limit, the bus failed."""
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """How far and how long the experiments move the robot."""
+
+    step_deg: float = 4.0
+    """Each group's step either way [deg]."""
+    hold_s: float = 0.4
+    """How long each step is held [s]."""
+    ramp_s: float = 0.05
+    """Each step's ramp [s]."""
+    lean_deg: float = 8.0
+    """The torso's largest lean by the hip pitch joints [deg]."""
+    lean_hold_s: float = 1.0
+    dither_deg: float = 1.0
+    """The dither on each lean, at ``dither_hz``, averaging out the gears' friction [deg]."""
+    dither_hz: float = 3.0
+    still_s: float = 2.0
+    tilt_limit_deg: float = 20.0
+    torque_fraction: float = 0.9
+    limit_margin_deg: float = 2.0
+    """Goals stay this far inside each joint's range [deg]."""
+
+
+@dataclass
+class Trace:
+    """One experiment as the host saw it: at each tick, the reading and the goals sent after it."""
+
+    name: str
+    group: str | None
+    t: np.ndarray
+    """When each reading was taken, from the experiment's start [s]."""
+    goal: np.ndarray
+    """(n, joints): the goals sent after each reading [rad]."""
+    q: np.ndarray
+    """(n, joints): the joints' readings [rad]."""
+    torque: np.ndarray
+    """(n, joints): present current times the servo's torque constant [N*m] (NaN: not read)."""
+    gyro: np.ndarray
+    quat: np.ndarray
+    marks: list[tuple[float, float]] = field(default_factory=list)
+    """(start, end) [s] of the windows an experiment averages over (the lean's levels)."""
+    amplitude: float = 0.0
+    """A step experiment's step [rad]; the robot stands still for its first ``hold_s``."""
+
+
+@dataclass
+class Recording:
+    """Every experiment of one identification run, and what the bus timing gave."""
+
+    robot: str
+    traces: dict[str, Trace]
+    round_trip_s: list[float]
+    control_period_s: float
+    excitation: Excitation
+
+
+def _tilt(quat: np.ndarray) -> np.ndarray:
+    """The IMU's z axis in the world (its third rotation-matrix column) from a wxyz quaternion."""
+    w, x, y, z = quat
+    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+
+
+class Experimenter:
+    """Runs the experiments on an armed backend (see the module's docstring)."""
+
+    def __init__(self, backend: DynamixelBackend, config: RobotConfig, rm: RobotModel,
+                 excitation: Excitation | None = None, *, log: Callable[[str], None] = print,
+                 dry_run: Callable[[Trace], str | None] | None = None) -> None:
+        if not backend.armed:
+            raise SafetyError("identify: the servos are not armed (torque off); arm them with the robot "
+                              "standing on its feet and free to move")
+        if backend.read_only:
+            raise SafetyError("identify: the backend is read-only; identification moves the robot")
+        self.backend = backend
+        self.config = config
+        self.rm = rm
+        self.ex = excitation or Excitation()
+        self.log = log
+        self.dry_run = dry_run
+        """Simulates a planned experiment first: what would go wrong on the robot, or None."""
+        self.period = config.control_period_s
+        margin = math.radians(self.ex.limit_margin_deg)
+        self.lo = rm.q_min + margin
+        self.hi = rm.q_max - margin
+        self.q_nominal = np.clip(rm.q_nominal, self.lo, self.hi)
+        self._up0: np.ndarray | None = None
+        self._torque_limit = self._torque_limits()
+        self._over = np.zeros(rm.n_joints, dtype=int)
+        first = backend.dx.servos[0].model
+        self._tick_item = first.items.get("realtime_tick") if backend.dx.protocol == 2.0 else None
+        self._tick = (0, 0.0, 0.0)  # the last tick read, the host's time then, the trace's time then
+
+    def _torque_limits(self) -> np.ndarray:
+        m = self.rm.model
+        acts = self.rm.actuator_ids
+        limited = m.actuator_forcelimited[acts].astype(bool)
+        rng = np.max(np.abs(m.actuator_forcerange[acts]), axis=1)
+        return np.where(limited & (rng > 0), rng, np.inf)
+
+    # -- one experiment ----------------------------------------------------------------------------
+
+    def run(self, name: str, plan: Callable[[float], np.ndarray], seconds: float, group: str | None = None,
+            marks: list[tuple[float, float]] | None = None) -> Trace:
+        """Read, send ``plan(t)`` (clipped to the joint ranges), at the control rate, for ``seconds``."""
+        n = int(round(seconds / self.period))
+        J = self.rm.n_joints
+        t = np.empty(n)
+        goal, q, torque = np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
+        gyro, quat = np.empty((n, 3)), np.empty((n, 4))
+        start = time.perf_counter()
+        try:
+            for k in range(n):
+                delay = start + k * self.period - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                obs = self.backend.sense()
+                now = self._servo_time(time.perf_counter() - start, k == 0)
+                self._check(obs, name)
+                g = np.clip(plan(now), self.lo, self.hi)
+                self.backend.step(Command(g))
+                t[k], goal[k], q[k] = now, g, obs.q
+                torque[k] = self.backend.present_torque_Nm()
+                gyro[k], quat[k] = obs.gyro, obs.imu_quat
+        except BaseException:
+            self.backend.disarm()
+            raise
+        return Trace(name=name, group=group, t=t, goal=goal, q=q, torque=torque, gyro=gyro, quat=quat,
+                     marks=marks or [])
+
+    def _servo_time(self, host_s: float, first: bool) -> float:
+        """When the reading was taken on the servos' own clock (their Realtime Tick, ms), from the
+        experiment's start [s]; the host's clock where a servo has none or the read fails. A
+        servo's clock is the robot's: a host that falls behind does not stretch the trace."""
+        item = self._tick_item
+        if item is None:
+            return host_s
+        be = self.backend
+        value, result, _ = be.ph.read2ByteTxRx(be.port, be.dx.servos[0].id, item.address)
+        if first:
+            self._tick = (value, host_s, 0.0)
+            return 0.0
+        last_value, last_host, last_t = self._tick
+        if result != 0:
+            t = last_t + host_s - last_host
+        else:
+            t = last_t + ((value - last_value) % 32768) / 1000.0
+            last_value = value
+        self._tick = (last_value, host_s, t)
+        return t
+
+    def _check(self, obs: Observation, name: str) -> None:
+        up = _tilt(obs.imu_quat)
+        if self._up0 is None:
+            self._up0 = up
+        angle = math.degrees(math.acos(float(np.clip(up @ self._up0, -1.0, 1.0))))
+        if angle > self.ex.tilt_limit_deg:
+            self.backend.disarm()
+            raise IdentifyError(f"identify: {name}: the robot tilted {angle:.0f} deg (limit "
+                                f"{self.ex.tilt_limit_deg:g}): it fell or is falling; torque off")
+        tau = np.abs(self.backend.present_torque_Nm())
+        over = np.nan_to_num(tau) > self.ex.torque_fraction * self._torque_limit
+        self._over = np.where(over, self._over + 1, 0)
+        if self._over.max() > 2:  # three ticks in a row: held there, not a step's first kick
+            k = int(np.argmax(self._over))
+            self.backend.disarm()
+            raise IdentifyError(f"identify: {name}: {self.config.joints[k]} at {tau[k]:.2f} N*m, over "
+                                f"{self.ex.torque_fraction:.0%} of its limit for three ticks; torque off")
+
+    # -- the experiments -----------------------------------------------------------------------------
+
+    def to_nominal(self, seconds: float = 1.0) -> Trace:
+        """From where the robot stands to the nominal pose, smoothly."""
+        q0 = self.backend.sense().q.copy()
+        target = self.q_nominal
+
+        def plan(t: float) -> np.ndarray:
+            s = min(1.0, t / seconds)
+            s = s * s * (3 - 2 * s)
+            return q0 + s * (target - q0)
+
+        return self.run("to nominal", plan, seconds + 0.5)
+
+    def still(self) -> Trace:
+        return self.run("still", lambda t: self.q_nominal, self.ex.still_s)
+
+    def group_joints(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Plant group -> (its joints' indices, the sign each moves with: a gain group's own)."""
+        groups = group_of_joint(self.config)
+        signs = {j: s for g in self.config.groups for j, s in zip(g.joints, g.signs, strict=True)}
+        out: dict[str, tuple[list[int], list[float]]] = {}
+        for k, name in enumerate(self.config.joints):
+            idx, sg = out.setdefault(groups[name], ([], []))
+            idx.append(k)
+            sg.append(float(signs.get(name, 1.0)))
+        return {g: (np.array(i), np.array(s)) for g, (i, s) in out.items()}
+
+    def step_levels(self, joints: np.ndarray) -> list[tuple[float, ...]]:
+        """The step sequences to try for a group, in order: both ways, then one way or the other.
+        Each step is ``step_deg`` or less: at most 0.4 of the servos' torque limit at the model's
+        stiffness, so that a stiffer servo than modelled still stays clear of its limit."""
+        m = self.rm.model
+        kp = m.actuator_gainprm[self.rm.actuator_ids[joints], 0]
+        room = float(np.min(0.4 * self._torque_limit[joints] / np.maximum(kp, 1e-9)))
+        d = min(math.radians(self.ex.step_deg), room)
+        return [(0.0, d, 0.0, -d, 0.0), (0.0, d, 0.0, 0.5 * d, 0.0), (0.0, -d, 0.0, -0.5 * d, 0.0)]
+
+    def step_candidates(self, joints: np.ndarray) -> list[tuple[tuple[float, ...], float]]:
+        """(levels, ramp [s]) to try in order: sharp steps both ways (the most to fit a servo's
+        response to), the same ramped (a leg's servos kicked at once can tip the robot off its
+        feet), then ramped one way or the other."""
+        both, *one_way = self.step_levels(joints)
+        return [(both, 0.0), (both, self.ex.ramp_s), *((levels, self.ex.ramp_s) for levels in one_way)]
+
+    def step_plan(self, joints: np.ndarray, signs: np.ndarray, levels: tuple[float, ...],
+                  ramp: float = 0.0) -> Callable[[float], np.ndarray]:
+        hold = self.ex.hold_s
+
+        def plan(t: float) -> np.ndarray:
+            k = min(int(t / hold), len(levels) - 1)
+            s = min(1.0, (t - k * hold) / ramp) if ramp > 0 else 1.0
+            prev = levels[k - 1] if k else levels[0]
+            u = prev + (levels[k] - prev) * s * s * (3 - 2 * s)
+            g = self.q_nominal.copy()
+            g[joints] += signs * u
+            return g
+
+        return plan
+
+    def step(self, group: str, joints: np.ndarray, signs: np.ndarray) -> Trace | None:
+        """Steps on the group's joints, ``hold_s`` each: the first of :meth:`step_candidates` that
+        the dry run (when given) finds safe, or None when none is."""
+        for levels, ramp in self.step_candidates(joints):
+            plan = self.step_plan(joints, signs, levels, ramp)
+            seconds = self.ex.hold_s * len(levels)
+            if self.dry_run is not None:
+                n = int(round(seconds / self.period))
+                t = np.arange(n) * self.period
+                goal = np.array([np.clip(plan(x), self.lo, self.hi) for x in t])
+                trial = Trace(name=f"step {group}", group=group, t=t, goal=goal, q=goal, torque=goal,
+                              gyro=np.zeros((n, 3)), quat=np.zeros((n, 4)), amplitude=abs(levels[1]))
+                problem = self.dry_run(trial)
+                if problem:
+                    self.log(f"identify: step {group} {levels[1]:+.3f} rad{' ramped' if ramp else ''}: "
+                             f"{problem} in the dry run")
+                    continue
+            trace = self.run(f"step {group}", plan, seconds, group=group)
+            trace.amplitude = abs(levels[1])
+            return trace
+        return None
+
+    def lean(self, joints: np.ndarray, signs: np.ndarray) -> Trace:
+        """The torso leaned to -1, -1/2, 0, 1/2, 1 of ``lean_deg`` by the hip pitch joints, each
+        held ``lean_hold_s`` with the dither on; ``marks`` are the windows of whole dither
+        periods at the end of each level."""
+        lean = math.radians(self.ex.lean_deg)
+        dither = math.radians(self.ex.dither_deg)
+        levels = [lean * f for f in (-1.0, -0.5, 0.0, 0.5, 1.0)]
+        hold, hz = self.ex.lean_hold_s, self.ex.dither_hz
+        settle = 0.3  # the move to a level, then whole dither periods
+        periods = max(1, int((hold - settle) * hz))
+        marks = [(k * hold + hold - periods / hz, (k + 1) * hold) for k in range(len(levels))]
+
+        path = [*levels, 0.0]  # and back upright, smoothly, without the dither
+
+        def plan(t: float) -> np.ndarray:
+            k = min(int(t / hold), len(path) - 1)
+            local = t - k * hold
+            prev = path[k - 1] if k else 0.0
+            s = min(1.0, local / settle)
+            u = prev + (path[k] - prev) * s * s * (3 - 2 * s)
+            if local >= settle and k < len(levels):
+                u += dither * math.sin(2 * math.pi * hz * (local - settle))
+            g = self.q_nominal.copy()
+            g[joints] += signs * u
+            return g
+
+        return self.run("lean", plan, hold * len(levels) + settle + 0.2, group="lean", marks=marks)
+
+    def everything(self, groups: list[str] | None = None, *, lean: bool = True) -> Recording:
+        """Every experiment, in a safe order: to the nominal pose, still, bus timing, the steps, the lean."""
+        traces: dict[str, Trace] = {}
+        self.to_nominal()
+        self.log("identify: still")
+        traces["still"] = self.still()
+        self.log("identify: bus timing")
+        round_trip = self.backend.time_single_reads(100)
+        by_group = self.group_joints()
+        for g in groups or list(by_group):
+            joints, signs = by_group[g]
+            self.log(f"identify: step {g}")
+            trace = self.step(g, joints, signs)
+            if trace is None:
+                self.log(f"identify: {g} skipped: no step of it is safe in the dry run")
+            else:
+                traces[f"step {g}"] = trace
+        hips = self.hip_pitch() if lean else None
+        if hips is not None:
+            self.log("identify: lean")
+            traces["lean"] = self.lean(*hips)
+        self.run("back to nominal", lambda t: self.q_nominal, 0.5)
+        return Recording(robot=self.config.name, traces=traces, round_trip_s=round_trip,
+                         control_period_s=self.period, excitation=self.ex)
+
+    def hip_pitch(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The joints that lean the torso forward and back: the ``sagittal.hip`` group's."""
+        for g in self.config.groups:
+            if g.key == "sagittal.hip":
+                idx = np.array([self.config.joints.index(j) for j in g.joints])
+                return idx, np.array([float(s) for s in g.signs])
+        return None

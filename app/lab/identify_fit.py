@@ -1,0 +1,386 @@
+"""The simulation's plant fitted to an identification recording (:mod:`app.lab.identify`).
+
+What each number comes from:
+
+* a group's servo stiffness and its gears' backlash: its step experiment's present current,
+  which a position servo makes proportional to (goal - position) less half its play in the
+  direction it last moved (a linear least squares over the readings whose goal has been in
+  effect for two ticks, so that the bus's timing drops out); without current, the stiffness
+  is fitted to the step's trajectory instead;
+* an effective damping per group: the step's joint trajectories (relative to where they stood
+  before the step, so that zero offsets drop out) against a replay in the robot's MuJoCo model
+  (the same goals at the same times, from the same standing start, each applied the measured
+  goal-to-servo latency after the reading it followed), by Levenberg-Marquardt. The replay has
+  no Coulomb friction or backlash, so this damping lumps them in (1-3x the plant's on the
+  virtual robot): it is reported with its replay error, and the plant keeps the model's;
+* the torso's mass: how the hip pitch torque (present current) changes with the lean, against
+  the same in the replay at two masses (the torque is affine in the mass); differences between
+  levels cancel the gears' friction, the backlash and a CoM offset;
+* the gyro's bias: its mean while the robot stood still; the bus's response delay: the median
+  single-read round trip less the bytes' time at the baud rate.
+
+Not identified here (the plant keeps the model's values, and the result lists them): damping,
+Coulomb friction, deadband, torque limits, IMU tilt and latency (coupled to the joints' zero
+offsets: calibration's), joint zero offsets and reversed joints, the torso's CoM offset.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import mujoco
+import numpy as np
+
+from app.lab.identify import Recording, Trace
+from backends.dynamixel.plant import Plant, ServoPlant, group_of_joint, nominal_plant
+from controller.config import RobotConfig
+from controller.model import RobotModel, load_mj_model
+
+NOT_IDENTIFIED = ("servo.*.damping_Nms_per_rad", "servo.*.friction_Nm", "servo.*.deadband_rad", "servo.*.torque_limit_Nm",
+                  "imu.tilt_bias_rad", "imu.noise_scale", "imu.latency_s", "joints", "torso.com_offset_m")
+FACTOR_BOUNDS = (0.3, 3.0)
+"""Each fitted factor stays within these multiples of the model's value."""
+
+
+class Replay:
+    """The robot's model at a plant estimate, replaying a trace's goals from a standing start."""
+
+    def __init__(self, config: RobotConfig, plant: Plant) -> None:
+        self.config = config
+        self.model = load_mj_model(config)
+        self.rm = RobotModel(config, self.model)
+        self.data = mujoco.MjData(self.model)
+        self.groups = group_of_joint(config)
+        self._robot_bodies = frozenset(int(b) for b in self.rm.robot_bodies)
+        self._torso = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, config.push_body)
+        self._mass0 = float(self.model.body_mass[self._torso]) if self._torso >= 0 else None
+        self._inertia0 = self.model.body_inertia[self._torso].copy() if self._torso >= 0 else None
+        self.plant = plant
+        self.latency_s = 0.0
+        """From a reading to the servos acting on the goal computed from it [s]."""
+        for g, s in plant.servo.items():
+            self.set_servo(g, s.stiffness_Nm_per_rad, s.damping_Nms_per_rad)
+        if plant.torso_mass_kg is not None:
+            self.set_torso_mass(plant.torso_mass_kg)
+
+    def joints_of(self, group: str) -> np.ndarray:
+        return np.array([k for k, j in enumerate(self.config.joints) if self.groups[j] == group])
+
+    def set_servo(self, group: str, stiffness: float, damping: float) -> None:
+        m, idx = self.model, self.joints_of(group)
+        acts, dofs = self.rm.actuator_ids[idx], self.rm.dof_adr[idx]
+        m.actuator_gainprm[acts, 0] = stiffness
+        m.actuator_biasprm[acts, 1] = -stiffness
+        m.dof_damping[dofs] = damping
+
+    def set_torso_mass(self, mass: float) -> None:
+        if self._torso < 0 or self._mass0 is None or self._inertia0 is None:
+            return
+        self.model.body_mass[self._torso] = mass
+        self.model.body_inertia[self._torso] = self._inertia0 * (mass / self._mass0)
+        mujoco.mj_setConst(self.model, self.data)
+
+    def _self_contacts(self) -> set[tuple[int, int]]:
+        m, d = self.model, self.data
+        robot = self._robot_bodies
+        out = set()
+        for c in d.contact[:d.ncon]:
+            b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
+            if b1 in robot and b2 in robot:
+                out.add((min(b1, b2), max(b1, b2)))
+        return out
+
+    def dry_run(self, trace: Trace, torque_fraction: float = 0.9) -> str | None:
+        """What would go wrong with the trace's goals on the robot, if the model is right: a
+        part of the robot touching another that did not while it stood, or a servo past
+        ``torque_fraction`` of its limit for more than two ticks, the robot tipping over (3 deg
+        more than twice the trace's step). None: nothing."""
+        m, rm = self.model, self.rm
+        acts = rm.actuator_ids
+        limited = m.actuator_forcelimited[acts].astype(bool)
+        limit = np.where(limited, np.max(np.abs(m.actuator_forcerange[acts]), axis=1), np.inf)
+        standing: set[tuple[int, int]] | None = None
+        over = np.zeros(len(acts), dtype=int)
+        tip = 2.0 * trace.amplitude + math.radians(3.0)  # twice what the step tilts it, and then some
+
+        def watch(k: int) -> str | None:
+            nonlocal standing
+            touching = self._self_contacts()
+            if standing is None:
+                standing = touching
+            new = touching - standing
+            if new:
+                a, b = next(iter(new))
+                return f"{mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, a)} touches {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)}"
+            up = self.data.xmat[self.rm.root_body].reshape(3, 3)[2, 2]
+            if up < math.cos(tip):
+                return f"the robot tips over {math.degrees(tip):.0f} deg"
+            over[:] = np.where(np.abs(self.data.actuator_force[acts]) > torque_fraction * limit, over + 1, 0)
+            if over.max() > 2:
+                j = int(np.argmax(over))
+                return f"{self.config.joints[j]} over {torque_fraction:.0%} of its torque limit"
+            return None
+
+        return self.run(trace, watch=watch)[2]
+
+    def run(self, trace: Trace, settle_s: float = 0.5, watch: Callable[[int], str | None] | None = None
+            ) -> tuple[np.ndarray, np.ndarray, str | None]:
+        """The joints' positions and actuator torques at the trace's reading times, each goal
+        applied from the reading it followed (the bus writes it within a physics step);
+        ``watch(k)`` after each reading stops the replay with what it returns, if anything."""
+        m, d, rm = self.model, self.data, self.rm
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = rm.standing_pose().qpos
+        acts, qadr = rm.actuator_ids, rm.qpos_adr
+        d.ctrl[acts] = trace.goal[0]
+        dt = m.opt.timestep
+        mujoco.mj_step(m, d, nstep=max(1, int(round(settle_s / dt))))
+        n = len(trace.t)
+        q, tau = np.empty((n, rm.n_joints)), np.empty((n, rm.n_joints))
+        steps_done = 0
+        for k in range(n):
+            for at in (trace.t[k], trace.t[k] + self.latency_s):  # the reading, then the goal it led to
+                due = int(round((at - trace.t[0]) / dt))
+                if due > steps_done:
+                    mujoco.mj_step(m, d, nstep=due - steps_done)
+                    steps_done = due
+                if at == trace.t[k]:
+                    q[k] = d.qpos[qadr]
+                    tau[k] = d.actuator_force[acts]
+                    if watch is not None:
+                        problem = watch(k)
+                        if problem:
+                            return q, tau, problem
+            d.ctrl[acts] = trace.goal[k]
+        return q, tau, None
+
+
+def levenberg_marquardt(residual: Callable[[np.ndarray], np.ndarray], p0: np.ndarray, lo: np.ndarray,
+                        hi: np.ndarray, iterations: int = 8, h: float = 0.02) -> tuple[np.ndarray, float]:
+    """Least squares of ``residual`` over ``p`` within [lo, hi] (forward-difference Jacobian)."""
+    p = np.clip(p0, lo, hi)
+    r = residual(p)
+    cost, lam = float(r @ r), 1e-2
+    for _ in range(iterations):
+        jac = np.column_stack([(residual(np.clip(p + h * e, lo, hi)) - r) / h for e in np.eye(len(p))])
+        a, g = jac.T @ jac, jac.T @ r
+        while True:
+            step = -np.linalg.solve(a + lam * np.diag(np.diag(a) + 1e-12), g)
+            trial = np.clip(p + step, lo, hi)
+            rt = residual(trial)
+            ct = float(rt @ rt)
+            if ct < cost:
+                p, r, cost, lam = trial, rt, ct, max(lam / 3, 1e-6)
+                break
+            lam *= 4
+            if lam > 1e4:
+                return p, cost
+        if np.max(np.abs(step)) < 5e-3:  # half a per cent
+            break
+    return p, cost
+
+
+@dataclass
+class Fit:
+    """What identification found: the plant, and how well each experiment's replay matched."""
+
+    plant: Plant
+    errors: dict[str, dict[str, float]]
+    """Per experiment: its fitted values and the replay's error."""
+    identified: list[str]
+    not_identified: tuple[str, ...] = NOT_IDENTIFIED
+
+    def to_dict(self) -> dict:
+        return {"plant": self.plant.to_dict(), "identified": self.identified,
+                "not_identified": list(self.not_identified), "fit": self.errors}
+
+
+def _relative(q: np.ndarray, t: np.ndarray, before_s: float) -> np.ndarray:
+    """Positions less their mean before the first step (``t < before_s``)."""
+    return q - q[t < before_s].mean(axis=0)
+
+
+def _moves(goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per reading: the direction the goal last moved (+1, -1; 0 before any move), and how many
+    readings ago it last changed (large before any change)."""
+    n = len(goal)
+    direction, since = np.zeros(n), np.full(n, 10**6)
+    last_dir, last_k = 0.0, -(10**6)
+    for k in range(1, n):
+        d = goal[k - 1] - (goal[k - 2] if k >= 2 else goal[0])
+        if abs(d) > 1e-9:
+            last_dir, last_k = float(np.sign(d)), k - 1
+        direction[k], since[k] = last_dir, k - last_k
+    return direction, since
+
+
+def stiffness_from_current(trace: Trace, idx: np.ndarray) -> tuple[float, float] | None:
+    """The servos' stiffness [N*m/rad] and backlash [rad] from their present current: a
+    position servo's torque is its stiffness times (goal - position), less half its gears'
+    play in the direction it last moved. Only readings with the goal unchanged for the two
+    before it count, so that when the bus delivered the goal does not matter. None without
+    current."""
+    rows, ys = [], []
+    for n, j in enumerate(idx):
+        tau = trace.torque[:, j]
+        if not np.all(np.isfinite(tau)):
+            return None
+        direction, since = _moves(trace.goal[:, j])
+        use = since >= 2
+        e = trace.goal[:-1, j] - trace.q[1:, j]  # the goal in effect at each reading: the one sent before it
+        use = use[1:]
+        one = np.zeros((use.sum(), len(idx)))
+        one[:, n] = 1.0
+        rows.append(np.column_stack([e[use], direction[1:][use], one]))
+        ys.append(tau[1:][use])
+    a, y = np.vstack(rows), np.concatenate(ys)
+    coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+    k = float(coef[0])
+    return (k, max(0.0, -2.0 * float(coef[1]) / k)) if k > 0 else None
+
+
+def goal_latency(rec: Recording, threshold_Nm: float = 0.2) -> float | None:
+    """From a goal sent to the servos acting on it [s]: at each step, the first reading whose
+    current moved by ``threshold_Nm``, less half a tick; the median over every step."""
+    out = []
+    for name, trace in rec.traces.items():
+        if not name.startswith("step ") or not np.all(np.isfinite(trace.torque)):
+            continue
+        changes = np.flatnonzero(np.any(np.abs(np.diff(trace.goal, axis=0)) > 1e-9, axis=1))  # sent after reading c
+        for c in changes:
+            moved = np.flatnonzero(np.any(np.abs(trace.torque[c + 1:c + 8] - trace.torque[c]) > threshold_Nm, axis=1))
+            if moved.size:
+                k = c + 1 + int(moved[0])
+                out.append(0.5 * (trace.t[k - 1] + trace.t[k]) - trace.t[c])
+    return float(np.median(out)) if out else None
+
+
+def fit_servos(rec: Recording, replay: Replay, log: Callable[[str], None] = lambda s: None
+               ) -> dict[str, dict[str, float]]:
+    """Each group's stiffness (from its current, else with the damping from its trajectory) and
+    damping (from its trajectory) from its step experiment (see the module's docstring)."""
+    nominal = replay.plant
+    hold = rec.excitation.hold_s
+    errors: dict[str, dict[str, float]] = {}
+    lo_f, hi_f = (math.log(b) for b in FACTOR_BOUNDS)
+    for name, trace in rec.traces.items():
+        g = trace.group
+        if not name.startswith("step ") or g is None:
+            continue
+        idx = replay.joints_of(g)
+        step = trace.amplitude
+        k0, d0 = nominal.servo[g].stiffness_Nm_per_rad, nominal.servo[g].damping_Nms_per_rad
+        wire = _relative(trace.q, trace.t, 0.9 * hold)[:, idx]
+        measured = stiffness_from_current(trace, idx)
+        fit_k, fit_d = measured is None, d0 > 0
+
+        def residual(p: np.ndarray, g: str = g, idx: np.ndarray = idx, wire: np.ndarray = wire,
+                     trace: Trace = trace, k0: float = k0, d0: float = d0, step: float = step,
+                     k_fixed: float | None = None if measured is None else measured[0],
+                     fit_d: bool = fit_d) -> np.ndarray:
+            k = k0 * math.exp(p[0]) if k_fixed is None else k_fixed
+            d = d0 * math.exp(p[-1]) if fit_d else d0
+            replay.set_servo(g, k, d)
+            q, _, _ = replay.run(trace)
+            return ((_relative(q, trace.t, 0.9 * hold)[:, idx] - wire) / step).ravel()
+
+        n = int(fit_k) + int(fit_d)
+        if n:
+            p, cost = levenberg_marquardt(residual, np.zeros(n), np.full(n, lo_f), np.full(n, hi_f))
+        else:
+            p = np.zeros(0)
+            r = residual(p)
+            cost = float(r @ r)
+        k = k0 * math.exp(p[0]) if fit_k else measured[0]  # type: ignore[index]
+        d = d0 * math.exp(p[-1]) if fit_d else d0
+        replay.set_servo(g, k, d)
+        rms = math.sqrt(cost / wire.size) * step
+        errors[name] = {"stiffness_Nm_per_rad": round(k, 4), "effective_damping_Nms_per_rad": round(d, 5),
+                        "rms_error_deg": round(math.degrees(rms), 4), "relative_error": round(rms / step, 4)}
+        if measured is not None:
+            errors[name]["backlash_rad"] = round(measured[1], 6)
+        log(f"identify: {name}: stiffness {k:.3g} N*m/rad ({k / k0:.2f} of the model's), effective damping "
+            f"{d:.3g} N*m*s/rad ({d / d0 if d0 else 1:.2f}), replay error {math.degrees(rms):.3f} deg rms")
+    return errors
+
+
+def fit_torso_mass(trace: Trace, replay: Replay, hips: np.ndarray, signs: np.ndarray) -> tuple[float, float] | None:
+    """The torso's mass [kg] and the fit's rms torque error [N*m] from the lean experiment, or
+    None without present current (see the module's docstring)."""
+    if not trace.marks or not np.all(np.isfinite(trace.torque[:, hips])) or replay.plant.torso_mass_kg is None:
+        return None
+
+    def levels(tau: np.ndarray) -> np.ndarray:
+        out = np.array([(tau[(trace.t >= a) & (trace.t < b)][:, hips] * signs).sum(axis=1).mean()
+                        for a, b in trace.marks])
+        return out - out.mean()
+
+    wire = levels(trace.torque)
+    m0 = replay.plant.torso_mass_kg
+    sims = []
+    for mass in (m0, 1.25 * m0):
+        replay.set_torso_mass(mass)
+        sims.append(levels(replay.run(trace)[1]))
+    slope = (sims[1] - sims[0]) / (0.25 * m0)
+    mass = m0 + float(slope @ (wire - sims[0]) / (slope @ slope))
+    replay.set_torso_mass(mass)
+    error = float(np.sqrt(np.mean((sims[0] + (mass - m0) * slope - wire) ** 2)))
+    return mass, error
+
+
+def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
+        log: Callable[[str], None] = lambda s: None) -> Fit:
+    """The plant the recording shows (see the module's docstring)."""
+    model = load_mj_model(config)
+    nominal = nominal_plant(config, model)
+    replay = Replay(config, nominal)
+    identified: list[str] = []
+    errors: dict[str, dict[str, float]] = {}
+    torso_mass = nominal.torso_mass_kg
+    lean = rec.traces.get("lean")
+    if lean is not None:
+        hips_names = next((g for g in config.groups if g.key == "sagittal.hip"), None)
+        if hips_names is not None:
+            hips = np.array([config.joints.index(j) for j in hips_names.joints])
+            found = fit_torso_mass(lean, replay, hips, np.array([float(s) for s in hips_names.signs]))
+            if found is not None:
+                torso_mass = found[0]
+                identified.append("torso.mass_kg")
+                errors["lean"] = {"torso_mass_kg": round(found[0], 4), "rms_error_Nm": round(found[1], 5)}
+                log(f"identify: torso mass {found[0]:.3f} kg ({found[0] / nominal.torso_mass_kg:.2f} of the "
+                    f"model's), error {found[1]:.4f} N*m rms" if nominal.torso_mass_kg else "")
+    latency = goal_latency(rec)
+    if latency is not None:
+        replay.latency_s = min(latency, 0.9 * rec.control_period_s)
+        errors["latency"] = {"goal_to_servo_s": round(latency, 5)}
+    errors.update(fit_servos(rec, replay, log=log))
+    servo = dict(nominal.servo)
+    for name, e in errors.items():
+        if name.startswith("step "):
+            g = name[5:]
+            # The damping fitted is an effective one: the replay has no Coulomb friction or
+            # backlash, and lumps them into it (1-3x the plant's, measured): reported, not kept.
+            servo[g] = replace(servo[g], stiffness_Nm_per_rad=e["stiffness_Nm_per_rad"],
+                               backlash_rad=e.get("backlash_rad", servo[g].backlash_rad))
+    if any(n.startswith("step ") for n in errors):
+        identified.append("servo.*.stiffness_Nm_per_rad")
+        if any("backlash_rad" in e for e in errors.values()):
+            identified.append("servo.*.backlash_rad")
+    gyro_bias = (0.0, 0.0, 0.0)
+    still = rec.traces.get("still")
+    if still is not None:
+        gyro_bias = tuple(float(v) for v in still.gyro.mean(axis=0))  # type: ignore[assignment]
+        identified.append("imu.gyro_bias_rad_s")
+        errors["still"] = {"gyro_std_rad_s": round(float(still.gyro.std(axis=0).max()), 6)}
+    delay = 0.0
+    if rec.round_trip_s:
+        wire_s = (14 + 15) * 10 / baudrate if baudrate else 0.0  # a 4-byte read's two packets
+        delay = max(0.0, float(np.median(rec.round_trip_s)) - wire_s)
+        identified.append("bus.response_delay_s")
+        errors["bus"] = {"round_trip_median_s": round(float(np.median(rec.round_trip_s)), 6),
+                         "round_trip_max_s": round(float(np.max(rec.round_trip_s)), 6)}
+    plant = Plant(servo={g: ServoPlant(**vars(s)) for g, s in servo.items()}, response_delay_s=delay,
+                  gyro_bias_rad_s=gyro_bias, torso_mass_kg=torso_mass, source=f"identified on {rec.robot}")
+    return Fit(plant=plant, errors=errors, identified=identified)
