@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from backends.dynamixel.backend import DynamixelBackend
+from backends.dynamixel.backend import DynamixelBackend, _sdk
+from backends.dynamixel.control_table import signed, ticks_to_rad
 from backends.dynamixel.plant import group_of_joint
 from controller.config import RobotConfig
 from controller.errors import SafetyError
@@ -80,7 +81,11 @@ class Trace:
     gyro: np.ndarray
     quat: np.ndarray
     marks: list[tuple[float, float]] = field(default_factory=list)
-    """(start, end) [s] of the windows an experiment averages over (the lean's levels)."""
+    """(start, end) [s] on the host's clock of the windows an experiment averages over (the lean's levels)."""
+    t_host: np.ndarray | None = None
+    """When each reading was taken on the host's clock, the clock the plan runs on [s]."""
+    held: np.ndarray | None = None
+    """(n, joints): the goal each servo held at the reading, read back [rad] (NaN: not read)."""
     amplitude: float = 0.0
     """A step experiment's step [rad]; the robot stands still for its first ``hold_s``."""
 
@@ -128,9 +133,17 @@ class Experimenter:
         self._up0: np.ndarray | None = None
         self._torque_limit = self._torque_limits()
         self._over = np.zeros(rm.n_joints, dtype=int)
-        first = backend.dx.servos[0].model
-        self._tick_item = first.items.get("realtime_tick") if backend.dx.protocol == 2.0 else None
+        ct = backend.dx.servos[0].model
+        self._goal_item = ct.item("goal_position")
+        self._tick_item = ct.items.get("realtime_tick")
         self._tick = (0, 0.0, 0.0)  # the last tick read, the host's time then, the trace's time then
+        self._servo_joint = [config.joints.index(s.joint) for s in backend.dx.servos]
+        self._held_read = None
+        if backend.dx.protocol == 2.0 and self._tick_item is not None and self._goal_item.size == 4:
+            # One sync read of Goal Position and Realtime Tick (116-121, X series) after each reading.
+            self._held_read = _sdk().GroupSyncRead(backend.port, backend.ph, self._goal_item.address, 6)
+            for sv in backend.dx.servos:
+                self._held_read.addParam(sv.id)
 
     def _torque_limits(self) -> np.ndarray:
         m = self.rm.model
@@ -146,8 +159,8 @@ class Experimenter:
         """Read, send ``plan(t)`` (clipped to the joint ranges), at the control rate, for ``seconds``."""
         n = int(round(seconds / self.period))
         J = self.rm.n_joints
-        t = np.empty(n)
-        goal, q, torque = np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
+        t, host = np.empty(n), np.empty(n)
+        goal, q, torque, held = np.empty((n, J)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
         gyro, quat = np.empty((n, 3)), np.empty((n, 4))
         start = time.perf_counter()
         try:
@@ -156,7 +169,8 @@ class Experimenter:
                 if delay > 0:
                     time.sleep(delay)
                 obs = self.backend.sense()
-                now = self._servo_time(time.perf_counter() - start, k == 0)
+                host[k] = time.perf_counter() - start
+                now, held[k] = self._servo_side(host[k], k == 0)
                 self._check(obs, name)
                 g = np.clip(plan(now), self.lo, self.hi)
                 self.backend.step(Command(g))
@@ -167,28 +181,40 @@ class Experimenter:
             self.backend.disarm()
             raise
         return Trace(name=name, group=group, t=t, goal=goal, q=q, torque=torque, gyro=gyro, quat=quat,
-                     marks=marks or [])
+                     marks=marks or [], held=held, t_host=host)
 
-    def _servo_time(self, host_s: float, first: bool) -> float:
-        """When the reading was taken on the servos' own clock (their Realtime Tick, ms), from the
-        experiment's start [s]; the host's clock where a servo has none or the read fails. A
-        servo's clock is the robot's: a host that falls behind does not stretch the trace."""
-        item = self._tick_item
-        if item is None:
-            return host_s
-        be = self.backend
-        value, result, _ = be.ph.read2ByteTxRx(be.port, be.dx.servos[0].id, item.address)
+    def _servo_side(self, host_s: float, first: bool) -> tuple[float, np.ndarray]:
+        """What the servos say about the reading just taken: when it was on their own clock (the
+        first servo's Realtime Tick, from the experiment's start [s]; the host's clock where
+        there is none or the read fails), and the goal each servo holds [rad] (NaN: not read).
+        A servo's clock is the robot's, so a host that falls behind does not stretch the trace;
+        the goal it holds is the one it acts on, whenever the bus delivered it."""
+        held = np.full(self.rm.n_joints, np.nan)
+        gsr = self._held_read
+        if gsr is None:
+            return host_s, held
+        value, ok = 0, gsr.txRxPacket() == 0
+        if ok:
+            tick = self._tick_item
+            for s, j in zip(self.backend.dx.servos, self._servo_joint, strict=True):
+                if gsr.isAvailable(s.id, self._goal_item.address, 4):
+                    raw = signed(gsr.getData(s.id, self._goal_item.address, 4), 4)
+                    held[j] = ticks_to_rad(raw, s.model, s.direction, s.offset)
+            first_id = self.backend.dx.servos[0].id
+            ok = tick is not None and gsr.isAvailable(first_id, tick.address, 2)
+            if ok and tick is not None:
+                value = gsr.getData(first_id, tick.address, 2)
         if first:
             self._tick = (value, host_s, 0.0)
-            return 0.0
+            return 0.0, held
         last_value, last_host, last_t = self._tick
-        if result != 0:
+        if not ok:
             t = last_t + host_s - last_host
         else:
             t = last_t + ((value - last_value) % 32768) / 1000.0
             last_value = value
         self._tick = (last_value, host_s, t)
-        return t
+        return t, held
 
     def _check(self, obs: Observation, name: str) -> None:
         up = _tilt(obs.imu_quat)

@@ -227,10 +227,23 @@ def stiffness_from_current(trace: Trace, idx: np.ndarray) -> tuple[float, float]
         tau = trace.torque[:, j]
         if not np.all(np.isfinite(tau)):
             return None
-        direction, since = _moves(trace.goal[:, j])
-        use = since >= 2
-        e = trace.goal[:-1, j] - trace.q[1:, j]  # the goal in effect at each reading: the one sent before it
-        use = use[1:]
+        if trace.held is not None and np.all(np.isfinite(trace.held[:, j])):
+            # The goal the servo held at each reading (read back); not the reading it changed at.
+            goal = trace.held[:, j]
+            # _moves looks at the change before each entry: shifted by one, entry k is "held[k]
+            # differs from held[k-1]" (since 1), so since >= 2 keeps goals held at two readings.
+            direction, since = _moves(np.append(goal, goal[-1]))
+            direction, since = direction[1:], since[1:]
+            # held 10 ms of the servo's own time: on a starved bus (or a virtual robot starved
+            # of CPU) a goal can sit in the register for readings before the servo acts on it
+            changed = np.maximum(np.arange(len(goal)) - since + 1, 0)
+            in_effect = trace.t - trace.t[np.minimum(changed, len(goal) - 1)] >= 0.010
+            e = goal[1:] - trace.q[1:, j]
+            use = ((since >= 2) & in_effect)[1:]
+        else:
+            direction, since = _moves(trace.goal[:, j])
+            e = trace.goal[:-1, j] - trace.q[1:, j]  # the goal in effect at each reading: the one sent before it
+            use = (since >= 2)[1:]
         one = np.zeros((use.sum(), len(idx)))
         one[:, n] = 1.0
         rows.append(np.column_stack([e[use], direction[1:][use], one]))
@@ -312,8 +325,10 @@ def fit_torso_mass(trace: Trace, replay: Replay, hips: np.ndarray, signs: np.nda
     if not trace.marks or not np.all(np.isfinite(trace.torque[:, hips])) or replay.plant.torso_mass_kg is None:
         return None
 
+    clock = trace.t_host if trace.t_host is not None else trace.t  # the plan's clock, which the marks are on
+
     def levels(tau: np.ndarray) -> np.ndarray:
-        out = np.array([(tau[(trace.t >= a) & (trace.t < b)][:, hips] * signs).sum(axis=1).mean()
+        out = np.array([(tau[(clock >= a) & (clock < b)][:, hips] * signs).sum(axis=1).mean()
                         for a, b in trace.marks])
         return out - out.mean()
 
