@@ -126,7 +126,7 @@ def test_the_stall_recorder_names_what_filled_a_long_period():
     tick()
     report = rec.report()
     assert report["causes"] == {"publishing": 1, "garbage collection": 1, "an import in another thread": 1}
-    assert report["stalls"][-1]["modules_imported"] >= 1
+    assert report["stalls"][-1]["modules_imported"] >= 1 and fresh in report["stalls"][-1]["modules"]
     first, second = report["stalls"][:2]
     assert first["period_ms"] == pytest.approx(45.0) and first["publish_ms"] == pytest.approx(40.0)
     assert list(second["gc_generations"]) == [2]

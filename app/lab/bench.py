@@ -362,6 +362,9 @@ def format_server(r: dict) -> str:
                          f"preempted {s['involuntary_switches']})")
             for other in s.get("others", [])[:6]:
                 lines.append(f"      {other}")
+        imports = [s for s in r["soak_stalls"] if s.get("modules")]
+        for s in imports[:5]:
+            lines.append(f"    {s['period_ms']} ms with {s['modules_imported']} module(s) imported: {', '.join(s['modules'])}")
     return "\n".join(lines)
 
 

@@ -55,6 +55,8 @@ class Stall:
     others: tuple[str, ...] = ()
     modules_imported: int = 0
     """Modules imported (by any thread) during the period."""
+    modules: tuple[str, ...] = ()
+    """Their names (the last few: ``sys.modules`` keeps the order they were imported in)."""
     """Where each other Python thread was when the late tick started (its innermost frames):
     after a late wake-up with no collection and no preemption, the thread that held the
     interpreter lock has just let it go, so it is usually at or just past the call that held it."""
@@ -159,7 +161,7 @@ class StallRecorder:
                       drain_ms=round(drain * 1e3, 2), gc_ms=round(gc_s * 1e3, 2),
                       gc_generations=tuple(g for _, _, g in gcs), minor_faults=usage[0] - before[0],
                       major_faults=usage[1] - before[1], involuntary_switches=usage[2] - before[2], cause=cause, others=others,
-                      modules_imported=imported)
+                      modules_imported=imported, modules=tuple(list(sys.modules)[-min(imported, 5):]) if imported > 0 else ())
         self.stalls.append(stall)
         self.causes[cause] += 1
 
