@@ -6,6 +6,7 @@ page at / embeds the viser view. Screenshots land in ``artifacts/``.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import math
 import os
@@ -66,9 +67,14 @@ def page(browser, server):
     page.get_by_role("slider", name="sagittal hip kp", exact=True).wait_for(timeout=30_000)
     page.wait_for_timeout(1500)
     # Headless Chromium renders WebGL in software; viser says so in a notification. Close it.
+    # Close the first one while any is left: the list shrinks as each closes (closing the i-th
+    # of a list counted once waited 30 s for an index that was gone), and one may close itself.
     close = viser.locator(".mantine-Notification-closeButton")
-    for i in range(close.count()):
-        close.nth(i).click()
+    for _ in range(10):
+        if close.count() == 0:
+            break
+        with contextlib.suppress(playwright_api.Error):
+            close.first.click(timeout=5_000)
     page.errors = errors
     return page
 
