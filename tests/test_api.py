@@ -118,7 +118,7 @@ def test_the_stall_recorder_names_what_filled_a_long_period():
     import importlib
     import sys
 
-    fresh = next(m for m in ("colorsys", "sndhdr", "xdrlib", "netrc", "tabnanny") if m not in sys.modules)
+    fresh = next(m for m in ("colorsys", "netrc", "tabnanny", "sched", "shelve") if m not in sys.modules)
     rec.tick_started(now[0], 0.0001)
     importlib.import_module(fresh)
     rec.tick_done(0.030, 0.0005, 0.0)
