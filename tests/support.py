@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -54,3 +55,25 @@ def start_server(data_dir: Path, *args: str, ui: bool = False, port: int | None 
 free_port = serving.free_port
 healthy = serving.healthy
 stop = serving.stop_server
+
+
+def start_virtual_robot(*args: str) -> tuple[subprocess.Popen, str]:
+    """``pushlab virtual-robot`` in its own process and session; returns it and its device."""
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "virtual-robot", *args], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO,
+                            start_new_session=True)
+    proc.stdout.readline()
+    device = proc.stdout.readline().strip()
+    assert device.startswith("/dev/"), device
+    return proc, device
+
+
+def stop_virtual_robot(proc: subprocess.Popen) -> None:
+    """Ask it to quit on its console, then kill it."""
+    if proc.poll() is None:
+        proc.stdin.write("quit\n")
+        proc.stdin.flush()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()

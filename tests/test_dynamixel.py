@@ -5,14 +5,12 @@ from __future__ import annotations
 import math
 import os
 import struct
-import subprocess
-import sys
 import time
 
 import httpx
 import numpy as np
 import pytest
-from support import REPO, start_server, stop, wait_until
+from support import REPO, start_server, start_virtual_robot, stop, stop_virtual_robot, wait_until
 
 dynamixel_sdk = pytest.importorskip("dynamixel_sdk")
 
@@ -284,19 +282,9 @@ def test_a_pushed_robot_recovers_over_the_wire(surena, robot):
 
 @pytest.fixture()
 def virtual_robot_process():
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "virtual-robot"], stdin=subprocess.PIPE, start_new_session=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
-    proc.stdout.readline()
-    device = proc.stdout.readline().strip()
-    assert device.startswith("/dev/"), device
+    proc, device = start_virtual_robot()
     yield proc, device
-    if proc.poll() is None:
-        proc.stdin.write("quit\n")
-        proc.stdin.flush()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+    stop_virtual_robot(proc)
 
 
 def _serve(tmp_path, *args, ui=False):

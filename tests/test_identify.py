@@ -12,7 +12,7 @@ import sys
 import tomllib
 
 import pytest
-from support import REPO
+from support import REPO, start_virtual_robot, stop_virtual_robot
 
 pytest.importorskip("dynamixel_sdk")
 
@@ -42,22 +42,12 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
     seed = random.SystemRandom().randrange(1, 10**6)
     print(f"hidden plant: random:{seed}")
     truth = json.loads(_cli("virtual-robot", "--plant", f"random:{seed}", "--print-plant").stdout)
-    vr = subprocess.Popen([sys.executable, "-m", "app.cli", "virtual-robot", "--plant", f"random:{seed}"],
-                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                          cwd=REPO, start_new_session=True)
+    vr, device = start_virtual_robot("--plant", f"random:{seed}")
     try:
-        vr.stdout.readline()
-        device = vr.stdout.readline().strip()
-        assert device.startswith("/dev/"), device
         out = tmp_path / "plant.toml"
         r = _cli("identify", "--port", device, "--arm", "--json", "-o", str(out), timeout=900)
     finally:
-        vr.stdin.write("quit\n")
-        vr.stdin.flush()
-        try:
-            vr.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            vr.kill()
+        stop_virtual_robot(vr)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(r.stdout)
     plant = result["plant"]

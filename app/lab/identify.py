@@ -30,7 +30,7 @@ import numpy as np
 
 from backends.dynamixel.backend import DynamixelBackend, _sdk
 from backends.dynamixel.control_table import signed, ticks_to_rad
-from backends.dynamixel.plant import group_of_joint
+from backends.dynamixel.plant import group_of_joint, torque_limits
 from controller.config import RobotConfig
 from controller.errors import SafetyError
 from controller.model import RobotModel
@@ -131,7 +131,7 @@ class Experimenter:
         self.hi = rm.q_max - margin
         self.q_nominal = np.clip(rm.q_nominal, self.lo, self.hi)
         self._up0: np.ndarray | None = None
-        self._torque_limit = self._torque_limits()
+        self._torque_limit = torque_limits(rm.model, rm.actuator_ids)
         self._over = np.zeros(rm.n_joints, dtype=int)
         ct = backend.dx.servos[0].model
         self._goal_item = ct.item("goal_position")
@@ -144,13 +144,6 @@ class Experimenter:
             self._held_read = _sdk().GroupSyncRead(backend.port, backend.ph, self._goal_item.address, 6)
             for sv in backend.dx.servos:
                 self._held_read.addParam(sv.id)
-
-    def _torque_limits(self) -> np.ndarray:
-        m = self.rm.model
-        acts = self.rm.actuator_ids
-        limited = m.actuator_forcelimited[acts].astype(bool)
-        rng = np.max(np.abs(m.actuator_forcerange[acts]), axis=1)
-        return np.where(limited & (rng > 0), rng, np.inf)
 
     # -- one experiment ----------------------------------------------------------------------------
 
@@ -172,7 +165,7 @@ class Experimenter:
                 host[k] = time.perf_counter() - start
                 now, held[k] = self._servo_side(host[k], k == 0)
                 self._check(obs, name)
-                g = np.clip(plan(now), self.lo, self.hi)
+                g = np.clip(plan(host[k]), self.lo, self.hi)  # the host's clock: n and the marks are on it
                 self.backend.step(Command(g))
                 t[k], goal[k], q[k] = now, g, obs.q
                 torque[k] = self.backend.present_torque_Nm()

@@ -34,7 +34,7 @@ import mujoco
 import numpy as np
 
 from app.lab.identify import Recording, Trace
-from backends.dynamixel.plant import Plant, ServoPlant, group_of_joint, nominal_plant
+from backends.dynamixel.plant import Plant, ServoPlant, group_of_joint, nominal_plant, torque_limits
 from controller.config import RobotConfig
 from controller.model import RobotModel, load_mj_model
 
@@ -99,8 +99,7 @@ class Replay:
         more than twice the trace's step). None: nothing."""
         m, rm = self.model, self.rm
         acts = rm.actuator_ids
-        limited = m.actuator_forcelimited[acts].astype(bool)
-        limit = np.where(limited, np.max(np.abs(m.actuator_forcerange[acts]), axis=1), np.inf)
+        limit = torque_limits(m, acts)
         standing: set[tuple[int, int]] | None = None
         over = np.zeros(len(acts), dtype=int)
         tip = 2.0 * trace.amplitude + math.radians(3.0)  # twice what the step tilts it, and then some

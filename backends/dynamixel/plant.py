@@ -97,6 +97,14 @@ class Plant:
         }
 
 
+def torque_limits(model: mujoco.MjModel, acts: Any) -> np.ndarray:
+    """Each actuator's torque limit [N*m]: its force range's larger side, infinite where unlimited."""
+    acts = np.asarray(acts, dtype=int)
+    limited = model.actuator_forcelimited[acts].astype(bool)
+    rng = np.max(np.abs(model.actuator_forcerange[acts]), axis=1)
+    return np.where(limited & (rng > 0), rng, np.inf)
+
+
 def group_of_joint(config: RobotConfig) -> dict[str, str]:
     """Each joint's plant group: the first gain group that drives it, else the joint itself
     (a knee, a yaw joint, the head: servos of different sizes that no group shares)."""
@@ -130,8 +138,7 @@ def nominal_plant(config: RobotConfig, model: mujoco.MjModel) -> Plant:
         joints = [j for j in config.joints if groups[j] == g]
         dofs = [ids[j][0] for j in joints]
         acts = [ids[j][1] for j in joints]
-        limit = [float(max(abs(model.actuator_forcerange[a, 0]), abs(model.actuator_forcerange[a, 1])))
-                 if model.actuator_forcelimited[a] else math.inf for a in acts]
+        limit = torque_limits(model, acts)
         servo[g] = ServoPlant(
             stiffness_Nm_per_rad=float(np.mean(model.actuator_gainprm[acts, 0])),
             damping_Nms_per_rad=float(np.mean(model.dof_damping[dofs])),
