@@ -5,7 +5,9 @@ Physics steps at the configuration's ``physics_dt_s`` (1-2 ms); one
 be a whole multiple). Pushes follow docs/control.md: a horizontal force on a body at
 a point for a duration, or the paper's swinging ball. Optional realism, each
 off by default: encoder quantisation, IMU noise and bias, command latency of
-up to three ticks, servo deadband.
+up to three ticks, servo deadband. Optionally a plant (:mod:`backends.plant`): the servos'
+stiffness, damping, friction and torque limits and the torso's mass that identification
+measured on a robot, written into the model.
 
 The physics loop calls ``mj_step2`` then ``mj_step1``, so at the end of every
 control period positions, velocities, contacts and sensors describe the same
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import copy
+import json
 import math
 from pathlib import Path
 
@@ -24,6 +27,7 @@ import numpy as np
 
 from backends import mujoco_kernels
 from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequest, SimulationExtras
+from backends.plant import Plant, apply_to_model
 from backends.realism import VELOCITY_UNIT, Realism, noise_draws
 from backends.scene import add_floor_if_missing
 from controller.config import RobotConfig
@@ -53,17 +57,23 @@ for _a, _b in ((1, 3), (3, 1)):
 
 
 _COMPILED: dict[tuple, mujoco.MjModel] = {}
+_PLANTED: dict[tuple, mujoco.MjModel] = {}
 
 
-def build_model(config: RobotConfig, ball: BallPush | None = None, *, shared: bool = False) -> mujoco.MjModel:
-    """Compile the robot's model with pushlab's IMU sensors (and a push ball).
+def build_model(config: RobotConfig, ball: BallPush | None = None, *, shared: bool = False,
+                plant: Plant | None = None) -> mujoco.MjModel:
+    """Compile the robot's model with pushlab's IMU sensors (and a push ball), with ``plant``'s
+    values written into it (:func:`backends.plant.apply_to_model`) when one is given.
 
     Without a ball, a model compiled before from the same file (unchanged on disk) with the
     same IMU site, feet and time step: push tests build one simulation each, and compiling
     took a tenth of a short test's time. A copy of it, unless ``shared`` (for a caller that
     never writes to the model: copying the G1's, meshes and all, took a third of its push test)."""
     if ball is not None:
-        return _compile_model(config, ball)
+        model = _compile_model(config, ball)
+        if plant is not None:
+            apply_to_model(plant, config, model)
+        return model
     path = Path(config.model_path)
     try:
         stat = path.stat()
@@ -74,6 +84,15 @@ def build_model(config: RobotConfig, ball: BallPush | None = None, *, shared: bo
     model = _COMPILED.get(key)
     if model is None:
         model = _COMPILED[key] = _compile_model(config, ball)
+    if plant is not None:
+        # One planted model per plant, kept as the plain one is (the push tests of a tuning
+        # study all run on the same identified plant).
+        pkey = (*key, json.dumps(plant.to_dict(), sort_keys=True))
+        planted = _PLANTED.get(pkey)
+        if planted is None:
+            planted = _PLANTED[pkey] = copy.copy(model)
+            apply_to_model(plant, config, planted)
+        model = planted
     return model if shared else copy.copy(model)
 
 
@@ -164,14 +183,18 @@ class MuJoCoBackend(Backend, SimulationExtras):
         ball: Build the model with the paper's swinging ball (released by :meth:`release_ball`).
         shared_model: Use the process's compiled model itself, not a copy: for a caller that
             never writes to ``self.model`` (the push test; the virtual robot changes its gains).
+        plant: The robot as identified (``pushlab identify -o plant.toml``): its servo and
+            torso values replace the model's.
     """
 
     def __init__(self, config: RobotConfig, *, realism: Realism | None = None,
-                 ball: BallPush | None = None, keep_lock: bool = True, shared_model: bool = False) -> None:
+                 ball: BallPush | None = None, keep_lock: bool = True, shared_model: bool = False,
+                 plant: Plant | None = None) -> None:
         self.config = config
         self.realism = realism or Realism()
         self.ball = ball
-        self.model = build_model(config, ball, shared=shared_model)
+        self.plant = plant
+        self.model = build_model(config, ball, shared=shared_model, plant=plant)
         self.data = mujoco.MjData(self.model)
         self.rm = RobotModel(config, self.model)
         self.joint_names = config.joints

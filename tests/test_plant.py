@@ -17,9 +17,9 @@ pytest.importorskip("dynamixel_sdk")
 
 from backends.dynamixel.backend import DynamixelBackend  # noqa: E402
 from backends.dynamixel.config import dynamixel_config  # noqa: E402
-from backends.dynamixel.plant import RANGES, nominal_plant, plant_from_dict, random_plant  # noqa: E402
 from backends.dynamixel.virtual import VirtualRobot  # noqa: E402
 from backends.mujoco_backend import build_model  # noqa: E402
+from backends.plant import RANGES, nominal_plant, plant_from_dict, random_plant  # noqa: E402
 from controller.errors import ConfigError  # noqa: E402
 from controller.estimator import quat_to_mat  # noqa: E402
 from controller.types import Command  # noqa: E402
@@ -145,3 +145,55 @@ def test_a_model_without_torque_limits_prints_null_and_reads_back_unlimited(sure
     knee = plant_from_dict({"servo": {"l_knee": {"stiffness_Nm_per_rad": 10.0}}}, surena, model).servo["l_knee"]
     assert knee.torque_limit_Nm == math.inf and knee.stiffness_Nm_per_rad == 10.0
     assert plant_from_dict(printed, surena, model).servo["l_knee"].torque_limit_Nm == math.inf
+
+
+def test_the_simulation_runs_on_an_identified_plant_and_the_controller_keeps_the_model(surena, tmp_path):
+    """``--plant FILE`` on the simulation: the model's servos and torso are the plant's (the
+    shared model untouched), a standing robot's knees sag under softer servos as on the wire,
+    and the controller's own model stays the configuration's (on the robot it knows no
+    identified mass)."""
+    from app.lab.pushtest import PushTestSpec, _build
+    from backends.base import PushRequest
+    from backends.mujoco_backend import MuJoCoBackend
+    from backends.plant import plant_to_toml
+
+    model = build_model(surena, shared=True)
+    kp_before, mass_before = model.actuator_gainprm[:, 0].copy(), model.body_mass.copy()
+    n = nominal_plant(surena, model)
+    torso = model.body(surena.push_body).id
+    spec = {"servo": {k: {"stiffness_Nm_per_rad": n.servo[k].stiffness_Nm_per_rad * 0.5} for k in ("l_knee", "r_knee")},
+            "torso": {"mass_kg": n.torso_mass_kg * 1.1}}
+    plant = plant_from_dict(spec, surena, model)
+    sag = []
+    for p in (None, plant):
+        b = MuJoCoBackend(surena, plant=p)
+        goal = np.array(surena.nominal_vector())
+        for _ in range(150):
+            obs = b.step(Command(goal))
+        knees = [surena.joints.index(j) for j in ("l_knee", "r_knee")]
+        sag.append(float(np.mean(np.abs(obs.q[knees] - goal[knees]))))
+        if p is not None:
+            act = b.rm.actuator_ids[knees]
+            assert b.model.actuator_gainprm[act, 0] == pytest.approx(0.5 * model.actuator_gainprm[act, 0])
+            assert b.model.body_mass[torso] == pytest.approx(1.1 * model.body_mass[torso])
+        b.close()
+    print("simulated knee sag, model and half-stiffness plant [rad]:", sag)
+    assert 1.5 < sag[1] / sag[0] < 4.0, sag  # the wire's test above measured 2.7
+    # The process's shared model is not the plant's.
+    assert np.array_equal(model.actuator_gainprm[:, 0], kp_before) and np.array_equal(model.body_mass, mass_before)
+    backend, ctrl, _ = _build(surena, PushTestSpec(push=PushRequest(impulse=0.3), plant=plant))
+    assert backend.model.body_mass[torso] == pytest.approx(1.1 * mass_before[torso])
+    assert ctrl.rm.model.body_mass[torso] == pytest.approx(mass_before[torso])
+    backend.close()
+    # The command line: a plant file as identify writes it, and what the simulation leaves out said.
+    drawn = random_plant(surena, model, 7)
+    path = tmp_path / "plant.toml"
+    path.write_text(plant_to_toml(drawn))
+    out = subprocess.run([sys.executable, "-m", "app.cli", "push-test", "--impulse", "0.4", "--plant", str(path),
+                          "--json", "--seconds", "2"], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["recovered"] is True  # 0.4 N*s: a fifth of the 0.1 s limit
+    assert "not backlash" in out.stderr and "joint offsets" in out.stderr
+    bad = subprocess.run([sys.executable, "-m", "app.cli", "push-test", "--impulse", "0.4", "--plant",
+                          str(tmp_path / "none.toml")], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert bad.returncode != 0 and "no file" in bad.stderr

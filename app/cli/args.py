@@ -5,16 +5,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import tomllib
 from pathlib import Path
 
-from backends.mujoco_backend import Realism
+from backends.mujoco_backend import Realism, build_model
+from backends.plant import Plant, load_plant, unsimulated
 from controller.config import RobotConfig
 from controller.errors import UsageError
 from controller.gains import Gains
 from robots import resolve_robot
 
-__all__ = ["UsageError", "load_gains_file", "realism_from_args", "robot_argv", "robot_from_args"]
+__all__ = ["UsageError", "load_gains_file", "plant_from_args", "realism_from_args", "robot_argv", "robot_from_args"]
 
 
 def robot_from_args(args: argparse.Namespace) -> RobotConfig:
@@ -42,6 +44,21 @@ def realism_from_args(args: argparse.Namespace) -> Realism:
         return Realism()
     base = Realism.typical(args.seed)
     return base if args.latency_ticks is None else dataclasses.replace(base, latency_ticks=args.latency_ticks)
+
+
+def plant_from_args(args: argparse.Namespace, config: RobotConfig) -> Plant | None:
+    """``--plant FILE`` (what ``pushlab identify -o`` wrote) or ``--plant random:SEED``; None
+    without it. Says on stderr which of the plant's values the simulation does not apply."""
+    spec = getattr(args, "plant", None)
+    if spec is None:
+        return None
+    plant = load_plant(spec, config, build_model(config, shared=True))
+    left = unsimulated(plant)
+    if left:
+        print(f"--plant {spec}: the simulation applies the servos' stiffness, damping, friction and torque "
+              f"limits and the torso's mass; not {', '.join(left)} (--realism adds its own of those)",
+              file=sys.stderr)
+    return plant
 
 
 def load_gains_file(config: RobotConfig, path: str | None) -> Gains | None:

@@ -16,7 +16,7 @@ from app.lab.identify import Excitation, Experimenter, IdentifyError
 from app.lab.identify_fit import Replay, fit
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config
-from backends.dynamixel.plant import nominal_plant, plant_to_toml
+from backends.plant import nominal_plant, plant_to_toml
 from controller.errors import UsageError
 from controller.model import RobotModel
 

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from app.cli.args import load_gains_file, realism_from_args, robot_from_args
+from app.cli.args import load_gains_file, plant_from_args, realism_from_args, robot_from_args
 from app.cli.progress import Progress
 from app.lab.envelope import STRATEGY_SETS, compute_envelope, format_envelope, scan_grid
 from app.lab.pushtest import PushTestSpec, run_push_test
@@ -16,6 +16,7 @@ from app.lab.tune import HELD_OUT, ladder_score
 from app.lab.tune import tune as run_tune
 from app.server.presets import PresetStore
 from backends.base import BallPush, PushRequest
+from backends.plant import Plant
 from controller.balance import parse_strategies
 from controller.config import RobotConfig
 from controller.errors import UsageError
@@ -40,7 +41,8 @@ def push_test(args: argparse.Namespace) -> int:
                            direction_deg=args.direction_deg)
     spec = PushTestSpec(push=push, ball=ball, controller=args.controller == "on",
                         strategies=parse_strategies(args.strategies), gains=load_gains_file(config, args.gains),
-                        seconds=args.seconds, realism=realism_from_args(args), priority=args.priority)
+                        seconds=args.seconds, realism=realism_from_args(args), priority=args.priority,
+                        plant=plant_from_args(args, config))
     result = run_push_test(config, spec, trace=args.trace)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
@@ -90,10 +92,11 @@ def envelope(args: argparse.Namespace) -> int:
             scan = scan_grid(lo, hi, step)
         except ValueError as exc:
             raise UsageError(f"--scan expects LO:HI:STEP in N*s (e.g. 1.6:2.4:0.01): {exc}") from None
+    plant = plant_from_args(args, config)
     with Progress("envelope", enabled=not args.json) as progress:
         env = compute_envelope(config, directions=directions, duration_s=args.duration, tolerance_Ns=args.tolerance,
                                workers=args.workers, strategy_sets=sets, gains=load_gains_file(config, args.gains),
-                               progress=progress, scan=scan)
+                               progress=progress, scan=scan, plant=plant)
     if args.plot:
         from app.lab.plots import plot_envelope  # matplotlib is the [plot] extra
 
@@ -121,9 +124,10 @@ def sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def _envelope_row(config: RobotConfig, gains: Gains, workers: int, tolerance: float) -> dict[float, dict]:
+def _envelope_row(config: RobotConfig, gains: Gains, workers: int, tolerance: float,
+                  plant: Plant | None = None) -> dict[float, dict]:
     env = compute_envelope(config, strategy_sets=("ankle+hip+arm",), gains=gains, workers=workers,
-                           tolerance_Ns=tolerance)
+                           tolerance_Ns=tolerance, plant=plant)
     return {r["direction_deg"]: r for r in env["rows"]}
 
 
@@ -132,13 +136,17 @@ def tune(args: argparse.Namespace) -> int:
     data_dir = Path(args.data_dir).expanduser() if args.data_dir else Path.home() / ".pushlab"
     data_dir.mkdir(parents=True, exist_ok=True)
     storage = args.storage or f"sqlite:///{data_dir / 'tune.db'}"
-    study = args.study or f"{config.name}-gains"
+    plant = plant_from_args(args, config)
+    # A study is the gains of one robot as simulated: an identified plant gets its own.
+    study = args.study or (f"{config.name}-gains" if plant is None else
+                           f"{config.name}-gains-{Path(args.plant).stem.replace('random:', 'random-')}")
     # Bisected to 0.5 % of the smallest limit: a G1's 20 N*s need no 0.02 N*s steps.
     tolerance = max(0.02, 0.005 * min(d.ankle_hip_arm_Ns for d in capture_limits(config, duration_s=0.1).directions))
-    before = None if args.no_envelope else _envelope_row(config, Gains.defaults(config), args.workers, tolerance)
+    before = None if args.no_envelope else _envelope_row(config, Gains.defaults(config), args.workers, tolerance,
+                                                         plant)
     with Progress("tune", unit="trial") as progress:
         result = run_tune(config, storage=storage, study=study, trials=args.trials, workers=args.workers,
-                          seed=args.seed, seconds=args.seconds, progress=progress)
+                          seed=args.seed, seconds=args.seconds, progress=progress, plant=plant)
     tuned = Gains.from_dict(config, result["gains"])
     preset = args.preset or f"tuned-{study}"
     PresetStore(data_dir, config).save(preset, tuned)
@@ -146,11 +154,11 @@ def tune(args: argparse.Namespace) -> int:
     if args.holdout:
         result["held_out"] = {"directions": list(HELD_OUT.directions), "fractions": list(HELD_OUT.fractions)}
         result["held_out_score_default"] = round(ladder_score(config, Gains.defaults(config), HELD_OUT,
-                                                              seed=1000, seconds=args.seconds), 4)
+                                                              seed=1000, seconds=args.seconds, plant=plant), 4)
         result["held_out_score_tuned"] = round(ladder_score(config, tuned, HELD_OUT, seed=1000,
-                                                            seconds=args.seconds), 4)
+                                                            seconds=args.seconds, plant=plant), 4)
     if before is not None:
-        after = _envelope_row(config, tuned, args.workers, tolerance)
+        after = _envelope_row(config, tuned, args.workers, tolerance, plant)
         result["envelope"] = {f"{d:g}": {"limit_Ns": row["limit_Ns"],
                                          "defaults_Ns": row["recovered_Ns"], "defaults_ratio": row["ratio"],
                                          "tuned_Ns": after[d]["recovered_Ns"], "tuned_ratio": after[d]["ratio"]}

@@ -56,6 +56,9 @@ def _push_test(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--latency-ticks", type=int, choices=(0, 1, 2, 3),
                    help="with --realism: command latency in control ticks (default 1)")
     p.add_argument("--priority", action="store_true", help="strategy priority: hip and arms only near the edge")
+    p.add_argument("--plant", metavar="FILE|random:SEED",
+                   help="simulate the robot as identified (pushlab identify -o FILE): its servos' stiffness, "
+                        "damping, friction and torque limits and its torso mass")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--trace", help="write a per-tick CSV trace here")
@@ -86,6 +89,9 @@ def _envelope(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scan", metavar="LO:HI:STEP",
                    help="also push at every impulse of this grid [N*s] and list the recovered ranges "
                         "(the bisection assumes none falls below the largest it finds)")
+    p.add_argument("--plant", metavar="FILE|random:SEED",
+                   help="simulate the robot as identified (pushlab identify -o FILE): its servos' stiffness, "
+                        "damping, friction and torque limits and its torso mass")
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler="app.cli.lab:envelope")
 
@@ -117,6 +123,9 @@ def _tune(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--holdout", action="store_true", help="score default and tuned gains on held-out pushes")
     p.add_argument("--no-envelope", action="store_true",
                    help="skip the envelope (0.1 s pushes, 4 directions) of the defaults and of the tuned gains")
+    p.add_argument("--plant", metavar="FILE|random:SEED",
+                   help="simulate the robot as identified (pushlab identify -o FILE): its servos' stiffness, "
+                        "damping, friction and torque limits and its torso mass")
     p.set_defaults(handler="app.cli.lab:tune")
 
 

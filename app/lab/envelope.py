@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 from app.lab.pushtest import PushTestSpec, run_push_test
 from backends.base import PushRequest
+from backends.plant import Plant
 from controller.config import RobotConfig
 from controller.errors import RequestError
 from controller.gains import Gains
@@ -44,22 +45,23 @@ class EnvelopeJob:
     tolerance_Ns: float
     gains: dict | None
     seconds: float
+    plant: Plant | None = None
 
 
 def outcome(config: RobotConfig, strategy_set: str, direction_deg: float, impulse: float,
-            duration_s: float, gains: Gains | None, seconds: float = 3.0) -> str:
+            duration_s: float, gains: Gains | None, seconds: float = 3.0, plant: Plant | None = None) -> str:
     """"recovered", "stood" (did not fall, did not settle) or "fell"."""
     on, strategies = STRATEGY_SETS[strategy_set]
     spec = PushTestSpec(push=PushRequest(impulse=impulse, duration=duration_s, direction_deg=direction_deg),
                         controller=on, strategies=strategies, gains=gains, seconds=seconds,
-                        priority=strategy_set == "priority")
+                        priority=strategy_set == "priority", plant=plant)
     r = run_push_test(config, spec)
     return "recovered" if r.recovered else ("fell" if r.fell_at_s is not None else "stood")
 
 
 def recovers(config: RobotConfig, strategy_set: str, direction_deg: float, impulse: float,
-             duration_s: float, gains: Gains | None, seconds: float = 3.0) -> bool:
-    return outcome(config, strategy_set, direction_deg, impulse, duration_s, gains, seconds) == "recovered"
+             duration_s: float, gains: Gains | None, seconds: float = 3.0, plant: Plant | None = None) -> bool:
+    return outcome(config, strategy_set, direction_deg, impulse, duration_s, gains, seconds, plant) == "recovered"
 
 
 def largest_recovered(job: EnvelopeJob) -> float:
@@ -67,7 +69,8 @@ def largest_recovered(job: EnvelopeJob) -> float:
     gains = Gains.from_dict(job.config, job.gains) if job.gains else None
 
     def ok(j: float) -> bool:
-        return recovers(job.config, job.strategy_set, job.direction_deg, j, job.duration_s, gains, job.seconds)
+        return recovers(job.config, job.strategy_set, job.direction_deg, j, job.duration_s, gains, job.seconds,
+                        job.plant)
 
     lo, hi = 0.0, 0.5
     while ok(hi):
@@ -96,7 +99,8 @@ class ScanJob:
 def _scan_one(scan: ScanJob) -> str:
     job = scan.job
     gains = Gains.from_dict(job.config, job.gains) if job.gains else None
-    return outcome(job.config, job.strategy_set, job.direction_deg, scan.impulse, job.duration_s, gains, job.seconds)
+    return outcome(job.config, job.strategy_set, job.direction_deg, scan.impulse, job.duration_s, gains, job.seconds,
+                   job.plant)
 
 
 def scan_grid(lo: float, hi: float, step: float) -> tuple[float, ...]:
@@ -129,11 +133,12 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
                      duration_s: float = 0.1, tolerance_Ns: float = 0.02, workers: int = 1,
                      strategy_sets: tuple[str, ...] = tuple(STRATEGY_SETS), gains: Gains | None = None,
                      seconds: float = 3.0, progress: Callable[[int, int], None] | None = None,
-                     scan: tuple[float, ...] = ()) -> dict:
+                     scan: tuple[float, ...] = (), plant: Plant | None = None) -> dict:
     """The envelope as a dict: per strategy set and direction, the largest recovered impulse,
     beside the capture limits and the ratio measured / limit; with ``scan`` (impulses [N*s],
-    :func:`scan_grid`), each row also holds every one's outcome and the recovered ranges."""
-    jobs = [EnvelopeJob(config, s, d, duration_s, tolerance_Ns, gains.to_dict() if gains else None, seconds)
+    :func:`scan_grid`), each row also holds every one's outcome and the recovered ranges; with
+    ``plant``, every push runs on the identified robot (the limits stay the model's)."""
+    jobs = [EnvelopeJob(config, s, d, duration_s, tolerance_Ns, gains.to_dict() if gains else None, seconds, plant)
             for s in strategy_sets for d in directions]
     scans = [ScanJob(job, j) for job in jobs for j in scan]
     total = len(jobs) + len(scans)
@@ -167,6 +172,7 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
                                "recovered": sum(o == "recovered" for o in outcomes)}
             rows.append(row)
     return {"robot": config.name, "duration_s": duration_s, "tolerance_Ns": tolerance_Ns,
+            "plant": plant.source if plant is not None else None,
             "gains": (gains or Gains.defaults(config)).to_dict(), "rows": rows, "limits": limits.to_dict()}
 
 
@@ -175,7 +181,8 @@ def format_envelope(env: dict) -> str:
     sets = list(dict.fromkeys(r["strategies"] for r in env["rows"]))
     cell = {(r["strategies"], r["direction_deg"]): r for r in env["rows"]}
     head = f"{'strategies':<15}" + "".join(f"{f'{d:g} deg':>22}" for d in dirs)
-    lines = [f"robot {env['robot']}: largest recovered impulse [N*s] of {env['duration_s']:g} s pushes "
+    plant = f" on the plant {env['plant']}" if env.get("plant") else ""
+    lines = [f"robot {env['robot']}{plant}: largest recovered impulse [N*s] of {env['duration_s']:g} s pushes "
              f"(limit, ratio)", head, "-" * len(head)]
     for s in sets:
         row = f"{s:<15}"

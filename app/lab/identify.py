@@ -6,7 +6,7 @@ time, through :class:`~backends.dynamixel.backend.DynamixelBackend` at the contr
 
 * ``still``: the nominal pose held (the gyro's zero-rate bias);
 * ``bus``: timed single reads of one servo (the bus's response time);
-* ``step <group>``: for each plant group (:func:`backends.dynamixel.plant.group_of_joint`),
+* ``step <group>``: for each plant group (:func:`backends.plant.group_of_joint`),
   steps of ``step_deg`` either way on its joints (their servos' stiffness and damping);
 * ``lean``: the torso leaned through five angles by the hip pitch joints, each held with a
   small dither so that the gears' friction averages out (the torso's mass, from the hip
@@ -30,7 +30,7 @@ import numpy as np
 
 from backends.dynamixel.backend import DynamixelBackend, _sdk
 from backends.dynamixel.control_table import signed, ticks_to_rad
-from backends.dynamixel.plant import group_of_joint, torque_limits
+from backends.plant import group_of_joint, torque_limits
 from controller.config import RobotConfig
 from controller.errors import SafetyError
 from controller.model import RobotModel

@@ -34,7 +34,7 @@ import mujoco
 import numpy as np
 
 from app.lab.identify import Recording, Trace
-from backends.dynamixel.plant import Plant, ServoPlant, group_of_joint, nominal_plant, torque_limits
+from backends.plant import Plant, ServoPlant, group_of_joint, nominal_plant, torque_limits
 from controller.config import RobotConfig
 from controller.model import RobotModel, load_mj_model
 

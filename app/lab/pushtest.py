@@ -22,6 +22,7 @@ from app.lab.metrics import feet_tolerance_m, score_recovery
 from backends.base import BackendError, BallPush, PushRequest
 from backends.mujoco_backend import MuJoCoBackend, Realism
 from backends.mujoco_loop import run_push_ticks
+from backends.plant import Plant
 from controller.balance import BalanceController, parse_strategies
 from controller.config import STEP, STRATEGIES, RobotConfig
 from controller.errors import RequestError
@@ -42,6 +43,9 @@ class PushTestSpec:
     settle_s: float = 0.5
     realism: Realism = field(default_factory=Realism)
     priority: bool = False
+    plant: Plant | None = None
+    """The robot as identified (``pushlab identify``): the simulation's servos and torso are its;
+    the controller keeps the configuration's model, as it does on the robot."""
 
     def __post_init__(self) -> None:
         if (self.push is None) == (self.ball is None):
@@ -149,9 +153,10 @@ def trace_columns(config: RobotConfig) -> list[str]:
 
 
 def _build(config: RobotConfig, spec: PushTestSpec) -> tuple[MuJoCoBackend, BalanceController, Observation]:
-    backend = MuJoCoBackend(config, realism=spec.realism, ball=spec.ball, shared_model=True)
-    ctrl = BalanceController(config, gains=spec.gains, strategies=spec.strategies,
-                             enabled=spec.controller, robot_model=backend.rm)
+    backend = MuJoCoBackend(config, realism=spec.realism, ball=spec.ball, shared_model=True, plant=spec.plant)
+    # The controller's model is the configuration's: on the robot it knows no identified mass.
+    ctrl = BalanceController(config, gains=spec.gains, strategies=spec.strategies, enabled=spec.controller,
+                             robot_model=backend.rm if spec.plant is None else None)
     if spec.priority:
 
         ctrl.priority = dataclasses.replace(ctrl.priority, enabled=True)

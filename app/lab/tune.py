@@ -30,6 +30,7 @@ from app.lab.firstgains import first_gains
 from app.lab.pushtest import PushTestSpec, run_push_test
 from backends.base import PushRequest
 from backends.mujoco_backend import Realism
+from backends.plant import Plant
 from controller.config import RobotConfig
 from controller.errors import PushlabError
 from controller.gains import Gains
@@ -61,14 +62,14 @@ def _optuna() -> ModuleType:
 
 
 def score(config: RobotConfig, gains: Gains, pushes: tuple[tuple[float, float], ...], *, seed: int = 0,
-          seconds: float = 3.0, duration: float = 0.1) -> float:
+          seconds: float = 3.0, duration: float = 0.1, plant: Plant | None = None) -> float:
     """Robust recovery score in [0, 1]: per push, 1 for a recovery, less for a slow settle
     (0.6 + 0.4 * (1 - settle / 3 s)), 0 for a fall; averaged over the pushes."""
     total = 0.0
     for k, (direction, impulse) in enumerate(pushes):
         r = run_push_test(config, PushTestSpec(
             push=PushRequest(impulse=impulse, duration=duration, direction_deg=direction), gains=gains,
-            realism=Realism.typical(seed=seed + k), seconds=seconds))
+            realism=Realism.typical(seed=seed + k), seconds=seconds, plant=plant))
         if r.recovered:
             settle = r.settle_time_s or 0.0
             total += 0.6 + 0.4 * max(0.0, 1.0 - settle / 3.0)
@@ -82,7 +83,8 @@ def limit_impulses(config: RobotConfig, directions: tuple[float, ...], duration:
 
 
 def ladder_score(config: RobotConfig, gains: Gains, plan: LadderPlan, *, seed: int = 0, seconds: float = 3.0,
-                 duration: float = 0.1, limits: dict[float, float] | None = None) -> float:
+                 duration: float = 0.1, limits: dict[float, float] | None = None,
+                 plant: Plant | None = None) -> float:
     """The mean over ``plan``'s directions of the largest rung (fraction of that direction's
     limit) recovered, climbing until one is lost; realism on, a seed per push."""
     limits = limits or limit_impulses(config, plan.directions, duration)
@@ -92,7 +94,7 @@ def ladder_score(config: RobotConfig, gains: Gains, plan: LadderPlan, *, seed: i
         for fraction in plan.fractions:
             r = run_push_test(config, PushTestSpec(
                 push=PushRequest(impulse=fraction * limits[direction], duration=duration, direction_deg=direction),
-                gains=gains, realism=Realism.typical(seed=seed + k), seconds=seconds))
+                gains=gains, realism=Realism.typical(seed=seed + k), seconds=seconds, plant=plant))
             k += 1
             if not r.recovered:
                 break
@@ -112,6 +114,8 @@ class TuneJob:
     seed: int
     seconds: float
     plan: LadderPlan = TRAINING
+    plant: Plant | None = None
+    """The robot as identified: every push test of the study runs on it."""
 
 
 SPACE_FACTOR = 3.0
@@ -171,8 +175,9 @@ def worker(job: TuneJob) -> int:
         trial.set_user_attr("worker_pid", os.getpid())
         gains = _sample(trial, job.config)
         if job.pushes is not None:
-            return score(job.config, gains, job.pushes, seed=job.seed, seconds=job.seconds)
-        return ladder_score(job.config, gains, job.plan, seed=job.seed, seconds=job.seconds, limits=limits)
+            return score(job.config, gains, job.pushes, seed=job.seed, seconds=job.seconds, plant=job.plant)
+        return ladder_score(job.config, gains, job.plan, seed=job.seed, seconds=job.seconds, limits=limits,
+                            plant=job.plant)
 
     done = optuna.study.MaxTrialsCallback(job.trials, states=(optuna.trial.TrialState.COMPLETE,))
     if len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))) < job.trials:
@@ -182,13 +187,13 @@ def worker(job: TuneJob) -> int:
 
 def tune(config: RobotConfig, *, storage: str, study: str, trials: int, workers: int = 1,
          pushes: tuple[tuple[float, float], ...] | None = None, seed: int = 0, seconds: float = 3.0,
-         progress: Callable[[int, int], None] | None = None) -> dict:
+         progress: Callable[[int, int], None] | None = None, plant: Plant | None = None) -> dict:
     """Run the study with ``workers`` processes; return the best trial and its gains. The trials
     climb the :data:`TRAINING` limit ladder, or score fixed ``pushes`` when given.
     ``progress(done, trials)`` is called as trials finish (polled from the study)."""
     optuna = _optuna()
     s = open_study(storage, study)
-    job = TuneJob(config, storage, study, trials, pushes, seed, seconds)
+    job = TuneJob(config, storage, study, trials, pushes, seed, seconds, plant=plant)
     if not s.trials:  # start from the configuration's defaults: the tuner only has to beat them
         space = search_space(config)
         for n, (kp_scale, kd_scale) in enumerate(STARTS[:max(1, min(len(STARTS), trials // 4))]):

@@ -34,15 +34,6 @@ import numpy as np
 from backends.base import GroundTruth, PushRequest
 from backends.dynamixel.config import DynamixelConfig, ImuConfig, ServoConfig, dynamixel_config
 from backends.dynamixel.control_table import CURRENT_UNIT_A, TORQUE_PER_AMP_NM, rad_to_ticks, ticks_to_rad
-from backends.dynamixel.plant import (
-    Plant,
-    apply_to_model,
-    group_of_joint,
-    load_plant,
-    mount_quat,
-    nominal_plant,
-    rotated,
-)
 from backends.dynamixel.protocol2 import (
     BROADCAST_ID,
     ERR_ALERT,
@@ -62,6 +53,15 @@ from backends.dynamixel.protocol2 import (
 )
 from backends.dynamixel.sim_clock import MAX_CATCH_UP_S, SimTiming
 from backends.mujoco_backend import MuJoCoBackend
+from backends.plant import (
+    Plant,
+    apply_to_model,
+    group_of_joint,
+    load_plant,
+    mount_quat,
+    nominal_plant,
+    rotated,
+)
 from backends.realism import tilted
 from controller.config import RobotConfig
 from controller.estimator import quat_to_mat
@@ -139,7 +139,7 @@ class VirtualRobot:
         config: The robot configuration (with its ``[dynamixel]`` table).
         dx: The bus configuration (parsed from ``config`` when omitted).
         seed: Seed of the fault injection's random numbers and of the IMU's noise.
-        plant: The hidden plant (:mod:`backends.dynamixel.plant`): a :class:`Plant`, a plant
+        plant: The hidden plant (:mod:`backends.plant`): a :class:`Plant`, a plant
             file's path or ``random:SEED``; the model as it is when omitted.
 
     The IMU reads as a MEMS one does, with white noise on every sample (``IMU_NOISE``): a

@@ -1,4 +1,6 @@
-"""The hidden plant of ``pushlab virtual-robot``: what a real robot is that its model is not.
+"""A plant: what a real robot is that its model is not. The hidden plant of ``pushlab
+virtual-robot``, what ``pushlab identify`` writes, and what the simulation takes as ``--plant``
+(:func:`apply_to_model`: the servo and torso values; :func:`unsimulated` names the rest).
 
 A plant is what the virtual robot applies behind its bus and the host side never reads: per
 joint group the servo's stiffness, damping, backlash, friction, deadband and torque limit; the
@@ -334,3 +336,23 @@ def plant_to_toml(plant: Plant) -> str:
     for section, t in data.items():
         lines += ["", *table(section, t)]
     return "\n".join(lines) + "\n"
+
+
+def unsimulated(plant: Plant) -> list[str]:
+    """The plant's values that :func:`apply_to_model` leaves out and that differ from a perfect
+    robot's: the simulation backend has no backlash, per-group deadband, bus delay, IMU bias,
+    tilt or latency, or encoder offsets of its own (``--realism`` models some of those its own way)."""
+    out = []
+    if any(s.backlash_rad > 0 for s in plant.servo.values()):
+        out.append("backlash")
+    if any(s.deadband_rad > 0 for s in plant.servo.values()):
+        out.append("deadband")
+    if plant.response_delay_s > 0:
+        out.append("the bus delay")
+    if any(plant.gyro_bias_rad_s) or any(plant.tilt_bias_rad):
+        out.append("the IMU's bias")
+    if plant.imu_latency_s > 0:
+        out.append("the IMU's latency")
+    if any(plant.zero_offset_rad.values()) or plant.reversed_joints:
+        out.append("joint offsets")
+    return out
