@@ -8,6 +8,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
+import anyio
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
@@ -98,6 +99,10 @@ def create_app(settings: Settings, runtime: Runtime, *, make_backend: BackendMak
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # The first request that runs in AnyIO's thread pool imports its asyncio backend (38
+        # modules); under the soak's load that held the interpreter for a 1.03 s control tick.
+        # Start the pool (and import it) before the first request instead.
+        await anyio.to_thread.run_sync(lambda: None)
         yield
         pool = getattr(app.state, "experiment_pool", None)
         if pool is not None:
