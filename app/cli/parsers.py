@@ -161,6 +161,28 @@ def _identify(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler="app.cli.identify:identify")
 
 
+def _transfer(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("transfer", help="a push grid on the robot and in the simulations: does the simulation "
+                                        "predict which pushes the robot recovers?")
+    add_robot_args(p)
+    p.add_argument("--backend", choices=("dynamixel",), default="dynamixel", help="the robot's bus (only dynamixel)")
+    p.add_argument("--port", required=True, metavar="DEVICE", help="the bus: /dev/ttyUSB0, or the virtual robot's pty")
+    p.add_argument("--arm", action="store_true",
+                   help="torque on and push: the robot stands on its feet, free to fall, with room around it")
+    p.add_argument("--plant", metavar="FILE|random:SEED", help="the identified plant (pushlab identify -o FILE)")
+    p.add_argument("--gains", help="gains file (TOML or JSON: group -> {kp, kd}); default the configuration's")
+    p.add_argument("--directions", default="0,90,180,270")
+    p.add_argument("--duration", type=finite("--duration", 0.02, 1), default=0.1, help="push duration [s]")
+    p.add_argument("--fractions", default=",".join(f"{f:g}" for f in (0.5, 0.7, 0.9, 1.1, 1.3)),
+                   help="the impulses, as fractions of each direction's envelope in the (identified) simulation")
+    p.add_argument("--realism", choices=("on", "off"), default="on",
+                   help="the simulations' encoder, IMU and latency realism (seed per push; default on)")
+    p.add_argument("--workers", type=int, default=1, help="processes for the simulation's envelope")
+    p.add_argument("-o", "--output", metavar="FILE", help="write the report here (JSON)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(handler="app.cli.transfer:transfer")
+
+
 def _robot(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("robot", help="a robot's configuration: draft it from the model, check it")
     rs = p.add_subparsers(dest="robot_command", required=True)
@@ -226,7 +248,7 @@ def _serve(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler="app.cli.serve:serve")
 
 
-COMMANDS = (_push_test, _limits, _envelope, _sweep, _tune, _serve, _virtual_robot, _identify, _robot, _bench)
+COMMANDS = (_push_test, _limits, _envelope, _sweep, _tune, _serve, _virtual_robot, _identify, _transfer, _robot, _bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

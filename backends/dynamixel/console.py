@@ -25,6 +25,10 @@ def parse_command(robot: VirtualRobot, line: str) -> str:
             duration = float(args[2]) if len(args) > 2 else 0.1
             robot.push(PushRequest(impulse=impulse, direction_deg=direction, duration=duration))
             return f"pushed {impulse} N*s at {direction} deg"
+        if cmd == "stand":
+            if not robot.request_stand_up():
+                return "error: this robot has no push rig (a servo or the IMU has its id)"
+            return "standing the robot up (held until the servos are armed)"
         if cmd == "drop":
             robot.faults.drop_rate = float(args[0])
             return f"dropping {robot.faults.drop_rate:.0%} of replies"
@@ -47,4 +51,4 @@ def parse_command(robot: VirtualRobot, line: str) -> str:
                     f"cp {gt.cp[0]:+.3f} {gt.cp[1]:+.3f} m; simulation {robot.timing.summary()}")
     except (IndexError, ValueError, KeyError) as exc:
         return f"error: {exc}"
-    return "commands: push J [DIR_DEG [DURATION]] | drop RATE | corrupt [N] | error ID [BIT] | clear | disappear | state"
+    return "commands: push J [DIR_DEG [DURATION]] | stand | drop RATE | corrupt [N] | error ID [BIT] | clear | disappear | state"

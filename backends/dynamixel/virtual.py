@@ -51,6 +51,16 @@ from backends.dynamixel.protocol2 import (
     crc16,
     status_packet,
 )
+from backends.dynamixel.push_rig import (
+    FIRE,
+    IMPULSE,
+    PUSHES,
+    RIG_ID,
+    RIG_MODEL_NUMBER,
+    STAND,
+    STANDS,
+    decode_push,
+)
 from backends.dynamixel.sim_clock import MAX_CATCH_UP_S, SimTiming
 from backends.mujoco_backend import MuJoCoBackend
 from backends.plant import (
@@ -64,6 +74,7 @@ from backends.plant import (
 )
 from backends.realism import tilted
 from controller.config import RobotConfig
+from controller.errors import RequestError
 from controller.estimator import quat_to_mat
 from controller.types import Command
 
@@ -179,6 +190,9 @@ class VirtualRobot:
         self.imu: tuple[ImuConfig, VirtualDevice] | None = None
         if self.dx.imu is not None:
             self.imu = (self.dx.imu, VirtualDevice(self.dx.imu.id, self.dx.imu.model_number))
+        # The push rig (backends.dynamixel.push_rig), unless a servo or the IMU has its id.
+        used = {s.id for s in self.dx.servos} | ({self.dx.imu.id} if self.dx.imu is not None else set())
+        self.rig = VirtualDevice(RIG_ID, RIG_MODEL_NUMBER) if RIG_ID not in used else None
         self._servo_joint = np.array([config.joints.index(s.joint) for s in self.dx.servos])
         joints = [s.joint for s in self.dx.servos]
         pl = self.plant
@@ -239,6 +253,14 @@ class VirtualRobot:
         with self._sim_lock:
             self.sim.push(request)
 
+    def request_stand_up(self) -> bool:
+        """Stand the robot up at the next step, as the push rig does (False: no rig)."""
+        if self.rig is None:
+            return False
+        with self._lock:
+            self.rig.mem[STAND] = 1
+        return True
+
     def set_hardware_error(self, dxl_id: int, bit: int) -> None:
         with self._lock:
             self.servos[dxl_id][1].mem[70] |= 1 << bit
@@ -271,7 +293,12 @@ class VirtualRobot:
             with self._lock:
                 torque = np.array([dev.mem[64] == 1 for _, dev in self.servos.values()])
                 goal_ticks = [struct.unpack("<i", dev.mem[116:120])[0] for _, dev in self.servos.values()]
+                stand, rig_push = self._rig_requests()
             with self._sim_lock:
+                if stand:
+                    self._stand_up()
+                if rig_push is not None:
+                    self.sim.push(rig_push)
                 self._apply_torque(torque)
                 if self._armed_once:
                     goals = np.array([ticks_to_rad(t, s.model, s.direction, s.offset)
@@ -281,6 +308,12 @@ class VirtualRobot:
                     self._obs = self.sim.step(Command(self._command(target)))
             with self._lock:
                 self._write_registers()
+                if stand:
+                    for _, dev in self.servos.values():
+                        dev.mem[116:120] = dev.mem[132:136]  # stood up holding the pose it is in
+                    self._count_rig(STANDS)
+                if rig_push is not None:
+                    self._count_rig(PUSHES)
             self.timing.steps += 1
             next_t += period
             delay = next_t - time.perf_counter()
@@ -298,6 +331,38 @@ class VirtualRobot:
                 # say whether it kept up.
                 self.timing.lose(-delay)
                 next_t = time.perf_counter()
+
+    def _rig_requests(self) -> tuple[bool, PushRequest | None]:
+        """What the host asked the push rig since the last step (bus lock held)."""
+        rig = self.rig
+        if rig is None:
+            return False, None
+        stand, push = rig.mem[STAND] == 1, None
+        rig.mem[STAND] = 0
+        if rig.mem[FIRE] == 1:
+            rig.mem[FIRE] = 0
+            try:
+                push = decode_push(bytes(rig.mem[IMPULSE:FIRE]))
+            except RequestError as exc:
+                log.warning("push rig: %s", exc)
+        return stand, push
+
+    def _count_rig(self, address: int) -> None:
+        assert self.rig is not None
+        count = struct.unpack("<I", self.rig.mem[address:address + 4])[0]
+        self.rig.mem[address:address + 4] = struct.pack("<I", (count + 1) & 0xFFFFFFFF)
+
+    def _stand_up(self) -> None:
+        """The robot back at its nominal pose, still, on its feet, held there (as on the stand
+        at power-up) until the servos are all armed again (simulation lock held)."""
+        self._obs = self.sim.reset()
+        self._held_target = self._output_target = None
+        self._imu_history.clear()
+        self._armed_once = False
+        self._torque[:] = False  # the next step applies the servos' torque state afresh
+        m = self.sim.model
+        m.actuator_gainprm[self._act, 0] = 0.0
+        m.actuator_biasprm[self._act, 1] = 0.0
 
     def _through_the_gears(self, goals: np.ndarray) -> np.ndarray:
         """Goals (what each servo's encoder is to read) -> the joints' targets: through the
@@ -371,12 +436,16 @@ class VirtualRobot:
             return self.servos[dxl_id][1]
         if self.imu is not None and dxl_id == self.imu[1].id:
             return self.imu[1]
+        if self.rig is not None and dxl_id == self.rig.id:
+            return self.rig
         return None
 
     def _devices(self) -> list[VirtualDevice]:
         devs = [dev for _, dev in self.servos.values()]
         if self.imu is not None:
             devs.append(self.imu[1])
+        if self.rig is not None:
+            devs.append(self.rig)
         return sorted(devs, key=lambda d: d.id)
 
     def _error_byte(self, dev: VirtualDevice) -> int:

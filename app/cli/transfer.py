@@ -1,0 +1,72 @@
+"""``pushlab transfer``: the push grid on the wire, then in the simulations (:mod:`app.lab.transfer`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from app.cli.args import load_gains_file, plant_from_args, robot_from_args
+from app.lab.transfer import WirePushes, agreement, format_report, push_grid, simulate
+from backends.dynamixel.backend import DynamixelBackend
+from backends.dynamixel.config import dynamixel_config
+from backends.dynamixel.push_rig import PushRig
+from backends.mujoco_backend import Realism
+from backends.plant import Plant
+from controller.errors import SafetyError, UsageError
+
+
+def _floats(flag: str, text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"{flag} expects numbers separated by commas, got {text!r}") from None
+
+
+def transfer(args: argparse.Namespace) -> int:
+    config = robot_from_args(args)
+    if not args.arm:
+        raise UsageError("transfer pushes the robot until it falls: stand it on its feet with room around it and a "
+                         "hand near it, and pass --arm (a fall turns the torque off)")
+    directions, fractions = _floats("--directions", args.directions), _floats("--fractions", args.fractions)
+    if not directions or not fractions or min(fractions) <= 0:
+        raise UsageError("--directions and --fractions need at least one value each; fractions > 0")
+    gains = load_gains_file(config, args.gains)
+    plant = plant_from_args(args, config)
+    log = (lambda s: print(s, file=sys.stderr, flush=True)) if args.json else (lambda s: print(s, flush=True))
+    log(f"transfer: the grid from the {'identified' if plant else 'nominal'} simulation's envelope")
+    grid = push_grid(config, gains, plant, directions=directions, duration_s=args.duration, fractions=fractions,
+                     workers=args.workers)
+    backend = DynamixelBackend(config, dynamixel_config(config, port=args.port))
+    wire, delivered = [], []
+    try:
+        backend.reset()
+        rig = PushRig.find(backend)
+        log("transfer: " + ("the push rig on the bus pushes" if rig else "no push rig on the bus: push by hand"))
+        backend.arm()
+        runner = WirePushes(backend, config, gains, rig=rig, log=log)
+        for k, push in enumerate(grid, 1):
+            out, push_done = runner.run(push)
+            wire.append(out)
+            delivered.append(push_done)
+            log(f"  wire {k}/{len(grid)}: {push_done.impulse_Ns:.3f} N*s at {push_done.direction_deg:g} deg: "
+                f"{'recovered' if out.recovered else out.reason}")
+    except SafetyError as exc:
+        print(f"pushlab transfer: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        backend.close()  # torque off
+    sims: dict[str, Plant | None] = {"identified": plant} if plant is not None else {}
+    sims["nominal"] = None
+    report = {"robot": config.name, "plant": plant.source if plant is not None else None, "duration_s": args.duration,
+              "gains": (gains.to_dict() if gains else None), "realism": args.realism,
+              "wire": [o.to_dict() for o in wire], "simulations": {}}
+    for name, p in sims.items():
+        outs = [simulate(config, push, gains, p, Realism.typical(seed=k) if args.realism == "on" else Realism())
+                for k, push in enumerate(delivered)]
+        report["simulations"][name] = {**agreement(wire, outs), "outcomes": [o.to_dict() for o in outs]}
+    if args.output:
+        Path(args.output).write_text(json.dumps(report, indent=2))
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0

@@ -1,0 +1,95 @@
+"""``pushlab transfer`` on the virtual robot: the push rig on its bus, one push grid on the wire
+and in the simulations, outcome agreement reported."""
+
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import sys
+
+import pytest
+from support import REPO, start_virtual_robot, stop_virtual_robot
+
+pytest.importorskip("dynamixel_sdk")
+
+
+def _transfer(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "app.cli", "transfer", *args], capture_output=True, text=True,
+                          cwd=REPO, timeout=timeout)
+
+
+def test_transfer_refuses_to_push_without_arm():
+    out = _transfer("--port", "/dev/null", timeout=60)
+    assert out.returncode == 2 and "--arm" in out.stderr
+
+
+def test_the_push_rig_pushes_and_stands_the_virtual_robot_up(surena):
+    """The rig's registers over the real SDK: a push moves the robot, a stand-up puts it back
+    and holds it until the servos are armed again."""
+    import math
+
+    from backends.base import PushRequest
+    from backends.dynamixel.backend import DynamixelBackend
+    from backends.dynamixel.config import dynamixel_config
+    from backends.dynamixel.push_rig import PushRig
+    from backends.dynamixel.virtual import VirtualRobot
+    from controller.types import Command
+
+    robot = VirtualRobot(surena)
+    robot.start()
+    b = DynamixelBackend(surena, dynamixel_config(surena, port=robot.device))
+    try:
+        b.reset()
+        rig = PushRig.find(b)
+        assert rig is not None
+        b.arm()
+        goal = Command(surena.nominal_vector())
+        rig.push(PushRequest(impulse=3.0, duration=0.1, direction_deg=0.0))  # far past the limit: it falls
+        for _ in range(150):
+            b.step(goal)
+        fallen = robot.ground_truth()
+        assert fallen.tilt > math.radians(20), math.degrees(fallen.tilt)
+        b.disarm()
+        rig.stand_up()
+        held = robot.ground_truth()
+        assert held.tilt < math.radians(1) and not held.fallen
+        b.arm()
+        for _ in range(100):
+            b.step(goal)
+        standing = robot.ground_truth()
+        assert standing.tilt < math.radians(3) and not standing.fallen
+    finally:
+        b.close()
+        robot.stop()
+
+
+@pytest.mark.slow
+def test_transfer_runs_the_grid_on_the_wire_and_in_the_simulations(tmp_path):
+    """20 pushes (5 impulses around the envelope x 4 directions) on the virtual robot with a random
+    hidden plant, compared with the simulation on that plant (identification done perfectly)
+    and with the nominal simulation."""
+    seed = random.Random().randrange(10_000)
+    print("hidden plant: random:", seed)
+    proc, device = start_virtual_robot("--plant", f"random:{seed}")
+    try:
+        out = _transfer("--port", device, "--arm", "--plant", f"random:{seed}", "--json",
+                        "-o", str(tmp_path / "transfer.json"))
+    finally:
+        stop_virtual_robot(proc)
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads(out.stdout)
+    assert report == json.loads((tmp_path / "transfer.json").read_text())
+    wire = report["wire"]
+    assert len(wire) == 20 and {w["direction_deg"] for w in wire} == {0.0, 90.0, 180.0, 270.0}
+    print(json.dumps({k: {a: v for a, v in s.items() if a != "outcomes"} for k, s in report["simulations"].items()}))
+    print("wire:", [(w["direction_deg"], w["impulse_Ns"], w["recovered"]) for w in wire])
+    # Half the envelope is recovered on the wire in every direction; 1.3 of it falls in most.
+    half = [w for w in wire if w["impulse_Ns"] == min(x["impulse_Ns"] for x in wire
+                                                      if x["direction_deg"] == w["direction_deg"])]
+    assert all(w["recovered"] for w in half), half
+    for name in ("identified", "nominal"):
+        sim = report["simulations"][name]
+        assert sim["pushes"] == 20 and len(sim["outcomes"]) == 20
+        assert sim["cp_trace_rms_error_m"] is not None and 0 < sim["cp_trace_rms_error_m"] < 0.05
+    assert report["simulations"]["identified"]["agreement"] >= 0.7
