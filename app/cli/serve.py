@@ -83,18 +83,23 @@ def serve(args: argparse.Namespace) -> int:
                             gains=gains, data_dir=settings.data_dir, device=device,
                             read_only=args.read_only, latency_timer_ms=args.latency_timer_ms,
                             loop_nice=args.loop_nice, lock_reserve_ms=args.lock_reserve_ms)
-    freeze_start_up_objects()  # before the loop starts: the full collection is a stall once it runs
-    try:
-        runtime.start()
-    except RuntimeError as exc:
-        raise UsageError(str(exc)) from None
-    yield_to_the_control_loop()
 
     def make_backend(name: str, dev: str | None) -> Callable[[], Backend]:
         return backend_factory(config, name, device=dev or device, realism=args.realism, read_only=args.read_only,
                                latency_timer_ms=args.latency_timer_ms)
 
     app = create_app(settings, runtime, make_backend=make_backend)
+    # uvicorn imports its HTTP and WebSocket protocols (h11, websockets) when it loads its
+    # configuration: here, before the loop starts (in uvicorn.run that import held a 32 ms tick).
+    server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning",
+                                           ws_max_size=MAX_MESSAGE_BYTES))
+    server.config.load()
+    freeze_start_up_objects()  # before the loop starts: the full collection is a stall once it runs
+    try:
+        runtime.start()
+    except RuntimeError as exc:
+        raise UsageError(str(exc)) from None
+    yield_to_the_control_loop()
     recorder = Recorder(runtime.telemetry, settings.data_dir / "recordings", config.name)
     recorder.start()
     dashboard = None
@@ -111,7 +116,7 @@ def serve(args: argparse.Namespace) -> int:
               f"send 'Authorization: Bearer <token>' from scripts; token: {shown}", flush=True)
     freeze_start_up_objects(collect=False)
     try:
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", ws_max_size=MAX_MESSAGE_BYTES)
+        server.run()
     finally:
         if dashboard is not None:
             dashboard.stop()
