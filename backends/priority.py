@@ -17,8 +17,11 @@ shares the shell's session and leaves it alone.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import threading
+from collections.abc import Callable
 from pathlib import Path
 
 log = logging.getLogger("pushlab.priority")
@@ -55,3 +58,20 @@ def set_session_priority(nice: int) -> bool:
         log.info("session priority kept at nice %d (could not set %d: %s)", current, nice, exc)
         return False
     return True
+
+
+NICE = -10
+"""The bus and simulation threads' nice value where allowed (root): a real robot's servos answer
+whatever else the host computer runs, so the virtual robot's threads go ahead of other work."""
+
+
+def ahead_of_other_work(run: Callable[[], None]) -> Callable[[], None]:
+    """``run`` in a thread that first raises its own priority to :data:`NICE` (Linux sets nice per
+    thread; without the right to, it runs as it is)."""
+
+    def thread() -> None:
+        with contextlib.suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), NICE)
+        run()
+
+    return thread

@@ -11,8 +11,8 @@ import time
 from app.cli.args import robot_from_args
 from backends.base import PushRequest
 from backends.dynamixel.console import parse_command
-from backends.dynamixel.virtual import NICE, VirtualRobot
-from backends.priority import set_session_priority
+from backends.dynamixel.virtual import VirtualRobot
+from backends.priority import NICE, set_session_priority
 from controller.errors import UsageError
 
 SWITCH_INTERVAL_S = 0.0005

@@ -34,7 +34,6 @@ import numpy as np
 from app.lab.envelope import compute_envelope
 from app.lab.metrics import score_recovery
 from app.lab.pushtest import PushTestSpec, run_push_test
-from app.server.timing import RateLimiter
 from backends.base import PushRequest
 from backends.dynamixel.push_rig import PushRig
 from backends.mujoco_backend import Realism
@@ -156,15 +155,19 @@ class WirePushes:
         ctrl = BalanceController(cfg, gains=self.gains)
         obs = b.reset()
         ctrl.reset(obs.q)
-        limiter = RateLimiter(self.period)
         settle = round(self.settle_s / self.period)
         total = settle + round(self.seconds / self.period)
         t, cp, ref, tilt, fallen, vel = [], [], [], [], [], []
         onset: float | None = None
         asked_at = None
         t0 = time.monotonic()
-        k = 0
+        k = ticks = 0
         while k < total:
+            # The control rate, on a schedule from the start (a late tick is not made up twice).
+            delay = t0 + ticks * self.period - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            ticks = max(ticks + 1, int((time.monotonic() - t0) / self.period))
             obs = b.sense()
             step = ctrl.step(obs)
             b.step(step.command)
@@ -196,7 +199,6 @@ class WirePushes:
                         raise SafetyError(f"transfer: no push came within {self.hand_timeout_s:g} s")
                     k = settle  # keep balancing, waiting for the push
             k += 1
-            limiter.sleep()
         delivered = push
         if self.rig is None and onset is not None:
             delivered = self._measured(push, np.array(t), np.array(vel), onset)

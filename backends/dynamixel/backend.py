@@ -262,8 +262,7 @@ class DynamixelBackend(Backend):
         self._send_goals(obs.q)
         for s in self._servos:
             self._write(s.id, s.model.item("torque_enable").address, 1, 1)
-        self.armed = True
-        self._last_step = None  # a new run of ticks: the watchdog times from its first
+        self.armed, self._last_step = True, None  # a new run of ticks: the watchdog times from its first
         log.info("Dynamixel servos armed (torque on)")
 
     @_bus_errors

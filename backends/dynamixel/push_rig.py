@@ -24,11 +24,15 @@ addr  size  meaning
 
 from __future__ import annotations
 
+import logging
 import struct
 import time
 from typing import Any
 
 from backends.base import BackendError, PushRequest
+from controller.errors import RequestError
+
+log = logging.getLogger("pushlab.push_rig")
 
 RIG_ID = 250
 RIG_MODEL_NUMBER = 0x5052  # "PR"
@@ -47,6 +51,28 @@ def encode_push(request: PushRequest) -> bytes:
 def decode_push(data: bytes) -> PushRequest:
     impulse, direction, duration = struct.unpack("<HhH", data[:6])
     return PushRequest(impulse=impulse / 1000.0, direction_deg=direction / 10.0, duration=duration / 1000.0)
+
+
+def take_requests(mem: bytearray) -> tuple[bool, PushRequest | None]:
+    """The rig's side (the virtual robot, its bus lock held): whether the host asked for a
+    stand-up, and the push it fired, since the last look; both cleared."""
+    stand, push = mem[STAND] == 1, None
+    mem[STAND] = 0
+    if mem[FIRE] == 1:
+        mem[FIRE] = 0
+        try:
+            push = decode_push(bytes(mem[IMPULSE:FIRE]))
+        except RequestError as exc:
+            log.warning("push rig: %s", exc)
+    return stand, push
+
+
+def count_done(mem: bytearray, stood: bool, pushed: bool) -> None:
+    """The rig's side: count a stand-up and a push done (the host waits on the counts)."""
+    for address, done in ((STANDS, stood), (PUSHES, pushed)):
+        if done:
+            count = struct.unpack("<I", mem[address:address + 4])[0]
+            mem[address:address + 4] = struct.pack("<I", (count + 1) & 0xFFFFFFFF)
 
 
 class PushRig:

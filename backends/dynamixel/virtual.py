@@ -26,12 +26,12 @@ import struct
 import threading
 import time
 import tty
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from backends.base import GroundTruth, PushRequest
+from backends.dynamixel import push_rig
 from backends.dynamixel.config import DynamixelConfig, ImuConfig, ServoConfig, dynamixel_config
 from backends.dynamixel.control_table import CURRENT_UNIT_A, TORQUE_PER_AMP_NM, rad_to_ticks, ticks_to_rad
 from backends.dynamixel.protocol2 import (
@@ -51,16 +51,6 @@ from backends.dynamixel.protocol2 import (
     crc16,
     status_packet,
 )
-from backends.dynamixel.push_rig import (
-    FIRE,
-    IMPULSE,
-    PUSHES,
-    RIG_ID,
-    RIG_MODEL_NUMBER,
-    STAND,
-    STANDS,
-    decode_push,
-)
 from backends.dynamixel.sim_clock import MAX_CATCH_UP_S, SimTiming
 from backends.mujoco_backend import MuJoCoBackend
 from backends.plant import (
@@ -72,9 +62,9 @@ from backends.plant import (
     nominal_plant,
     rotated,
 )
+from backends.priority import ahead_of_other_work
 from backends.realism import tilted
 from controller.config import RobotConfig
-from controller.errors import RequestError
 from controller.estimator import quat_to_mat
 from controller.types import Command
 
@@ -126,23 +116,6 @@ class VirtualDevice:
 # jitters by a tenth of a milliradian.
 IMU_NOISE = (0.001, 0.015, 1e-4)
 
-NICE = -10
-"""The bus and simulation threads' nice value where allowed (root): a real robot's servos answer
-whatever else the host computer runs, so the virtual robot's threads go ahead of other work."""
-
-
-def _ahead_of_other_work(run: Callable[[], None]) -> Callable[[], None]:
-    """``run`` in a thread that first raises its own priority to :data:`NICE` (Linux sets nice per
-    thread; without the right to, it runs as it is)."""
-
-    def thread() -> None:
-        with contextlib.suppress(AttributeError, OSError):
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), NICE)
-        run()
-
-    return thread
-
-
 class VirtualRobot:
     """The simulated robot and its bus.
 
@@ -192,7 +165,7 @@ class VirtualRobot:
             self.imu = (self.dx.imu, VirtualDevice(self.dx.imu.id, self.dx.imu.model_number))
         # The push rig (backends.dynamixel.push_rig), unless a servo or the IMU has its id.
         used = {s.id for s in self.dx.servos} | ({self.dx.imu.id} if self.dx.imu is not None else set())
-        self.rig = VirtualDevice(RIG_ID, RIG_MODEL_NUMBER) if RIG_ID not in used else None
+        self.rig = VirtualDevice(push_rig.RIG_ID, push_rig.RIG_MODEL_NUMBER) if push_rig.RIG_ID not in used else None
         self._servo_joint = np.array([config.joints.index(s.joint) for s in self.dx.servos])
         joints = [s.joint for s in self.dx.servos]
         pl = self.plant
@@ -235,7 +208,7 @@ class VirtualRobot:
     def start(self) -> None:
         self._running.set()
         for target, name in ((self._serve, "virtual-bus"), (self._simulate, "virtual-sim")):
-            t = threading.Thread(target=_ahead_of_other_work(target), name=name, daemon=True)
+            t = threading.Thread(target=ahead_of_other_work(target), name=name, daemon=True)
             t.start()
             self._threads.append(t)
 
@@ -255,11 +228,10 @@ class VirtualRobot:
 
     def request_stand_up(self) -> bool:
         """Stand the robot up at the next step, as the push rig does (False: no rig)."""
-        if self.rig is None:
-            return False
-        with self._lock:
-            self.rig.mem[STAND] = 1
-        return True
+        if self.rig is not None:
+            with self._lock:
+                self.rig.mem[push_rig.STAND] = 1
+        return self.rig is not None
 
     def set_hardware_error(self, dxl_id: int, bit: int) -> None:
         with self._lock:
@@ -293,7 +265,7 @@ class VirtualRobot:
             with self._lock:
                 torque = np.array([dev.mem[64] == 1 for _, dev in self.servos.values()])
                 goal_ticks = [struct.unpack("<i", dev.mem[116:120])[0] for _, dev in self.servos.values()]
-                stand, rig_push = self._rig_requests()
+                stand, rig_push = push_rig.take_requests(self.rig.mem) if self.rig else (False, None)
             with self._sim_lock:
                 if stand:
                     self._stand_up()
@@ -311,9 +283,8 @@ class VirtualRobot:
                 if stand:
                     for _, dev in self.servos.values():
                         dev.mem[116:120] = dev.mem[132:136]  # stood up holding the pose it is in
-                    self._count_rig(STANDS)
-                if rig_push is not None:
-                    self._count_rig(PUSHES)
+                if self.rig is not None:
+                    push_rig.count_done(self.rig.mem, stand, rig_push is not None)
             self.timing.steps += 1
             next_t += period
             delay = next_t - time.perf_counter()
@@ -332,26 +303,6 @@ class VirtualRobot:
                 self.timing.lose(-delay)
                 next_t = time.perf_counter()
 
-    def _rig_requests(self) -> tuple[bool, PushRequest | None]:
-        """What the host asked the push rig since the last step (bus lock held)."""
-        rig = self.rig
-        if rig is None:
-            return False, None
-        stand, push = rig.mem[STAND] == 1, None
-        rig.mem[STAND] = 0
-        if rig.mem[FIRE] == 1:
-            rig.mem[FIRE] = 0
-            try:
-                push = decode_push(bytes(rig.mem[IMPULSE:FIRE]))
-            except RequestError as exc:
-                log.warning("push rig: %s", exc)
-        return stand, push
-
-    def _count_rig(self, address: int) -> None:
-        assert self.rig is not None
-        count = struct.unpack("<I", self.rig.mem[address:address + 4])[0]
-        self.rig.mem[address:address + 4] = struct.pack("<I", (count + 1) & 0xFFFFFFFF)
-
     def _stand_up(self) -> None:
         """The robot back at its nominal pose, still, on its feet, held there (as on the stand
         at power-up) until the servos are all armed again (simulation lock held)."""
@@ -360,9 +311,7 @@ class VirtualRobot:
         self._imu_history.clear()
         self._armed_once = False
         self._torque[:] = False  # the next step applies the servos' torque state afresh
-        m = self.sim.model
-        m.actuator_gainprm[self._act, 0] = 0.0
-        m.actuator_biasprm[self._act, 1] = 0.0
+        self.sim.model.actuator_gainprm[self._act, 0] = self.sim.model.actuator_biasprm[self._act, 1] = 0.0
 
     def _through_the_gears(self, goals: np.ndarray) -> np.ndarray:
         """Goals (what each servo's encoder is to read) -> the joints' targets: through the
