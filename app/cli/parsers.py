@@ -199,6 +199,19 @@ def _robot(sub: argparse._SubParsersAction) -> None:
     add_robot_args(check)
     check.add_argument("--seconds", type=finite("--seconds", 1, 60), default=10.0, help="how long it stands")
     check.set_defaults(handler="app.cli.robotcfg:robot_check")
+    cal = rs.add_parser("calibrate", help="on the robot: find the servos mounted reversed (each joint moved a "
+                                          "little, the IMU against the simulation) and write them to the configuration")
+    add_robot_args(cal)
+    cal.add_argument("--backend", choices=("dynamixel",), default="dynamixel", help="the robot's bus (only dynamixel)")
+    cal.add_argument("--port", required=True, metavar="DEVICE", help="the bus: /dev/ttyUSB0, or the virtual robot's pty")
+    cal.add_argument("--arm", action="store_true",
+                     help="torque on and move: the robot stands on its feet, free to move, with a hand near it")
+    cal.add_argument("--joints", default=None, help="comma list of the joints to check (default all)")
+    cal.add_argument("-o", "--output", metavar="FILE",
+                     help="write the configuration with the reversed servos' direction flipped here "
+                          "(the same file as --robot-config to change it in place)")
+    cal.add_argument("--json", action="store_true")
+    cal.set_defaults(handler="app.cli.calibrate:robot_calibrate")
 
 
 def _bench(sub: argparse._SubParsersAction) -> None:

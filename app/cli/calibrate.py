@@ -1,0 +1,63 @@
+"""``pushlab robot calibrate``: the direction checks on the bus (:mod:`app.lab.calibrate`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from app.cli.args import robot_from_args
+from app.lab.calibrate import calibrate_directions, relocate_model, rewrite_directions
+from app.lab.identify import Excitation, Experimenter, IdentifyError
+from backends.dynamixel.backend import DynamixelBackend
+from backends.dynamixel.config import dynamixel_config
+from controller.errors import UsageError
+from controller.model import RobotModel
+
+
+def robot_calibrate(args: argparse.Namespace) -> int:
+    config = robot_from_args(args)
+    if not args.arm:
+        raise UsageError("calibrate moves the robot: stand it on its feet, free to move, with a hand near it, "
+                         "and pass --arm (a fall or a servo at its torque limit turns the torque off)")
+    joints = None
+    if args.joints:
+        joints = [j.strip() for j in args.joints.split(",") if j.strip()]
+        unknown = [j for j in joints if j not in config.joints]
+        if unknown:
+            raise UsageError(f"--joints: {', '.join(unknown)} not joints of {config.name}")
+    if args.output and config.config_path is None:
+        raise UsageError("-o: this robot has no configuration file to rewrite")
+    log = (lambda s: print(s, file=sys.stderr, flush=True)) if args.json else (lambda s: print(s, flush=True))
+    backend = DynamixelBackend(config, dynamixel_config(config, port=args.port))
+    try:
+        backend.reset()
+        backend.arm()
+        ex = Experimenter(backend, config, RobotModel(config), Excitation(), log=log)
+        checks = calibrate_directions(ex, config, joints, log=log)
+    except IdentifyError as exc:
+        print(f"pushlab robot calibrate: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        backend.close()  # torque off
+    reversed_joints = [c.joint for c in checks if c.verdict == "reversed"]
+    result: dict[str, Any] = {"robot": config.name, "joints": [c.to_dict() for c in checks], "reversed": reversed_joints,
+              "undetermined": [c.joint for c in checks if c.verdict in ("undetermined", "not moved")],
+              "zero_offsets": "not measured (not built yet)", "changed": []}
+    if args.output:  # written even with nothing to change: the next commands name it
+        assert config.config_path is not None
+        source = Path(config.config_path)
+        text, changed = rewrite_directions(source.read_text(), reversed_joints)
+        Path(args.output).write_text(relocate_model(text, source.parent, Path(args.output).parent))
+        result["changed"] = changed
+        result["written"] = args.output
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(f"\n{config.name}: {len(reversed_joints)} reversed: {', '.join(reversed_joints) or 'none'}; "
+          f"undetermined: {', '.join(result['undetermined']) or 'none'}")
+    for line in result["changed"]:
+        print(f"  {args.output}: {line}")
+    return 0

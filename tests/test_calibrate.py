@@ -1,0 +1,94 @@
+"""``pushlab robot calibrate`` on the virtual robot: servos mounted reversed in its hidden plant,
+found from the IMU's answer to small moves, and flipped in a copy of the configuration."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import subprocess
+import sys
+import tomllib
+
+import pytest
+from support import REPO, start_virtual_robot, stop_virtual_robot
+
+pytest.importorskip("dynamixel_sdk")
+
+from app.lab.calibrate import relocate_model, rewrite_directions  # noqa: E402
+from backends.mujoco_backend import build_model  # noqa: E402
+from backends.plant import plant_from_dict, plant_to_toml, random_plant  # noqa: E402
+
+
+def test_rewriting_flips_only_the_reversed_servos_and_keeps_the_rest_of_the_file(tmp_path):
+    text = (REPO / "robots" / "surena_mini" / "robot.toml").read_text()
+    out, changed = rewrite_directions(text, ["l_knee", "r_elbow"])
+    assert sorted(changed) == ["l_knee: direction 1 -> -1", "r_elbow: direction 1 -> -1"]
+    before, after = text.splitlines(), out.splitlines()
+    assert len(before) == len(after)
+    differ = [a for a, b in zip(before, after, strict=True) if a != b]
+    assert len(differ) == 2 and all(d.split()[0] in ("l_knee", "r_elbow") for d in differ)
+    servos = tomllib.loads(out)["dynamixel"]["servos"]
+    assert servos["l_knee"]["direction"] == -1 and servos["r_elbow"]["direction"] == -1
+    assert servos["l_knee"]["id"] == tomllib.loads(text)["dynamixel"]["servos"]["l_knee"]["id"]
+    assert "direction" not in servos["r_knee"]
+    # Flipped twice, the same servo table.
+    twice, _ = rewrite_directions(out, ["l_knee", "r_elbow"])
+    assert tomllib.loads(twice)["dynamixel"]["servos"]["l_knee"]["direction"] == 1
+    moved = relocate_model(out, REPO / "robots" / "surena_mini", tmp_path)
+    (tmp_path / "robot.toml").write_text(moved)
+    from robots import resolve_robot
+
+    assert resolve_robot(robot_config=tmp_path / "robot.toml").model_path.resolve() == \
+        (REPO / "robots" / "surena_mini" / "scene.xml").resolve()
+    with pytest.raises(ValueError, match="no_such_joint"):
+        rewrite_directions(text, ["no_such_joint"])
+
+
+@pytest.mark.slow
+def test_calibrate_finds_the_reversed_servos_and_the_new_configuration_reads_the_robot_right(surena, tmp_path):
+    legs = ["l_knee", "r_knee", "l_hip_roll", "r_ankle_roll", "l_ankle_pitch", "r_hip_pitch"]
+    arms = ["l_shoulder_pitch", "r_shoulder_pitch"]  # the arm joints whose move the IMU sees (2026-12-23)
+    chosen = [random.choice(legs), random.choice(arms)]
+    seed = random.randrange(10_000)
+    print("reversed in the hidden plant random:", seed, chosen)
+    model = build_model(surena)
+    drawn = random_plant(surena, model, seed).to_dict()
+    drawn["joints"]["reversed"] = chosen
+    plant = plant_from_dict(drawn, surena, model)
+    (tmp_path / "plant.toml").write_text(plant_to_toml(plant))
+    proc, device = start_virtual_robot("--plant", str(tmp_path / "plant.toml"))
+    try:
+        out = subprocess.run([sys.executable, "-m", "app.cli", "robot", "calibrate", "--port", device, "--arm",
+                              "--json", "-o", str(tmp_path / "robot.toml")],
+                             capture_output=True, text=True, cwd=REPO, timeout=600)
+        assert out.returncode == 0, out.stderr[-3000:]
+        result = json.loads(out.stdout)
+        by_joint = {c["joint"]: c for c in result["joints"]}
+        print(json.dumps([c for c in result["joints"] if c["verdict"] != "as configured"], indent=1))
+        assert set(result["reversed"]) == set(chosen), result["reversed"]
+        # Every leg joint is decided (a leg moves the whole robot): none is left to chance.
+        assert all(by_joint[j]["verdict"] in ("as configured", "reversed") for j in legs), by_joint
+        # The rewritten configuration reads the reversed joints the right way round: stood up at
+        # its nominal pose, the robot reads it.
+        proc.stdin.write("stand\n")
+        proc.stdin.flush()
+        from backends.dynamixel.backend import DynamixelBackend
+        from backends.dynamixel.config import dynamixel_config
+        from robots import resolve_robot
+
+        fixed = resolve_robot(robot_config=tmp_path / "robot.toml")
+        b = DynamixelBackend(fixed, dynamixel_config(fixed, port=device))
+        try:
+            import time
+
+            time.sleep(0.3)
+            q = b.reset().q
+        finally:
+            b.close()
+        for j in chosen:
+            k = fixed.joints.index(j)
+            # Its zero offset (at most 1.5 deg in a random plant) is not calibrated yet.
+            assert q[k] == pytest.approx(fixed.nominal_vector()[k], abs=math.radians(2.0)), (j, q[k])
+    finally:
+        stop_virtual_robot(proc)
