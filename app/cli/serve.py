@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import anyio
 import uvicorn
 
 from app.cli.args import load_gains_file, robot_from_args
@@ -94,6 +95,10 @@ def serve(args: argparse.Namespace) -> int:
     server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning",
                                            ws_max_size=MAX_MESSAGE_BYTES))
     server.config.load()
+    # AnyIO imports its asyncio backend (13 modules) when a loop first uses it; in the app's
+    # lifespan, once the control loop ticked, that import held a 45 ms tick. A loop of its own,
+    # here, imports it first.
+    anyio.run(anyio.to_thread.run_sync, lambda: None)
     freeze_start_up_objects()  # before the loop starts: the full collection is a stall once it runs
     try:
         runtime.start()
