@@ -52,10 +52,9 @@ on the robot (:data:`NULL_RUNS` moves of size 0), never taken as below this."""
 NULL_RUNS = 3
 SETTLE_S = 1.0
 """Standing still before the moves, on the robot and in the simulation [s]."""
-PROJECTED = 0.25
-"""A decided joint's measured response along the predicted one is at least this fraction of it."""
-AGREE = 0.5
-"""|cosine| between the measured and the predicted response above which a joint is decided."""
+PROJECTED = 0.3
+"""A decided joint's measured response along the predicted one is at least this fraction of it,
+either way."""
 DECIDABLE = 8.0
 """The predicted response's size, in units of :data:`NOISE`, below which a joint is undetermined."""
 
@@ -74,15 +73,17 @@ def _leg_joints(config: RobotConfig, rm: RobotModel) -> set[str]:
 
 
 def move_sizes(config: RobotConfig, rm: RobotModel) -> np.ndarray:
-    """Each joint's move [rad]: :data:`LEG_DEG` or :data:`LIMB_DEG`, at most
-    :data:`TORQUE_FRACTION` of its torque limit at the model's stiffness, inside its range."""
+    """Each joint's move [rad], inside its range: :data:`LEG_DEG` for a leg joint, at most
+    :data:`TORQUE_FRACTION` of its torque limit at the model's stiffness (the floor holds the
+    leg, so the servo pushes against it); :data:`LIMB_DEG` for any other (a free limb: the
+    simulated move's own torque is checked instead, :func:`simulate_move`)."""
     legs = _leg_joints(config, rm)
     kp = rm.model.actuator_gainprm[rm.actuator_ids, 0]
     tau = torque_limits(rm.model, rm.actuator_ids)
     out = np.empty(len(config.joints))
     for k, name in enumerate(config.joints):
         size = math.radians(LEG_DEG if name in legs else LIMB_DEG)
-        if kp[k] > 0 and math.isfinite(tau[k]):
+        if name in legs and kp[k] > 0 and math.isfinite(tau[k]):
             size = min(size, TORQUE_FRACTION * tau[k] / kp[k])
         room = min(rm.q_nominal[k] - rm.q_min[k], rm.q_max[k] - rm.q_nominal[k]) - math.radians(1.0)
         out[k] = max(0.0, min(size, room))
@@ -152,9 +153,10 @@ def features(t: np.ndarray, gyro: np.ndarray, quat: np.ndarray) -> np.ndarray:
     return np.concatenate([(plus - minus) / 2.0, (swept(0.0) - swept(2 * seg + REST_S)) / 2.0])
 
 
-def simulate_move(config: RobotConfig, joint: int, size: float) -> tuple[np.ndarray, float]:
+def simulate_move(config: RobotConfig, joint: int, size: float) -> tuple[np.ndarray, float, float]:
     """The move in the nominal simulation, from the nominal standing pose once settled on its
-    feet: its features and the largest tilt of the torso on the way [deg]."""
+    feet: its features, the largest tilt of the torso on the way [deg], and the moved joint's
+    largest torque as a fraction of its limit."""
     b = MuJoCoBackend(config)
     obs = b.reset()
     hold = Command(b.rm.q_nominal.copy())
@@ -168,14 +170,17 @@ def simulate_move(config: RobotConfig, joint: int, size: float) -> tuple[np.ndar
 
     n = int(round(seconds / config.control_period_s))
     t, gyro, quat = np.empty(n), np.empty((n, 3)), np.empty((n, 4))
-    tilt = 0.0
+    tilt = torque = 0.0
+    act = int(b.rm.actuator_ids[joint])
+    limit = float(torque_limits(b.model, [act])[0])
     for k in range(n):
         t[k], gyro[k], quat[k] = obs.time, obs.gyro, obs.imu_quat
         obs = b.step(Command(at(obs.time)))
         tilt = max(tilt, b.ground_truth().tilt)
+        torque = max(torque, abs(float(b.data.actuator_force[act])))
     t -= t[0]
     b.close()
-    return features(t, gyro, quat), math.degrees(tilt)
+    return features(t, gyro, quat), math.degrees(tilt), torque / limit if math.isfinite(limit) else 0.0
 
 
 @dataclass(frozen=True)
@@ -185,7 +190,7 @@ class JointCheck:
     verdict: str
     """"as configured", "reversed", "undetermined" or "not moved"."""
     agreement: float | None
-    """Cosine between the measured and the predicted response (-1: exactly reversed)."""
+    """The measured response along the predicted one, as a fraction of it (-1: exactly reversed)."""
     predicted: float
     """The predicted response's size, in units of the standing noise."""
     measured: float
@@ -205,13 +210,19 @@ def decide(joint: str, size: float, predicted: np.ndarray, measured: np.ndarray,
     if pn < DECIDABLE:
         return JointCheck(joint, math.degrees(size), "undetermined", None, pn, mn,
                           "it moves the torso too little to tell")
-    cos = float(p @ m / (pn * mn)) if mn > 0 else 0.0
-    along = float(p @ m) / pn  # the measured response along the predicted one
+    # The measured response along the predicted one, as a fraction of it, in the features' own
+    # units (radians): the prediction's dominant component decides. Weighed by the standing
+    # noise instead, a component the robot hardly moves (its noise at the floor) but that a
+    # plant's other stiffness turns a little counted as much as the main one (an arm's swing).
+    raw = float(predicted @ predicted)
+    along = float(predicted @ measured) / raw
     verdict = "undetermined"
-    if abs(along) >= PROJECTED * pn:
-        verdict = "reversed" if cos < -AGREE else ("as configured" if cos > AGREE else "undetermined")
+    if along <= -PROJECTED:
+        verdict = "reversed"
+    elif along >= PROJECTED:
+        verdict = "as configured"
     why = "" if verdict != "undetermined" else "the torso turned neither the way predicted nor against it"
-    return JointCheck(joint, math.degrees(size), verdict, cos, pn, mn, why)
+    return JointCheck(joint, math.degrees(size), verdict, along, pn, mn, why)
 
 
 def standing_noise(ex: Experimenter, q0: np.ndarray) -> np.ndarray:
@@ -253,7 +264,12 @@ def calibrate_directions(ex: Experimenter, config: RobotConfig, joints: Sequence
         if sizes[k] <= 0:
             out.append(JointCheck(name, 0.0, "not moved", None, 0.0, 0.0, "no room in its range"))
             continue
-        predicted, tilt = simulate_move(config, k, float(sizes[k]))
+        predicted, tilt, torque = simulate_move(config, k, float(sizes[k]))
+        for _ in range(3):  # a free limb's move halved until it needs under TORQUE_FRACTION of its servo
+            if torque <= TORQUE_FRACTION:
+                break
+            sizes[k] *= 0.5
+            predicted, tilt, torque = simulate_move(config, k, float(sizes[k]))
         if tilt > TIP_DEG:
             out.append(JointCheck(name, math.degrees(sizes[k]), "not moved", None, 0.0, 0.0,
                                   f"the simulated robot tipped {tilt:.0f} deg"))
