@@ -7,6 +7,7 @@ import dataclasses
 import json
 import sys
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
 
 from backends.mujoco_backend import Realism, build_model
@@ -16,7 +17,7 @@ from controller.errors import UsageError
 from controller.gains import Gains
 from robots import resolve_robot
 
-__all__ = ["UsageError", "load_gains_file", "plant_from_args", "realism_from_args", "robot_argv", "robot_from_args"]
+__all__ = ["UsageError", "comma_list", "load_gains_file", "plant_from_args", "realism_from_args", "robot_argv", "robot_from_args"]
 
 
 def robot_from_args(args: argparse.Namespace) -> RobotConfig:
@@ -59,6 +60,17 @@ def plant_from_args(args: argparse.Namespace, config: RobotConfig) -> Plant | No
               f"limits and the torso's mass; not {', '.join(left)} (--realism adds its own of those)",
               file=sys.stderr)
     return plant
+
+
+def comma_list(text: str | None, valid: Sequence[str], flag: str, what: str) -> list[str] | None:
+    """A flag's comma list of names, each one of ``valid``; None when the flag is not given."""
+    if not text:
+        return None
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in valid]
+    if unknown:
+        raise UsageError(f"{flag}: no {what} {', '.join(unknown)}; {what}s: {', '.join(valid)}")
+    return names
 
 
 def load_gains_file(config: RobotConfig, path: str | None) -> Gains | None:

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from app.cli.args import robot_from_args
+from app.cli.args import comma_list, robot_from_args
 from app.lab.calibrate import calibrate_directions, relocate_model, rewrite_directions
 from app.lab.identify import Excitation, Experimenter, IdentifyError
 from backends.dynamixel.backend import DynamixelBackend
@@ -22,12 +22,7 @@ def robot_calibrate(args: argparse.Namespace) -> int:
     if not args.arm:
         raise UsageError("calibrate moves the robot: stand it on its feet, free to move, with a hand near it, "
                          "and pass --arm (a fall or a servo at its torque limit turns the torque off)")
-    joints = None
-    if args.joints:
-        joints = [j.strip() for j in args.joints.split(",") if j.strip()]
-        unknown = [j for j in joints if j not in config.joints]
-        if unknown:
-            raise UsageError(f"--joints: {', '.join(unknown)} not joints of {config.name}")
+    joints = comma_list(args.joints, config.joints, "--joints", "joint")
     if args.output and config.config_path is None:
         raise UsageError("-o: this robot has no configuration file to rewrite")
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if args.json else (lambda s: print(s, flush=True))

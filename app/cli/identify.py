@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.cli.args import robot_from_args
+from app.cli.args import comma_list, robot_from_args
 from app.lab.identify import Excitation, Experimenter, IdentifyError
 from app.lab.identify_fit import Replay, fit
 from backends.dynamixel.backend import DynamixelBackend
@@ -29,12 +29,7 @@ def identify(args: argparse.Namespace) -> int:
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if args.json else (lambda s: print(s, flush=True))
     rm = RobotModel(config)
     nominal = nominal_plant(config, rm.model)
-    groups = None
-    if args.groups:
-        groups = [g.strip() for g in args.groups.split(",") if g.strip()]
-        unknown = [g for g in groups if g not in nominal.servo]
-        if unknown:
-            raise UsageError(f"--groups: no plant group {', '.join(unknown)}; groups: {', '.join(nominal.servo)}")
+    groups = comma_list(args.groups, list(nominal.servo), "--groups", "plant group")
     dx = dataclasses.replace(dynamixel_config(config, port=args.port), read_current=True)
     ex = Excitation(step_deg=args.step_deg, lean_deg=args.lean_deg)
     backend = DynamixelBackend(config, dx)

@@ -142,14 +142,18 @@ def _virtual_robot(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler="app.cli.robot:virtual_robot")
 
 
+def add_bus_args(p: argparse.ArgumentParser, arm_help: str) -> None:
+    """``--backend``, ``--port`` and ``--arm``, as the commands that move the robot on its bus take them."""
+    p.add_argument("--backend", choices=("dynamixel",), default="dynamixel", help="the robot's bus (only dynamixel)")
+    p.add_argument("--port", required=True, metavar="DEVICE", help="the bus: /dev/ttyUSB0, or the virtual robot's pty")
+    p.add_argument("--arm", action="store_true", help=arm_help)
+
+
 def _identify(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("identify", help="measure the robot on the bus and fit the simulation's plant to it "
                                         "(servo stiffness and damping, torso mass, gyro bias, bus delay)")
     add_robot_args(p)
-    p.add_argument("--backend", choices=("dynamixel",), default="dynamixel", help="the robot's bus (only dynamixel)")
-    p.add_argument("--port", required=True, metavar="DEVICE", help="the bus: /dev/ttyUSB0, or the virtual robot's pty")
-    p.add_argument("--arm", action="store_true",
-                   help="torque on and move: the robot stands on its feet, free to move, with a hand near it")
+    add_bus_args(p, "torque on and move: the robot stands on its feet, free to move, with a hand near it")
     p.add_argument("--step-deg", type=finite("--step-deg", 0.5, 8), default=4.0,
                    help="each joint group's step either way (at most 0.4 of its torque limit) [deg]")
     p.add_argument("--lean-deg", type=finite("--lean-deg", 0, 15), default=8.0,
@@ -165,10 +169,7 @@ def _transfer(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("transfer", help="a push grid on the robot and in the simulations: does the simulation "
                                         "predict which pushes the robot recovers?")
     add_robot_args(p)
-    p.add_argument("--backend", choices=("dynamixel",), default="dynamixel", help="the robot's bus (only dynamixel)")
-    p.add_argument("--port", required=True, metavar="DEVICE", help="the bus: /dev/ttyUSB0, or the virtual robot's pty")
-    p.add_argument("--arm", action="store_true",
-                   help="torque on and push: the robot stands on its feet, free to fall, with room around it")
+    add_bus_args(p, "torque on and push: the robot stands on its feet, free to fall, with room around it")
     p.add_argument("--plant", metavar="FILE|random:SEED", help="the identified plant (pushlab identify -o FILE)")
     p.add_argument("--gains", help="gains file (TOML or JSON: group -> {kp, kd}); default the configuration's")
     p.add_argument("--directions", default="0,90,180,270")
@@ -202,10 +203,7 @@ def _robot(sub: argparse._SubParsersAction) -> None:
     cal = rs.add_parser("calibrate", help="on the robot: find the servos mounted reversed (each joint moved a "
                                           "little, the IMU against the simulation) and write them to the configuration")
     add_robot_args(cal)
-    cal.add_argument("--backend", choices=("dynamixel",), default="dynamixel", help="the robot's bus (only dynamixel)")
-    cal.add_argument("--port", required=True, metavar="DEVICE", help="the bus: /dev/ttyUSB0, or the virtual robot's pty")
-    cal.add_argument("--arm", action="store_true",
-                     help="torque on and move: the robot stands on its feet, free to move, with a hand near it")
+    add_bus_args(cal, "torque on and move: the robot stands on its feet, free to move, with a hand near it")
     cal.add_argument("--joints", default=None, help="comma list of the joints to check (default all)")
     cal.add_argument("-o", "--output", metavar="FILE",
                      help="write the configuration with the reversed servos' direction flipped here "
