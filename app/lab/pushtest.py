@@ -173,7 +173,17 @@ def compilable(spec: PushTestSpec) -> bool:
 
 def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path | None = None,
                   compiled: bool = True) -> PushTestResult:
-    """Run one push test; its result's ``to_dict()`` is the push-test JSON.
+    """Run one push test (:func:`run_push_test_traced`), writing its trace to ``trace`` if given."""
+    result, cols, rows = run_push_test_traced(config, spec, compiled=compiled)
+    if trace is not None:
+        write_trace(trace, cols, rows)
+    return result
+
+
+def run_push_test_traced(config: RobotConfig, spec: PushTestSpec, *,
+                         compiled: bool = True) -> tuple[PushTestResult, list[str], np.ndarray]:
+    """Run one push test; its result's ``to_dict()`` is the push-test JSON, returned with the
+    trace's columns and rows (:func:`trace_columns`).
 
     With ``compiled`` (the default) the ticks run in the compiled loop where it covers the
     test, else (or when it gives up on the way) in the Python loop; both give the same trace.
@@ -216,8 +226,6 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
     )
     est_err = np.linalg.norm(xy("cp_est") - xy("cp_true"), axis=1)
     before = t < onset
-    if trace is not None:
-        write_trace(trace, cols, rows)
     push = spec.push
     steps = ctrl.stepper.steps if stepping and ctrl.stepper is not None else 0
     result = PushTestResult(
@@ -237,7 +245,7 @@ def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path 
         gains=(spec.gains or ctrl.gains).to_dict(),
     )
     backend.close()
-    return result
+    return result, cols, rows
 
 
 def _run_python(backend: MuJoCoBackend, ctrl: BalanceController, obs: Observation, spec: PushTestSpec,

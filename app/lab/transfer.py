@@ -20,20 +20,17 @@ Safety: nothing moves without ``armed`` (the caller confirms the robot stands fr
 
 from __future__ import annotations
 
-import csv
 import math
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from app.lab.envelope import compute_envelope
 from app.lab.metrics import score_recovery
-from app.lab.pushtest import PushTestSpec, run_push_test
+from app.lab.pushtest import PushTestSpec, run_push_test_traced
 from backends.base import PushRequest
 from backends.dynamixel.push_rig import PushRig
 from backends.mujoco_backend import Realism
@@ -109,13 +106,8 @@ def simulate(config: RobotConfig, push: GridPush, gains: Gains | None, plant: Pl
     """One push of the grid in the simulation, scored from the controller's estimate as on the wire."""
     spec = PushTestSpec(push=push.request(), gains=gains, seconds=settle_s + seconds, settle_s=settle_s,
                         realism=realism, plant=plant)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "trace.csv"
-        run_push_test(config, spec, trace=path)
-        with path.open() as f:
-            reader = csv.reader(f)
-            cols = {name: k for k, name in enumerate(next(reader))}
-            rows = np.array([[float(v) for v in r] for r in reader]).reshape(-1, len(cols))
+    _, names, rows = run_push_test_traced(config, spec)
+    cols = {name: k for k, name in enumerate(names)}
     t = rows[:, cols["t"]]
     cp = rows[:, [cols["cp_est_x"], cols["cp_est_y"]]]
     ref = rows[:, [cols["cp_ref_x"], cols["cp_ref_y"]]]
