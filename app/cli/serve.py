@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib
 import logging
 import os
 import sys
@@ -52,6 +54,12 @@ def _token(args: argparse.Namespace) -> str | None:
     return args.token or os.environ.get("PUSHLAB_TOKEN") or None
 
 
+def _import_if_present(name: str) -> None:
+    """Import ``name`` now if this version of its package has it."""
+    with contextlib.suppress(ImportError):
+        importlib.import_module(name)
+
+
 def serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     logging.getLogger("websockets.server").setLevel(logging.WARNING)  # viser's internal port: nobody's to use
@@ -99,6 +107,10 @@ def serve(args: argparse.Namespace) -> int:
     # lifespan, once the control loop ticked, that import held a 45 ms tick. A loop of its own,
     # here, imports it first.
     anyio.run(anyio.to_thread.run_sync, lambda: None)
+    # The rest that a 600 s soak (2026-12-23) still saw imported once the loop ran, 22 ms in one
+    # tick: uvicorn's event loop factory (server.run imports it) and FastAPI's lifespan wrapper.
+    server.config.get_loop_factory()
+    _import_if_present("fastapi.telemetry._runtime")
     freeze_start_up_objects()  # before the loop starts: the full collection is a stall once it runs
     try:
         runtime.start()
