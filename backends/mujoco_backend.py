@@ -6,8 +6,10 @@ be a whole multiple). Pushes follow docs/control.md: a horizontal force on a bod
 a point for a duration, or the paper's swinging ball. Optional realism, each
 off by default: encoder quantisation, IMU noise and bias, command latency of
 up to three ticks, servo deadband. Optionally a plant (:mod:`backends.plant`): the servos'
-stiffness, damping, friction and torque limits and the torso's mass that identification
-measured on a robot, written into the model.
+stiffness, damping, friction and torque limits and the torso's mass and centre of mass written
+into the model, and between the controller and the model the plant's gears (zero offsets,
+mounting, deadband, backlash), its IMU board (mounting tilt, latency, gyro bias) and its
+command latency (:mod:`backends.plant_effects`, the virtual Dynamixel robot's own).
 
 The physics loop calls ``mj_step2`` then ``mj_step1``, so at the end of every
 control period positions, velocities, contacts and sensors describe the same
@@ -28,6 +30,7 @@ import numpy as np
 from backends import mujoco_kernels
 from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequest, SimulationExtras
 from backends.plant import Plant, apply_to_model
+from backends.plant_effects import Gears, ImuBoard
 from backends.realism import VELOCITY_UNIT, Realism, noise_draws
 from backends.scene import add_floor_if_missing
 from controller.config import RobotConfig
@@ -183,8 +186,9 @@ class MuJoCoBackend(Backend, SimulationExtras):
         ball: Build the model with the paper's swinging ball (released by :meth:`release_ball`).
         shared_model: Use the process's compiled model itself, not a copy: for a caller that
             never writes to ``self.model`` (the push test; the virtual robot changes its gains).
-        plant: The robot as identified (``pushlab identify -o plant.toml``): its servo and
-            torso values replace the model's.
+        plant: The robot as identified (``pushlab identify -o plant.toml``) or drawn: its servo
+            and torso values replace the model's, and its gears, IMU board and command latency
+            stand between the commands and the model, and the model and the observations.
     """
 
     def __init__(self, config: RobotConfig, *, realism: Realism | None = None,
@@ -246,6 +250,12 @@ class MuJoCoBackend(Backend, SimulationExtras):
         self._omega = math.sqrt(9.81 / self.rm.standing_pose().com_height)
         self._bad_warning_count = 0
         self._closed = False
+        gears = Gears.of(plant, config, config.joints) if plant is not None else None
+        self._gears = gears if gears is not None and not gears.idle else None
+        board = ImuBoard.of(plant, config.control_period_s) if plant is not None else None
+        self._board = board if board is not None and not board.idle else None
+        latency = round(plant.command_latency_s / m.opt.timestep) if plant is not None else 0
+        self._latency_split = divmod(latency, self.n_substeps) if latency else None  # (ticks, substeps)
         self.reset()
 
     # -- Backend ------------------------------------------------------------------------------
@@ -257,6 +267,14 @@ class MuJoCoBackend(Backend, SimulationExtras):
         stand = self.rm.standing_pose()
         d.qpos[:] = stand.qpos
         d.ctrl[self.rm.actuator_ids] = self.rm.q_nominal
+        if self._gears is not None:
+            self._gears.reset()
+            d.ctrl[self.rm.actuator_ids] = self._through_gears(self.rm.q_nominal)
+        if self._board is not None:
+            self._board.reset()
+        self._sent: collections.deque[np.ndarray] = collections.deque(
+            maxlen=self._latency_split[0] + 2 if self._latency_split else 1)  # the commands still on their way
+        self._ctrl_start = d.ctrl[self.rm.actuator_ids].copy()
         self._rng = np.random.default_rng(self.realism.seed)
         self._gyro_bias = self._rng.normal(0.0, self.realism.gyro_bias, 3) if self.realism.gyro_bias else np.zeros(3)
         self._pending: collections.deque[np.ndarray] = collections.deque()
@@ -299,17 +317,30 @@ class MuJoCoBackend(Backend, SimulationExtras):
         if self.realism.deadband:
             q = np.where(np.abs(q - self._applied) < self.realism.deadband, self._applied, q)
         self._applied = q
+        if self._gears is not None and self._stopped_at is None:
+            q = self._through_gears(q)
+        # A plant's command latency: the first `split` substeps still act on the command before.
+        before, split = q, 0
+        if self._latency_split is not None and self._stopped_at is None:
+            ticks, split = self._latency_split
+            sent = self._sent
+            sent.append(q)
+            q = sent[-1 - ticks] if len(sent) > ticks else self._ctrl_start
+            before = sent[-2 - ticks] if len(sent) > ticks + 1 else self._ctrl_start
         d = self.data
-        self._ctrl_view[self._act_index] = q
+        n = self.n_substeps
+        self._ctrl_view[self._act_index] = before if split else q
         if self._push_steps_left > 0 or self._wrench_on or self._ball_state != "none":
             # A push or the ball needs its wrench or its catch updated between substeps.
-            for k in range(self.n_substeps):
+            for k in range(n):
+                if split and k == split:
+                    self._ctrl_view[self._act_index] = q
                 if self._push_steps_left > 0 or self._wrench_on:
                     self._apply_push()
                 if self._ball_state != "none":
                     self._hold_or_catch_ball()
                 self._calls.step2()
-                if k == self.n_substeps - 1:
+                if k == n - 1:
                     self._measure_contacts()
                 self._calls.step1()
         else:
@@ -317,7 +348,13 @@ class MuJoCoBackend(Backend, SimulationExtras):
             # the contacts of the last substep, then step1 so the sensors see the final state.
             calls = self._calls
             calls.step2()
-            calls.step(self.n_substeps - 1)
+            if split:
+                if split > 1:
+                    calls.step(split - 1)
+                self._ctrl_view[self._act_index] = q
+                calls.step(n - split)
+            else:
+                calls.step(n - 1)
             self._measure_contacts()
             calls.step1()
         # MuJoCo resets the data itself on a bad qpos/qvel/qacc and counts a warning: catch both.
@@ -326,6 +363,11 @@ class MuJoCoBackend(Backend, SimulationExtras):
             self._bad_warning_count = warnings
             raise BackendError(f"the simulation became unstable at t = {d.time:.3f} s")
         return self._observe()
+
+    def _through_gears(self, goals: np.ndarray) -> np.ndarray:
+        """Goals (what the encoders are to read) -> the joints' targets, within the actuators' range."""
+        assert self._gears is not None
+        return np.clip(self._gears.target(goals), self._ctrl_lo, self._ctrl_hi)
 
     def stop(self) -> None:
         """Hold the current position (the simulated servos stay on) until :meth:`resume`."""
@@ -450,6 +492,10 @@ class MuJoCoBackend(Backend, SimulationExtras):
         quat = sensors[self._s_quat].copy()
         gyro = sensors[self._s_gyro].copy()
         acc = sensors[self._s_acc].copy()
+        if self._gears is not None:
+            q, qd = self._gears.reading(q), self._gears.rate(qd)
+        if self._board is not None:
+            gyro, acc, quat = self._board.sense(gyro, acc, quat)
         if r.encoder_ticks:
             res = 2.0 * math.pi / r.encoder_ticks
             q = np.round(q / res) * res

@@ -71,6 +71,10 @@ class Plant:
 
     servo: dict[str, ServoPlant]
     response_delay_s: float = 0.0
+    command_latency_s: float = 0.0
+    """From a reading to the goals computed from it acting in the servos [s]: the bus's read,
+    the host's computation and the write, as measured on the wire (``identify``, ``transfer``);
+    the simulation applies it. The virtual robot's own is whatever its bus takes."""
     gyro_bias_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     tilt_bias_rad: tuple[float, float] = (0.0, 0.0)
     imu_noise_scale: float = 1.0
@@ -88,7 +92,8 @@ class Plant:
             # An unlimited torque (a model without force ranges) is null: JSON has no infinity.
             "servo": {g: {k: round(v, 6) if math.isfinite(v) else None for k, v in vars(s).items()}
                       for g, s in self.servo.items()},
-            "bus": {"response_delay_s": round(self.response_delay_s, 6)},
+            "bus": {"response_delay_s": round(self.response_delay_s, 6),
+                    "command_latency_s": round(self.command_latency_s, 6)},
             "imu": {"gyro_bias_rad_s": [round(v, 6) for v in self.gyro_bias_rad_s],
                     "tilt_bias_rad": [round(v, 6) for v in self.tilt_bias_rad],
                     "noise_scale": round(self.imu_noise_scale, 4), "latency_s": round(self.imu_latency_s, 6)},
@@ -226,7 +231,7 @@ def plant_from_dict(data: dict, config: RobotConfig, model: mujoco.MjModel, wher
         unlimited = t.get("torque_limit_Nm", base["torque_limit_Nm"]) in (None, math.inf)  # null: no limit
         servo[g] = ServoPlant(**{k: math.inf if k == "torque_limit_Nm" and unlimited
                                  else _number(t, k, w, 0.0, 1e4, base[k]) for k in servo_keys})
-    bus = _section(data, "bus", {"response_delay_s"}, where)
+    bus = _section(data, "bus", {"response_delay_s", "command_latency_s"}, where)
     imu = _section(data, "imu", {"gyro_bias_rad_s", "tilt_bias_rad", "noise_scale", "latency_s"}, where)
     joints = _section(data, "joints", {"zero_offset_rad", "reversed"}, where)
     torso = _section(data, "torso", {"mass_kg", "com_offset_m"}, where)
@@ -238,6 +243,7 @@ def plant_from_dict(data: dict, config: RobotConfig, model: mujoco.MjModel, wher
     mass = torso.get("mass_kg", nominal.torso_mass_kg)
     return Plant(
         servo=servo, response_delay_s=_number(bus, "response_delay_s", f"{where}.bus", 0.0, 0.000508, 0.0),
+        command_latency_s=_number(bus, "command_latency_s", f"{where}.bus", 0.0, 0.1, 0.0),
         gyro_bias_rad_s=_vector(imu, "gyro_bias_rad_s", f"{where}.imu", 3, 0.5),  # type: ignore[arg-type]
         tilt_bias_rad=_vector(imu, "tilt_bias_rad", f"{where}.imu", 2, 0.3),  # type: ignore[arg-type]
         imu_noise_scale=_number(imu, "noise_scale", f"{where}.imu", 0.0, 100.0, 1.0),
@@ -339,20 +345,12 @@ def plant_to_toml(plant: Plant) -> str:
 
 
 def unsimulated(plant: Plant) -> list[str]:
-    """The plant's values that :func:`apply_to_model` leaves out and that differ from a perfect
-    robot's: the simulation backend has no backlash, per-group deadband, bus delay, IMU bias,
-    tilt or latency, or encoder offsets of its own (``--realism`` models some of those its own way)."""
+    """The plant's values that the simulation given it does not apply and that differ from a
+    perfect robot's. It applies the servo and torso values (:func:`apply_to_model`) and the
+    gears, the IMU's board and the command latency (:mod:`backends.plant_effects`); the IMU's
+    noise is ``--realism``'s, and a bus's response delay acts only through the command latency
+    measured on the wire."""
     out = []
-    if any(s.backlash_rad > 0 for s in plant.servo.values()):
-        out.append("backlash")
-    if any(s.deadband_rad > 0 for s in plant.servo.values()):
-        out.append("deadband")
-    if plant.response_delay_s > 0:
-        out.append("the bus delay")
-    if any(plant.gyro_bias_rad_s) or any(plant.tilt_bias_rad):
-        out.append("the IMU's bias")
-    if plant.imu_latency_s > 0:
-        out.append("the IMU's latency")
-    if any(plant.zero_offset_rad.values()) or plant.reversed_joints:
-        out.append("joint offsets")
+    if plant.response_delay_s > 0 and plant.command_latency_s == 0:
+        out.append("the bus's timing (no command latency measured: bus.command_latency_s)")
     return out

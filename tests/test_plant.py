@@ -193,7 +193,82 @@ def test_the_simulation_runs_on_an_identified_plant_and_the_controller_keeps_the
                           "--json", "--seconds", "2"], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["recovered"] is True  # 0.4 N*s: a fifth of the 0.1 s limit
-    assert "not backlash" in out.stderr and "joint offsets" in out.stderr
+    assert "not the bus's timing" in out.stderr  # the drawn plant has a response delay, no measured latency
     bad = subprocess.run([sys.executable, "-m", "app.cli", "push-test", "--impulse", "0.4", "--plant",
                           str(tmp_path / "none.toml")], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert bad.returncode != 0 and "no file" in bad.stderr
+
+
+def test_gears_hold_a_goal_inside_the_deadband_and_follow_within_the_play():
+    from backends.plant_effects import Gears
+
+    g = Gears(sign=np.array([1.0, -1.0]), zero=np.array([0.01, 0.0]), deadband=np.array([0.002, 0.0]),
+              backlash=np.array([0.0, 0.004]))
+    assert g.target(np.array([0.5, 0.3])) == pytest.approx([0.49, -0.3])  # through the zero and the mounting
+    assert g.target(np.array([0.501, 0.3]))[0] == pytest.approx(0.49)  # 1 mrad: inside the 2 mrad deadband
+    assert g.target(np.array([0.503, 0.3]))[0] == pytest.approx(0.493)  # 3 mrad: acted on
+    # The output follows a goal only once the play (4 mrad, 2 either side) is taken up.
+    assert g.target(np.array([0.5, 0.301]))[1] == pytest.approx(-0.3)
+    assert g.target(np.array([0.5, 0.31]))[1] == pytest.approx(-0.31 + 0.002)
+    assert g.reading(np.array([0.49, -0.3])) == pytest.approx([0.5, 0.3])
+    assert g.rate(np.array([1.0, 1.0])) == pytest.approx([1.0, -1.0])
+
+
+def test_an_imu_board_reads_its_samples_late_by_a_fraction_and_turned_by_its_mount():
+    from backends.plant_effects import ImuBoard
+
+    board = ImuBoard((0.0, 0.0), (0.01, 0.0, 0.0), latency=1.5)
+    level = np.array([1.0, 0.0, 0.0, 0.0])
+    out = [board.sense(np.array([float(k), 0.0, 0.0]), np.zeros(3), level)[0][0] for k in range(5)]
+    # Samples 0, 1, 2, 3, 4 read 1.5 samples late (the first ones as the oldest there is), plus the bias.
+    assert out == pytest.approx([0.01, 0.01, 0.51, 1.51, 2.51])
+    mounted = ImuBoard((0.02, -0.015), (0.0, 0.0, 0.0), latency=0.0)
+    turn = quat_to_mat(mounted.sense(np.zeros(3), np.zeros(3), level)[2])
+    assert turn[2, 1] == pytest.approx(0.02, abs=1e-4) and turn[0, 2] == pytest.approx(-0.015, abs=1e-4)
+
+
+def test_the_simulation_on_a_plant_reads_and_acts_through_its_gears_board_and_latency(surena):
+    """The simulation given a plant is the robot the virtual robot hides: its encoders read
+    through the zero offsets and a reversed mounting, its goals act through them, its IMU reads
+    through the board's mount, and its goals act a command latency late."""
+    from app.lab.pushtest import PushTestSpec, compilable
+    from backends.base import PushRequest
+    from backends.mujoco_backend import MuJoCoBackend
+
+    model = build_model(surena, shared=True)
+    knee, elbow = surena.joints.index("l_knee"), surena.joints.index("r_elbow")
+    spec = {"joints": {"zero_offset_rad": {"l_knee": 0.03}, "reversed": ["r_elbow"]},
+            "imu": {"tilt_bias_rad": [0.02, -0.015]}}
+    plant = plant_from_dict(spec, surena, model)
+    plain, planted = MuJoCoBackend(surena), MuJoCoBackend(surena, plant=plant)
+    o0, o1 = plain.reset(), planted.reset()  # the same true standing pose
+    assert o1.q[knee] - o0.q[knee] == pytest.approx(0.03, abs=1e-9)
+    assert o1.q[elbow] == pytest.approx(-o0.q[elbow]) and abs(o0.q[elbow]) > 0.1
+    turn = quat_to_mat(o0.imu_quat).T @ quat_to_mat(o1.imu_quat)
+    assert turn[2, 1] == pytest.approx(0.02, abs=1e-3) and turn[0, 2] == pytest.approx(-0.015, abs=1e-3)
+    goal = Command(np.array(surena.nominal_vector()))
+    for _ in range(100):
+        plain.step(goal)
+        planted.step(goal)
+    true0, true1 = (b.data.qpos[b.rm.qpos_adr] for b in (plain, planted))
+    assert true1[knee] - true0[knee] == pytest.approx(-0.03, abs=0.005)  # the knee stands where its goal less its zero is
+    assert true1[elbow] > true0[elbow] + 0.3  # a reversed elbow bends the other way (to its limit: 0.1 rad)
+    plain.close()
+    planted.close()
+    # 15 ms of command latency at 10 ms ticks of 2 ms substeps: a goal acts from 3 substeps into the next tick.
+    late = MuJoCoBackend(surena, plant=plant_from_dict({"bus": {"command_latency_s": 0.015}}, surena, model))
+    late.reset()
+    act = late.rm.actuator_ids[knee]
+    before = float(late.data.ctrl[act])
+    moved = goal.q_target.copy()
+    moved[knee] += 0.05
+    late.step(Command(moved))
+    assert late.data.ctrl[act] == pytest.approx(before)
+    late.step(Command(moved))
+    assert late.data.ctrl[act] == pytest.approx(before + 0.05)
+    late.close()
+    # Such a plant runs in the Python loop; one whose values all live in the model stays compiled.
+    push = PushRequest(impulse=0.3)
+    assert not compilable(PushTestSpec(push=push, plant=plant))
+    servo_only = plant_from_dict({"torso": {"mass_kg": nominal_plant(surena, model).torso_mass_kg}}, surena, model)
+    assert compilable(PushTestSpec(push=push, plant=servo_only))

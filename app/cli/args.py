@@ -56,9 +56,8 @@ def plant_from_args(args: argparse.Namespace, config: RobotConfig) -> Plant | No
     plant = load_plant(spec, config, build_model(config, shared=True))
     left = unsimulated(plant)
     if left:
-        print(f"--plant {spec}: the simulation applies the servos' stiffness, damping, friction and torque "
-              f"limits and the torso's mass; not {', '.join(left)} (--realism adds its own of those)",
-              file=sys.stderr)
+        print(f"--plant {spec}: the simulation applies the servos, the joints' offsets, the IMU's mounting, bias "
+              f"and latency and the torso; not {', '.join(left)}", file=sys.stderr)
     return plant
 
 

@@ -23,6 +23,7 @@ from backends.base import BackendError, BallPush, PushRequest
 from backends.mujoco_backend import MuJoCoBackend, Realism
 from backends.mujoco_loop import run_push_ticks
 from backends.plant import Plant
+from backends.plant_effects import in_the_loop
 from controller.balance import BalanceController, parse_strategies
 from controller.config import STEP, STRATEGIES, RobotConfig
 from controller.errors import RequestError
@@ -167,8 +168,10 @@ def _build(config: RobotConfig, spec: PushTestSpec) -> tuple[MuJoCoBackend, Bala
 
 def compilable(spec: PushTestSpec) -> bool:
     """Whether the compiled loop (:mod:`backends.mujoco_loop`) covers this test: a force push
-    (with or without realism) without strategy priority or stepping."""
-    return spec.push is not None and not spec.priority and not (spec.controller and STEP in spec.strategies)
+    (with or without realism) without strategy priority or stepping, on a plant (if any) whose
+    values all live in the model (no gears, IMU board or command latency in the loop)."""
+    return (spec.push is not None and not spec.priority and not (spec.controller and STEP in spec.strategies)
+            and not in_the_loop(spec.plant))
 
 
 def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path | None = None,

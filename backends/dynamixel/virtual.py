@@ -16,7 +16,6 @@ servo's hardware error bit, and the whole bus disappearing.
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import logging
 import os
@@ -53,15 +52,8 @@ from backends.dynamixel.protocol2 import (
 )
 from backends.dynamixel.sim_clock import MAX_CATCH_UP_S, SimTiming
 from backends.mujoco_backend import MuJoCoBackend
-from backends.plant import (
-    Plant,
-    apply_to_model,
-    group_of_joint,
-    load_plant,
-    mount_quat,
-    nominal_plant,
-    rotated,
-)
+from backends.plant import Plant, apply_to_model, load_plant, nominal_plant
+from backends.plant_effects import Gears, ImuBoard
 from backends.priority import ahead_of_other_work
 from backends.realism import tilted
 from controller.config import RobotConfig
@@ -169,20 +161,11 @@ class VirtualRobot:
         self._servo_joint = np.array([config.joints.index(s.joint) for s in self.dx.servos])
         joints = [s.joint for s in self.dx.servos]
         pl = self.plant
-        groups = group_of_joint(config)
-        # Per servo: how its encoder sees its joint (reading = sign * q + offset) and its play.
-        self._sign = np.array([-1.0 if j in pl.reversed_joints else 1.0 for j in joints])
-        self._zero = np.array([pl.zero_offset_rad.get(j, 0.0) for j in joints])
-        self._deadband = np.array([pl.servo[groups[j]].deadband_rad for j in joints])
-        self._backlash = np.array([pl.servo[groups[j]].backlash_rad for j in joints])
-        self._held_target: np.ndarray | None = None  # after the deadband
-        self._output_target: np.ndarray | None = None  # after the backlash
-        self._imu_mount_quat = mount_quat(*pl.tilt_bias_rad)
-        self._imu_mount = quat_to_mat(self._imu_mount_quat)
-        self._gyro_bias = np.asarray(pl.gyro_bias_rad_s, dtype=float)
+        # Per servo: how its encoder sees its joint, its deadband and play (the same gears as the
+        # simulation given this plant); the IMU board as mounted, sampled every physics step.
+        self._gears = Gears.of(pl, config, joints)
+        self._board = ImuBoard.of(pl, config.physics_dt_s)
         self._imu_noise = tuple(pl.imu_noise_scale * v for v in IMU_NOISE)  # gyro, accel, orientation
-        self._imu_delay_steps = int(round(pl.imu_latency_s / config.physics_dt_s))
-        self._imu_history: collections.deque = collections.deque(maxlen=self._imu_delay_steps + 1)
         self._act = self.sim.rm.actuator_ids
         m = self.sim.model
         self._kp = m.actuator_gainprm[self._act, 0].copy()
@@ -276,7 +259,7 @@ class VirtualRobot:
                     goals = np.array([ticks_to_rad(t, s.model, s.direction, s.offset)
                                       for t, s in zip(goal_ticks, self.dx.servos, strict=True)])
                     # A limp servo's target does not matter (its gain is zero): keep it where it is.
-                    target = np.where(self._torque, self._through_the_gears(goals), self._obs.q[self._servo_joint])
+                    target = np.where(self._torque, self._gears.target(goals), self._obs.q[self._servo_joint])
                     self._obs = self.sim.step(Command(self._command(target)))
             with self._lock:
                 self._write_registers()
@@ -307,25 +290,11 @@ class VirtualRobot:
         """The robot back at its nominal pose, still, on its feet, held there (as on the stand
         at power-up) until the servos are all armed again (simulation lock held)."""
         self._obs = self.sim.reset()
-        self._held_target = self._output_target = None
-        self._imu_history.clear()
+        self._gears.reset()
+        self._board.reset()
         self._armed_once = False
         self._torque[:] = False  # the next step applies the servos' torque state afresh
         self.sim.model.actuator_gainprm[self._act, 0] = self.sim.model.actuator_biasprm[self._act, 1] = 0.0
-
-    def _through_the_gears(self, goals: np.ndarray) -> np.ndarray:
-        """Goals (what each servo's encoder is to read) -> the joints' targets: through the
-        encoder's zero and mounting, a deadband (a goal that close to the held one is ignored)
-        and the gears' backlash (the output follows within half the play either side)."""
-        q = self._sign * (goals - self._zero)
-        if self._held_target is None or self._output_target is None:
-            self._held_target, self._output_target = q.copy(), q.copy()
-        moved = np.abs(q - self._held_target) >= self._deadband
-        self._held_target = np.where(moved, q, self._held_target)
-        half = 0.5 * self._backlash
-        out = np.clip(self._output_target, self._held_target - half, self._held_target + half)
-        self._output_target = out
-        return out
 
     def _command(self, target_by_servo: np.ndarray) -> np.ndarray:
         """Servo-ordered targets -> the simulation's joint order."""
@@ -346,12 +315,13 @@ class VirtualRobot:
     def _write_registers(self) -> None:
         obs = self._obs
         tick = struct.pack("<H", int(obs.time * 1000.0) % 32768)  # Realtime Tick: the servo's clock [ms]
+        readings = self._gears.reading(obs.q[self._servo_joint])
+        rates = self._gears.rate(obs.qd[self._servo_joint])
         for k, ((s, dev), j) in enumerate(zip(self.servos.values(), self._servo_joint.tolist(), strict=True)):
-            sign = float(self._sign[k])
-            reading = sign * float(obs.q[j]) + float(self._zero[k])
-            dev.mem[132:136] = struct.pack("<i", rad_to_ticks(reading, s.model, s.direction, s.offset))
+            sign = float(self._gears.sign[k])
+            dev.mem[132:136] = struct.pack("<i", rad_to_ticks(float(readings[k]), s.model, s.direction, s.offset))
             dev.mem[120:122] = tick
-            vel = s.direction * sign * obs.qd[j] / s.model.rad_s_per_tick
+            vel = s.direction * float(rates[k]) / s.model.rad_s_per_tick
             dev.mem[128:132] = struct.pack("<i", int(round(vel)))
             force = float(self.sim.data.actuator_force[self._act[j]]) if self._armed_once else 0.0
             current = sign * force / TORQUE_PER_AMP_NM / CURRENT_UNIT_A
@@ -362,12 +332,10 @@ class VirtualRobot:
             if not self._armed_once:  # held still on the stand: the accelerometer feels gravity only
                 accel = quat_to_mat(obs.imu_quat).T @ np.array([0.0, 0.0, 9.81])
             # The board as mounted (its tilt), its latency, its bias, then its noise.
-            mount = self._imu_mount
-            self._imu_history.append((mount.T @ obs.gyro, mount.T @ accel, rotated(obs.imu_quat, self._imu_mount_quat)))
-            gyro, accel, quat = self._imu_history[0]
+            gyro, accel, quat = self._board.sense(obs.gyro, accel, obs.imu_quat)
             gyro_std, accel_std, tilt_std = self._imu_noise
             rng = self._imu_rng
-            gyro = gyro + self._gyro_bias + rng.normal(0.0, gyro_std, 3)
+            gyro = gyro + rng.normal(0.0, gyro_std, 3)
             accel = accel + rng.normal(0.0, accel_std, 3)
             quat = tilted(quat, rng, tilt_std)
             for field, values in ((cfg.gyro, gyro), (cfg.accel, accel), (cfg.quat, quat)):
