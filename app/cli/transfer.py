@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from app.cli.args import load_gains_file, plant_from_args, robot_from_args
 from app.lab.transfer import WirePushes, agreement, format_report, push_grid, simulate
@@ -14,7 +17,9 @@ from backends.dynamixel.config import dynamixel_config
 from backends.dynamixel.push_rig import PushRig
 from backends.mujoco_backend import Realism
 from backends.plant import Plant
+from backends.plant_effects import in_the_loop
 from controller.errors import SafetyError, UsageError
+from controller.model import RobotModel
 
 
 def _floats(flag: str, text: str) -> list[float]:
@@ -22,6 +27,15 @@ def _floats(flag: str, text: str) -> list[float]:
         return [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
         raise UsageError(f"{flag} expects numbers separated by commas, got {text!r}") from None
+
+
+def _realism(on: bool, seed: int, plant: Plant | None) -> Realism:
+    """The simulation's realism for one push: a plant's own command latency, deadband and gyro
+    bias (:mod:`backends.plant_effects`) replace realism's, which keeps its encoder and noise."""
+    if not on:
+        return Realism()
+    r = Realism.typical(seed=seed)
+    return dataclasses.replace(r, latency_ticks=0, deadband=0.0, gyro_bias=0.0) if in_the_loop(plant) else r
 
 
 def transfer(args: argparse.Namespace) -> int:
@@ -57,13 +71,21 @@ def transfer(args: argparse.Namespace) -> int:
         return 1
     finally:
         backend.close()  # torque off
+    # The bus's timing as the simulation applies it: measured on these ticks, unless the plant has its own.
+    latencies = list(backend.command_latencies_s)
+    latency = float(np.median(latencies)) if latencies else None
+    if plant is not None and plant.command_latency_s == 0 and latency:
+        plant = dataclasses.replace(plant, command_latency_s=latency)
     sims: dict[str, Plant | None] = {"identified": plant} if plant is not None else {}
     sims["nominal"] = None
     report = {"robot": config.name, "plant": plant.source if plant is not None else None, "duration_s": args.duration,
+              "wire_command_latency_s": None if latency is None else round(latency, 5),
+              "identified_command_latency_s": None if plant is None else round(plant.command_latency_s, 5),
               "gains": (gains.to_dict() if gains else None), "realism": args.realism,
               "wire": [o.to_dict() for o in wire], "simulations": {}}
+    polygon = RobotModel(config).standing_pose().support_polygon
     for name, p in sims.items():
-        outs = [simulate(config, push, gains, p, Realism.typical(seed=k) if args.realism == "on" else Realism())
+        outs = [simulate(config, push, gains, p, _realism(args.realism == "on", k, p), polygon=polygon)
                 for k, push in enumerate(delivered)]
         report["simulations"][name] = {**agreement(wire, outs), "outcomes": [o.to_dict() for o in outs]}
     if args.output:

@@ -99,6 +99,8 @@ class Recording:
     round_trip_s: list[float]
     control_period_s: float
     excitation: Excitation
+    command_latency_s: list[float] = field(default_factory=list)
+    """Each tick's time from its reading's start to its goals sent (the backend's own count)."""
 
 
 def _tilt(quat: np.ndarray) -> np.ndarray:
@@ -360,7 +362,8 @@ class Experimenter:
             traces["lean"] = self.lean(*hips)
         self.run("back to nominal", lambda t: self.q_nominal, 0.5)
         return Recording(robot=self.config.name, traces=traces, round_trip_s=round_trip,
-                         control_period_s=self.period, excitation=self.ex)
+                         control_period_s=self.period, excitation=self.ex,
+                         command_latency_s=list(getattr(self.backend, "command_latencies_s", ())))
 
     def hip_pitch(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The joints that lean the torso forward and back: the ``sagittal.hip`` group's."""

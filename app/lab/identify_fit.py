@@ -17,7 +17,9 @@ What each number comes from:
   the same in the replay at two masses (the torque is affine in the mass); differences between
   levels cancel the gears' friction, the backlash and a CoM offset;
 * the gyro's bias: its mean while the robot stood still; the bus's response delay: the median
-  single-read round trip less the bytes' time at the baud rate.
+  single-read round trip less the bytes' time at the baud rate; the command latency (what the
+  simulation applies of the bus's timing): the median, over the experiments' ticks, of the
+  backend's time from a reading's start to its goals sent.
 
 Not identified here (the plant keeps the model's values, and the result lists them): damping,
 Coulomb friction, deadband, torque limits, IMU tilt and latency (coupled to the joints' zero
@@ -395,6 +397,14 @@ def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
         identified.append("bus.response_delay_s")
         errors["bus"] = {"round_trip_median_s": round(float(np.median(rec.round_trip_s)), 6),
                          "round_trip_max_s": round(float(np.max(rec.round_trip_s)), 6)}
+    command_latency = 0.0
+    if rec.command_latency_s:
+        # From a reading's start to its goals sent; a servo's own sampling and control come on top.
+        command_latency = float(np.median(rec.command_latency_s))
+        identified.append("bus.command_latency_s")
+        errors["bus"] = {**errors.get("bus", {}), "command_latency_median_s": round(command_latency, 6),
+                         "command_latency_p99_s": round(float(np.percentile(rec.command_latency_s, 99)), 6)}
     plant = Plant(servo={g: ServoPlant(**vars(s)) for g, s in servo.items()}, response_delay_s=delay,
-                  gyro_bias_rad_s=gyro_bias, torso_mass_kg=torso_mass, source=f"identified on {rec.robot}")
+                  command_latency_s=command_latency, gyro_bias_rad_s=gyro_bias, torso_mass_kg=torso_mass,
+                  source=f"identified on {rec.robot}")
     return Fit(plant=plant, errors=errors, identified=identified)

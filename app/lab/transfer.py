@@ -102,8 +102,9 @@ def push_grid(config: RobotConfig, gains: Gains | None, plant: Plant | None, *, 
 
 
 def simulate(config: RobotConfig, push: GridPush, gains: Gains | None, plant: Plant | None, realism: Realism,
-             *, settle_s: float = SETTLE_S, seconds: float = SECONDS) -> Outcome:
-    """One push of the grid in the simulation, scored from the controller's estimate as on the wire."""
+             *, settle_s: float = SETTLE_S, seconds: float = SECONDS, polygon: np.ndarray | None = None) -> Outcome:
+    """One push of the grid in the simulation, scored from the controller's estimate as on the wire
+    (``polygon``: the standing support polygon, computed here when not given)."""
     spec = PushTestSpec(push=push.request(), gains=gains, seconds=settle_s + seconds, settle_s=settle_s,
                         realism=realism, plant=plant)
     _, names, rows = run_push_test_traced(config, spec)
@@ -112,7 +113,8 @@ def simulate(config: RobotConfig, push: GridPush, gains: Gains | None, plant: Pl
     cp = rows[:, [cols["cp_est_x"], cols["cp_est_y"]]]
     ref = rows[:, [cols["cp_ref_x"], cols["cp_ref_y"]]]
     ok = np.all(np.isfinite(cp), axis=1)
-    polygon = RobotModel(config).standing_pose().support_polygon
+    if polygon is None:
+        polygon = RobotModel(config).standing_pose().support_polygon
     return _score(config, polygon, push, t[ok], cp[ok], ref[ok][0], rows[ok, cols["tilt"]],
                   rows[ok, cols["fallen"]] > 0.5, settle_s)
 
@@ -272,6 +274,10 @@ def format_report(report: dict) -> str:
                      + "".join(f" {word(report['simulations'][s]['outcomes'][k]):>10}" for s in sims))
     lines.append("")
     lines.append(f"recovered on the wire: {sum(w['recovered'] for w in report['wire'])} of {len(report['wire'])}")
+    if report.get("wire_command_latency_s") is not None:
+        lines.append(f"command latency on the wire {1000 * report['wire_command_latency_s']:.1f} ms (median, reading "
+                     f"to goals sent); the identified simulation applies "
+                     f"{1000 * (report.get('identified_command_latency_s') or 0):.1f} ms")
     for s in sims:
         a = report["simulations"][s]
         lines.append(f"{s:>10} simulation: outcome agreement {a['agreed']}/{a['pushes']} ({100 * a['agreement']:.0f} %), "

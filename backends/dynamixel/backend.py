@@ -10,12 +10,12 @@ Safety: torque goes on only in :meth:`DynamixelBackend.arm` (the backend starts 
 ``read_only`` writes nothing, not even torque; :meth:`stop` (e-stop), :meth:`close` and any
 unhandled error turn torque off; a tick later than the period plus a margin holds the pose (or
 turns torque off) instead of sending a target computed late; failed cycles are retried and
-counted, and ``max_failed_cycles`` in a row stop safely with a clear error; servo hardware
-error bits (overload, overheating, voltage) are read and surfaced.
+counted, ``max_failed_cycles`` in a row stop safely; servo hardware errors are surfaced.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import functools
 import logging
@@ -46,8 +46,7 @@ from controller.types import Command, Observation
 try:
     from termios import error as _TermiosError  # what pyserial raises when the device is gone
 except ImportError:  # not POSIX
-    class _TermiosError(Exception):  # type: ignore[no-redef]
-        pass
+    _TermiosError = OSError  # type: ignore[misc,assignment]
 
 _F = TypeVar("_F")
 
@@ -107,6 +106,7 @@ class DynamixelBackend(Backend):
         self.joint_names = config.joints
         self.control_period_s = config.control_period_s
         self.stats = BusStats()
+        self.command_latencies_s: collections.deque[float] = collections.deque(maxlen=6000)  # read -> goals sent [s]
         self.armed = False
         self._closed = False
         # The SDK's timeouts busy-wait on this module global (16 ms by default): a reply is
@@ -142,7 +142,7 @@ class DynamixelBackend(Backend):
             raise
         self._last_step: float | None = None
         self._last_obs: Observation | None = None
-        self._sensed_ms: float | None = None  # this tick's reading, when sense took it [ms]
+        self._sensed_ms: float | None = None  # this tick's reading, when sense took it [ms] (from _read_at)
         self._t0 = time.monotonic()
 
     # -- set-up ------------------------------------------------------------------------------------
@@ -170,8 +170,7 @@ class DynamixelBackend(Backend):
     def _ping(self, dxl_id: int, patience_s: float = 0.0) -> tuple[int, int, int]:
         """A ping, tried three times (and for at least ``patience_s``) before a device counts as
         missing (a busy bus drops one)."""
-        deadline = time.monotonic() + patience_s
-        tries = 0
+        deadline, tries = time.monotonic() + patience_s, 0
         while True:
             number, result, error = self.ph.ping(self.port, dxl_id)
             tries += 1
@@ -181,8 +180,7 @@ class DynamixelBackend(Backend):
 
     def _write(self, dxl_id: int, address: int, size: int, value: int) -> None:
         fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}[size]
-        deadline = time.monotonic() + self._setup_patience_s
-        tries = 0
+        deadline, tries = time.monotonic() + self._setup_patience_s, 0
         while True:
             result, error = fn(self.port, dxl_id, address, value)
             tries += 1
@@ -291,7 +289,7 @@ class DynamixelBackend(Backend):
         """Read now; the next :meth:`step` only writes (:meth:`Backend.sense`)."""
         if self._closed:
             raise BackendError("the Dynamixel backend is closed")
-        t0 = time.perf_counter()
+        self._read_at = t0 = time.perf_counter()
         obs = self._read_with_retries()
         self._sensed_ms = (time.perf_counter() - t0) * 1000.0
         self._last_obs = obs
@@ -317,6 +315,8 @@ class DynamixelBackend(Backend):
             if q.shape != (len(self.joint_names),) or not np.all(np.isfinite(q)):
                 raise BackendError("command must be finite joint targets")
             self._send_goals(q)
+            if sensed_ms is not None:
+                self.command_latencies_s.append(time.perf_counter() - self._read_at)
         obs = self._read_with_retries() if sensed_ms is None else self._last_obs  # read unless sensed
         assert obs is not None
         self.stats.cycle_ms = (time.perf_counter() - t0) * 1000.0 + (sensed_ms or 0.0)  # the bus's time
