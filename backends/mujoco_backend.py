@@ -32,7 +32,7 @@ from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequ
 from backends.plant import Plant, apply_to_model
 from backends.plant_effects import Gears, ImuBoard
 from backends.realism import VELOCITY_UNIT, Realism, noise_draws
-from backends.scene import add_floor_if_missing
+from backends.scene import add_floor_if_missing, add_push_ball
 from controller.config import RobotConfig
 from controller.errors import ConfigError, RequestError
 from controller.kernels import as_f64, as_slice
@@ -127,7 +127,7 @@ def _compile_model(config: RobotConfig, ball: BallPush | None) -> mujoco.MjModel
     spec.option.timestep = config.physics_dt_s
     add_floor_if_missing(spec, config.model_path.name)
     if ball is not None:
-        _add_ball(spec, config, ball)
+        add_push_ball(spec, config, ball)
     try:
         return spec.compile()
     except Exception as exc:
@@ -140,41 +140,6 @@ def _root_body_name(spec: mujoco.MjSpec) -> str:
         if any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in b.joints):
             return b.name
     raise ConfigError("the model has no free joint (a floating base is needed)")
-
-
-def _add_ball(spec: mujoco.MjSpec, config: RobotConfig, ball: BallPush) -> None:
-    """A pendulum whose ball, hanging at rest, just touches the push body from behind."""
-    rm = RobotModel(config)
-    stand = rm.standing_pose()
-    d = mujoco.MjData(rm.model)
-    d.qpos[:] = stand.qpos
-    mujoco.mj_kinematics(rm.model, d)
-    a = math.radians(ball.direction_deg)
-    u = np.array([math.cos(a), math.sin(a), 0.0])
-    if rm.push_site is not None:
-        p0 = d.site_xpos[rm.push_site]
-    else:
-        local = np.array(config.push_point) if config.push_point is not None else np.zeros(3)
-        p0 = d.xpos[rm.push_body] + d.xmat[rm.push_body].reshape(3, 3) @ local
-    # The rear surface of the push body's geoms along -u (their bounding boxes).
-    m = rm.model
-    geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == rm.push_body and m.geom_contype[g]]
-    rear = min(
-        float((d.geom_xpos[g] + d.geom_xmat[g].reshape(3, 3) @ (m.geom_aabb[g, :3] + s * m.geom_aabb[g, 3:]))
-               @ u)
-        for g in geoms for s in np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)])
-    ) if geoms else float(p0 @ u) - 0.05
-    hang = p0 + u * (rear - float(p0 @ u) - ball.radius - 0.002)
-    pivot = hang + np.array([0.0, 0.0, ball.length])
-    body = spec.worldbody.add_body(name="push_ball_pivot", pos=pivot.tolist())
-    body.add_joint(name="push_ball_hinge", type=mujoco.mjtJoint.mjJNT_HINGE,
-                   axis=np.cross([0.0, 0.0, 1.0], u).tolist(), damping=0.0)
-    body.add_geom(name="push_ball", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[ball.radius, 0, 0],
-                  pos=[0, 0, -ball.length], mass=ball.mass, contype=1, conaffinity=1,
-                  rgba=[0.85, 0.1, 0.1, 1.0], solref=[0.004, 1.0])
-    body.add_geom(name="push_ball_rope", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.002, 0, 0],
-                  fromto=[0, 0, 0, 0, 0, -ball.length], mass=1e-6, contype=0, conaffinity=0,
-                  rgba=[0.8, 0.8, 0.8, 1.0])
 
 
 class MuJoCoBackend(Backend, SimulationExtras):
