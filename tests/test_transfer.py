@@ -85,9 +85,10 @@ def test_transfer_runs_the_grid_on_the_wire_and_in_the_simulations(tmp_path):
     assert len(wire) == 20 and {w["direction_deg"] for w in wire} == {0.0, 90.0, 180.0, 270.0}
     print(json.dumps({k: {a: v for a, v in s.items() if a != "outcomes"} for k, s in report["simulations"].items()}))
     print("wire:", [(w["direction_deg"], w["impulse_Ns"], w["recovered"]) for w in wire])
-    # Every push reached the robot: even the smallest (half an envelope, 0.36 N*s on the
-    # weakest plant seen) moves the estimated CP over a centimetre.
-    assert all(w["max_cp_error_m"] > 0.01 for w in wire), wire
+    # Every push reached the robot: transfer reads the rig's count of pushes after each and fails
+    # when it did not grow (the return code above). The estimated CP's peak is no proof: a
+    # 0.21 N*s push sideways moved it 2 mm on random:9021 (0.21 of the LIPM's jump), and the
+    # default gains' limit cycle alone reaches centimetres.
     for name in ("identified", "nominal"):
         sim = report["simulations"][name]
         assert sim["pushes"] == 20 and len(sim["outcomes"]) == 20

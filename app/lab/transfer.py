@@ -31,7 +31,7 @@ import numpy as np
 from app.lab.envelope import compute_envelope
 from app.lab.metrics import score_recovery
 from app.lab.pushtest import PushTestSpec, run_push_test_traced
-from backends.base import PushRequest
+from backends.base import BackendError, PushRequest
 from backends.dynamixel.push_rig import PushRig
 from backends.mujoco_backend import Realism
 from backends.plant import Plant
@@ -154,6 +154,7 @@ class WirePushes:
         t, cp, ref, tilt, fallen, vel = [], [], [], [], [], []
         onset: float | None = None
         asked_at = None
+        pushes_before = self.rig.pushes_done() if self.rig is not None else 0
         t0 = time.monotonic()
         k = ticks = 0
         while k < total:
@@ -193,6 +194,9 @@ class WirePushes:
                         raise SafetyError(f"transfer: no push came within {self.hand_timeout_s:g} s")
                     k = settle  # keep balancing, waiting for the push
             k += 1
+        if self.rig is not None and self.rig.pushes_done() == pushes_before:
+            raise BackendError(f"transfer: the push rig did not push ({push.impulse_Ns:.3f} N*s at "
+                               f"{push.direction_deg:g} deg)")
         delivered = push
         if self.rig is None and onset is not None:
             delivered = self._measured(push, np.array(t), np.array(vel), onset)

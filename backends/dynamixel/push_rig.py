@@ -107,6 +107,10 @@ class PushRig:
     def push(self, request: PushRequest) -> None:
         self._write(IMPULSE, encode_push(request))
 
+    def pushes_done(self) -> int:
+        """How many pushes the rig has given (its count, read from it)."""
+        return self._count(PUSHES)
+
     def stand_up(self, timeout_s: float = 2.0) -> None:
         """Stand the robot up (with its servos disarmed: the rig holds it until they are armed)."""
         before = self._count(STANDS)
