@@ -18,8 +18,9 @@ must dither them out, as ``identify``'s lean does.
 joint's offset to 0.02-0.14 deg (one standard deviation; the hip pitch the worst), the IMU's
 mounting to 0.01 deg roll and 0.10 deg pitch, the torso's CoM to 0.4-0.6 mm; the arms only to
 0.5-0.7 deg (shoulders) and 1.6 deg (elbows), the two elbows together the least observable.
-With 20 mN*m of torque noise instead (friction not dithered out) each figure is 4x: the legs'
-to 0.6 deg. Standing statics can calibrate the legs and the IMU, not the arms.
+The figures the currents carry grow with ``--tau-noise``: at 20 mN*m (friction not dithered
+out) expect about four times these, the legs' near 0.5 deg (not run). Standing statics can
+calibrate the legs and the IMU, not the arms.
 """
 
 from __future__ import annotations
