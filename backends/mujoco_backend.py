@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import collections
 import copy
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -30,7 +31,7 @@ import numpy as np
 from backends import mujoco_kernels
 from backends.base import Backend, BackendError, BallPush, GroundTruth, PushRequest, SimulationExtras
 from backends.plant import Plant, apply_to_model
-from backends.plant_effects import Gears, ImuBoard
+from backends.plant_effects import Gears, ImuBoard, in_the_loop
 from backends.realism import VELOCITY_UNIT, Realism, noise_draws
 from backends.scene import add_floor_if_missing, add_push_ball
 from controller.config import RobotConfig
@@ -153,14 +154,18 @@ class MuJoCoBackend(Backend, SimulationExtras):
             never writes to ``self.model`` (the push test; the virtual robot changes its gains).
         plant: The robot as identified (``pushlab identify -o plant.toml``) or drawn: its servo
             and torso values replace the model's, and its gears, IMU board and command latency
-            stand between the commands and the model, and the model and the observations.
+            stand between the commands and the model, and the model and the observations
+            (replacing ``realism``'s latency, deadband and gyro bias: realism keeps its encoder and noise).
     """
 
     def __init__(self, config: RobotConfig, *, realism: Realism | None = None,
                  ball: BallPush | None = None, keep_lock: bool = True, shared_model: bool = False,
                  plant: Plant | None = None) -> None:
         self.config = config
-        self.realism = realism or Realism()
+        realism = realism or Realism()
+        if in_the_loop(plant):  # the plant's own latency, deadband and gyro bias replace realism's
+            realism = dataclasses.replace(realism, latency_ticks=0, deadband=0.0, gyro_bias=0.0)
+        self.realism = realism
         self.ball = ball
         self.plant = plant
         self.model = build_model(config, ball, shared=shared_model, plant=plant)

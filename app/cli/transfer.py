@@ -17,7 +17,6 @@ from backends.dynamixel.config import dynamixel_config
 from backends.dynamixel.push_rig import PushRig
 from backends.mujoco_backend import Realism
 from backends.plant import Plant
-from backends.plant_effects import in_the_loop
 from controller.errors import SafetyError, UsageError
 from controller.model import RobotModel
 
@@ -27,15 +26,6 @@ def _floats(flag: str, text: str) -> list[float]:
         return [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
         raise UsageError(f"{flag} expects numbers separated by commas, got {text!r}") from None
-
-
-def _realism(on: bool, seed: int, plant: Plant | None) -> Realism:
-    """The simulation's realism for one push: a plant's own command latency, deadband and gyro
-    bias (:mod:`backends.plant_effects`) replace realism's, which keeps its encoder and noise."""
-    if not on:
-        return Realism()
-    r = Realism.typical(seed=seed)
-    return dataclasses.replace(r, latency_ticks=0, deadband=0.0, gyro_bias=0.0) if in_the_loop(plant) else r
 
 
 def transfer(args: argparse.Namespace) -> int:
@@ -85,7 +75,7 @@ def transfer(args: argparse.Namespace) -> int:
               "wire": [o.to_dict() for o in wire], "simulations": {}}
     polygon = RobotModel(config).standing_pose().support_polygon
     for name, p in sims.items():
-        outs = [simulate(config, push, gains, p, _realism(args.realism == "on", k, p), polygon=polygon)
+        outs = [simulate(config, push, gains, p, Realism.typical(seed=k) if args.realism == "on" else Realism(), polygon=polygon)
                 for k, push in enumerate(delivered)]
         report["simulations"][name] = {**agreement(wire, outs), "outcomes": [o.to_dict() for o in outs]}
     if args.output:
