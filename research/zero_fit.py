@@ -47,6 +47,17 @@ tilt, to the IMU's noise) and the two feet's relative pose through the legs (the
 pose: what differs between the legs) are then exact; only what is the same in both legs and
 splits between hip, knee and ankle needs the torques, at the friction's 0.03-0.06 N*m.
 
+And some of it standing cannot tell at all. The robot on both feet knows its torso's pitch
+only as the IMU's reading less the board's tilt, or as the legs' angles less their offsets;
+the servos' torques see where the mass above each joint is, and a torso pitched by an angle
+puts its mass where a torso upright with its CoM moved forward does. On surena_mini
+(2.78 kg above the hips, its CoM 0.136 m over them, the torso 1.68 kg) 1 deg of IMU tilt
+with the legs' pitch offsets summing to it reads, in every pose on both feet, as a torso CoM
+3.9 mm forward: within the CoM's own spread (10 mm), and told apart only by how the arms'
+poses move the upper body's CoM, at a few mN*m. The same holds in roll. What standing can
+calibrate is what the controller's estimate depends on (where the CoM is over the feet, and
+what differs between the legs), not each offset and the IMU's tilt to 0.5 deg.
+
 The method: a zero offset ``d`` makes an encoder read ``q + d`` for a joint at ``q``, so a
 servo sent ``g`` holds ``g - d``, which the encoders cannot see; standing on both feet, the
 IMU's gravity and every servo's current can. The robot stands in the nominal pose, a squat,
