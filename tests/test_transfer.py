@@ -24,6 +24,17 @@ def test_transfer_refuses_to_push_without_arm():
     assert out.returncode == 2 and "--arm" in out.stderr
 
 
+def test_a_grid_that_is_not_a_reports_is_refused_before_the_bus_is_opened(tmp_path):
+    """``--grid`` takes the pushes of an earlier report; anything else is refused, naming the
+    flag, before the port (here one that does not exist) is touched."""
+    (tmp_path / "none.json").write_text(json.dumps({"wire": []}))
+    (tmp_path / "zero.json").write_text(json.dumps({"grid": [{"direction_deg": 0, "impulse_Ns": 0, "duration_s": 0.1}]}))
+    for name, why in (("none.json", "grid"), ("zero.json", "impulse_Ns > 0"), ("missing.json", "No such file")):
+        out = _transfer("--port", "/dev/no_such_bus", "--arm", "--grid", str(tmp_path / name), timeout=60)
+        assert out.returncode == 2, out.stderr
+        assert "--grid" in out.stderr and why in out.stderr and "no_such_bus" not in out.stderr, out.stderr
+
+
 def test_the_push_rig_pushes_and_stands_the_virtual_robot_up(surena):
     """The rig's registers over the real SDK: a push moves the robot, a stand-up puts it back
     and holds it until the servos are armed again."""
@@ -83,6 +94,9 @@ def test_transfer_runs_the_grid_on_the_wire_and_in_the_simulations(tmp_path):
     assert report == json.loads((tmp_path / "transfer.json").read_text())
     wire = report["wire"]
     assert len(wire) == 20 and {w["direction_deg"] for w in wire} == {0.0, 90.0, 180.0, 270.0}
+    # The grid asked for, in the report for --grid to push again (the rig delivers what is asked).
+    assert [(g["direction_deg"], g["impulse_Ns"]) for g in report["grid"]] == \
+        [(w["direction_deg"], pytest.approx(w["impulse_Ns"], abs=1e-3)) for w in wire]
     print(json.dumps({k: {a: v for a, v in s.items() if a != "outcomes"} for k, s in report["simulations"].items()}))
     print("wire:", [(w["direction_deg"], w["impulse_Ns"], w["recovered"]) for w in wire])
     # Every push reached the robot: transfer reads the rig's count of pushes after each and fails

@@ -176,6 +176,9 @@ def _transfer(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=finite("--duration", 0.02, 1), default=0.1, help="push duration [s]")
     p.add_argument("--fractions", default=",".join(f"{f:g}" for f in (0.5, 0.7, 0.9, 1.1, 1.3)),
                    help="the impulses, as fractions of each direction's envelope in the (identified) simulation")
+    p.add_argument("--grid", metavar="REPORT",
+                   help="push the grid of an earlier report (its \"grid\": the pushes it asked for) instead of "
+                        "sizing one: the same pushes for each gains file compared")
     p.add_argument("--realism", choices=("on", "off"), default="on",
                    help="the simulations' encoder, IMU and latency realism (seed per push; default on)")
     p.add_argument("--workers", type=int, default=1, help="processes for the simulation's envelope")

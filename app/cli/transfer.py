@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from app.cli.args import load_gains_file, plant_from_args, robot_from_args
-from app.lab.transfer import WirePushes, agreement, format_report, push_grid, simulate
+from app.lab.transfer import GridPush, WirePushes, agreement, format_report, push_grid, simulate
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config
 from backends.dynamixel.push_rig import PushRig
@@ -28,6 +28,18 @@ def _floats(flag: str, text: str) -> list[float]:
         raise UsageError(f"{flag} expects numbers separated by commas, got {text!r}") from None
 
 
+def grid_from_report(path: str) -> list[GridPush]:
+    """The pushes an earlier ``transfer -o`` report asked for."""
+    try:
+        rows = json.loads(Path(path).read_text())["grid"]
+        grid = [GridPush(float(r["direction_deg"]), float(r["impulse_Ns"]), float(r["duration_s"])) for r in rows]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise UsageError(f"--grid {path}: not a transfer report with a \"grid\" ({exc})") from None
+    if not grid or any(not (p.impulse_Ns > 0 and 0 < p.duration_s <= 1) for p in grid):
+        raise UsageError(f"--grid {path}: its grid needs pushes with impulse_Ns > 0 and duration_s in (0, 1]")
+    return grid
+
+
 def transfer(args: argparse.Namespace) -> int:
     config = robot_from_args(args)
     if not args.arm:
@@ -39,9 +51,13 @@ def transfer(args: argparse.Namespace) -> int:
     gains = load_gains_file(config, args.gains)
     plant = plant_from_args(args, config)
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if args.json else (lambda s: print(s, flush=True))
-    log(f"transfer: the grid from the {'identified' if plant else 'nominal'} simulation's envelope")
-    grid = push_grid(config, gains, plant, directions=directions, duration_s=args.duration, fractions=fractions,
-                     workers=args.workers)
+    if args.grid:
+        grid = grid_from_report(args.grid)
+        log(f"transfer: the grid of {args.grid} ({len(grid)} pushes)")
+    else:
+        log(f"transfer: the grid from the {'identified' if plant else 'nominal'} simulation's envelope")
+        grid = push_grid(config, gains, plant, directions=directions, duration_s=args.duration, fractions=fractions,
+                         workers=args.workers)
     backend = DynamixelBackend(config, dynamixel_config(config, port=args.port))
     wire, delivered = [], []
     try:
@@ -72,6 +88,7 @@ def transfer(args: argparse.Namespace) -> int:
               "wire_command_latency_s": None if latency is None else round(latency, 5),
               "identified_command_latency_s": None if plant is None else round(plant.command_latency_s, 5),
               "gains": (gains.to_dict() if gains else None), "realism": args.realism,
+              "grid": [dataclasses.asdict(p) for p in grid],
               "wire": [o.to_dict() for o in wire], "simulations": {}}
     polygon = RobotModel(config).standing_pose().support_polygon
     for name, p in sims.items():
