@@ -27,6 +27,39 @@ def test_identify_refuses_to_move_the_robot_without_arm():
     assert r.returncode != 0 and "--arm" in r.stderr, r.stderr
 
 
+def test_experiments_refuse_a_robot_that_is_not_standing(surena):
+    """Every experiment's fall check is from where it starts, so a robot lying on the floor
+    must be refused before the first one (seen: identify fitted a lying robot's torso as
+    -0.94 kg after a transfer left it fallen)."""
+    from app.lab.identify import Experimenter, IdentifyError
+    from backends.base import PushRequest
+    from backends.dynamixel.backend import DynamixelBackend
+    from backends.dynamixel.config import dynamixel_config
+    from backends.dynamixel.push_rig import PushRig
+    from backends.dynamixel.virtual import VirtualRobot
+    from controller.model import RobotModel
+    from controller.types import Command
+
+    robot = VirtualRobot(surena)
+    robot.start()
+    b = DynamixelBackend(surena, dynamixel_config(surena, port=robot.device))
+    try:
+        b.reset()
+        b.arm()
+        rm = RobotModel(surena)
+        Experimenter(b, surena, rm)  # standing: taken
+        PushRig.find(b).push(PushRequest(impulse=3.0, duration=0.1, direction_deg=0.0))  # far past the limit
+        for _ in range(150):
+            b.step(Command(surena.nominal_vector()))
+        assert robot.ground_truth().tilt > math.radians(45)
+        with pytest.raises(IdentifyError, match="not standing"):
+            Experimenter(b, surena, rm)
+        assert not b.armed  # and the torque went off
+    finally:
+        b.close()
+        robot.stop()
+
+
 @pytest.mark.slow
 def test_identify_finds_a_random_hidden_plant(tmp_path):
     """One plant drawn at random each run (the seed is printed: rerun with it to reproduce).

@@ -7,6 +7,7 @@ import dataclasses
 import json
 import math
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +17,8 @@ from app.lab.identify import Excitation, Experimenter, IdentifyError
 from app.lab.identify_fit import Replay, fit
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config
-from backends.plant import nominal_plant, plant_to_toml
-from controller.errors import UsageError
+from backends.plant import nominal_plant, plant_from_dict, plant_to_toml
+from controller.errors import ConfigError, UsageError
 from controller.model import RobotModel
 
 
@@ -48,6 +49,12 @@ def identify(args: argparse.Namespace) -> int:
                   for k, v in vars(tr).items() if isinstance(v, np.ndarray)}
         np.savez_compressed(args.save_recording, **arrays)  # type: ignore[arg-type]
     result = fit(recording, config, baudrate=dx.baudrate, log=log)
+    try:  # what identify writes, --plant must read: a fit outside the plant file's bounds is not written
+        plant_from_dict(tomllib.loads(plant_to_toml(result.plant)), config, rm.model, where="the identified plant")
+    except ConfigError as exc:
+        print(f"pushlab identify: the fit is not a robot: {exc}; nothing written (did the robot stand on its "
+              "feet through the experiments?)", file=sys.stderr)
+        return 1
     if args.output:
         Path(args.output).write_text(plant_to_toml(result.plant))
         log(f"identify: wrote {args.output}")

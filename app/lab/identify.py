@@ -124,6 +124,11 @@ class Experimenter:
         self.config = config
         self.rm = rm
         self.ex = excitation or Excitation()
+        lying = math.degrees(math.acos(float(np.clip(_tilt(backend.sense().imu_quat)[2], -1.0, 1.0))))
+        if lying > self.ex.tilt_limit_deg:  # every experiment's fall check is from where it starts
+            backend.disarm()
+            raise IdentifyError(f"the robot is not standing: its IMU is {lying:.0f} deg from upright (limit "
+                                f"{self.ex.tilt_limit_deg:g}); stand it on its feet and start again; torque off")
         self.log = log
         self.dry_run = dry_run
         """Simulates a planned experiment first: what would go wrong on the robot, or None."""
@@ -140,6 +145,8 @@ class Experimenter:
         self._tick_item = ct.items.get("realtime_tick")
         self._tick = (0, 0.0, 0.0)  # the last tick read, the host's time then, the trace's time then
         self._servo_joint = [config.joints.index(s.joint) for s in backend.dx.servos]
+        self.command_latencies_s: list[float] = []
+        """Each tick's time from its reading's start to its goals sent, less the held goals' read."""
         self._held_read = None
         if backend.dx.protocol == 2.0 and self._tick_item is not None and self._goal_item.size == 4:
             # One sync read of Goal Position and Realtime Tick (116-121, X series) after each reading.
@@ -166,9 +173,15 @@ class Experimenter:
                 obs = self.backend.sense()
                 host[k] = time.perf_counter() - start
                 now, held[k] = self._servo_side(host[k], k == 0)
+                extra = time.perf_counter() - start - host[k]
                 self._check(obs, name)
                 g = np.clip(plan(host[k]), self.lo, self.hi)  # the host's clock: n and the marks are on it
+                count = self.backend.latencies_counted
                 self.backend.step(Command(g))
+                if self.backend.latencies_counted != count:
+                    # The live loop sends its goals right after the reading; here the held goals'
+                    # read comes between, and is not the robot's latency.
+                    self.command_latencies_s.append(max(0.0, self.backend.command_latencies_s[-1] - extra))
                 t[k], goal[k], q[k] = now, g, obs.q
                 torque[k] = self.backend.present_torque_Nm()
                 gyro[k], quat[k] = obs.gyro, obs.imu_quat
@@ -363,7 +376,7 @@ class Experimenter:
         self.run("back to nominal", lambda t: self.q_nominal, 0.5)
         return Recording(robot=self.config.name, traces=traces, round_trip_s=round_trip,
                          control_period_s=self.period, excitation=self.ex,
-                         command_latency_s=list(getattr(self.backend, "command_latencies_s", ())))
+                         command_latency_s=list(self.command_latencies_s))
 
     def hip_pitch(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The joints that lean the torso forward and back: the ``sagittal.hip`` group's."""

@@ -103,12 +103,10 @@ class DynamixelBackend(Backend):
         self.config = config
         self.dx = dx or dynamixel_config(config, port=port)
         self.read_only = read_only
-        self.joint_names = config.joints
-        self.control_period_s = config.control_period_s
-        self.stats = BusStats()
+        self.joint_names, self.control_period_s, self.stats = config.joints, config.control_period_s, BusStats()
         self.command_latencies_s: collections.deque[float] = collections.deque(maxlen=6000)  # read -> goals sent [s]
-        self.armed = False
-        self._closed = False
+        self.latencies_counted = 0  # how many were ever appended there
+        self.armed, self._closed = False, False
         # The SDK's timeouts busy-wait on this module global (16 ms by default): a reply is
         # awaited for 2 latency timers + 2 ms + the bytes' time. A pseudo-terminal (the virtual
         # robot) has no USB adapter's timer: its latency is the scheduler's, and on a busy
@@ -317,6 +315,7 @@ class DynamixelBackend(Backend):
             self._send_goals(q)
             if sensed_ms is not None:
                 self.command_latencies_s.append(time.perf_counter() - self._read_at)
+                self.latencies_counted += 1
         obs = self._read_with_retries() if sensed_ms is None else self._last_obs  # read unless sensed
         assert obs is not None
         self.stats.cycle_ms = (time.perf_counter() - t0) * 1000.0 + (sensed_ms or 0.0)  # the bus's time
