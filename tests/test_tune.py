@@ -31,6 +31,21 @@ def test_two_workers_share_one_study(surena, tmp_path):
         assert lo == 0.0 and 0 < hi <= bound
 
 
+def test_rescoring_takes_the_best_of_the_top_trials_on_fresh_draws(surena, tmp_path):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    result = tune(surena, storage=storage, study="ci", trials=4, workers=2, pushes=((0.0, 0.8), (90.0, 0.5)),
+                  seconds=1.5, rescore=3)
+    study = optuna.load_study(study_name="ci", storage=storage)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    top = sorted(complete, key=lambda t: t.value, reverse=True)[:3]
+    rows = result["rescored"]
+    assert [r["trial"] for r in rows] == [t.number for t in top]
+    chosen = max(rows, key=lambda r: (r["rescored"], r["value"]))
+    assert result["best_trial"] == chosen["trial"] and result["rescored_value"] == chosen["rescored"]
+    params = next(t for t in complete if t.number == chosen["trial"]).params
+    assert result["gains"]["sagittal.hip"]["kp"] == pytest.approx(params["sagittal.hip.kp"])
+
+
 def test_the_cli_saves_the_best_gains_as_a_preset(surena, tmp_path):
     from app.cli import main
 

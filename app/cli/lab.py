@@ -146,7 +146,8 @@ def tune(args: argparse.Namespace) -> int:
                                                          plant)
     with Progress("tune", unit="trial") as progress:
         result = run_tune(config, storage=storage, study=study, trials=args.trials, workers=args.workers,
-                          seed=args.seed, seconds=args.seconds, progress=progress, plant=plant)
+                          seed=args.seed, seconds=args.seconds, progress=progress, plant=plant,
+                          rescore=args.rescore)
     tuned = Gains.from_dict(config, result["gains"])
     preset = args.preset or f"tuned-{study}"
     PresetStore(data_dir, config).save(preset, tuned)

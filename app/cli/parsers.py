@@ -121,6 +121,9 @@ def _tune(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default=None, help="save the best gains as this preset (default tuned-<study>)")
     p.add_argument("--data-dir", default=None)
     p.add_argument("--holdout", action="store_true", help="score default and tuned gains on held-out pushes")
+    p.add_argument("--rescore", type=int, default=0, metavar="K",
+                   help="take the best of the K highest trials on fresh draws of the realism (2 per trial), "
+                        "not the highest trial: the highest of many noisy scores is often the luckiest")
     p.add_argument("--no-envelope", action="store_true",
                    help="skip the envelope (0.1 s pushes, 4 directions) of the defaults and of the tuned gains")
     p.add_argument("--plant", metavar="FILE|random:SEED",

@@ -72,6 +72,9 @@ def transfer(args: argparse.Namespace) -> int:
             delivered.append(push_done)
             log(f"  wire {k}/{len(grid)}: {push_done.impulse_Ns:.3f} N*s at {push_done.direction_deg:g} deg: "
                 f"{'recovered' if out.recovered else out.reason}")
+        if rig is not None:  # left standing, as the next command (identify, calibrate) needs it
+            backend.disarm()
+            rig.stand_up()
     except SafetyError as exc:
         print(f"pushlab transfer: {exc}", file=sys.stderr)
         return 1

@@ -187,10 +187,16 @@ def worker(job: TuneJob) -> int:
 
 def tune(config: RobotConfig, *, storage: str, study: str, trials: int, workers: int = 1,
          pushes: tuple[tuple[float, float], ...] | None = None, seed: int = 0, seconds: float = 3.0,
-         progress: Callable[[int, int], None] | None = None, plant: Plant | None = None) -> dict:
+         progress: Callable[[int, int], None] | None = None, plant: Plant | None = None,
+         rescore: int = 0) -> dict:
     """Run the study with ``workers`` processes; return the best trial and its gains. The trials
     climb the :data:`TRAINING` limit ladder, or score fixed ``pushes`` when given.
-    ``progress(done, trials)`` is called as trials finish (polled from the study)."""
+    ``progress(done, trials)`` is called as trials finish (polled from the study).
+
+    ``rescore`` > 1: the best trial is the best of the study's ``rescore`` highest on fresh
+    pushes (:func:`rescored`), not the highest itself: each trial is one draw of the
+    simulation's noise on pushes near its threshold, and the highest of many draws is the
+    luckiest as often as the best."""
     optuna = _optuna()
     s = open_study(storage, study)
     job = TuneJob(config, storage, study, trials, pushes, seed, seconds, plant=plant)
@@ -214,10 +220,40 @@ def tune(config: RobotConfig, *, storage: str, study: str, trials: int, workers:
     s = optuna.load_study(study_name=study, storage=storage)
     if progress is not None:
         progress(min(trials, len(s.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))), trials)
-    best = s.best_trial
-    gains = Gains(config, {g.key: {"kp": best.params[f"{g.key}.kp"], "kd": best.params[f"{g.key}.kd"]}
-                           for g in config.groups})
     complete = s.get_trials(states=(optuna.trial.TrialState.COMPLETE,))
+    best, extra = s.best_trial, {}
+    if rescore > 1:
+        top = sorted(complete, key=lambda t: t.value, reverse=True)[:rescore]
+        jobs = [(config, _trial_gains(config, t.params).to_dict(), seconds, plant, pushes) for t in top]
+        with ctx.Pool(workers) as pool:
+            scores = pool.map(rescored, jobs)
+        k = max(range(len(top)), key=lambda i: (scores[i], top[i].value))
+        best = top[k]
+        extra = {"rescored": [{"trial": t.number, "value": round(t.value, 4), "rescored": round(v, 4)}
+                              for t, v in zip(top, scores, strict=True)], "rescored_value": round(scores[k], 4)}
+    gains = _trial_gains(config, best.params)
     return {"study": study, "storage": storage, "trials": len(complete), "best_value": best.value,
             "best_trial": best.number, "workers": sorted({t.user_attrs.get("worker_pid") for t in complete}),
-            "gains": gains.to_dict()}
+            **extra, "gains": gains.to_dict()}
+
+
+def _trial_gains(config: RobotConfig, params: dict[str, float]) -> Gains:
+    return Gains(config, {g.key: {"kp": params[f"{g.key}.kp"], "kd": params[f"{g.key}.kd"]} for g in config.groups})
+
+
+RESCORE_SEEDS = (2000, 3000)
+"""The fresh draws a rescored trial climbs the training ladder with (``--holdout`` keeps 1000)."""
+
+
+def rescored(job: tuple[RobotConfig, dict, float, Plant | None, tuple[tuple[float, float], ...] | None]) -> float:
+    """A trial's gains (as a dict: the pool pickles it) on the study's pushes again (the
+    :data:`TRAINING` ladder, or its fixed pushes), a fresh draw of the realism per seed of
+    :data:`RESCORE_SEEDS`, averaged."""
+    config, values, seconds, plant, pushes = job
+    gains = Gains.from_dict(config, values)
+    if pushes is not None:
+        return sum(score(config, gains, pushes, seed=seed, seconds=seconds, plant=plant)
+                   for seed in RESCORE_SEEDS) / len(RESCORE_SEEDS)
+    limits = limit_impulses(config, TRAINING.directions)
+    return sum(ladder_score(config, gains, TRAINING, seed=seed, seconds=seconds, limits=limits, plant=plant)
+               for seed in RESCORE_SEEDS) / len(RESCORE_SEEDS)
