@@ -242,7 +242,9 @@ def plant_from_dict(data: dict, config: RobotConfig, model: mujoco.MjModel, wher
             raise ConfigError(f"{where}.joints: {name!r} is not a joint of {config.name}")
     mass = torso.get("mass_kg", nominal.torso_mass_kg)
     return Plant(
-        servo=servo, response_delay_s=_number(bus, "response_delay_s", f"{where}.bus", 0.0, 0.000508, 0.0),
+        # The register reaches 508 us; a measured response (identify's) carries the bus's own time
+        # on top, so a plant file may say more, up to what a 100 Hz bus could not live with.
+        servo=servo, response_delay_s=_number(bus, "response_delay_s", f"{where}.bus", 0.0, 0.005, 0.0),
         command_latency_s=_number(bus, "command_latency_s", f"{where}.bus", 0.0, 0.1, 0.0),
         gyro_bias_rad_s=_vector(imu, "gyro_bias_rad_s", f"{where}.imu", 3, 0.5),  # type: ignore[arg-type]
         tilt_bias_rad=_vector(imu, "tilt_bias_rad", f"{where}.imu", 2, 0.3),  # type: ignore[arg-type]

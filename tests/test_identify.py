@@ -68,9 +68,12 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
     hidden one with sharp steps (random:5; the knees worst), but 0.62-1.04 when every step was
     ramped (random:12: a light joint has followed a 50 ms ramp before the current says much,
     so only steps that would tip the robot are ramped now); backlash within 0.15 deg; torso mass
-    0.89-0.98; gyro bias within 0.08 deg/s; the bus's response within 0.3 ms. The bounds keep a
-    margin over those: the issue's 15 % on stiffness and 10 % on the mass are not yet met
-    reliably, and are not asserted.
+    0.89-0.98; gyro bias within 0.08 deg/s; the bus's response within 0.3 ms. 2026-12-24, four
+    more plants (random:4242, 77, 9001, 31337; ``pushlab identify`` on the virtual robot): every
+    group's stiffness within 11 % (0.89-1.06, a head or shoulder group the worst), torso mass
+    0.895-1.01 (random:77 the one outside 10 %), gyro bias within 0.14 deg/s, the response
+    within 0.15 ms. The stiffness bound (20 %) keeps a margin over the worst seen (0.87); the
+    mass's (15 %) over 0.895: the issue's 10 % on the mass is not met on every plant.
     """
     seed = random.SystemRandom().randrange(1, 10**6)
     print(f"hidden plant: random:{seed}")
@@ -92,7 +95,7 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
         assert set(found) == set(hidden)
         ratio = found["stiffness_Nm_per_rad"] / hidden["stiffness_Nm_per_rad"]
         print(f"{g}: stiffness {ratio:.3f} of the hidden plant's")
-        assert 0.7 < ratio < 1.3, (g, ratio)
+        assert 0.8 < ratio < 1.2, (g, ratio)
         assert abs(found["backlash_rad"] - hidden["backlash_rad"]) < math.radians(0.3), g
     mass = plant["torso"]["mass_kg"] / truth["torso"]["mass_kg"]
     assert 0.85 < mass < 1.15, mass
