@@ -16,6 +16,7 @@ import anyio
 import uvicorn
 
 from app.cli.args import load_gains_file, robot_from_args
+from app.lab.delay_margin import delay_check
 from app.server.app import create_app
 from app.server.dashboard import Dashboard
 from app.server.datadir import hold_data_dir
@@ -88,6 +89,10 @@ def serve(args: argparse.Namespace) -> int:
             log.info("starting with the last active preset %r", last)
         except PushlabError as exc:  # a deleted or broken preset: start from the defaults
             log.warning("last active preset %r not loaded: %s", last, exc)
+    if args.backend == "dynamixel":  # gains without a delay margin swing the robot on a bus
+        bus = delay_check(config, gains)
+        source = args.gains or (f"preset {last}" if gains is not None else "the configuration's defaults")
+        (log.info if bus.still else log.warning)("gains %s: %s", source, bus.message())
     runtime = build_runtime(config, backend=args.backend, realism=args.realism,
                             gains=gains, data_dir=settings.data_dir, device=device,
                             read_only=args.read_only, latency_timer_ms=args.latency_timer_ms,

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import mujoco
 
+from app.lab.delay_margin import delay_check
 from app.lab.pushtest import PushTestSpec, run_push_test
 from app.lab.signs import measure_signs
 from backends.base import PushRequest
@@ -76,6 +77,9 @@ def check_robot(config: RobotConfig, *, stand_s: float = STAND_S) -> CheckReport
                            "with the controller off read 0, and the nominal pose may not be balanced")
     else:
         report.add("ok", f"stands {stand_s:g} s passive")
+
+    bus = delay_check(config)
+    report.add("ok" if bus.still else "warn", f"the default gains, {bus.message()}")
 
     defaults = Gains.defaults(config)
     for r in measure_signs(config):
