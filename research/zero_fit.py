@@ -75,6 +75,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from app.lab.calibrate import _leg_joints as calibrate_leg_joints
 from backends.mujoco_backend import MuJoCoBackend, build_model
 from backends.plant import Plant, mount_quat, nominal_plant, plant_from_dict, random_plant, torque_limits
 from controller.config import RobotConfig
@@ -119,14 +120,9 @@ reported but left as it was."""
 
 
 def leg_joints(config: RobotConfig, rm: RobotModel) -> list[str]:
-    m, out = rm.model, set()
-    for foot in rm.foot_body_ids.tolist():
-        b = int(foot)
-        while b > 0:
-            for j in range(m.body_jntnum[b]):
-                out.add(m.joint(int(m.body_jntadr[b]) + j).name)
-            b = int(m.body_parentid[b])
-    return [j for j in config.joints if j in out]
+    """The joints on a chain from the root to a foot, in the configuration's order."""
+    legs = calibrate_leg_joints(config, rm)
+    return [j for j in config.joints if j in legs]
 
 
 def unknown_joints(config: RobotConfig, rm: RobotModel) -> list[str]:
