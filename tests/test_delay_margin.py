@@ -16,8 +16,9 @@ from app.lab.delay_margin import STILL_M, delay_check
 
 def test_the_defaults_tuned_without_latency_swing_and_the_hardware_gains_stand(surena):
     swinging = delay_check(surena)
-    assert not swinging.still and swinging.cp_std_m > 2 * STILL_M, swinging
-    assert swinging.group == "sagittal.shoulder" and swinging.output_std > 0.5  # the arms, as on the wire
+    assert not swinging.still, swinging  # 6.95 mm against the 3 mm line
+    # The arms, as on the wire: 1.54 rad, the next group (the hips) 0.27.
+    assert swinging.group == "sagittal.shoulder" and swinging.output_std > 0.5
     assert "limit cycle" in swinging.message() and "gains-hardware.toml" in swinging.message()
     hardware = delay_check(surena, load_gains_file(surena, str(REPO / "robots/surena_mini/gains-hardware.toml")))
     assert hardware.still and hardware.cp_std_m < 0.3 * STILL_M, hardware

@@ -7,7 +7,7 @@ controller and the robot go into a limit cycle, unpushed, the arms swinging (``s
 defaults: 0.5 mm of CP at 4 ms, 6.9 mm at 6 ms in the simulation, 16-18 mm on the virtual
 robot's wire; ``research/latency_limit_cycle.py``). The check stands the robot
 :data:`STAND_S` with :data:`LATENCY_S` (the wire's latency and a margin) through the plant's
-command latency, exact sensors, and reads the estimated CP error's standard deviation over the
+command latency, exact sensors, in an unpushed push test, and reads the estimated CP error's standard deviation over the
 second half and the group output that swings the most.
 """
 
@@ -18,9 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backends.mujoco_backend import MuJoCoBackend, build_model
+from app.lab.pushtest import TRACE, PushTestSpec, run_push_test_traced
+from backends.base import PushRequest
+from backends.mujoco_backend import build_model
 from backends.plant import plant_from_dict
-from controller.balance import BalanceController
 from controller.config import RobotConfig
 from controller.gains import Gains
 
@@ -59,25 +60,15 @@ class DelayCheck:
 
 def delay_check(config: RobotConfig, gains: Gains | None = None, *, latency_s: float = LATENCY_S,
                 seconds: float = STAND_S) -> DelayCheck:
-    model = build_model(config, shared=True)
-    backend = MuJoCoBackend(config, plant=plant_from_dict({"bus": {"command_latency_s": latency_s}}, config, model))
-    try:
-        ctrl = BalanceController(config, gains=gains)
-        obs = backend.reset()
-        ctrl.reset(obs.q)
-        ticks = max(2, round(seconds / config.control_period_s))
-        cp, out = [], []
-        for k in range(ticks):
-            step = ctrl.step(obs)
-            obs = backend.step(step.command)
-            if k >= ticks // 2 and step.estimate is not None:
-                cp.append(np.asarray(step.estimate.cp[:2]) - np.asarray(step.cp_ref[:2]))
-                out.append(np.asarray(step.group_u, dtype=float))
-            if backend.ground_truth().fallen:
-                return DelayCheck(latency_s, math.inf, "", math.inf)
-    finally:
-        backend.close()
-    cp_std = float(np.max(np.std(np.array(cp), axis=0))) if cp else math.inf
-    stds = np.std(np.array(out), axis=0) if out else np.full(len(config.group_keys), math.inf)
+    plant = plant_from_dict({"bus": {"command_latency_s": latency_s}}, config, build_model(config, shared=True))
+    result, names, rows = run_push_test_traced(config, PushTestSpec(
+        push=PushRequest(impulse=0.0, duration=0.1), gains=gains, seconds=seconds, plant=plant))
+    if result.fell_at_s is not None:
+        return DelayCheck(latency_s, math.inf, "", math.inf)
+    col = {n: k for k, n in enumerate(names)}
+    half = rows[len(rows) // 2:]
+    err = half[:, [col["cp_est_x"], col["cp_est_y"]]] - half[:, [col["cp_ref_x"], col["cp_ref_y"]]]
+    outputs = half[:, TRACE["offsets"]]
+    stds = np.nanstd(outputs, axis=0)
     k = int(np.argmax(stds))
-    return DelayCheck(latency_s, cp_std, config.group_keys[k], float(stds[k]))
+    return DelayCheck(latency_s, float(np.max(np.nanstd(err, axis=0))), config.group_keys[k], float(stds[k]))
