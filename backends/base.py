@@ -127,6 +127,9 @@ class Backend(ABC):
 
     joint_names: tuple[str, ...]
     control_period_s: float
+    busy_waits: bool = False
+    """Whether its calls spin on the CPU while they wait (a serial bus's timeouts): the thread that
+    calls it must then not run in a real-time scheduling class, which would hold its core."""
 
     @abstractmethod
     def reset(self) -> Observation:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
-from support import wait_until
+from support import may_run_real_time, wait_until
 
 from app.server.app import create_app
 from app.server.runtime import RateLimiter, Runtime
@@ -93,7 +93,7 @@ def test_the_stall_recorder_names_what_filled_a_long_period():
 
     now = [0.0]
     rec = StallRecorder(threshold=0.015, clock=lambda: now[0])
-    rec._thread_usage = lambda: (0, 0, 0)  # the kernel's counters are not under test here
+    rec._thread_usage = lambda: (0, 0, 0, 0)  # the kernel's counters are not under test here
 
     def tick(step=0.001, publish=0.0005, wake_late=0.0, gc_at=None, gc_s=0.0, period=0.010):
         start = now[0]
@@ -160,6 +160,45 @@ def test_the_loop_collects_garbage_in_its_spare_time_only():
         collector.stop()
     assert gc.isenabled() == enabled
 
+
+
+def test_the_control_thread_is_real_time_on_a_simulation_and_its_children_are_not(surena):
+    """On the simulation the loop thread runs in SCHED_FIFO; a thread it starts (the trials'
+    writer) runs in the ordinary class; a backend that busy-waits gets a nice value instead, and
+    a runtime that is not paced in real time (tests, benchmarks) never gets the class."""
+    import os
+    import threading
+
+    from app.server.timing import raise_thread_priority
+
+    if not may_run_real_time():
+        pytest.skip("this process may not use SCHED_FIFO (needs root or CAP_SYS_NICE)")
+    seen: dict[str, object] = {}
+
+    def loop() -> None:
+        tid = threading.get_native_id()
+        seen["got"] = raise_thread_priority(None, 10)  # no nice value: it would raise pytest's session too
+        seen["policy"] = os.sched_getscheduler(tid) & ~os.SCHED_RESET_ON_FORK
+        child = threading.Thread(target=lambda: seen.update(child=os.sched_getscheduler(threading.get_native_id())))
+        child.start()
+        child.join()
+        seen["busy"] = raise_thread_priority(None, 10, busy_waits=True)
+        seen["policy_busy"] = os.sched_getscheduler(tid)
+
+    t = threading.Thread(target=loop)
+    t.start()
+    t.join()
+    assert seen["got"] == "fifo 10" and seen["policy"] == os.SCHED_FIFO
+    assert seen["child"] == os.SCHED_OTHER
+    assert seen["busy"] == "as it was" and seen["policy_busy"] == os.SCHED_OTHER
+
+    for realtime, expected in ((True, "fifo 10"), (False, "as it was")):
+        runtime = Runtime(surena, lambda: MuJoCoBackend(surena), realtime=realtime, loop_rt_priority=10)
+        runtime.start()  # returns once the loop thread has opened its backend and been scheduled
+        try:
+            assert runtime.timer.scheduling == expected
+        finally:
+            runtime.stop()
 
 def test_health_robot_state(server):
     client, runtime = server

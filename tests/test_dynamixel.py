@@ -10,7 +10,7 @@ import time
 import httpx
 import numpy as np
 import pytest
-from support import REPO, start_server, start_virtual_robot, stop, stop_virtual_robot, wait_until
+from support import REPO, may_run_real_time, start_server, start_virtual_robot, stop, stop_virtual_robot, wait_until
 
 dynamixel_sdk = pytest.importorskip("dynamixel_sdk")
 
@@ -348,10 +348,14 @@ def test_live_switch_mujoco_dynamixel_mujoco_keeps_the_gains(virtual_robot_proce
         assert state["armed"] is False
         assert c.get("/api/gains").json()["gains"] == gains
         assert httpx.get(f"{base}/viser/", timeout=5).status_code == 200  # the dashboard serves
+        # the SDK busy-waits: its loop thread must not hold a core in the real-time class
+        assert not c.get("/api/loop/stalls").json()["scheduling"].startswith("fifo")
         r = c.post("/api/backend", json={"backend": "mujoco"})
         assert r.status_code == 200
         wait_until(lambda: c.get("/api/state").json()["backend"] == "mujoco")
         assert c.get("/api/gains").json()["gains"] == gains
+        if may_run_real_time():
+            assert c.get("/api/loop/stalls").json()["scheduling"] == "fifo 10"
         assert httpx.get(f"{base}/viser/", timeout=5).status_code == 200
         assert c.post("/api/backend", json={"backend": "dynamixel", "device": "/dev/nonexistent"}).status_code == 409
         assert c.get("/api/health").status_code == 200

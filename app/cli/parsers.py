@@ -11,7 +11,7 @@ import argparse
 import math
 from collections.abc import Callable
 
-from app.server.timing import LOCK_RESERVE_MS, LOOP_NICE
+from app.server.timing import LOCK_RESERVE_MS, LOOP_NICE, LOOP_RT_PRIORITY
 
 
 def finite(name: str, lo: float, hi: float) -> Callable[[str], float]:
@@ -260,6 +260,9 @@ def _serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--realism", action="store_true", help="simulate encoder quantisation, IMU noise, latency")
     p.add_argument("--loop-nice", type=int, default=LOOP_NICE,
                    help=f"nice value of the control thread when allowed (root; default {LOOP_NICE}, lower runs first)")
+    p.add_argument("--loop-rt-priority", type=int, default=LOOP_RT_PRIORITY, choices=range(0, 100), metavar="0-99",
+                   help=f"SCHED_FIFO priority of the control thread when allowed (root) on a backend that does not "
+                        f"busy-wait (default {LOOP_RT_PRIORITY}; 0: nice only)")
     p.add_argument("--lock-reserve-ms", type=float, default=LOCK_RESERVE_MS,
                    help="take Python's interpreter lock this long before each tick (default %(default)s; 0: off)")
     p.set_defaults(handler="app.cli.serve:serve")

@@ -96,7 +96,8 @@ def serve(args: argparse.Namespace) -> int:
     runtime = build_runtime(config, backend=args.backend, realism=args.realism,
                             gains=gains, data_dir=settings.data_dir, device=device,
                             read_only=args.read_only, latency_timer_ms=args.latency_timer_ms,
-                            loop_nice=args.loop_nice, lock_reserve_ms=args.lock_reserve_ms)
+                            loop_nice=args.loop_nice,
+                            loop_rt_priority=args.loop_rt_priority, lock_reserve_ms=args.lock_reserve_ms)
 
     def make_backend(name: str, dev: str | None) -> Callable[[], Backend]:
         return backend_factory(config, name, device=dev or device, realism=args.realism, read_only=args.read_only,

@@ -268,7 +268,9 @@ async def _soak(base: str, seconds: float, pid: int | None = None) -> dict:
             "soak_steal_percent_max_window": max(steals, default=None),
             "soak_worst_window": None if worst is None else {key: worst.get(key) for key in (
                 "period_p99_ms", "period_max_ms", "steal_percent")},
-            "soak_stall_causes": stalls["causes"], "soak_stalls": stalls["stalls"][-40:],"soak_windows": len(windows), "soak_errors": errors[:20], "soak_error_count": len(errors),
+            "soak_stall_causes": stalls["causes"], "soak_stalls": stalls["stalls"][-40:],
+            "soak_loop_scheduling": stalls.get("scheduling"), "soak_windows": len(windows),
+            "soak_errors": errors[:20], "soak_error_count": len(errors),
             "soak_period_p50_ms": float(np.median([w["period_p50_ms"] for w in windows])) if windows else None,
             "soak_period_p99_ms": max((w["period_p99_ms"] for w in windows), default=None),
             "soak_period_max_ms": max((w["period_max_ms"] for w in windows), default=None),
@@ -354,12 +356,13 @@ def format_server(r: dict) -> str:
         lines.append(f"  in the {r['soak_quiet_windows']} quiet 10 s windows (steal under {QUIET_STEAL_PERCENT:g} %): "
                      f"{r['soak_quiet_ticks_over_20ms']} ticks over 20 ms, max period {r['soak_quiet_period_max_ms']} ms")
         causes = ", ".join(f"{k} {v}" for k, v in sorted(r["soak_stall_causes"].items(), key=lambda kv: -kv[1]))
+        lines.append(f"  the control thread's scheduling: {r.get('soak_loop_scheduling')}")
         lines.append(f"  periods over 15 ms by cause: {causes or 'none'}")
         for s in sorted(r["soak_stalls"], key=lambda s: -s["period_ms"])[:5]:
             lines.append(f"    {s['period_ms']} ms: {s['cause']} (step {s['step_ms']}, publish {s['publish_ms']}, "
                          f"wake-up {s['wake_late_ms']} late, commands {s['drain_ms']}, gc {s['gc_ms']} "
                          f"gen {list(s['gc_generations'])}, faults {s['minor_faults']}/{s['major_faults']}, "
-                         f"preempted {s['involuntary_switches']})")
+                         f"preempted {s['involuntary_switches']}, waited {s.get('voluntary_switches')})")
             for other in s.get("others", [])[:6]:
                 lines.append(f"      {other}")
         imports = [s for s in r["soak_stalls"] if s.get("modules")]

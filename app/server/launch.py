@@ -47,12 +47,12 @@ def backend_factory(config: RobotConfig, name: str, *, device: str | None = None
 
 def build_runtime(config: RobotConfig, *, backend: str, realism: bool, gains: Gains | None, data_dir: Path,
                   device: str | None = None, read_only: bool = False, latency_timer_ms: float | None = None,
-                  loop_nice: int | None = None, lock_reserve_ms: float = 0.0) -> Runtime:
+                  loop_nice: int | None = None, loop_rt_priority: int = 0, lock_reserve_ms: float = 0.0) -> Runtime:
     """A runtime (not yet started) on the named backend, its trials and events kept in ``data_dir``."""
     factory = backend_factory(config, backend, device=device, realism=realism, read_only=read_only,
                               latency_timer_ms=latency_timer_ms)
     runtime = Runtime(config, factory, gains=gains, trials=TrialBook(data_dir / "trials" / config.name),
-                      backend_name=backend, loop_nice=loop_nice,
+                      backend_name=backend, loop_nice=loop_nice, loop_rt_priority=loop_rt_priority,
                       lock_reserve_s=lock_reserve_ms / 1000.0)
     runtime.set_event_sink(JsonLines(data_dir / "events" / f"{config.name}.jsonl"))
     return runtime

@@ -4,9 +4,8 @@ HTTP handlers and GUI callbacks never touch the backend or the controller. They 
 :meth:`Runtime.submit` (through the helpers below), which puts a command on a queue and
 returns a :class:`concurrent.futures.Future`; the loop applies queued commands at the start
 of a tick, then senses, computes and steps. Readers get the latest :class:`Snapshot`, an
-immutable value swapped once per tick.
-
-Pacing is real time through :class:`RateLimiter`: no burst after a late tick, which it counts.
+immutable value swapped once per tick. Pacing is real time through :class:`RateLimiter`: no
+burst after a late tick, which it counts.
 """
 
 from __future__ import annotations
@@ -27,7 +26,7 @@ from app.server.commands import CommandQueue
 from app.server.events import EventLog
 from app.server.snapshot import GainsChange, Snapshot, fault_kind, status_of, status_of_backend, step_dict
 from app.server.telemetry import TelemetryRing, fill_row, telemetry_columns
-from app.server.timing import LoopTimer, RateLimiter, raise_thread_priority
+from app.server.timing import LoopTimer, RateLimiter
 from app.server.trials import TrialBook
 from backends.base import Backend, BackendError, PushRequest, SimulationExtras
 from controller.balance import BalanceController, ControlStep, Priority
@@ -51,16 +50,17 @@ class Runtime:
         trials: Where trials are kept (in memory when omitted).
         realtime: Pace at the control rate (False: as fast as possible, for tests).
         backend_name: What the backend is called in the snapshot (``mujoco``, ``dynamixel``).
-        loop_nice: Nice value for the control thread (-20..19; lower runs first), None to leave it.
+        loop_nice, loop_rt_priority: The control thread's nice value (None: leave it) and ``SCHED_FIFO``
+            priority (0: none; ignored when not ``realtime``), where allowed (``raise_thread_priority``).
         lock_reserve_s: How early before each tick the control thread takes the interpreter lock [s].
     """
 
     def __init__(self, config: RobotConfig, backend_factory: Callable[[], Backend], *,
                  gains: Gains | None = None, telemetry_seconds: float = 60.0, trials: TrialBook | None = None,
                  realtime: bool = True, backend_name: str = "mujoco", loop_nice: int | None = None,
-                 lock_reserve_s: float = 0.0) -> None:
+                 loop_rt_priority: int = 0, lock_reserve_s: float = 0.0) -> None:
         self.config = config
-        self.loop_nice = loop_nice
+        self.loop_nice, self.loop_rt_priority = loop_nice, loop_rt_priority if realtime else 0
         self.lock_reserve_s = lock_reserve_s
         self._backend_factory = backend_factory
         self.backend_name = backend_name
@@ -285,6 +285,7 @@ class Runtime:
             except Exception as exc:
                 raise SafetyError(f"could not start the {name} backend: {exc}") from exc
             old, self.backend = self.backend, new
+            self.timer.prioritise(new, self.loop_nice, self.loop_rt_priority)
             if old is not None:
                 try:
                     old.stop()
@@ -336,8 +337,7 @@ class Runtime:
         self.controller.reset(self._obs.q)
         if self._fallen and self._enabled_before_fall is not None:
             self.controller.enabled = self._enabled_before_fall
-        self._fallen = False
-        self._enabled_before_fall = None
+        self._fallen, self._enabled_before_fall = False, None
         if self._estop:  # the e-stop holds the new pose: it is the user's to release
             self._hold = self._obs.q.copy()
             self.backend.stop()
@@ -370,9 +370,9 @@ class Runtime:
                                      armed=False, _cache={})
 
     def _run(self) -> None:
-        raise_thread_priority(self.loop_nice)
         try:
             self._open(self._backend_factory)
+            self.timer.prioritise(self.backend, self.loop_nice, self.loop_rt_priority)
             self._publish(self.controller.step(self._obs), None, 0.0)
         except Exception as exc:  # noqa: BLE001
             self._error = f"backend failed to start: {exc}"

@@ -57,6 +57,9 @@ class Stall:
     """Modules imported (by any thread) during the period."""
     modules: tuple[str, ...] = ()
     """Their names (the last few: ``sys.modules`` keeps the order they were imported in)."""
+    voluntary_switches: int = 0
+    """Times the loop thread gave up its core to wait during the period: its sleeps (one or two
+    a tick), and beyond those a wait for the interpreter lock or for I/O."""
     """Where each other Python thread was when the late tick started (its innermost frames):
     after a late wake-up with no collection and no preemption, the thread that held the
     interpreter lock has just let it go, so it is usually at or just past the call that held it."""
@@ -94,7 +97,7 @@ class StallRecorder:
         self._gcs: deque[tuple[float, float, int]] = deque(maxlen=256)  # (start, end, generation)
         self._gc_start: dict[int, float] = {}
         self._last: tuple[float, float, float, float] | None = None  # prev start, step, publish, wake late
-        self._usage: tuple[int, int, int] | None = None
+        self._usage: tuple[int, int, int, int] | None = None
         self._modules = len(sys.modules)
         self._started = 0.0
         self._installed = False
@@ -122,11 +125,11 @@ class StallRecorder:
 
     # -- the loop's side ------------------------------------------------------------------------
 
-    def _thread_usage(self) -> tuple[int, int, int]:
+    def _thread_usage(self) -> tuple[int, int, int, int]:
         if _RUSAGE_THREAD is None:
-            return (0, 0, 0)
+            return (0, 0, 0, 0)
         u = resource.getrusage(_RUSAGE_THREAD)
-        return (u.ru_minflt, u.ru_majflt, u.ru_nivcsw)
+        return (u.ru_minflt, u.ru_majflt, u.ru_nivcsw, u.ru_nvcsw)
 
     def tick_started(self, start: float, drain: float) -> None:
         """A tick started at ``start``, after ``drain`` of commands [s]: if the period since the
@@ -161,7 +164,8 @@ class StallRecorder:
                       drain_ms=round(drain * 1e3, 2), gc_ms=round(gc_s * 1e3, 2),
                       gc_generations=tuple(g for _, _, g in gcs), minor_faults=usage[0] - before[0],
                       major_faults=usage[1] - before[1], involuntary_switches=usage[2] - before[2], cause=cause, others=others,
-                      modules_imported=imported, modules=tuple(list(sys.modules)[-min(imported, 5):]) if imported > 0 else ())
+                      modules_imported=imported, modules=tuple(list(sys.modules)[-min(imported, 5):]) if imported > 0 else (),
+                      voluntary_switches=usage[3] - before[3])
         self.stalls.append(stall)
         self.causes[cause] += 1
 

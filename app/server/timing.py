@@ -22,6 +22,7 @@ import numpy as np
 
 from app.server.collector import LoopCollector
 from app.server.stalls import StallRecorder
+from backends.base import Backend
 from backends.priority import set_session_priority
 
 log = logging.getLogger("pushlab.runtime")
@@ -29,6 +30,11 @@ log = logging.getLogger("pushlab.runtime")
 LOOP_NICE = -10
 """The control thread's nice value where the process may raise priority (root, CAP_SYS_NICE):
 ahead of the load generators, browsers and compilers that share the computer."""
+
+LOOP_RT_PRIORITY = 10
+"""The control thread's ``SCHED_FIFO`` priority (1-99) where allowed and the backend does not
+busy-wait (:func:`raise_thread_priority`); 0 for a nice value only. Low among real-time
+threads: the kernel's own (interrupt threads at 50) stay ahead of it."""
 
 LOCK_RESERVE_MS = 1.0
 """The control thread wakes this early, takes the interpreter lock and waits out the rest of
@@ -167,6 +173,8 @@ class LoopTimer:
         """The long periods and what filled them (:mod:`app.server.stalls`)."""
         self.collector = LoopCollector()
         """The garbage collector, run by the loop (:mod:`app.server.collector`)."""
+        self.scheduling = "not started"
+        """The control thread's scheduling class, as :func:`raise_thread_priority` got it."""
 
     def start(self) -> None:
         """The loop starts: record its stalls, and collect garbage in its spare time only."""
@@ -197,6 +205,12 @@ class LoopTimer:
         """The tick stepped for ``step``, published for ``publish``, woke ``wake_late`` late [s]."""
         self.step_took(step)
         self.stalls.tick_done(step, publish, wake_late)
+
+    def prioritise(self, backend: Backend | None, nice: int | None, rt_priority: int) -> None:
+        """Schedule the calling (control) thread for the backend it now drives
+        (:func:`raise_thread_priority`); called at start and at every live switch."""
+        self.scheduling = raise_thread_priority(nice, rt_priority, busy_waits=bool(backend and backend.busy_waits))
+        log.info("control loop scheduling: %s", self.scheduling)
 
     @property
     def late_ticks(self) -> int:
@@ -236,18 +250,39 @@ def lower_thread_priority(nice: int = SERVER_NICE) -> None:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
 
 
-def raise_thread_priority(nice: int | None) -> None:
-    """Give the calling (control) thread a higher CPU priority than the rest of the machine
-    when allowed (root, or CAP_SYS_NICE): on a busy computer the kernel then wakes it first.
-    A nice value, not a real-time class: a real-time thread that busy-waits (the Dynamixel
-    SDK does, for its packet timeouts) starves everything else on its core."""
+def raise_thread_priority(nice: int | None, rt_priority: int = 0, *, busy_waits: bool = False) -> str:
+    """Give the calling (control) thread the CPU ahead of the rest of the machine where allowed
+    (root, or CAP_SYS_NICE); returns what it got (``"fifo 10"``, ``"nice -10"``, ``"as it was"``).
+
+    With ``rt_priority`` > 0 the thread runs in Linux's real-time class (``SCHED_FIFO``): the
+    kernel wakes it the moment its timer fires and no ordinary thread or process takes its core
+    while it runs, where a nice value only weighs its share (on a busy machine a woken thread
+    can wait a whole scheduler slice, several ms). ``SCHED_RESET_ON_FORK`` keeps the class from
+    passing to the threads and processes it starts. Not for a backend that ``busy_waits`` (the
+    Dynamixel SDK spins on its packet timeouts): a real-time thread that spins holds its core
+    against everything else, so that backend gets the nice value, and a live switch between
+    backends changes the class with it. The kernel's real-time throttling (95 % of each
+    second by default) bounds what a runaway loop could take.
+    """
     tighten_timer_slack()
+    tid = threading.get_native_id()
+    if rt_priority > 0 and not busy_waits and hasattr(os, "SCHED_FIFO"):
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(rt_priority))
+            return f"fifo {rt_priority}"
+        except OSError as exc:
+            log.info("control loop not real-time (could not set SCHED_FIFO %d: %s)", rt_priority, exc)
+    with contextlib.suppress(AttributeError, OSError):  # leave the real-time class, if it was in it
+        if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
     if nice is None:
-        return
+        return "as it was"
     try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+        os.setpriority(os.PRIO_PROCESS, tid, nice)
     except (AttributeError, OSError) as exc:
         log.info("control loop keeps its priority (could not set nice %d: %s)", nice, exc)
+        return "as it was"
     # With autogroup scheduling a nice value counts only within the session: raise the session
     # too where this server leads its own (backends.priority).
     set_session_priority(nice)
+    return f"nice {nice}"

@@ -4,13 +4,12 @@ It talks through dynamixel-sdk's ``PortHandler``/``PacketHandler`` and its group
 read/write (never hand-built packets). Each tick: :meth:`~DynamixelBackend.sense` reads (one
 sync read of present current, velocity and position, fast where every servo supports it, and
 one read of the IMU), the controller computes, and :meth:`~DynamixelBackend.step` writes one
-sync write of goal positions (when armed).
-
-Safety: torque goes on only in :meth:`DynamixelBackend.arm` (the backend starts disarmed);
-``read_only`` writes nothing, not even torque; :meth:`stop` (e-stop), :meth:`close` and any
-unhandled error turn torque off; a tick later than the period plus a margin holds the pose (or
-turns torque off) instead of sending a target computed late; failed cycles are retried and
-counted, ``max_failed_cycles`` in a row stop safely; servo hardware errors are surfaced.
+sync write of goal positions (when armed). Safety: torque goes on only in
+:meth:`DynamixelBackend.arm` (the backend starts disarmed); ``read_only`` writes nothing, not
+even torque; :meth:`stop` (e-stop), :meth:`close` and any unhandled error turn torque off; a
+tick later than the period plus a margin holds the pose (or turns torque off) instead of sending
+a target computed late; failed cycles are retried and counted, ``max_failed_cycles`` in a row
+stop safely; servo hardware errors are surfaced.
 """
 
 from __future__ import annotations
@@ -96,6 +95,8 @@ class DynamixelBackend(Backend):
         dx: Bus configuration; parsed from ``config`` when omitted (``port`` overrides its port).
         read_only: Read everything, write nothing.
     """
+
+    busy_waits = True  # the SDK spins on its packet timeouts: no real-time class for its thread
 
     def __init__(self, config: RobotConfig, dx: DynamixelConfig | None = None, *, port: str | None = None,
                  read_only: bool = False) -> None:

@@ -41,8 +41,9 @@ def loop(runtime: RuntimeDep, seconds: float = Query(10.0, gt=0, le=20)) -> dict
 @router.get("/loop/stalls")
 def loop_stalls(runtime: RuntimeDep) -> dict:
     """The loop's periods over 15 ms (the last 500) with what filled each: the control step,
-    publishing, a late wake-up, commands, garbage collection, page faults, the kernel."""
-    return runtime.timer.stalls.report()
+    publishing, a late wake-up, commands, garbage collection, page faults, the kernel; and the
+    control thread's scheduling class (``fifo 10``, ``nice -10``)."""
+    return {**runtime.timer.stalls.report(), "scheduling": runtime.timer.scheduling}
 
 
 def _stepping_view(config: RobotConfig) -> dict | None:
