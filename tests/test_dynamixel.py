@@ -249,7 +249,7 @@ def test_a_tick_reads_then_writes_what_it_computed_from_that_reading(surena, rob
 def test_a_pushed_robot_recovers_over_the_wire(surena, robot):
     """The controller, unchanged, balancing the virtual robot through the SDK (reading the
     servos' currents too)."""
-    from app.server.runtime import RateLimiter
+    from app.server.timing import RateLimiter
     from controller.balance import BalanceController
 
     b = _backend(surena, robot, read_current=True)
