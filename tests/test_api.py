@@ -70,24 +70,15 @@ def test_rate_limiter_with_a_lock_reserve_never_starts_a_tick_early():
     def sleep_until(t: float) -> None:  # holds the lock: wakes on time, or at once if past
         now[0] = max(now[0], t)
 
-    holds: list[tuple[bool, float]] = []
-    lim = RateLimiter(0.01, clock=lambda: now[0], sleep=sleep, reserve=0.002, sleep_until=sleep_until,
-                      hold=lambda held: holds.append((held, now[0])))
+    lim = RateLimiter(0.01, clock=lambda: now[0], sleep=sleep, reserve=0.002, sleep_until=sleep_until)
     assert lim.reserve == 0.002
     starts = []
     for k in range(200):
         if k % 50 == 49:
             now[0] += 0.015  # a tick whose work overran the period
         deadline = lim._next
-        holds.clear()
         lateness = lim.sleep()
         starts.append(now[0])
-        # let go before the sleep that lets the lock go, kept again as soon as the thread has it
-        # back, before the locked wait; a tick that starts late never let it go
-        if k % 50 != 49:
-            assert [h for h, _ in holds] == [False, True] and holds[0][1] < deadline - 0.002 + 1e-12, (k, holds)
-        else:
-            assert holds == [], k
         assert now[0] >= deadline - 1e-12, k  # never early
         assert lateness == pytest.approx(max(0.0, now[0] - deadline), abs=1e-12)  # and says how late
     # The four overruns are late ticks; the sleeps' jitter (under 1 ms past the 2 ms reserve) is not.
@@ -95,9 +86,10 @@ def test_rate_limiter_with_a_lock_reserve_never_starts_a_tick_early():
     assert min(b - a for a, b in zip(starts, starts[1:], strict=False)) >= 0.01 - 0.001 - 1e-12  # no burst
 
 
-def test_the_loop_keeps_the_interpreter_lock_through_its_tick_on_a_simulation_only():
-    """Through a tick other threads wait the tick's switch interval before they force the lock
-    from the loop, and the process's own once it sleeps; not with a backend that does I/O."""
+def test_the_loop_keeps_the_interpreter_lock_through_its_step_on_a_simulation_only():
+    """Through the control step other threads wait the step's switch interval before they force
+    the lock from the loop, and the process's own once it publishes; never with a backend
+    whose calls let the lock go (a bus), and a live switch to one takes effect at once."""
     import sys
 
     from app.server.timing import TICK_SWITCH_INTERVAL_S, LoopTimer
@@ -108,14 +100,18 @@ def test_the_loop_keeps_the_interpreter_lock_through_its_tick_on_a_simulation_on
     base = sys.getswitchinterval()
     timer = LoopTimer()
     try:
-        timer.pace(0.01, 0.0)
-        timer.prioritise(None, None, 0)  # no backend yet: nothing that lets the lock go
-        timer.hold_lock(True)
+        timer.prioritise(None, None, 0)  # a simulation keeps the lock through its calls
+        timer.tick_started(1.0)
         assert sys.getswitchinterval() == pytest.approx(TICK_SWITCH_INTERVAL_S)
-        timer.hold_lock(False)
+        timer.step_done()
         assert sys.getswitchinterval() == pytest.approx(base)
-        timer.prioritise(Bus(), None, 0)
-        timer.hold_lock(True)
+        timer.prioritise(Bus(), None, 0)  # switched, in a tick's commands
+        timer.tick_started(1.01)
+        assert sys.getswitchinterval() == pytest.approx(base)
+        timer.step_done()
+        timer.prioritise(None, None, 0)
+        timer.tick_started(1.02)
+        timer.stop()  # a loop that ends mid-tick leaves the process's interval
         assert sys.getswitchinterval() == pytest.approx(base)
     finally:
         sys.setswitchinterval(base)

@@ -26,7 +26,7 @@ from app.server.commands import CommandQueue
 from app.server.events import EventLog
 from app.server.snapshot import GainsChange, Snapshot, fault_kind, status_of, status_of_backend, step_dict
 from app.server.telemetry import TelemetryRing, fill_row, telemetry_columns
-from app.server.timing import LoopTimer
+from app.server.timing import LoopTimer, RateLimiter
 from app.server.trials import TrialBook
 from backends.base import Backend, BackendError, PushRequest, SimulationExtras
 from controller.balance import BalanceController, ControlStep, Priority
@@ -381,7 +381,7 @@ class Runtime:
             self._running.clear()
             return
         self._started.set()
-        limiter = self.timer.pace(self.config.control_period_s, self.lock_reserve_s) if self.realtime else None
+        limiter = RateLimiter(self.config.control_period_s, reserve=self.lock_reserve_s) if self.realtime else None
         self.timer.limiter = limiter
         try:
             self.timer.start()
@@ -409,7 +409,7 @@ class Runtime:
                     else:
                         self._halt(str(exc))
                     continue
-                t1 = time.perf_counter()
+                t1 = self.timer.step_done()
                 self._publish(step, command, limiter.lateness if limiter else 0.0)
                 t2 = time.perf_counter()
                 self.timer.spare_time(limiter)

@@ -38,7 +38,7 @@ threads: the kernel's own (interrupt threads at 50) stay ahead of it."""
 
 TICK_SWITCH_INTERVAL_S = 0.005
 """How long other threads wait before forcing the interpreter lock from the control thread
-during its tick (:meth:`LoopTimer.hold_lock`) [s]: longer than a tick's work (2-3 ms)."""
+during its control step (:meth:`LoopTimer.hold_lock`) [s]: longer than a step (1-2 ms)."""
 
 LOCK_RESERVE_MS = 1.0
 """The control thread wakes this early, takes the interpreter lock and waits out the rest of
@@ -101,16 +101,12 @@ class RateLimiter:
             interpreter lock (libc's ``clock_nanosleep`` where available).
         late_tolerance: A tick that starts more than this after its deadline is late [s].
         reserve: How early to take the interpreter lock before each deadline [s]; 0 for none.
-        hold: Called with False just before a sleep that lets the lock go and with True once the
-            thread has it back for the tick (:meth:`LoopTimer.hold_lock`); None for nothing.
     """
 
     def __init__(self, period: float, *, clock: Callable[[], float] = time.perf_counter,
                  sleep: Callable[[float], None] = time.sleep, late_tolerance: float = 0.001,
-                 reserve: float = 0.0, sleep_until: Callable[[float], None] | None = None,
-                 hold: Callable[[bool], None] | None = None) -> None:
+                 reserve: float = 0.0, sleep_until: Callable[[float], None] | None = None) -> None:
         self.period = period
-        self._hold = hold or (lambda held: None)
         self._clock = clock
         self._sleep = sleep
         self.late_tolerance = late_tolerance
@@ -132,14 +128,10 @@ class RateLimiter:
         if remaining > 0:
             if self.reserve and self._sleep_until is not None:
                 if remaining > self.reserve:
-                    self._hold(False)
                     self._sleep(remaining - self.reserve)  # lets the lock go
-                self._hold(True)
                 self._sleep_until(self._next)  # keeps it
             else:
-                self._hold(False)
                 self._sleep(remaining)
-                self._hold(True)
             self.lateness = max(0.0, self._clock() - self._next)  # a sleep that overran
             self._next += self.period  # on the grid: the next tick makes up a small overrun
         else:
@@ -186,9 +178,9 @@ class LoopTimer:
         self.collector = LoopCollector()
         """The garbage collector, run by the loop (:mod:`app.server.collector`)."""
         self.scheduling = "not started"
+        """The control thread's scheduling class, as :func:`raise_thread_priority` got it."""
         self._keeps_lock = False
         self._base_switch_interval = sys.getswitchinterval()
-        """The control thread's scheduling class, as :func:`raise_thread_priority` got it."""
 
     def start(self) -> None:
         """The loop starts: record its stalls, and collect garbage in its spare time only."""
@@ -205,13 +197,21 @@ class LoopTimer:
         self.collector.spare_time(limiter.slack() if limiter is not None else float("inf"))
 
     def tick_started(self, t: float, drain: float = 0.0) -> None:
-        """A tick began at ``t`` (``time.perf_counter()``), after ``drain`` of commands [s]."""
+        """A tick began at ``t`` (``time.perf_counter()``), after ``drain`` of commands [s]; its
+        control step follows (:meth:`hold_lock` until :meth:`step_done`)."""
         self.stalls.tick_started(t, drain)
+        self.hold_lock(True)
         if self._last_start is not None:
             period = t - self._last_start
             self._periods.append(period)
             self.over_20ms += period > 0.020
         self._last_start = t
+
+    def step_done(self) -> float:
+        """The control step is over (publishing follows): the lock is the other threads' again;
+        the time now (``time.perf_counter()``)."""
+        self.hold_lock(False)
+        return time.perf_counter()
 
     def step_took(self, seconds: float) -> None:
         self._steps_us.append(seconds * 1e6)
@@ -228,28 +228,25 @@ class LoopTimer:
         busy = bool(backend and backend.busy_waits)
         self.scheduling = raise_thread_priority(nice, rt_priority, busy_waits=busy)
         self._keeps_lock = not busy
+        self._base_switch_interval = sys.getswitchinterval()  # the process's: no step holds it now
         log.info("control loop scheduling: %s", self.scheduling)
 
-    def pace(self, period: float, reserve: float) -> RateLimiter:
-        """The loop's rate limiter, with :meth:`hold_lock` around its sleeps."""
-        self._base_switch_interval = sys.getswitchinterval()  # the process's, before any tick holds
-        self.limiter = RateLimiter(period, reserve=reserve, hold=self.hold_lock)
-        return self.limiter
-
     def hold_lock(self, held: bool) -> None:
-        """Through a tick (``held``), make other threads wait :data:`TICK_SWITCH_INTERVAL_S`, not
-        the process's switch interval, before they force the interpreter lock from the loop.
+        """Through the control step (``held``), make other threads wait
+        :data:`TICK_SWITCH_INTERVAL_S`, not the process's switch interval, before they force the
+        interpreter lock from the loop.
 
         A thread that wants the lock waits one switch interval (0.2 ms in ``pushlab serve``),
         then makes the holder let it go at its next bytecode; the holder then waits to get it
-        back. A tick of the control step and publishing, 2-3 ms of Python, was forced to give
-        the lock away 11-13 times in the soak's two ticks over 20 ms (its waits, counted by the
-        stall recorder), each a wait behind whatever thread took it. Only where the backend keeps
-        the lock through its own calls (the simulation): a backend that lets it go for its bus's
-        I/O would wait that long to get it back after each read.
+        back, behind whatever the other thread does. The soak's two ticks over 20 ms with the
+        loop in ``SCHED_FIFO`` were control steps (1 ms of Python) that gave the lock away 11
+        and 13 times. Only around the step, and only where the backend keeps the lock through
+        its own calls (the simulation): a call that lets it go (a bus read, a socket's send, a
+        file's write, a contended lock) would then wait up to this long to get it back, and
+        publishing does all of those (the soak measured it: 10 ticks over 20 ms, publishing
+        24-33 ms with 16-21 waits, when the whole tick held it).
         """
-        if self._keeps_lock:
-            sys.setswitchinterval(TICK_SWITCH_INTERVAL_S if held else self._base_switch_interval)
+        sys.setswitchinterval(TICK_SWITCH_INTERVAL_S if held and self._keeps_lock else self._base_switch_interval)
 
     @property
     def late_ticks(self) -> int:
