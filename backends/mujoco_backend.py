@@ -482,3 +482,18 @@ class MuJoCoBackend(Backend, SimulationExtras):
                 mujoco.mju_mulQuat(out, quat, turn)
                 quat = out
         return Observation(time=float(d.time), q=q, qd=qd, imu_quat=quat, gyro=gyro, accel=acc)
+
+
+def warm_up(config: RobotConfig) -> None:
+    """Load the compiled kernels of a simulated tick into this process now, on a throwaway
+    simulation: numba loads each from its cache at its first call, 6-11 ms apiece, and in a live
+    loop the first tick (25 ms: the command, the contacts, the health check), its first publish
+    (10 ms: the ground truth) and the first push (the push kernel) paid for them."""
+    sim = MuJoCoBackend(config)
+    try:
+        obs = sim.reset()
+        sim.push(PushRequest(impulse=1e-3, duration=2.0 * sim.model.opt.timestep))
+        sim.step(Command(obs.q))
+        sim.ground_truth()
+    finally:
+        sim.close()

@@ -86,37 +86,6 @@ def test_rate_limiter_with_a_lock_reserve_never_starts_a_tick_early():
     assert min(b - a for a, b in zip(starts, starts[1:], strict=False)) >= 0.01 - 0.001 - 1e-12  # no burst
 
 
-def test_the_loop_keeps_the_interpreter_lock_through_its_step_on_a_simulation_only():
-    """Through the control step other threads wait the step's switch interval before they force
-    the lock from the loop, and the process's own once it publishes; never with a backend
-    whose calls let the lock go (a bus), and a live switch to one takes effect at once."""
-    import sys
-
-    from app.server.timing import TICK_SWITCH_INTERVAL_S, LoopTimer
-
-    class Bus:
-        busy_waits = True
-
-    base = sys.getswitchinterval()
-    timer = LoopTimer()
-    try:
-        timer.prioritise(None, None, 0)  # a simulation keeps the lock through its calls
-        timer.tick_started(1.0)
-        assert sys.getswitchinterval() == pytest.approx(TICK_SWITCH_INTERVAL_S)
-        timer.step_done()
-        assert sys.getswitchinterval() == pytest.approx(base)
-        timer.prioritise(Bus(), None, 0)  # switched, in a tick's commands
-        timer.tick_started(1.01)
-        assert sys.getswitchinterval() == pytest.approx(base)
-        timer.step_done()
-        timer.prioritise(None, None, 0)
-        timer.tick_started(1.02)
-        timer.stop()  # a loop that ends mid-tick leaves the process's interval
-        assert sys.getswitchinterval() == pytest.approx(base)
-    finally:
-        sys.setswitchinterval(base)
-
-
 def test_the_stall_recorder_names_what_filled_a_long_period():
     """Ticks on an injected clock: a period filled by publishing, one by a collection in another
     thread (the loop waits for the interpreter lock inside its wake-up), and on-time ones that

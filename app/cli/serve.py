@@ -32,6 +32,7 @@ from app.server.recording import Recorder
 from app.server.settings import Settings
 from app.server.viser_relay import MAX_MESSAGE_BYTES
 from backends.base import Backend
+from backends.mujoco_backend import warm_up
 from controller.errors import PushlabError, UsageError
 
 log = logging.getLogger("pushlab.serve")
@@ -117,6 +118,7 @@ def serve(args: argparse.Namespace) -> int:
     # tick: uvicorn's event loop factory (server.run imports it) and FastAPI's lifespan wrapper.
     server.config.get_loop_factory()
     _import_if_present("fastapi.telemetry._runtime")
+    warm_up(config)  # the simulation's compiled kernels, loaded now rather than in the first ticks
     freeze_start_up_objects()  # before the loop starts: the full collection is a stall once it runs
     try:
         runtime.start()

@@ -18,7 +18,7 @@ from typing import BinaryIO, TextIO
 
 import numpy as np
 
-from app.server.telemetry import TelemetryRing
+from app.server.telemetry import TelemetryRing, csv_rows
 
 log = logging.getLogger("pushlab.recording")
 
@@ -86,8 +86,7 @@ class Recorder:
             if self._file is not None:
                 self._file.close()
             self._file = self._open()
-        lines = "\n".join(",".join(f"{v:.6g}" for v in r) for r in rows) + "\n"
-        self._file.write(lines)
+        self._file.write(csv_rows(rows))
         self._file.flush()
         os.fsync(self._file.fileno())
 

@@ -409,7 +409,7 @@ class Runtime:
                     else:
                         self._halt(str(exc))
                     continue
-                t1 = self.timer.step_done()
+                t1 = time.perf_counter()
                 self._publish(step, command, limiter.lateness if limiter else 0.0)
                 t2 = time.perf_counter()
                 self.timer.spare_time(limiter)

@@ -36,10 +36,6 @@ LOOP_RT_PRIORITY = 10
 busy-wait (:func:`raise_thread_priority`); 0 for a nice value only. Low among real-time
 threads: the kernel's own (interrupt threads at 50) stay ahead of it."""
 
-TICK_SWITCH_INTERVAL_S = 0.005
-"""How long other threads wait before forcing the interpreter lock from the control thread
-during its control step (:meth:`LoopTimer.hold_lock`) [s]: longer than a step (1-2 ms)."""
-
 LOCK_RESERVE_MS = 1.0
 """The control thread wakes this early, takes the interpreter lock and waits out the rest of
 the period holding it (see :class:`RateLimiter`). Measured under the server benchmark's load:
@@ -179,8 +175,6 @@ class LoopTimer:
         """The garbage collector, run by the loop (:mod:`app.server.collector`)."""
         self.scheduling = "not started"
         """The control thread's scheduling class, as :func:`raise_thread_priority` got it."""
-        self._keeps_lock = False
-        self._base_switch_interval = sys.getswitchinterval()
 
     def start(self) -> None:
         """The loop starts: record its stalls, and collect garbage in its spare time only."""
@@ -188,7 +182,6 @@ class LoopTimer:
         self.collector.start()
 
     def stop(self) -> None:
-        self.hold_lock(False)
         self.collector.stop()
         self.stalls.uninstall()
 
@@ -197,21 +190,13 @@ class LoopTimer:
         self.collector.spare_time(limiter.slack() if limiter is not None else float("inf"))
 
     def tick_started(self, t: float, drain: float = 0.0) -> None:
-        """A tick began at ``t`` (``time.perf_counter()``), after ``drain`` of commands [s]; its
-        control step follows (:meth:`hold_lock` until :meth:`step_done`)."""
+        """A tick began at ``t`` (``time.perf_counter()``), after ``drain`` of commands [s]."""
         self.stalls.tick_started(t, drain)
-        self.hold_lock(True)
         if self._last_start is not None:
             period = t - self._last_start
             self._periods.append(period)
             self.over_20ms += period > 0.020
         self._last_start = t
-
-    def step_done(self) -> float:
-        """The control step is over (publishing follows): the lock is the other threads' again;
-        the time now (``time.perf_counter()``)."""
-        self.hold_lock(False)
-        return time.perf_counter()
 
     def step_took(self, seconds: float) -> None:
         self._steps_us.append(seconds * 1e6)
@@ -223,30 +208,9 @@ class LoopTimer:
 
     def prioritise(self, backend: Backend | None, nice: int | None, rt_priority: int) -> None:
         """Schedule the calling (control) thread for the backend it now drives
-        (:func:`raise_thread_priority`), and whether its ticks keep the interpreter lock
-        (:meth:`hold_lock`); called at start and at every live switch."""
-        busy = bool(backend and backend.busy_waits)
-        self.scheduling = raise_thread_priority(nice, rt_priority, busy_waits=busy)
-        self._keeps_lock = not busy
-        self._base_switch_interval = sys.getswitchinterval()  # the process's: no step holds it now
+        (:func:`raise_thread_priority`); called at start and at every live switch."""
+        self.scheduling = raise_thread_priority(nice, rt_priority, busy_waits=bool(backend and backend.busy_waits))
         log.info("control loop scheduling: %s", self.scheduling)
-
-    def hold_lock(self, held: bool) -> None:
-        """Through the control step (``held``), make other threads wait
-        :data:`TICK_SWITCH_INTERVAL_S`, not the process's switch interval, before they force the
-        interpreter lock from the loop.
-
-        A thread that wants the lock waits one switch interval (0.2 ms in ``pushlab serve``),
-        then makes the holder let it go at its next bytecode; the holder then waits to get it
-        back, behind whatever the other thread does. The soak's two ticks over 20 ms with the
-        loop in ``SCHED_FIFO`` were control steps (1 ms of Python) that gave the lock away 11
-        and 13 times. Only around the step, and only where the backend keeps the lock through
-        its own calls (the simulation): a call that lets it go (a bus read, a socket's send, a
-        file's write, a contended lock) would then wait up to this long to get it back, and
-        publishing does all of those (the soak measured it: 10 ticks over 20 ms, publishing
-        24-33 ms with 16-21 waits, when the whole tick held it).
-        """
-        sys.setswitchinterval(TICK_SWITCH_INTERVAL_S if held and self._keeps_lock else self._base_switch_interval)
 
     @property
     def late_ticks(self) -> int:
