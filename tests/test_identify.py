@@ -9,6 +9,7 @@ import math
 import random
 import subprocess
 import sys
+import time
 import tomllib
 
 import pytest
@@ -49,8 +50,13 @@ def test_experiments_refuse_a_robot_that_is_not_standing(surena):
         rm = RobotModel(surena)
         Experimenter(b, surena, rm)  # standing: taken
         PushRig.find(b).push(PushRequest(impulse=3.0, duration=0.1, direction_deg=0.0))  # far past the limit
-        for _ in range(150):
+        # 2 s of the robot's own time, however fast this loop runs: the virtual robot keeps to
+        # the wall clock, and 150 unpaced ticks were 1.5 s of it on one machine, the robot still
+        # falling (32 deg)
+        pushed_at, give_up = robot.ground_truth().time, time.monotonic() + 60.0
+        while robot.ground_truth().time < pushed_at + 2.0 and time.monotonic() < give_up:
             b.step(Command(surena.nominal_vector()))
+            time.sleep(surena.control_period_s)
         assert robot.ground_truth().tilt > math.radians(45)
         with pytest.raises(IdentifyError, match="not standing"):
             Experimenter(b, surena, rm)

@@ -266,23 +266,24 @@ def raise_thread_priority(nice: int | None, rt_priority: int = 0, *, busy_waits:
     """
     tighten_timer_slack()
     tid = threading.get_native_id()
-    if rt_priority > 0 and not busy_waits and hasattr(os, "SCHED_FIFO"):
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(rt_priority))
-            return f"fifo {rt_priority}"
-        except OSError as exc:
-            log.info("control loop not real-time (could not set SCHED_FIFO %d: %s)", rt_priority, exc)
+    got = "as it was"
     with contextlib.suppress(AttributeError, OSError):  # leave the real-time class, if it was in it
         if os.sched_getscheduler(tid) != os.SCHED_OTHER:
             os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-    if nice is None:
-        return "as it was"
-    try:
-        os.setpriority(os.PRIO_PROCESS, tid, nice)
-    except (AttributeError, OSError) as exc:
-        log.info("control loop keeps its priority (could not set nice %d: %s)", nice, exc)
-        return "as it was"
-    # With autogroup scheduling a nice value counts only within the session: raise the session
-    # too where this server leads its own (backends.priority).
-    set_session_priority(nice)
-    return f"nice {nice}"
+    if nice is not None:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+            got = f"nice {nice}"
+        except (AttributeError, OSError) as exc:
+            log.info("control loop keeps its priority (could not set nice %d: %s)", nice, exc)
+        # With autogroup scheduling a nice value counts only within the session: raise the
+        # session too where this server leads its own (backends.priority). In the real-time
+        # class too: the server's other threads hold the interpreter lock the loop waits for.
+        set_session_priority(nice)
+    if rt_priority > 0 and not busy_waits and hasattr(os, "SCHED_FIFO"):
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(rt_priority))
+            got = f"fifo {rt_priority}"
+        except OSError as exc:
+            log.info("control loop not real-time (could not set SCHED_FIFO %d: %s)", rt_priority, exc)
+    return got
