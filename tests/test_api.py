@@ -164,8 +164,8 @@ def test_the_loop_collects_garbage_in_its_spare_time_only():
 
 
 def test_the_control_thread_is_real_time_on_a_simulation_and_its_children_are_not(surena):
-    """On the simulation the loop thread runs in SCHED_FIFO; a thread it starts (the trials'
-    writer) runs in the ordinary class; a backend that busy-waits gets a nice value instead, and
+    """On the simulation the loop thread runs in SCHED_FIFO; a thread it starts (as it starts
+    the trials' writer) runs in the ordinary class; a backend that busy-waits gets a nice value instead, and
     a runtime that is not paced in real time (tests, benchmarks) never gets the class."""
     import os
     import threading

@@ -53,6 +53,9 @@ class Stall:
     """Times the kernel took the loop thread off its core during the period."""
     cause: str
     others: tuple[str, ...] = ()
+    """Where each other Python thread was when the late tick started (its innermost frames):
+    after a late wake-up with no collection and no preemption, the thread that held the
+    interpreter lock has just let it go, so it is usually at or just past the call that held it."""
     modules_imported: int = 0
     """Modules imported (by any thread) during the period."""
     modules: tuple[str, ...] = ()
@@ -60,9 +63,6 @@ class Stall:
     voluntary_switches: int = 0
     """Times the loop thread gave up its core to wait during the period: its sleeps (one or two
     a tick), and beyond those a wait for the interpreter lock or for I/O."""
-    """Where each other Python thread was when the late tick started (its innermost frames):
-    after a late wake-up with no collection and no preemption, the thread that held the
-    interpreter lock has just let it go, so it is usually at or just past the call that held it."""
 
 
 def _other_threads(depth: int = 3) -> tuple[str, ...]:
