@@ -17,12 +17,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
 from controller.config import RobotConfig
 from controller.model import GRAVITY, RobotModel
+
+if TYPE_CHECKING:
+    from controller.stepping.reach import StepCapability
 
 
 @dataclass(frozen=True)
@@ -94,7 +98,12 @@ class DirectionLimits:
     ankle_Ns: float
     ankle_hip_Ns: float
     ankle_hip_arm_Ns: float
-    one_step_Ns: float
+    one_step_Ns: float | None
+    """With one step (ankle, hip and arms before it), where a step was given or computed
+    (:func:`one_step_capture`); never below ``ankle_hip_arm_Ns``: a robot need not step."""
+    one_step_length_m: float | None = None
+    """The step that gives it: how much further along the push the swing foot comes down."""
+    one_step_time_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -105,8 +114,9 @@ class CaptureLimits:
     omega: float
     hip: dict[str, FlywheelLimit]
     arm: dict[str, FlywheelLimit]
-    step_length_m: float
-    step_time_s: float
+    step: dict | None
+    """What the one-step figures assume: the model's :class:`~controller.stepping.reach.StepCapability`
+    as a dict, or the step given (``length_m``, ``swing_time_s``), or None."""
     duration_s: float
     directions: tuple[DirectionLimits, ...]
 
@@ -139,7 +149,7 @@ def flywheel_margin(*, tau_max: float, inertia: float, theta_max: float, omega_m
     return omega / (mass * GRAVITY) * total
 
 
-def _turn_inertias(m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int], point: np.ndarray,
+def turn_inertias(m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int], point: np.ndarray,
                    axis: np.ndarray, com: np.ndarray) -> tuple[float, float]:
     """For ``bodies`` turning together at 1 rad/s about ``axis`` through ``point``, the rest still:
     their inertia about that axis, and the robot's angular momentum about its CoM ``com`` along it.
@@ -160,7 +170,7 @@ def _turn_inertias(m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int], point
     return about_pivot, centroidal
 
 
-def _descendants(m: mujoco.MjModel, root: int) -> list[int]:
+def descendants(m: mujoco.MjModel, root: int) -> list[int]:
     out = [root]
     for b in range(root + 1, m.nbody):
         if m.body_parentid[b] in out:
@@ -181,19 +191,19 @@ def _group_flywheel(rm: RobotModel, d: mujoco.MjData, config: RobotConfig, key: 
         # The hip strategy turns everything above the hips about the hip axis.
         leg_bodies = set()
         for j in jids:
-            leg_bodies.update(_descendants(m, int(m.jnt_bodyid[j])))
+            leg_bodies.update(descendants(m, int(m.jnt_bodyid[j])))
         bodies = [b for b in rm.robot_bodies if b not in leg_bodies]
         point = d.xanchor[jids].mean(axis=0)
     else:
         bodies = []
         for j in jids:
-            bodies += _descendants(m, int(m.jnt_bodyid[j]))
+            bodies += descendants(m, int(m.jnt_bodyid[j]))
         point = d.xanchor[jids[0]]
     com = d.subtree_com[rm.root_body]
     if legs:
-        inertia, centroidal = _turn_inertias(m, d, bodies, point, axis, com)
+        inertia, centroidal = turn_inertias(m, d, bodies, point, axis, com)
     else:
-        per_joint = [_turn_inertias(m, d, _descendants(m, int(m.jnt_bodyid[j])), d.xanchor[j],
+        per_joint = [turn_inertias(m, d, descendants(m, int(m.jnt_bodyid[j])), d.xanchor[j],
                                     d.xaxis[j] / np.linalg.norm(d.xaxis[j]), com) for j in jids]
         inertia, centroidal = (float(sum(x)) for x in zip(*per_joint, strict=True))
     per_joint_tau, tau_source = joint_torque_limits(m, rm.actuator_ids[idx], jids)
@@ -224,12 +234,17 @@ def duration_factor(omega: float, duration_s: float) -> float:
 
 def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *,
                    directions_deg: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0),
-                   step_length_m: float = 0.10, step_time_s: float = 0.3,
-                   duration_s: float = 0.0) -> CaptureLimits:
+                   step: StepCapability | None = None, step_length_m: float | None = None,
+                   step_time_s: float | None = None, duration_s: float = 0.0) -> CaptureLimits:
     """The capture limits of the configured robot, per push direction.
 
     Impulses are for pushes of ``duration_s`` (0 = instantaneous, the figures of docs/control.md).
+    The one-step limits need a step: the model's (``step``, from
+    :func:`controller.stepping.reach.step_capability`) or one given by its length and swing time
+    (both); without, they are None.
     """
+    if (step_length_m is None) != (step_time_s is None):
+        raise ValueError("give both step_length_m and step_time_s, or neither")
     rm = robot_model if robot_model is not None else RobotModel(config)
     stand = rm.standing_pose()
     m = rm.model
@@ -259,6 +274,10 @@ def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *
                 table[f"{plane}.{name}"] = FlywheelLimit(**{**asdict(fw), "margin_m": float(min(margin, ceiling)),
                                                             "ceiling_m": float(ceiling)})
 
+    feet = _feet_corners(rm)
+    if len(feet) != 2:  # a step is from one foot onto the other
+        step, step_length_m = None, None
+    left = 0 if len(feet) == 2 and feet[0][:, 1].mean() > feet[1][:, 1].mean() else 1
     out = []
     for deg in directions_deg:
         a = math.radians(deg)
@@ -267,14 +286,59 @@ def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *
         plane = "sagittal" if abs(u[0]) >= abs(u[1]) else "lateral"
         d_hip = sum(v.margin_m for k, v in hip.items() if k.startswith(plane))
         d_arm = sum(v.margin_m for k, v in arm.items() if k.startswith(plane))
-        step = step_length_m * math.exp(-omega * step_time_s)
         mo = mass * omega * duration_factor(omega, duration_s)
+        name = (("forward" if u[0] > 0 else "backward") if plane == "sagittal"
+                else ("left" if u[1] > 0 else "right"))
+        if step is not None:
+            moves = [(mv.length_m, mv.swing_time_s, mv.swing_foot) for mv in step.moves[name]]
+        elif step_length_m is not None and step_time_s is not None:
+            side = left if name == "left" else 1 - left
+            moves = [(step_length_m, step_time_s, side if plane == "lateral" else 0)]
+        else:
+            moves = []
+        no_step = edge + d_hip + d_arm
+        best: tuple[float, float | None, float | None] = (no_step, None, None)
+        axis = np.array([1.0, 0.0]) if plane == "sagittal" else np.array([0.0, 1.0])
+        for length, time_s, swing in moves:
+            xi = one_step_capture(u, ref, feet[1 - swing], feet[swing] + length * np.sign(axis @ u) * axis,
+                                  d_hip + d_arm, omega, time_s)
+            if xi > best[0]:
+                best = (xi, length, time_s)
+        given = {"length_m": step_length_m, "swing_time_s": step_time_s} if step_length_m is not None else None
         out.append(DirectionLimits(direction_deg=deg, edge_distance_m=edge, ankle_Ns=mo * edge,
-                                   ankle_hip_Ns=mo * (edge + d_hip), ankle_hip_arm_Ns=mo * (edge + d_hip + d_arm),
-                                   one_step_Ns=mo * (edge + d_hip + d_arm + step)))
+                                   ankle_hip_Ns=mo * (edge + d_hip), ankle_hip_arm_Ns=mo * no_step,
+                                   one_step_Ns=mo * best[0] if moves else None,
+                                   one_step_length_m=best[1], one_step_time_s=best[2]))
     return CaptureLimits(robot=config.name, mass_kg=mass, com_height_m=z_c, omega=omega, hip=hip, arm=arm,
-                         step_length_m=step_length_m, step_time_s=step_time_s, duration_s=duration_s,
+                         step=step.to_dict() if step is not None else given, duration_s=duration_s,
                          directions=tuple(out))
+
+
+def one_step_capture(u: np.ndarray, ref: np.ndarray, stance: np.ndarray, landed: np.ndarray, margin_m: float,
+                     omega: float, swing_time_s: float) -> float:
+    """How far [m] along ``u`` from ``ref`` the CP may start and one step still capture it (LIPM).
+
+    While the swing foot is in the air the CoP is at the stance foot's edge (``stance``, its
+    sole corners (k, 2)) along ``u``, ``margin_m`` further with the hip and arm flywheels, and
+    the CP runs away from there: ``xi(T) = e + (xi0 - e) e^(omega T)``. The step captures it if
+    at touch-down the CP is within the landed foot's edge (``landed``, its corners where it comes
+    down) and the same margin: ``xi0 <= e + (h - e) e^(-omega T)``. Forward or back, with both
+    feet's edges at ``d`` and a step of ``l``, that is docs/control.md's
+    ``d1 = d + Delta + l e^(-omega dt)``; sideways the stance foot is the one away from the
+    push, whose edge is the other side's, and a short step captures less than none."""
+    e = float(np.max((stance - ref) @ u)) + margin_m
+    h = float(np.max((landed - ref) @ u)) + margin_m
+    return e + (h - e) * math.exp(-omega * swing_time_s)
+
+
+def _feet_corners(rm: RobotModel) -> list[np.ndarray]:
+    """Per foot, its soles' corners (xy) in the standing pose."""
+    m = rm.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = rm.standing_pose().qpos
+    mujoco.mj_kinematics(m, d)
+    corners = rm.sole_corners_world(d)[:, :, :2]
+    return [corners[rm.sole_foot == f].reshape(-1, 2) for f in range(len(rm.foot_body_ids))]
 
 
 def _distance_to_edge(point: np.ndarray, u: np.ndarray, polygon: np.ndarray) -> float:

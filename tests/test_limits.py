@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from controller.limits import capture_limits, flywheel_margin
+from controller.model import RobotModel
+from controller.stepping.reach import leg_chains, rest_to_rest_time, step_capability
 
 
 def test_surena_ankle_limit_matches_control_md(surena):
@@ -18,9 +21,67 @@ def test_surena_ankle_limit_matches_control_md(surena):
     assert forward.edge_distance_m == pytest.approx(0.075, abs=1e-6)
     assert forward.ankle_Ns == pytest.approx(1.43, rel=0.10)
     assert lim.mass_kg * lim.omega * 0.075 == pytest.approx(forward.ankle_Ns)
-    # Strategies only add margin, and a step adds more.
+    # Strategies only add margin; without a step to go on there is no one-step figure.
     for d in lim.directions:
-        assert d.ankle_Ns < d.ankle_hip_Ns < d.ankle_hip_arm_Ns < d.one_step_Ns
+        assert d.ankle_Ns < d.ankle_hip_Ns < d.ankle_hip_arm_Ns
+        assert d.one_step_Ns is None
+
+
+def test_a_given_step_adds_what_control_md_says(surena):
+    """docs/control.md: one step of length l after a swing time dt, d1 = d + Delta + l e^(-omega dt)."""
+    lim = capture_limits(surena, step_length_m=0.10, step_time_s=0.3)
+    forward = lim.directions[0]
+    margin = forward.ankle_hip_arm_Ns / (lim.mass_kg * lim.omega)  # d + Delta
+    assert forward.one_step_Ns == pytest.approx(
+        lim.mass_kg * lim.omega * (margin + 0.10 * math.exp(-lim.omega * 0.3)), rel=1e-9)
+    assert (forward.one_step_length_m, forward.one_step_time_s) == (0.10, 0.3)
+    assert lim.step == {"length_m": 0.10, "swing_time_s": 0.3}
+    # Sideways the stance foot is the far one: a short slow step captures less than none, so
+    # the limit is the one without a step (a robot need not step).
+    sideways = lim.directions[1]
+    assert sideways.one_step_Ns == pytest.approx(sideways.ankle_hip_arm_Ns) and sideways.one_step_length_m is None
+    with pytest.raises(ValueError, match="both"):
+        capture_limits(surena, step_length_m=0.1)
+
+
+def test_the_model_gives_the_steps_its_legs_and_servos_allow(any_robot):
+    """From the model alone: the legs found on the path from the pelvis to each foot are the
+    configured ones, the reach is a share of the legs' length, the swing takes the time the
+    servos' speed allows, and the step raises the forward and back limits."""
+    rm = RobotModel(any_robot)
+    assert [set(leg) for leg in leg_chains(rm)] == [set(leg) for leg in any_robot.stepping.legs]
+    step = step_capability(any_robot, rm)
+    assert 0.15 < step.leg_length_m < 0.35 and 0 < step.sink_m <= 0.1 * step.hip_height_m + 1e-9
+    assert step.speed_rad_s <= any_robot.rate_limit_rad_s
+    for name in ("forward", "backward", "left", "right"):
+        moves = step.moves[name]
+        assert len(moves) == 4 and moves[-1].length_m == pytest.approx(step.reach_m[name])
+        assert 0.3 * step.leg_length_m < step.reach_m[name] < 2 * step.leg_length_m, name
+        # No faster than the fastest joint could turn the least it must (a knee lifting the foot).
+        assert all(0.05 < mv.swing_time_s < 1.0 for mv in moves), name
+    lim = capture_limits(any_robot, rm, step=step, duration_s=0.1)
+    for d in lim.directions:
+        assert d.one_step_Ns >= d.ankle_hip_arm_Ns
+        if d.direction_deg in (0.0, 180.0):
+            assert d.one_step_Ns > 1.2 * d.ankle_hip_arm_Ns and d.one_step_length_m > 0.05
+
+
+def test_slower_servos_step_later_and_capture_less(surena):
+    """The swing's time comes from the joints' speed: at half the command rate limit the longest
+    step takes about twice as long, and one step saves less."""
+    slow = dataclasses.replace(surena, rate_limit_rad_s=surena.rate_limit_rad_s / 2)
+    fast_step, slow_step = step_capability(surena), step_capability(slow)
+    assert slow_step.moves["forward"][-1].swing_time_s > 1.6 * fast_step.moves["forward"][-1].swing_time_s
+    fast = capture_limits(surena, step=fast_step).directions[0]
+    slowed = capture_limits(slow, step=slow_step).directions[0]
+    assert slowed.one_step_Ns < fast.one_step_Ns - 0.1 and slowed.ankle_hip_arm_Ns <= fast.ankle_hip_arm_Ns + 1e-9
+
+
+def test_rest_to_rest_times_are_bang_bang_or_capped():
+    assert rest_to_rest_time(1.0, accel=4.0, speed=100.0) == pytest.approx(1.0)  # 2 sqrt(1/4)
+    # 10 rad at 100 rad/s^2 would peak at 31.6 rad/s: capped at 5, it coasts.
+    assert rest_to_rest_time(-10.0, accel=100.0, speed=5.0) == pytest.approx(10.0 / 5.0 + 5.0 / 100.0)
+    assert rest_to_rest_time(0.0, accel=1.0, speed=1.0) == 0.0
 
 
 def test_bang_bang_margin_matches_the_closed_form():
@@ -53,6 +114,11 @@ def test_envelope_bisection_and_plot(surena, tmp_path):
     assert by["ankle+hip+arm"]["limit_Ns"] == pytest.approx(env["limits"]["directions"][0]["ankle_hip_arm_Ns"],
                                                             rel=1e-3)
     assert "ankle+hip+arm" in format_envelope(env) and by["priority"]["recovered_Ns"] > 0.8
+    # Every row reads against both limits of its push shape: without a step and with the model's.
+    for r in env["rows"]:
+        assert r["no_step_limit_Ns"] == pytest.approx(by["ankle+hip+arm"]["limit_Ns"], rel=1e-3)
+        assert r["one_step_limit_Ns"] > r["no_step_limit_Ns"]
+    assert "one-step limit" in format_envelope(env)
     plot_envelope(env, tmp_path / "env.png")
     assert (tmp_path / "env.png").stat().st_size > 5000
 

@@ -77,6 +77,28 @@ def test_the_g1_drafted_from_its_model_alone_passes_the_check_unedited(tmp_path)
     assert len(stood) == 2
 
 
+def test_the_g1_steps_as_its_model_allows_without_a_stepping_table(tmp_path):
+    """A robot nobody configured a step for: its legs are found on the path from the pelvis to
+    each foot, and its reach and swing come from its kinematics and servos (a 1.3 m robot
+    reaches further than a kid-size one, and a step raises its limits forward and back)."""
+    from controller.stepping.reach import leg_chains, step_capability
+
+    draft = draft_config(_g1(), tmp_path / "robot.toml", try_gains=False)
+    (tmp_path / "robot.toml").write_text(draft.text)
+    config = load_robot_config(tmp_path / "robot.toml")
+    assert config.stepping is None
+    rm = RobotModel(config)
+    legs = leg_chains(rm)
+    assert [leg[3] for leg in legs] == ["left_knee_joint", "right_knee_joint"]
+    assert all(len(leg) == 6 and leg[0].endswith("hip_pitch_joint") for leg in legs)
+    step = step_capability(config, rm)
+    assert 0.4 < step.leg_length_m < 0.7 and 0.3 < step.reach_m["forward"] < 1.0
+    lim = capture_limits(config, rm, step=step, duration_s=0.1)
+    for d in lim.directions:
+        assert d.one_step_Ns >= d.ankle_hip_arm_Ns
+    assert lim.directions[0].one_step_Ns > 1.5 * lim.directions[0].ankle_hip_arm_Ns
+
+
 def test_check_fails_on_backwards_ankles_and_says_so(tmp_path):
     draft = draft_config(SURENA_MODEL, tmp_path / "robot.toml", try_gains=False)
     text = draft.text.replace("joints = { l_ankle_pitch = -1, r_ankle_pitch = -1 }",

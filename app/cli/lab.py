@@ -19,9 +19,11 @@ from backends.base import BallPush, PushRequest
 from backends.plant import Plant
 from controller.balance import parse_strategies
 from controller.config import RobotConfig
-from controller.errors import UsageError
+from controller.errors import ConfigError, UsageError
 from controller.gains import Gains
 from controller.limits import capture_limits
+from controller.model import RobotModel
+from controller.stepping.reach import step_capability
 
 
 def push_test(args: argparse.Namespace) -> int:
@@ -53,7 +55,16 @@ def push_test(args: argparse.Namespace) -> int:
 
 def limits(args: argparse.Namespace) -> int:
     config = robot_from_args(args)
-    lim = capture_limits(config, step_length_m=args.step_length, step_time_s=args.step_time,
+    if (args.step_length is None) != (args.step_time is None):
+        raise UsageError("give --step-length and --step-time together (or neither: the model's steps)")
+    rm = RobotModel(config)
+    step, why_not = None, None
+    if args.step_length is None:
+        try:
+            step = step_capability(config, rm)
+        except ConfigError as exc:
+            why_not = str(exc)
+    lim = capture_limits(config, rm, step=step, step_length_m=args.step_length, step_time_s=args.step_time,
                          duration_s=args.duration)
     if args.json:
         print(json.dumps(lim.to_dict(), indent=2))
@@ -66,12 +77,27 @@ def limits(args: argparse.Namespace) -> int:
     sources = sorted({(fw.tau_source, fw.omega_source) for fw in {**lim.hip, **lim.arm}.values()})
     for tau_source, omega_source in sources:
         print(f"  torque from {tau_source}; speed from {omega_source}")
+    if step is not None:
+        print(f"  a step, from the model: legs {step.leg_length_m:.3f} m (hips {step.hip_height_m:.3f} m up), "
+              f"pelvis {100 * step.sink_m:.1f} cm lower, foot {100 * step.lift_m:.1f} cm up mid-swing, "
+              f"joints at most {step.speed_rad_s:.2f} rad/s ({step.speed_source})")
+        for name, moves in step.moves.items():
+            if moves:
+                print(f"    {name:<8} up to {100 * moves[-1].length_m:.1f} cm in {moves[-1].swing_time_s:.3f} s, "
+                      + ", ".join(f"{100 * mv.length_m:.1f} cm in {mv.swing_time_s:.3f} s" for mv in moves[:-1]))
+    elif why_not is not None:
+        print(f"  no one-step limit: {why_not}")
     what = "instantaneous pushes" if not args.duration else f"{args.duration:g} s pushes"
     print(f"  largest impulses [N*s] for {what}:")
-    print(f"  {'direction':>9} {'edge [m]':>9} {'ankle':>8} {'+hip':>8} {'+arms':>8} {'1 step':>8}")
+    print(f"  {'direction':>9} {'edge [m]':>9} {'ankle':>8} {'+hip':>8} {'+arms':>8} {'1 step':>8}  the step")
     for d in lim.directions:
+        one, how = "-", ""
+        if d.one_step_Ns is not None:
+            one = f"{d.one_step_Ns:.3f}"
+            how = ("no step captures more" if d.one_step_length_m is None or d.one_step_time_s is None
+                   else f"{100 * d.one_step_length_m:.1f} cm in {d.one_step_time_s:.3f} s")
         print(f"  {d.direction_deg:>9g} {d.edge_distance_m:>9.3f} {d.ankle_Ns:>8.3f} {d.ankle_hip_Ns:>8.3f} "
-              f"{d.ankle_hip_arm_Ns:>8.3f} {d.one_step_Ns:>8.3f}")
+              f"{d.ankle_hip_arm_Ns:>8.3f} {one:>8}  {how}")
     return 0
 
 

@@ -68,8 +68,10 @@ def _push_test(sub: argparse._SubParsersAction) -> None:
 def _limits(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("limits", help="capture limits of the robot's model")
     add_robot_args(p)
-    p.add_argument("--step-length", type=finite("--step-length", 0, 1), default=0.10)
-    p.add_argument("--step-time", type=finite("--step-time", 0.05, 2), default=0.3)
+    p.add_argument("--step-length", type=finite("--step-length", 0, 1), default=None, metavar="M",
+                   help="the one-step limit for a step this long (with --step-time), not the model's steps")
+    p.add_argument("--step-time", type=finite("--step-time", 0.05, 2), default=None, metavar="S",
+                   help="that step's swing time, lift-off to touch-down")
     p.add_argument("--duration", type=finite("--duration", 0, 5), default=0.0,
                    help="push duration [s] the impulses are for (0 = instantaneous)")
     p.add_argument("--json", action="store_true")

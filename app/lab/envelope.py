@@ -8,6 +8,10 @@ runs are independent push tests, spread over worker processes.
 A bisection assumes that every push below the one it finds is recovered too. With a step
 that is not so (a push back may fall where a harder one is saved): ``scan`` runs every
 impulse of a grid as well, and each row then lists the ranges it recovered.
+
+Every row carries the two limits of its push shape that the model allows (``pushlab limits``):
+without a step (ankle, hip and arms) and with one (the model's own steps,
+:func:`controller.stepping.reach.step_capability`), so a measured value reads against both.
 """
 
 from __future__ import annotations
@@ -22,9 +26,10 @@ from app.lab.pushtest import PushTestSpec, run_push_test
 from backends.base import PushRequest
 from backends.plant import Plant
 from controller.config import RobotConfig
-from controller.errors import RequestError
+from controller.errors import ConfigError, RequestError
 from controller.gains import Gains
 from controller.limits import capture_limits
+from controller.stepping.reach import step_capability
 
 STRATEGY_SETS: dict[str, tuple[bool, frozenset[str]]] = {
     "off": (False, frozenset()),
@@ -154,7 +159,11 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
             scanned[(sj.job.strategy_set, sj.job.direction_deg)].append(o)
             if progress:
                 progress(i, total)
-    limits = capture_limits(config, directions_deg=directions, duration_s=duration_s)
+    try:
+        step = step_capability(config)
+    except ConfigError:  # no two six-joint legs: no one-step limit
+        step = None
+    limits = capture_limits(config, directions_deg=directions, duration_s=duration_s, step=step)
     limit_of = {"off": "ankle_Ns", "ankle": "ankle_Ns", "ankle+hip": "ankle_hip_Ns",
                 "ankle+hip+arm": "ankle_hip_arm_Ns", "priority": "ankle_hip_arm_Ns",
                 "ankle+hip+arm+step": "one_step_Ns"}
@@ -163,8 +172,12 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
     for s in strategy_sets:
         for d in directions:
             lim = getattr(by_dir[d], limit_of[s])
+            one_step = by_dir[d].one_step_Ns
             row = {"strategies": s, "direction_deg": d, "recovered_Ns": results[(s, d)],
-                   "limit_Ns": round(lim, 4), "ratio": round(results[(s, d)] / lim, 3) if lim else None}
+                   "limit_Ns": None if lim is None else round(lim, 4),
+                   "ratio": round(results[(s, d)] / lim, 3) if lim else None,
+                   "no_step_limit_Ns": round(by_dir[d].ankle_hip_arm_Ns, 4),
+                   "one_step_limit_Ns": None if one_step is None else round(one_step, 4)}
             if scan:
                 outcomes = scanned[(s, d)]
                 row["scan"] = {"impulses_Ns": list(scan), "outcomes": outcomes,
@@ -188,8 +201,14 @@ def format_envelope(env: dict) -> str:
         row = f"{s:<15}"
         for d in dirs:
             r = cell[(s, d)]
-            row += f"{r['recovered_Ns']:>8.2f} ({r['limit_Ns']:.2f}, {r['ratio']:.2f})".rjust(22)
+            of = "-" if r["limit_Ns"] is None else f"{r['limit_Ns']:.2f}, {r['ratio']:.2f}"
+            row += f"{r['recovered_Ns']:>8.2f} ({of})".rjust(22)
         lines.append(row)
+    first = {d: cell[(sets[0], d)] for d in dirs}
+    lines.append(f"{'no-step limit':<15}" + "".join(f"{first[d]['no_step_limit_Ns']:>8.2f}".rjust(22) for d in dirs))
+    lines.append(f"{'one-step limit':<15}" + "".join(
+        ("-" if first[d]["one_step_limit_Ns"] is None else f"{first[d]['one_step_limit_Ns']:.2f}").rjust(8).rjust(22)
+        for d in dirs))
     scanned = [r for r in env["rows"] if "scan" in r]
     if scanned:
         grid = scanned[0]["scan"]["impulses_Ns"]
