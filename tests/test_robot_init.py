@@ -92,7 +92,7 @@ def test_the_g1_steps_as_its_model_allows_without_a_stepping_table(tmp_path):
     assert [leg[3] for leg in legs] == ["left_knee_joint", "right_knee_joint"]
     assert all(len(leg) == 6 and leg[0].endswith("hip_pitch_joint") for leg in legs)
     step = step_capability(config, rm)
-    assert 0.4 < step.leg_length_m < 0.7 and 0.3 < step.reach_m["forward"] < 1.0
+    assert 0.4 < step.leg_length_m < 0.7 and 0.3 < step.reach_m("forward") < 1.0
     lim = capture_limits(config, rm, step=step, duration_s=0.1)
     for d in lim.directions:
         assert d.one_step_Ns >= d.ankle_hip_arm_Ns

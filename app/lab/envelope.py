@@ -29,6 +29,7 @@ from controller.config import RobotConfig
 from controller.errors import ConfigError, RequestError
 from controller.gains import Gains
 from controller.limits import capture_limits
+from controller.model import RobotModel
 from controller.stepping.reach import step_capability
 
 STRATEGY_SETS: dict[str, tuple[bool, frozenset[str]]] = {
@@ -159,11 +160,12 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
             scanned[(sj.job.strategy_set, sj.job.direction_deg)].append(o)
             if progress:
                 progress(i, total)
+    rm = RobotModel(config)
     try:
-        step = step_capability(config)
+        step = step_capability(config, rm)
     except ConfigError:  # no two six-joint legs: no one-step limit
         step = None
-    limits = capture_limits(config, directions_deg=directions, duration_s=duration_s, step=step)
+    limits = capture_limits(config, rm, directions_deg=directions, duration_s=duration_s, step=step)
     limit_of = {"off": "ankle_Ns", "ankle": "ankle_Ns", "ankle+hip": "ankle_hip_Ns",
                 "ankle+hip+arm": "ankle_hip_arm_Ns", "priority": "ankle_hip_arm_Ns",
                 "ankle+hip+arm+step": "one_step_Ns"}

@@ -11,8 +11,8 @@ Two choices, each a share of the model's own size: the pelvis is lowered by
 :data:`SINK_SHARE` of the hip height for the step (a leg standing on a straight knee reaches
 nowhere without it), and the swing foot clears the floor by :data:`LIFT_SHARE` of the leg
 length at mid-swing. What is left out makes the figures an upper bound: gravity on the swing
-leg, the servos' lag behind their targets, and the time a pushed robot takes to unload the
-foot it lifts.
+leg, the servos' lag behind their targets, the time the pelvis takes to sink (the swing starts
+from the lowered pose), and the time a pushed robot takes to unload the foot it lifts.
 """
 
 from __future__ import annotations
@@ -61,18 +61,19 @@ class StepCapability:
     hip_height_m: float
     sink_m: float
     lift_m: float
-    reach_m: dict[str, float]
-    """Per direction, the longest step: how much further along it the swing foot can end than it
-    stood, relative to the stance foot. Both legs add to it, seen from the lowered pelvis: the
-    swing foot reaches out along the direction and the stance foot the other way (sideways, both
-    legs spread; no foot crosses the other)."""
     moves: dict[str, tuple[StepMove, ...]]
     """Per direction, the steps offered (:data:`STEP_SHARES` of the reach), shortest first."""
-    feet_xy: tuple[tuple[tuple[float, float], ...], ...]
-    """Per foot, its sole outline's corners standing (world, the standing feet centred on the origin)."""
     speed_rad_s: float
     """The swing joints' speed limit used (the lowest of the servos' and the command rate limit)."""
     speed_source: str
+
+    def reach_m(self, direction: str) -> float:
+        """The longest step along a direction of :data:`DIRECTIONS`: how much further along it
+        the swing foot can end than it stood, relative to the stance foot. Both legs add to it,
+        seen from the lowered pelvis: the swing foot reaches out along the direction and the
+        stance foot the other way (sideways both legs spread; no foot crosses the other)."""
+        moves = self.moves[direction]
+        return moves[-1].length_m if moves else 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -135,11 +136,14 @@ def step_capability(config: RobotConfig, rm: RobotModel | None = None) -> StepCa
         q, err = ik.solve(foot, q0[foot], p0 + offset, r0, iterations=IK_ITERATIONS)
         return q, err < REACHED_M
 
-    # The deepest sink of SINK_SHARE, half of it and none at which both feet still stand.
+    # The deepest sink of SINK_SHARE, half of it and none at which both feet still stand; the
+    # legs' angles there are where each swing starts.
     for share in (SINK_SHARE, SINK_SHARE / 2, 0.0):
         sink = share * hip_height
-        if all(solve(f, np.array([0.0, 0.0, sink]))[1] for f in range(2)):
+        low = [solve(f, np.array([0.0, 0.0, sink])) for f in range(2)]
+        if all(reached for _, reached in low):
             break
+    q_low = [q for q, _ in low]
     lift = LIFT_SHARE * leg_length
 
     reached: dict[tuple[int, str], float] = {}
@@ -177,10 +181,9 @@ def step_capability(config: RobotConfig, rm: RobotModel | None = None) -> StepCa
     def swing_time(foot: int, offset: np.ndarray) -> float:
         """Up to mid-way and :data:`LIFT_SHARE` high, then down at ``offset``: per joint the two
         halves rest to rest where it turns back (a knee bends, then straightens), else as one."""
-        q_low, _ = solve(foot, np.array([0.0, 0.0, sink]))
         q_mid, _ = solve(foot, 0.5 * offset + np.array([0.0, 0.0, sink + lift]))
         q_end, _ = solve(foot, offset + np.array([0.0, 0.0, sink]))
-        first, second = q_mid - q_low, q_end - q_mid
+        first, second = q_mid - q_low[foot], q_end - q_mid
         times = []
         for j in range(6):
             a, v = float(accel[foot][j]), float(speed[foot][j])
@@ -208,9 +211,5 @@ def step_capability(config: RobotConfig, rm: RobotModel | None = None) -> StepCa
             if not best or (found and found[-1].length_m > best[-1].length_m):
                 best = found
         moves[name] = best
-    corners = [geo.foot_outline[f] + geo.sole_center0[f] for f in range(2)]
     return StepCapability(legs=tuple(tuple(leg) for leg in legs), leg_length_m=leg_length, hip_height_m=hip_height,
-                          sink_m=sink, lift_m=lift,
-                          reach_m={k: (v[-1].length_m if v else 0.0) for k, v in moves.items()}, moves=moves,
-                          feet_xy=tuple(tuple((float(x), float(y)) for x, y in c) for c in corners),
-                          speed_rad_s=slowest, speed_source=source)
+                          sink_m=sink, lift_m=lift, moves=moves, speed_rad_s=slowest, speed_source=source)
