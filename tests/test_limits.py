@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -204,3 +207,25 @@ def test_surena_limits_match_control_md(surena):
     forward = capture_limits(surena).directions[0]
     assert forward.ankle_hip_Ns == pytest.approx(1.57, rel=0.08)
     assert forward.ankle_hip_arm_Ns == pytest.approx(1.71, rel=0.05)
+
+
+def test_step_check_pushes_random_shapes_with_and_without_the_step(surena):
+    """``pushlab step-check``: drawn push shapes and the ball, each at shares of its own no-step
+    limit, with and without the step; bad arguments are refused with a reason."""
+    def cli(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "app.cli", "step-check", *args], capture_output=True, text=True,
+                              timeout=300)
+
+    out = cli("--shapes", "1", "--shares", "0.4:0.5:0.1", "--seed", "3", "--json")
+    assert out.returncode == 0, out.stderr
+    check = json.loads(out.stdout)
+    assert check["robot"] == "surena_mini" and check["shares"] == [0.4, 0.5] and check["pushes"] == 4
+    shape, ball = check["rows"]
+    assert 0.05 <= shape["duration_s"] <= 0.3 and ball["duration_s"] is None
+    for row in check["rows"]:
+        assert row["limit_Ns"] > 0.5 and len(row["without_step"]) == len(row["with_step"]) == 2
+        assert row["without_step"][0] == "recovered"  # 0.4 of the limit: ankle, hip and arms stand it
+    bad = cli("--shares", "1:0.5:0.1")
+    assert bad.returncode == 2 and "--shares expects LO:HI:STEP" in bad.stderr, bad.stderr
+    none = cli("--shapes", "0")
+    assert none.returncode == 2 and "--shapes must be in [1, 500]" in none.stderr, none.stderr

@@ -464,3 +464,43 @@ def test_keyframe_rows_become_leg_angles_that_put_pelvis_and_feet_where_they_say
             assert np.allclose(turn @ p_sw + offset, feet0[swing][0] + np.array([dx, 0.0, up]), atol=1e-3)
             sole = axis_rotation(np.array([0.0, 1.0, 0.0]), toe) @ feet0[swing][1]
             assert np.allclose(turn @ r_sw, sole, atol=2e-3), (swing, toe)
+
+
+def test_a_step_only_once_the_cp_leaves_the_polygon_loses_no_push_ankle_hip_and_arms_stand(op3):
+    """``trigger_cp_edge_m = 0`` (``stepping-gated.toml``): the OP3's keyframed steps start only
+    once the CP itself, as the state has it, is beyond the support polygon; the look-ahead on its
+    rate alone steps for short pushes that ankle, hip and arms stand, and falls.
+
+    Over 0.05 s forward the shipped trigger falls at 0.9-1.1 N*s that ankle, hip and arms
+    recover (0.5-1.4); gated, it recovers 0.5-1.4 and, with one step, 1.6-2.1 (the controller
+    falls there). Each push below is 10 % or more inside its band, but 1.8 (5 %; ``pushlab
+    envelope --duration 0.05 --directions 0 --scan 0.5:2.6:0.1``, and 0.02 steps around each).
+    Then ``pushlab step-check``'s 30 push shapes and the ball (seed 1), at 0.4-1.2 of each one's
+    no-step limit: no push that ankle, hip and arms recover with 10 % to spare (the next share
+    recovered too) falls with the gated step; 6 are saved from a fall (of 279)."""
+    from app.lab.stepcheck import step_check
+
+    gated = resolve_robot("robotis_op3", model=op3.model_path,
+                          stepping=op3.config_path.parent / "stepping-gated.toml")
+    assert gated.stepping.trigger_cp_edge_m == 0.0 and gated.stepping.toward(back=True).trigger_cp_edge_m == 0.0
+    assert op3.stepping.trigger_cp_edge_m == 1.0  # the shipped profile: wherever the CP is
+    assert push(op3, 1.0, 0.0, PAPER, duration=0.05).recovered
+    assert not push(op3, 1.0, 0.0, STEP, duration=0.05).recovered
+    assert push(gated, 1.0, 0.0, STEP, duration=0.05).recovered
+    hard = push(gated, 1.8, 0.0, STEP, duration=0.05)
+    assert hard.recovered and hard.steps == 1, hard
+    assert not push(op3, 1.8, 0.0, PAPER, duration=0.05).recovered
+
+    check = step_check(gated, shapes=30, seed=1, workers=2)
+    assert len(check["rows"]) == 31 and check["rows"][-1]["duration_s"] is None  # the ball, last
+    durations = [r["duration_s"] for r in check["rows"][:-1]]
+    assert min(durations) >= 0.05 and max(durations) <= 0.3
+    kept = 0
+    for row in check["rows"]:
+        without, with_step = row["without_step"], row["with_step"]
+        for i in range(len(without) - 1):
+            if without[i] == without[i + 1] == "recovered":
+                kept += 1
+                assert with_step[i] != "fell", (row, check["shares"][i])
+    assert kept > 30  # the check had pushes to keep
+    assert check["saved"] >= 2, check["saved"]

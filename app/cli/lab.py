@@ -1,4 +1,4 @@
-"""The lab commands: ``push-test``, ``limits``, ``envelope``, ``sweep`` and ``tune``."""
+"""The lab commands: ``push-test``, ``limits``, ``envelope``, ``step-check``, ``sweep`` and ``tune``."""
 
 from __future__ import annotations
 
@@ -131,6 +131,27 @@ def envelope(args: argparse.Namespace) -> int:
     return 0
 
 
+def step_check(args: argparse.Namespace) -> int:
+    from app.lab.stepcheck import format_step_check
+    from app.lab.stepcheck import step_check as check
+
+    config = robot_from_args(args)
+    if config.stepping is None:
+        raise UsageError(f"{config.name} has no [stepping] table: there is no step to check")
+    if not 1 <= args.shapes <= 500:
+        raise UsageError(f"--shapes must be in [1, 500], got {args.shapes}")
+    try:
+        lo, hi, step = (float(x) for x in args.shares.split(":"))
+        shares = tuple(round(v, 4) for v in scan_grid(lo, hi, step))
+    except ValueError as exc:
+        raise UsageError(f"--shares expects LO:HI:STEP (e.g. 0.4:1.2:0.1): {exc}") from None
+    with Progress("step-check", enabled=not args.json) as progress:
+        result = check(config, shapes=args.shapes, seed=args.seed, shares=shares, workers=args.workers,
+                       realism_seed=args.realism_seed, progress=progress)
+    print(json.dumps(result, indent=2) if args.json else format_step_check(result))
+    return 0
+
+
 def sweep(args: argparse.Namespace) -> int:
     config = robot_from_args(args)
     if args.random:
@@ -194,4 +215,4 @@ def tune(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["envelope", "limits", "push_test", "sweep", "tune"]
+__all__ = ["envelope", "limits", "push_test", "step_check", "sweep", "tune"]

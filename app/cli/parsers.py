@@ -98,6 +98,20 @@ def _envelope(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler="app.cli.lab:envelope")
 
 
+def _step_check(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("step-check", help="random push shapes with and without the step: pushes it loses, pushes it saves")
+    add_robot_args(p)
+    p.add_argument("--shapes", type=int, default=30, help="push shapes drawn at random (and the ball)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the shapes")
+    p.add_argument("--shares", default="0.4:1.2:0.1", metavar="LO:HI:STEP",
+                   help="impulses as shares of each shape's no-step limit (pushlab limits)")
+    p.add_argument("--realism-seed", type=int, default=None, metavar="S",
+                   help="push the robot with a real one's imperfections (push-test --realism --seed S)")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(handler="app.cli.lab:step_check")
+
+
 def _sweep(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="the small gain sweep behind the default gains")
     add_robot_args(p)
@@ -270,7 +284,7 @@ def _serve(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler="app.cli.serve:serve")
 
 
-COMMANDS = (_push_test, _limits, _envelope, _sweep, _tune, _serve, _virtual_robot, _identify, _transfer, _robot, _bench)
+COMMANDS = (_push_test, _limits, _envelope, _step_check, _sweep, _tune, _serve, _virtual_robot, _identify, _transfer, _robot, _bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

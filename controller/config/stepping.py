@@ -64,6 +64,10 @@ class SteppingConfig:
             (0: however far it leans).
         trigger_margin_m: A step starts only once the looked-ahead CP is this far beyond the
             0-step capture region.
+        trigger_cp_edge_m: And only while the CP itself, as the state has it now, is within
+            this distance inside the support polygon's edge or beyond it: 0 steps only once
+            the CP has left the polygon (the CoP alone can no longer hold it), whatever the
+            look-ahead predicts; the default, 1 m, wherever it is.
         max_steps: Steps it takes at most until the next reset.
         lateral_steps: Whether it steps for a CP that leaves the capture region sideways.
         keyframes: A step played from keyframes instead of planned (empty: planned): one row of
@@ -108,6 +112,7 @@ class SteppingConfig:
     max_steps: int = MAX_STEPS
     lateral_steps: bool = True
     trigger_margin_m: float = bounded(0.0, 0.0, 0.3)
+    trigger_cp_edge_m: float = bounded(1.0, 0.0, 1.0)
     keyframes: tuple[tuple[float, ...], ...] = ()
     keyframe_s: float = bounded(0.08, 0.02, 0.3)
     keyframes_soft: tuple[tuple[float, ...], ...] = ()

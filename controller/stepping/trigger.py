@@ -21,8 +21,10 @@ class CaptureTrigger:
     The 0-step capture region is the support polygon grown by what the hip and arm flywheels
     can add in each plane (:func:`controller.limits.capture_limits`). A step is needed when the
     estimated CP, ``lookahead_s`` ahead on its rate, is ``trigger_margin_m`` beyond it
-    :data:`TICKS_OUTSIDE` ticks in a row, in a direction this robot steps, and (with
-    ``trigger_pitch_rad``) the pelvis does not already lean far toward the step.
+    :data:`TICKS_OUTSIDE` ticks in a row, in a direction this robot steps, with the CP itself
+    no more than ``trigger_cp_edge_m`` inside the polygon (0: beyond it; the look-ahead guesses
+    at the rest of a push, the CP is the state), and (with ``trigger_pitch_rad``) the pelvis
+    does not already lean far toward the step.
 
     Args:
         sc: The robot's stepping profile (its backward one for CPs running back).
@@ -71,7 +73,8 @@ class CaptureTrigger:
         back = runs_back(est.cp, polygon.mean(axis=0))
         profile = self.sc.toward(back)
         predicted = est.cp + est.cp_rate * profile.lookahead_s
-        beyond = self.outside_region(predicted, polygon) > profile.trigger_margin_m
+        beyond = (self.outside_region(predicted, polygon) > profile.trigger_margin_m
+                  and signed_distance_to_polygon(est.cp, polygon) >= -profile.trigger_cp_edge_m)
         self.outside_ticks = self.outside_ticks + 1 if beyond else 0
         if profile.trigger_pitch_rad > 0.0:
             r = est.base_rotation
