@@ -20,7 +20,9 @@ both loops produce the same trace, bit for bit.
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import math
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -43,6 +45,36 @@ DONE, FALLEN, GAVE_UP = 0, 1, 2
 """How :func:`run_ticks` ended: all ticks done; fallen for good; something for the Python loop."""
 
 
+def drop_stale_cache(cache_dir: Path | None = None) -> bool:
+    """Delete :func:`run_ticks`' cached machine code when the kernels it compiles in have changed.
+
+    numba keys a cached function on its own source file only; :func:`run_ticks` compiles in
+    the kernels of :mod:`controller.kernels` and :mod:`backends.mujoco_kernels`, so after a
+    change there (a ``git pull`` on an editable install) it would go on running the old ones.
+    A hash of both files, kept beside the cache, says when. Returns whether it deleted any."""
+    cache = cache_dir if cache_dir is not None else Path(__file__).parent / "__pycache__"
+    stamp = hashlib.sha256(b"".join(Path(mod.__file__).read_bytes()  # type: ignore[arg-type]
+                                    for mod in (kernels, mujoco_kernels))).hexdigest()
+    mark = cache / "mujoco_loop.kernels-sha256"
+    try:
+        if mark.read_text() == stamp:
+            return False
+    except OSError:
+        pass
+    stale = list(cache.glob("mujoco_loop.run_ticks-*.nb[ci]"))
+    for f in stale:
+        f.unlink(missing_ok=True)
+    try:
+        cache.mkdir(exist_ok=True)
+        mark.write_text(stamp)
+    except OSError:
+        pass  # a read-only install: numba caches elsewhere there, or not at all
+    return bool(stale)
+
+
+drop_stale_cache()
+
+
 @njit(cache=True, error_model="numpy")
 def run_ticks(k0: int, k1: int, push_tick: int, fns, sim, est, ctrl, push, truth, real, rows: np.ndarray):
     """Ticks ``k0 .. k1 - 1`` of a push test; returns (status, ticks done up to).
@@ -57,7 +89,7 @@ def run_ticks(k0: int, k1: int, push_tick: int, fns, sim, est, ctrl, push, truth
     step, step1, step2, kinematics, subtree_vel, mul_quat = fns
     (m, d, clock, n_substeps, qpos, qvel, sensordata, ctrl_view, xfrc, xpos, xmat, xipos, subtree_com, subtree_linvel,
      warning_number, bad_warnings, q_adr, qd_adr, act_adr, s_quat, s_gyro, s_acc, ctrl_lo, ctrl_hi) = sim
-    m_est, d_est, est_qpos, est_q_adr, kin, alpha_vel, alpha_rate, omega, dt, foot_anchor, filt = est
+    m_est, d_est, est_qpos, est_q_adr, kin, alpha_vel, alpha_rate, omega, dt, foot_anchor, holding, filt = est
     (kp, kd, scale, axis, cp_ref, q_base, sign_matrix, q_min, q_max, last, max_step, sensor_state, q_prev,
      imu_prev, max_joint_step, frozen_ticks) = ctrl
     push_force, push_point, push_body, push_state = push
@@ -94,7 +126,7 @@ def run_ticks(k0: int, k1: int, push_tick: int, fns, sim, est, ctrl, push, truth
         kinematics(m_est, d_est)
         r, shift, com_e, com_vel_raw, corners, touching, fic, ftouch = kernels.estimate(
             kin[0], kin[1], kin[2], kin[3], kin[4], kin[5], kin[6], kin[7], kin[8], kin[9], kin[10], kin[11],
-            kin[12], kin[13], kin[14], kin[15], kin[16], kin[17], quat, gyro, qd, -1, foot_anchor)
+            kin[12], kin[13], kin[14], kin[15], kin[16], kin[17], quat, gyro, qd, -1, foot_anchor, holding)
         com_vel, cp, rate, cmp_e = kernels.filter_cp(com_e, com_vel_raw, filt, alpha_vel, alpha_rate, omega, dt)
         if not (math.isfinite(cp[0] + cp[1] + rate[0] + rate[1])):
             return GAVE_UP, k
@@ -202,7 +234,7 @@ def run_push_ticks(backend: MuJoCoBackend, ctrl: BalanceController, push: PushRe
            rm.actuator_ids.astype(i64), backend._s_quat.start, backend._s_gyro.start, backend._s_acc.start,
            backend._ctrl_lo, backend._ctrl_hi)
     est_t = (est.rm.model._address, est._data._address, est._data.qpos, rm.qpos_adr.astype(i64), est._kin_views,
-             est._alpha_vel, est._alpha_rate, est.omega, est.dt, est._foot_anchor, est._filter)
+             est._alpha_vel, est._alpha_rate, est.omega, est.dt, est._foot_anchor, est._holding, est._filter)
     kp, kd, on = ctrl._law_vectors()
     ctrl_t = (kp, kd, on, ctrl._group_axis.astype(i64), ctrl.cp_ref, ctrl._q_base, ctrl._sign_matrix, lim.q_min,
               lim.q_max, lim._last, lim.max_step, sc._state, sc._q_prev, sc._imu_prev, float(sc.max_joint_step),

@@ -183,6 +183,8 @@ class Estimator:
         self._foot_anchor = self._foot_anchor0.copy()
         self.swing_foot: int | None = None
         """A foot the stepper has lifted (index into the feet), or None."""
+        self._holding = np.ones(self._n_feet, dtype=np.bool_)  # the feet that hold the frame
+        self._last_swing = -1
 
     @property
     def foot_anchors(self) -> np.ndarray:
@@ -196,8 +198,12 @@ class Estimator:
         self._qpos_view[self._qpos_index] = obs.q
         self._calls.kinematics()
         swing = -1 if self.swing_foot is None else int(self.swing_foot)
+        if swing != self._last_swing:
+            if swing >= 0:  # a foot named to swing holds the frame no more (the others keep it)
+                self._holding[swing] = False
+            self._last_swing = swing
         r, shift, com, com_vel_raw, corners, touching, feet_in_contact, feet_touching = kernels.estimate(
-            *self._kin_views, as_f64(obs.imu_quat), as_f64(obs.gyro), as_f64(obs.qd), swing, self._foot_anchor)
+            *self._kin_views, as_f64(obs.imu_quat), as_f64(obs.gyro), as_f64(obs.qd), swing, self._foot_anchor, self._holding)
         com_vel, cp, cp_rate, cmp = kernels.filter_cp(com, com_vel_raw, self._filter, self._alpha_vel,
                                                       self._alpha_rate, self.omega, self.dt)
         self._last_rotation, self._last_shift = r, shift

@@ -93,11 +93,18 @@ def estimate(site_xmat: np.ndarray, geom_xpos: np.ndarray, geom_xmat: np.ndarray
              joint_ids: np.ndarray, moves: np.ndarray, bodies: np.ndarray, mass_fraction: np.ndarray,
              sole_ids: np.ndarray, corners_local: np.ndarray, corner_foot: np.ndarray, foot_bodies: np.ndarray,
              imu_site: int, imu_body: int, tolerance: float,
-             imu_quat: np.ndarray, gyro: np.ndarray, qd: np.ndarray, swing: int, foot_anchor: np.ndarray):
+             imu_quat: np.ndarray, gyro: np.ndarray, qd: np.ndarray, swing: int, foot_anchor: np.ndarray,
+             holding: np.ndarray):
     """One estimate after ``mj_kinematics`` of the encoder angles with the base at the origin,
     unrotated (the estimator's frame). See :class:`controller.estimator.Estimator`.
 
-    ``foot_anchor`` (n_feet, 2) is updated in place for a swinging foot (``swing`` >= 0).
+    ``foot_anchor`` (n_feet, 2) is updated in place for every foot that does not hold the frame
+    (it is where the kinematics puts it from those that do). ``holding`` (n_feet,) says which
+    feet held it last tick and is updated in place. Without a swing foot (``swing`` -1) both
+    feet hold it. While a foot swings, a foot that holds the frame keeps
+    it as long as it touches, and a foot that comes down (or slides in) beside it does not take
+    it over; only when none of them touches do the touching feet but the swing foot hold it
+    (and the swing foot, when it alone touches).
 
     Returns: ``r`` world-from-base rotation (3, 3), ``shift`` (3,), ``com`` (3,), the raw CoM
     velocity (3,), the world sole corners (n, 3), which touch the ground (n,), per foot whether
@@ -170,7 +177,11 @@ def estimate(site_xmat: np.ndarray, geom_xpos: np.ndarray, geom_xmat: np.ndarray
         centers[f, 0] /= n_all[f]
         centers[f, 1] /= n_all[f]
         feet_touching[f] = n_touch[f] > 0
-        feet_in_contact[f] = feet_touching[f] and f != swing
+    held = False
+    for f in range(n_feet):
+        held = held or (swing >= 0 and holding[f] and feet_touching[f])
+    for f in range(n_feet):
+        feet_in_contact[f] = feet_touching[f] and (holding[f] if held else f != swing)
     uses = np.empty(n_feet, dtype=np.bool_)  # the feet whose touching corners constrain the velocity
     any_contact = False
     for f in range(n_feet):
@@ -187,16 +198,24 @@ def estimate(site_xmat: np.ndarray, geom_xpos: np.ndarray, geom_xmat: np.ndarray
     # Anchor: the feet sit where they were put down.
     shift = np.zeros(3)
     if swing < 0:
+        # Both feet hold the frame, as they stand (the balance laws never lift one on purpose).
         for f in range(n_feet):
             shift[0] += (foot_anchor[f, 0] - centers[f, 0]) / n_feet
             shift[1] += (foot_anchor[f, 1] - centers[f, 1]) / n_feet
+            holding[f] = True
     else:
         for f in range(n_feet):
             if feet_in_contact[f]:
                 shift[0] += (foot_anchor[f, 0] - centers[f, 0]) / max(n_contact, 1)
                 shift[1] += (foot_anchor[f, 1] - centers[f, 1]) / max(n_contact, 1)
-        foot_anchor[swing, 0] = centers[swing, 0] + shift[0]
-        foot_anchor[swing, 1] = centers[swing, 1] + shift[1]
+        # A foot that does not hold the frame is where the kinematics puts it from those that
+        # do: the swing foot, and a stance foot the motion lifts or drags (put down elsewhere,
+        # an anchor left where it rose would move the whole frame by the difference).
+        for f in range(n_feet):
+            holding[f] = feet_in_contact[f]
+            if not feet_in_contact[f]:
+                foot_anchor[f, 0] = centers[f, 0] + shift[0]
+                foot_anchor[f, 1] = centers[f, 1] + shift[1]
     shift[2] = -z_ground
     for c in range(n_corners):
         for i in range(3):

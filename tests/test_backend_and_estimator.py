@@ -217,8 +217,9 @@ def test_compiled_estimator_equals_mujoco_jacobians(any_robot, swing):
         obs = b.step(Command(b.rm.q_nominal + 0.02 * np.sin(obs.time * 40)))
         est._qpos_view[est._qpos_index] = obs.q
         mujoco.mj_kinematics(est.rm.model, est._data)
+        holding = np.array([f != swing for f in range(len(est.rm.foot_body_ids))])  # the feet that stand
         r, shift, com, com_vel, *_ = kernels.estimate(*est._kin_views, obs.imu_quat, obs.gyro, obs.qd, swing,
-                                                      est._foot_anchor.copy())
+                                                      est._foot_anchor.copy(), holding)
         v_ref, c_ref = _reference_com_velocity(est, obs, swing)
         worst_v = max(worst_v, float(np.abs(com_vel - v_ref).max()))
         worst_c = max(worst_c, float(np.abs(com - shift - c_ref).max()))
@@ -270,3 +271,19 @@ def test_pushes_the_compiled_loop_leaves_to_python(surena):
     assert not compilable(PushTestSpec(push=push, priority=True))
     assert not compilable(PushTestSpec(push=push, strategies=frozenset({"ankle", "hip", "arm", "step"})))
     assert compilable(PushTestSpec(push=push, controller=False, strategies=frozenset({"ankle", "step"})))
+
+
+def test_the_compiled_loop_forgets_its_cache_when_the_kernels_it_compiles_in_change(tmp_path):
+    """numba keys a cached function on its own file; the push-test loop compiles in the kernels
+    of two other modules, so their change must drop its cache (else it runs the old kernels)."""
+    from backends.mujoco_loop import drop_stale_cache
+
+    cached = [tmp_path / "mujoco_loop.run_ticks-80.py311.nbi", tmp_path / "mujoco_loop.run_ticks-80.py311.1.nbc"]
+    other = tmp_path / "kernels.estimate-90.py311.nbi"
+    for f in (*cached, other):
+        f.write_bytes(b"x")
+    (tmp_path / "mujoco_loop.kernels-sha256").write_text("the hash of other kernels")
+    assert drop_stale_cache(tmp_path)
+    assert not any(f.exists() for f in cached) and other.exists()
+    cached[0].write_bytes(b"x")  # compiled again, against these kernels: kept from now on
+    assert not drop_stale_cache(tmp_path) and cached[0].exists()

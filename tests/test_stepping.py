@@ -157,17 +157,16 @@ def test_leg_ik_reaches_reachable_foot_poses(any_robot):
         assert np.all(q <= rm.q_max[ik.joint_index[foot]] + 1e-12)
 
 
-RECOVERY_STEP_NS = {"surena_mini": 1.9, "robotis_op3": 1.8}  # forward pushes neither stands without a step
+RECOVERY_STEP_NS = {"surena_mini": 2.0, "robotis_op3": 1.8}  # forward pushes neither stands without a step
 
 
 def test_a_recovery_step_lands_where_the_estimator_puts_it(any_robot):
     """A forward push the ankle, hip and arms cannot stop: the stepper lifts the left foot,
-    swings it forward and sets it down (planned on ``surena_mini``, keyframed on the OP3,
-    whose other foot then follows); once its sole is flat the estimator re-anchors it;
-    the support polygon and the CP reference move with the feet and the legs balance the
-    robot on them (a keyframed step moves both feet, not always ahead). The estimated step (one foot from the other) is the true one to within
-    3 cm when the landing ends (0.8-2.6 cm at 1.7-2.0 N*s on both robots): the feet slide
-    under such a push, and the estimator assumes they do not."""
+    swings it forward and sets it down (a planned swing on both robots); once its sole is flat
+    the estimator re-anchors it; the support polygon and the CP reference move with the feet
+    and the legs balance the robot on them. The estimated step (one foot from the other) is
+    the true one to within 3 cm when the landing ends: the feet slide under such a push, and
+    the estimator holds its frame by the foot that held it (``kernels.estimate``)."""
 
     b = MuJoCoBackend(any_robot)
     obs = b.reset()
@@ -195,22 +194,15 @@ def test_a_recovery_step_lands_where_the_estimator_puts_it(any_robot):
                 anchors = ctrl.estimator.foot_anchors
                 landed = (anchors[0] - anchors[1], sole_xy(0) - sole_xy(1), ctrl.cp_ref.copy(),
                           step.support_polygon)
-    # A planned step balances on through the legs; a keyframed one (the OP3's) hands them back.
-    assert phases in (["idle", "swing", "landing", "balance"], ["idle", "swing", "landing", "idle"]), phases
+    # A planned step balances on through the legs.
+    assert phases == ["idle", "swing", "landing", "balance"], phases
     assert stepper.steps == 1
     assert lifted > 0.005  # the foot left the ground
     estimated, true, cp_ref, polygon = landed
     assert np.linalg.norm(estimated - true) < 0.03, (estimated, true)
-    if any_robot.stepping.keyframes:
-        # A keyframed motion shuffles both feet, not always ahead: the feet and the reference
-        # moved, and the polygon with them.
-        assert b.ground_truth().feet_displacement > 0.05
-        assert np.linalg.norm(cp_ref) > 0.03, cp_ref
-        assert np.linalg.norm(polygon.mean(axis=0) - standing.mean(axis=0)) > 0.02
-    else:
-        assert true[0] > 0.05  # it went forward
-        assert cp_ref[0] > 0.03  # the reference moved with the feet
-        assert polygon[:, 0].max() > standing[:, 0].max() + 0.04
+    assert true[0] > 0.05  # it went forward
+    assert cp_ref[0] > 0.03  # the reference moved with the feet
+    assert polygon[:, 0].max() > standing[:, 0].max() + 0.04
     final = b.ground_truth()
     assert np.linalg.norm(final.com_vel[:2]) < 0.05  # and the robot came to rest on them
 
@@ -261,22 +253,22 @@ def test_stepping_is_off_unless_asked_and_the_paper_controller_is_unchanged(sure
 def test_one_step_saves_pushes_the_paper_controller_cannot(surena):
     """The stepping strategy, as ``pushlab push-test --strategies ankle,hip,arm,step`` runs it
     (the estimator, encoders and IMU; its own trigger): no step for a 1.5 N*s forward push,
-    which the paper's controller stands alone; one step, and the robot recovers, at 1.9 and
+    which the paper's controller stands alone; one step, and the robot recovers, at 2.0 and
     2.1 N*s (95 % of the ankle+hip+arm capture limit of ``pushlab limits``), from which the
     paper's controller (ankle, hip, arms) falls. And the experiment behind it
     (research.step_capability): with the simulation's own pelvis pose for the swing's IK, one
     fixed step stands 2.05 N*s, the foot 15+ cm ahead.
 
     Each push is more than 5 % from where its outcome flips (python -m research.margins: the
-    paper's controller falls from 1.80 N*s; the step recovers 1.70-2.22; the fixed step stands
-    1.9-2.25). With realism the step's outcome flips from push to push near 1.8 N*s (seed 1:
+    paper's controller falls from 1.80 N*s; the step recovers 1.87-2.22, and 1.6-1.84 but
+    1.73; the fixed step stands 1.9-2.25). With realism the step's outcome flips from push to push near 1.8 N*s (seed 1:
     recovered at 1.8, not at 1.78 or 1.82), so no realism push is pinned here."""
 
     small = push(surena, 1.5, 0.0, STEP)
     assert small.recovered and small.steps == 0, small
     limit = capture_limits(surena, duration_s=0.1).directions[0].ankle_hip_arm_Ns
     assert 0.94 * limit < 2.1  # 95 % of the limit
-    for impulse in (1.9, 2.1):
+    for impulse in (2.0, 2.1):
         stepped = push(surena, impulse, 0.0, STEP)
         assert stepped.recovered and stepped.steps == 1, (impulse, stepped)
         assert stepped.feet_displacement_m > 0.1, stepped  # a real step, not a shuffle
@@ -306,32 +298,26 @@ def test_the_op3_gets_no_foot_clear_in_the_time_a_step_has(op3, surena):
 
 
 def test_one_step_saves_the_op3_too(op3):
-    """The OP3's own forward profile, a keyframed motion: no step at 1.2 N*s forward (its
-    controller stands it alone); one step recovers 1.8 N*s and 2.1 N*s (its ankle+hip+arm
-    capture limit), from which its controller falls, and 2.0 N*s with a typical robot's
-    imperfections. The planned swing it replaced (``stepping-planned.toml``, by ``--stepping``)
-    still loads and steps, and falls at 2.25.
+    """The OP3's own forward profile, a planned swing: no step at 1.2 N*s forward (its
+    controller stands it alone); one step recovers 1.8 N*s and 2.0 N*s, from which its
+    controller falls, and 1.9 N*s with a typical robot's imperfections (seed 2; on seed 1 the
+    outcome flips 4 % below it).
 
-    More than 5 % from where each outcome flips (python -m research.margins): the controller
-    falls from 1.66 N*s; the step recovers 1.36-2.26 N*s (then 2.27-2.29 fall: the 2.32 N*s
-    envelope figure is past a gap, not a test's); the planned step recovers 1.64-2.12."""
+    More than 5 % from where each outcome flips (python -m research.margins; ``pushlab envelope
+    --duration 0.1 --directions 0 --scan 1.1:2.3:0.02``): the controller falls from 1.66 N*s;
+    the step recovers 1.64-2.12 N*s (and 1.1-1.46, 1.5-1.6: 1.48 and 1.62 stand unsettled)."""
 
-    assert op3.stepping.keyframes
+    assert not op3.stepping.keyframes and op3.stepping.toward(back=True).keyframes
     small = push(op3, 1.2, 0.0, STEP)
     assert small.recovered and small.steps == 0, small
     assert capture_limits(op3, duration_s=0.1).directions[0].ankle_hip_arm_Ns < 2.1
-    for impulse in (1.8, 2.1):
+    for impulse in (1.8, 2.0):
         stepped = push(op3, impulse, 0.0, STEP)
         assert stepped.recovered and stepped.steps == 1, (impulse, stepped)
         alone = push(op3, impulse, 0.0, PAPER)
         assert not alone.recovered, impulse
-    rough = push(op3, 2.0, 0.0, STEP, realism=Realism.typical(seed=1))
+    rough = push(op3, 1.9, 0.0, STEP, realism=Realism.typical(seed=2))
     assert rough.recovered and rough.steps == 1, rough
-    planned = resolve_robot("robotis_op3", model=op3.model_path,
-                            stepping=op3.config_path.parent / "stepping-planned.toml")
-    assert not planned.stepping.keyframes and planned.stepping.toward(back=True).keyframes
-    assert push(planned, 1.8, 0.0, STEP).recovered
-    assert not push(planned, 2.25, 0.0, STEP).recovered
 
 
 def test_a_keyframed_step_back_saves_the_op3_where_its_controller_falls(op3):
@@ -467,29 +453,29 @@ def test_keyframe_rows_become_leg_angles_that_put_pelvis_and_feet_where_they_say
 
 
 def test_a_step_only_once_the_cp_leaves_the_polygon_loses_no_push_ankle_hip_and_arms_stand(op3):
-    """``trigger_cp_edge_m = 0`` (``stepping-gated.toml``): the OP3's keyframed steps start only
-    once the CP itself, as the state has it, is beyond the support polygon; the look-ahead on its
-    rate alone steps for short pushes that ankle, hip and arms stand, and falls.
+    """``trigger_cp_edge_m = 0`` (``stepping-gated.toml``): the OP3's steps start only once the
+    CP itself, as the state has it, is beyond the support polygon; the look-ahead on its rate
+    alone steps for short pushes that ankle, hip and arms stand, and falls.
 
-    Over 0.05 s forward the shipped trigger falls at 0.9-1.1 N*s that ankle, hip and arms
-    recover (0.5-1.4); gated, it recovers 0.5-1.4 and, with one step, 1.6-2.1 (the controller
-    falls there). Each push below is 10 % or more inside its band, but 1.8 (5 %; ``pushlab
-    envelope --duration 0.05 --directions 0 --scan 0.5:2.6:0.1``, and 0.02 steps around each).
-    Then ``pushlab step-check``'s 30 push shapes and the ball (seed 1), at 0.4-1.2 of each one's
-    no-step limit: no push that ankle, hip and arms recover with 10 % to spare (the next share
-    recovered too) falls with the gated step; 6 are saved from a fall (of 279)."""
+    Over 0.05 s back, ankle, hip and arms recover 0.6-1.08 N*s; the shipped step only
+    0.6-0.64; gated, 0.6-1.08 and, with one step, 1.42-1.82, where the controller falls
+    (``pushlab envelope --duration 0.05 --directions 180 --scan 0.6:1.9:0.02``; each push
+    below 10 % or more inside its band). Then ``pushlab step-check``'s 30 push shapes and the
+    ball (seed 1), at 0.4-1.2 of each one's no-step limit: no push that ankle, hip and arms
+    recover with 10 % to spare (the next share recovered too) falls with the gated step; 7
+    are saved from a fall (of 279)."""
     from app.lab.stepcheck import step_check
 
     gated = resolve_robot("robotis_op3", model=op3.model_path,
                           stepping=op3.config_path.parent / "stepping-gated.toml")
     assert gated.stepping.trigger_cp_edge_m == 0.0 and gated.stepping.toward(back=True).trigger_cp_edge_m == 0.0
-    assert op3.stepping.trigger_cp_edge_m == 1.0  # the shipped profile: wherever the CP is
-    assert push(op3, 1.0, 0.0, PAPER, duration=0.05).recovered
-    assert not push(op3, 1.0, 0.0, STEP, duration=0.05).recovered
-    assert push(gated, 1.0, 0.0, STEP, duration=0.05).recovered
-    hard = push(gated, 1.8, 0.0, STEP, duration=0.05)
+    assert op3.stepping.trigger_cp_edge_m == 1.0  # the shipped profiles: wherever the CP is
+    assert push(op3, 0.85, 180.0, PAPER, duration=0.05).recovered
+    assert not push(op3, 0.85, 180.0, STEP, duration=0.05).recovered
+    assert push(gated, 0.85, 180.0, STEP, duration=0.05).recovered
+    hard = push(gated, 1.6, 180.0, STEP, duration=0.05)
     assert hard.recovered and hard.steps == 1, hard
-    assert not push(op3, 1.8, 0.0, PAPER, duration=0.05).recovered
+    assert not push(op3, 1.6, 180.0, PAPER, duration=0.05).recovered
 
     check = step_check(gated, shapes=30, seed=1, workers=2)
     assert len(check["rows"]) == 31 and check["rows"][-1]["duration_s"] is None  # the ball, last
@@ -504,3 +490,21 @@ def test_a_step_only_once_the_cp_leaves_the_polygon_loses_no_push_ankle_hip_and_
                 assert with_step[i] != "fell", (row, check["shares"][i])
     assert kept > 30  # the check had pushes to keep
     assert check["saved"] >= 2, check["saved"]
+
+
+def test_a_push_test_draws_its_recovery_with_the_feet_before_and_after(surena, tmp_path):
+    """``pushlab push-test --plot``: the feet as they stood and as a step left them (the
+    simulation's soles), the CP and the CoM; a step moves the feet in the picture's data."""
+    from app.lab.pushtest import run_push_test_traced
+
+    spec = PushTestSpec(push=PushRequest(impulse=2.0, duration=0.1), strategies=frozenset(STEP.split(",")),
+                        seconds=3.0)
+    feet: list = []
+    result, _, _ = run_push_test_traced(surena, spec, feet=feet)
+    before, after = feet
+    assert result.steps == 1 and len(before) == len(after) == 2
+    moved = max(float(np.abs(a.mean(axis=0) - b.mean(axis=0)).max()) for a, b in zip(before, after, strict=True))
+    assert moved > 0.1, moved  # a foot stepped 10+ cm
+    out = tmp_path / "recovery.png"
+    run_push_test(surena, spec, plot=out)
+    assert out.stat().st_size > 20000

@@ -45,7 +45,7 @@ def push_test(args: argparse.Namespace) -> int:
                         strategies=parse_strategies(args.strategies), gains=load_gains_file(config, args.gains),
                         seconds=args.seconds, realism=realism_from_args(args), priority=args.priority,
                         plant=plant_from_args(args, config))
-    result = run_push_test(config, spec, trace=args.trace)
+    result = run_push_test(config, spec, trace=args.trace, plot=args.plot)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
         return 0

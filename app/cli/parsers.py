@@ -62,6 +62,7 @@ def _push_test(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--trace", help="write a per-tick CSV trace here")
+    p.add_argument("--plot", help="write a PNG of the recovery here: the feet before and after, the CP and CoM")
     p.set_defaults(handler="app.cli.lab:push_test")
 
 

@@ -28,6 +28,7 @@ from controller.balance import BalanceController, parse_strategies
 from controller.config import STEP, STRATEGIES, RobotConfig
 from controller.errors import RequestError
 from controller.gains import Gains
+from controller.model import convex_hull_xy
 from controller.types import Observation
 
 
@@ -175,18 +176,33 @@ def compilable(spec: PushTestSpec) -> bool:
 
 
 def run_push_test(config: RobotConfig, spec: PushTestSpec, *, trace: str | Path | None = None,
-                  compiled: bool = True) -> PushTestResult:
-    """Run one push test (:func:`run_push_test_traced`), writing its trace to ``trace`` if given."""
-    result, cols, rows = run_push_test_traced(config, spec, compiled=compiled)
+                  compiled: bool = True, plot: str | Path | None = None) -> PushTestResult:
+    """Run one push test (:func:`run_push_test_traced`), writing its trace to ``trace`` and a
+    picture of it (:func:`app.lab.plots.plot_recovery`) to ``plot`` if given."""
+    feet: list[list[np.ndarray]] = []
+    result, cols, rows = run_push_test_traced(config, spec, compiled=compiled, feet=feet if plot else None)
     if trace is not None:
         write_trace(trace, cols, rows)
+    if plot is not None:
+        from app.lab.plots import plot_recovery  # matplotlib is the [plot] extra
+
+        plot_recovery(result, cols, rows, feet[0], feet[1], plot)
     return result
 
 
-def run_push_test_traced(config: RobotConfig, spec: PushTestSpec, *,
-                         compiled: bool = True) -> tuple[PushTestResult, list[str], np.ndarray]:
+def foot_outlines(backend: MuJoCoBackend) -> list[np.ndarray]:
+    """Where each foot's sole is now, as the simulation has it: its outline on the floor, (k, 2) each."""
+    rm = backend.rm
+    corners = rm.sole_corners_world_flat(backend.data)
+    foot_of = np.repeat(rm.sole_foot, 8)
+    return [convex_hull_xy(corners[foot_of == f, :2]) for f in range(len(rm.foot_body_ids))]
+
+
+def run_push_test_traced(config: RobotConfig, spec: PushTestSpec, *, compiled: bool = True,
+                         feet: list[list[np.ndarray]] | None = None) -> tuple[PushTestResult, list[str], np.ndarray]:
     """Run one push test; its result's ``to_dict()`` is the push-test JSON, returned with the
-    trace's columns and rows (:func:`trace_columns`).
+    trace's columns and rows (:func:`trace_columns`). A ``feet`` list gets the feet's outlines
+    (:func:`foot_outlines`) as they stood before the test and as they stand after it.
 
     With ``compiled`` (the default) the ticks run in the compiled loop where it covers the
     test, else (or when it gives up on the way) in the Python loop; both give the same trace.
@@ -198,11 +214,15 @@ def run_push_test_traced(config: RobotConfig, spec: PushTestSpec, *,
     n_done = None
     if compiled and compilable(spec) and spec.push is not None:
         backend, ctrl, obs = _build(config, spec)
+        standing_feet = foot_outlines(backend)
         n_done = run_push_ticks(backend, ctrl, spec.push, rows, push_tick)
     if n_done is None:
         rows[:] = np.nan
         backend, ctrl, obs = _build(config, spec)
+        standing_feet = foot_outlines(backend)
         n_done, unstable = _run_python(backend, ctrl, obs, spec, rows, push_tick)
+    if feet is not None:
+        feet[:] = [standing_feet, foot_outlines(backend)]
     stepping = spec.controller and STEP in spec.strategies
     stand_polygon = backend.rm.standing_pose().support_polygon
     rows = rows[:n_done]
