@@ -101,10 +101,10 @@ def estimate(site_xmat: np.ndarray, geom_xpos: np.ndarray, geom_xmat: np.ndarray
     ``foot_anchor`` (n_feet, 2) is updated in place for every foot that does not hold the frame
     (it is where the kinematics puts it from those that do). ``holding`` (n_feet,) says which
     feet held it last tick and is updated in place. Without a swing foot (``swing`` -1) both
-    feet hold it. While a foot swings, a foot that holds the frame keeps
-    it as long as it touches, and a foot that comes down (or slides in) beside it does not take
-    it over; only when none of them touches do the touching feet but the swing foot hold it
-    (and the swing foot, when it alone touches).
+    feet hold it. While a foot swings, a foot that holds the frame keeps it as long as it
+    touches, and a foot that comes down (or slides in) beside it does not take it over; only
+    when none of them touches do the touching feet but the swing foot hold it (and the swing
+    foot, when it alone touches).
 
     Returns: ``r`` world-from-base rotation (3, 3), ``shift`` (3,), ``com`` (3,), the raw CoM
     velocity (3,), the world sole corners (n, 3), which touch the ground (n,), per foot whether
