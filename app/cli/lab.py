@@ -142,7 +142,7 @@ def step_check(args: argparse.Namespace) -> int:
         raise UsageError(f"--shapes must be in [1, 500], got {args.shapes}")
     try:
         lo, hi, step = (float(x) for x in args.shares.split(":"))
-        shares = tuple(round(v, 4) for v in scan_grid(lo, hi, step))
+        shares = scan_grid(lo, hi, step)
     except ValueError as exc:
         raise UsageError(f"--shares expects LO:HI:STEP (e.g. 0.4:1.2:0.1): {exc}") from None
     with Progress("step-check", enabled=not args.json) as progress:

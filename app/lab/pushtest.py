@@ -214,12 +214,12 @@ def run_push_test_traced(config: RobotConfig, spec: PushTestSpec, *, compiled: b
     n_done = None
     if compiled and compilable(spec) and spec.push is not None:
         backend, ctrl, obs = _build(config, spec)
-        standing_feet = foot_outlines(backend)
+        standing_feet = foot_outlines(backend) if feet is not None else []
         n_done = run_push_ticks(backend, ctrl, spec.push, rows, push_tick)
     if n_done is None:
         rows[:] = np.nan
         backend, ctrl, obs = _build(config, spec)
-        standing_feet = foot_outlines(backend)
+        standing_feet = foot_outlines(backend) if feet is not None else []
         n_done, unstable = _run_python(backend, ctrl, obs, spec, rows, push_tick)
     if feet is not None:
         feet[:] = [standing_feet, foot_outlines(backend)]

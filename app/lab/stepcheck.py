@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.lab.envelope import scan_grid
 from app.lab.pushtest import PushTestSpec, run_push_test
 from backends.base import BallPush, PushRequest
 from backends.mujoco_backend import Realism
@@ -33,6 +34,8 @@ DURATIONS_S = (0.05, 0.3)
 BALL_LENGTH_M, BALL_ANGLE_DEG = 0.8, 40.0
 """The ball's rope and release angle (the paper releases it from one height every time)."""
 MARK = {"recovered": "R", "stood": "s", "fell": "."}
+DEFAULT_SHARES = scan_grid(0.4, 1.2, 0.1)
+"""The impulses pushed, as shares of each shape's no-step limit (``pushlab step-check --shares``)."""
 
 
 @dataclass(frozen=True)
@@ -97,7 +100,7 @@ def step_check(config: RobotConfig, *, shapes: int = 30, seed: int = 1, shares: 
     outcomes and how many the step lost and saved; in all, ``lost`` and ``saved``."""
     if config.stepping is None:
         raise ValueError(f"{config.name} has no [stepping] table: nothing to check")
-    shares = shares or tuple(round(0.4 + 0.1 * i, 2) for i in range(9))
+    shares = shares or DEFAULT_SHARES
     drawn = draw_shapes(config, shapes, seed)
     jobs = [(config, s, f, step, realism_seed) for s in drawn for f in shares for step in (False, True)]
     outs: list[str] = []
