@@ -104,6 +104,10 @@ class DirectionLimits:
     one_step_length_m: float | None = None
     """The step that gives it: how much further along the push the swing foot comes down."""
     one_step_time_s: float | None = None
+    stiff_body_Ns: float | None = None
+    """``ankle_hip_arm_Ns`` for a body that tips over its foot's edge as one piece, pushed where
+    the configuration pushes it (:func:`stiff_body_factor`): what the LIPM's point mass at the
+    CoM height does not see, a push above the CoM, and the body's own inertia."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,8 @@ class CaptureLimits:
     as a dict, or the step given (``length_m``, ``swing_time_s``), or None."""
     duration_s: float
     directions: tuple[DirectionLimits, ...]
+    push_height_m: float | None = None
+    """Height of the configured push point above the soles in the standing pose [m]."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -216,6 +222,11 @@ def _group_flywheel(rm: RobotModel, d: mujoco.MjData, config: RobotConfig, key: 
     room = np.minimum(np.where(signs > 0, rm.q_max[idx] - q0, q0 - rm.q_min[idx]),
                       np.where(signs > 0, q0 - rm.q_min[idx], rm.q_max[idx] - q0))
     theta_max = float(min(np.min(room), math.pi / 2))
+    if legs:
+        # The hip strategy tilts the trunk with it; past the fall criterion's tilt the robot
+        # has fallen (docs/control.md), so a swing can use no more than what is left of it.
+        z = d.xmat[rm.root_body].reshape(3, 3)[:, 2]
+        theta_max = min(theta_max, max(0.0, config.fall_tilt_rad - math.acos(min(1.0, abs(float(z[2]))))))
     # The centroidal momentum can point against the turn (an arm hanging below its shoulder
     # but above the CoM); the joint turns either way within its range, so its size counts.
     return FlywheelLimit(inertia=float(inertia), centroidal_inertia=abs(float(centroidal)), tau_max=tau,
@@ -230,6 +241,44 @@ def duration_factor(omega: float, duration_s: float) -> float:
     """
     x = omega * duration_s
     return 1.0 if x < 1e-9 else x / (1.0 - math.exp(-x))
+
+
+def stiff_body_factor(*, mass: float, com_height: float, inertia: float, push_height: float,
+                      duration_s: float) -> float:
+    """How much of the LIPM's impulse a stiff body takes when the CoP is at its foot's edge.
+
+    The LIPM is a point mass pushed at its height ``z_c``. A body that tips over the edge as one
+    piece turns about it with ``I_p = I_c + m z_c^2`` (``inertia`` = I_c, the whole robot's about
+    its CoM in the push's plane), pushed at height ``h``: ``I_p theta'' = m g z_c theta + F h``,
+    so with ``w = sqrt(m g z_c / I_p)`` it takes ``J(T) = (m g e / h) T / (1 - e^(-w T))`` where
+    the LIPM takes ``(m g e / z_c) T / (1 - e^(-omega T))``. Their ratio: below 1 when the push
+    lands above the body's centre of percussion (``z_c + I_c / (m z_c)``), above when below it.
+    """
+    omega = math.sqrt(GRAVITY / com_height)
+    w = math.sqrt(mass * GRAVITY * com_height / (inertia + mass * com_height * com_height))
+    if duration_s <= 0.0:
+        return (com_height / push_height) * omega / w
+    return (com_height / push_height) * (1.0 - math.exp(-omega * duration_s)) / (1.0 - math.exp(-w * duration_s))
+
+
+def _centroidal_inertia(rm: RobotModel, d: mujoco.MjData, com: np.ndarray) -> np.ndarray:
+    """The whole robot's inertia about its CoM [kg*m^2], (3, 3), at the pose in ``d``."""
+    m = rm.model
+    inertia = np.zeros((3, 3))
+    for b in rm.robot_bodies:
+        r = d.ximat[b].reshape(3, 3)
+        arm = d.xipos[b] - com
+        inertia += r @ np.diag(m.body_inertia[b]) @ r.T + m.body_mass[b] * (arm @ arm * np.eye(3) - np.outer(arm, arm))
+    return inertia
+
+
+def _push_height(rm: RobotModel, d: mujoco.MjData, config: RobotConfig) -> float:
+    """Height [m] of the configured push point above the lowest sole corner, at the pose in ``d``."""
+    m, b = rm.model, rm.push_body
+    point = (m.site_pos[rm.push_site] if rm.push_site is not None
+             else np.asarray(config.push_point) if config.push_point is not None else np.zeros(3))
+    floor = float(rm.sole_corners_world_flat(d)[:, 2].min())
+    return float((d.xpos[b] + d.xmat[b].reshape(3, 3) @ point)[2]) - floor
 
 
 def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *,
@@ -274,6 +323,12 @@ def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *
                 table[f"{plane}.{name}"] = FlywheelLimit(**{**asdict(fw), "margin_m": float(min(margin, ceiling)),
                                                             "ceiling_m": float(ceiling)})
 
+    inertia = _centroidal_inertia(rm, d, d.subtree_com[rm.root_body].copy())
+    push_h = _push_height(rm, d, config)
+    stiff = {plane: stiff_body_factor(mass=mass, com_height=z_c, inertia=float(inertia[i, i]), push_height=push_h,
+                                      duration_s=duration_s)
+             for plane, i in (("sagittal", 1), ("lateral", 0))}  # pitch turns about y, roll about x
+
     feet = _feet_corners(rm)
     if len(feet) != 2:  # a step is from one foot onto the other
         step, step_length_m = None, None
@@ -308,10 +363,11 @@ def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *
         out.append(DirectionLimits(direction_deg=deg, edge_distance_m=edge, ankle_Ns=mo * edge,
                                    ankle_hip_Ns=mo * (edge + d_hip), ankle_hip_arm_Ns=mo * no_step,
                                    one_step_Ns=mo * best[0] if moves else None,
-                                   one_step_length_m=best[1], one_step_time_s=best[2]))
+                                   one_step_length_m=best[1], one_step_time_s=best[2],
+                                   stiff_body_Ns=mo * no_step * stiff[plane]))
     return CaptureLimits(robot=config.name, mass_kg=mass, com_height_m=z_c, omega=omega, hip=hip, arm=arm,
                          step=step.to_dict() if step is not None else given, duration_s=duration_s,
-                         directions=tuple(out))
+                         directions=tuple(out), push_height_m=push_h)
 
 
 def one_step_capture(u: np.ndarray, ref: np.ndarray, stance: np.ndarray, landed: np.ndarray, margin_m: float,

@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from controller.limits import capture_limits, flywheel_margin
+from controller.limits import capture_limits, flywheel_margin, stiff_body_factor
 from controller.model import RobotModel
 from controller.stepping.reach import leg_chains, rest_to_rest_time, step_capability
 
@@ -229,3 +229,45 @@ def test_step_check_pushes_random_shapes_with_and_without_the_step(surena):
     assert bad.returncode == 2 and "--shares expects LO:HI:STEP" in bad.stderr, bad.stderr
     none = cli("--shapes", "0")
     assert none.returncode == 2 and "--shapes must be in [1, 500]" in none.stderr, none.stderr
+
+
+def test_the_hip_swings_no_further_than_the_fall_criterion_allows(any_robot):
+    """The hip strategy tilts the trunk with it: a flywheel margin that needs the trunk past the
+    fall criterion's tilt is a fall by the product's own definition (docs/control.md)."""
+    lim = capture_limits(any_robot)
+    for key, fw in lim.hip.items():
+        assert 0 < fw.theta_max <= any_robot.fall_tilt_rad + 1e-9, key
+    # Tilting the trunk further only gives more margin, so the cap binds where the joints allow more.
+    loose = dataclasses.replace(any_robot, fall_tilt_rad=math.radians(89.0))
+    for key, fw in capture_limits(loose).hip.items():
+        assert fw.margin_m >= lim.hip[key].margin_m - 1e-12, key
+
+
+def test_the_stiff_body_factor_is_one_for_a_point_mass_pushed_at_its_height():
+    """``stiff_body_factor``: a point mass (no inertia about its CoM) pushed at the CoM's height is
+    the LIPM; pushed above the centre of percussion (z_c + I_c / (m z_c)) it takes less, below it
+    more, and a body with inertia pushed at its CoM tips more slowly and takes more."""
+    for t in (0.0, 0.05, 0.2):
+        assert stiff_body_factor(mass=3.6, com_height=0.35, inertia=0.0, push_height=0.35, duration_s=t) == \
+            pytest.approx(1.0, rel=1e-12)
+        percussion = 0.35 + 0.07 / (3.6 * 0.35)
+        at = stiff_body_factor(mass=3.6, com_height=0.35, inertia=0.07, push_height=percussion, duration_s=t)
+        assert stiff_body_factor(mass=3.6, com_height=0.35, inertia=0.07, push_height=0.45, duration_s=t) < 1.0
+        assert stiff_body_factor(mass=3.6, com_height=0.35, inertia=0.07, push_height=0.35, duration_s=t) > 1.0
+        if t == 0.0:  # impulsive: exactly the point mass's at the centre of percussion
+            assert at == pytest.approx(math.sqrt(1 + 0.07 / (3.6 * 0.35 ** 2)) * 0.35 / percussion, rel=1e-12)
+
+
+def test_where_the_push_lands_the_stiff_body_predicts_what_the_ankles_stand(surena):
+    """research/push_height.py: with the ankles alone, `surena_mini` pushed at its torso (1.20 z_c)
+    stands 1.58 N*s forward and at its pelvis (0.86 z_c) 2.29; the LIPM says 1.84 for both, the
+    stiff body 1.63 and 2.28. Each measurement lies nearer the stiff body's figure (by 0.05 and
+    0.01 against 0.26 and 0.45): the push's height moves what standing can take, as it says."""
+    from app.lab.envelope import EnvelopeJob, largest_recovered
+
+    for config in (surena, dataclasses.replace(surena, push_body="pelvis", push_site=None, push_point=None)):
+        lim = capture_limits(config, duration_s=0.1)
+        forward = lim.directions[0]
+        stiff = forward.ankle_Ns * forward.stiff_body_Ns / forward.ankle_hip_arm_Ns
+        got = largest_recovered(EnvelopeJob(config, "ankle", 0.0, 0.1, 0.05, None, 3.0))
+        assert abs(got - stiff) < 0.6 * abs(got - forward.ankle_Ns), (config.push_body, got, stiff, forward.ankle_Ns)
