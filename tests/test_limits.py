@@ -121,7 +121,9 @@ def test_envelope_bisection_and_plot(surena, tmp_path):
     for r in env["rows"]:
         assert r["no_step_limit_Ns"] == pytest.approx(by["ankle+hip+arm"]["limit_Ns"], rel=1e-3)
         assert r["one_step_limit_Ns"] > r["no_step_limit_Ns"]
-    assert "one-step limit" in format_envelope(env)
+        # surena_mini is pushed at 1.20 times its CoM's height: a stiff body takes less there.
+        assert 0.7 * r["no_step_limit_Ns"] < r["stiff_body_limit_Ns"] < r["no_step_limit_Ns"]
+    assert "one-step limit" in format_envelope(env) and "a stiff body" in format_envelope(env)
     plot_envelope(env, tmp_path / "env.png")
     assert (tmp_path / "env.png").stat().st_size > 5000
 
@@ -271,3 +273,21 @@ def test_where_the_push_lands_the_stiff_body_predicts_what_the_ankles_stand(sure
         stiff = forward.ankle_Ns * forward.stiff_body_Ns / forward.ankle_hip_arm_Ns
         got = largest_recovered(EnvelopeJob(config, "ankle", 0.0, 0.1, 0.05, None, 3.0))
         assert abs(got - stiff) < 0.6 * abs(got - forward.ankle_Ns), (config.push_body, got, stiff, forward.ankle_Ns)
+
+
+def test_an_envelope_with_realism_pushes_the_robot_push_test_realism_pushes(surena):
+    """--realism-seed S: every push of the envelope is the push test's with ``--realism --seed S``
+    (its outcome push by push, here on a scan), and the report says so."""
+    from app.lab.envelope import compute_envelope, format_envelope
+    from app.lab.pushtest import PushTestSpec, run_push_test
+    from backends.base import PushRequest
+    from backends.mujoco_backend import Realism
+
+    grid = (0.75, 1.0, 1.5)
+    env = compute_envelope(surena, directions=(0.0,), strategy_sets=("ankle+hip+arm",), tolerance_Ns=0.2,
+                           seconds=3.0, scan=grid, realism_seed=1)
+    assert env["realism_seed"] == 1 and "with realism (seed 1)" in format_envelope(env)
+    for impulse, got in zip(grid, env["rows"][0]["scan"]["outcomes"], strict=True):
+        r = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1), seconds=3.0,
+                                               realism=Realism.typical(1)))
+        assert got == ("recovered" if r.recovered else "fell" if r.fell_at_s is not None else "stood"), impulse

@@ -126,7 +126,7 @@ def envelope(args: argparse.Namespace) -> int:
     with Progress("envelope", enabled=not args.json) as progress:
         env = compute_envelope(config, directions=directions, duration_s=args.duration, tolerance_Ns=args.tolerance,
                                workers=args.workers, strategy_sets=sets, gains=load_gains_file(config, args.gains),
-                               progress=progress, scan=scan, plant=plant)
+                               progress=progress, scan=scan, plant=plant, realism_seed=args.realism_seed)
     if args.plot:
         from app.lab.plots import plot_envelope  # matplotlib is the [plot] extra
 

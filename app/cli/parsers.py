@@ -95,6 +95,8 @@ def _envelope(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plant", metavar="FILE|random:SEED",
                    help="simulate the robot as identified (pushlab identify -o FILE): its servos' stiffness, "
                         "damping, friction and torque limits and its torso mass")
+    p.add_argument("--realism-seed", type=int, default=None, metavar="S",
+                   help="push a robot with a real one's imperfections (push-test --realism --seed S)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler="app.cli.lab:envelope")
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 from app.lab.pushtest import PushTestSpec, run_push_test
 from backends.base import PushRequest
+from backends.mujoco_backend import Realism
 from backends.plant import Plant
 from controller.config import RobotConfig
 from controller.errors import ConfigError, RequestError
@@ -52,22 +53,28 @@ class EnvelopeJob:
     gains: dict | None
     seconds: float
     plant: Plant | None = None
+    realism_seed: int | None = None
 
 
 def outcome(config: RobotConfig, strategy_set: str, direction_deg: float, impulse: float,
-            duration_s: float, gains: Gains | None, seconds: float = 3.0, plant: Plant | None = None) -> str:
-    """"recovered", "stood" (did not fall, did not settle) or "fell"."""
+            duration_s: float, gains: Gains | None, seconds: float = 3.0, plant: Plant | None = None,
+            realism_seed: int | None = None) -> str:
+    """"recovered", "stood" (did not fall, did not settle) or "fell". With ``realism_seed``, the
+    robot has a real one's imperfections (:meth:`Realism.typical`, that seed's draw)."""
     on, strategies = STRATEGY_SETS[strategy_set]
+    realism = Realism() if realism_seed is None else Realism.typical(realism_seed)
     spec = PushTestSpec(push=PushRequest(impulse=impulse, duration=duration_s, direction_deg=direction_deg),
                         controller=on, strategies=strategies, gains=gains, seconds=seconds,
-                        priority=strategy_set == "priority", plant=plant)
+                        priority=strategy_set == "priority", plant=plant, realism=realism)
     r = run_push_test(config, spec)
     return "recovered" if r.recovered else ("fell" if r.fell_at_s is not None else "stood")
 
 
 def recovers(config: RobotConfig, strategy_set: str, direction_deg: float, impulse: float,
-             duration_s: float, gains: Gains | None, seconds: float = 3.0, plant: Plant | None = None) -> bool:
-    return outcome(config, strategy_set, direction_deg, impulse, duration_s, gains, seconds, plant) == "recovered"
+             duration_s: float, gains: Gains | None, seconds: float = 3.0, plant: Plant | None = None,
+             realism_seed: int | None = None) -> bool:
+    return outcome(config, strategy_set, direction_deg, impulse, duration_s, gains, seconds, plant,
+                   realism_seed) == "recovered"
 
 
 def largest_recovered(job: EnvelopeJob) -> float:
@@ -76,7 +83,7 @@ def largest_recovered(job: EnvelopeJob) -> float:
 
     def ok(j: float) -> bool:
         return recovers(job.config, job.strategy_set, job.direction_deg, j, job.duration_s, gains, job.seconds,
-                        job.plant)
+                        job.plant, job.realism_seed)
 
     lo, hi = 0.0, 0.5
     while ok(hi):
@@ -106,7 +113,7 @@ def _scan_one(scan: ScanJob) -> str:
     job = scan.job
     gains = Gains.from_dict(job.config, job.gains) if job.gains else None
     return outcome(job.config, job.strategy_set, job.direction_deg, scan.impulse, job.duration_s, gains, job.seconds,
-                   job.plant)
+                   job.plant, job.realism_seed)
 
 
 def scan_grid(lo: float, hi: float, step: float) -> tuple[float, ...]:
@@ -139,12 +146,15 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
                      duration_s: float = 0.1, tolerance_Ns: float = 0.02, workers: int = 1,
                      strategy_sets: tuple[str, ...] = tuple(STRATEGY_SETS), gains: Gains | None = None,
                      seconds: float = 3.0, progress: Callable[[int, int], None] | None = None,
-                     scan: tuple[float, ...] = (), plant: Plant | None = None) -> dict:
+                     scan: tuple[float, ...] = (), plant: Plant | None = None,
+                     realism_seed: int | None = None) -> dict:
     """The envelope as a dict: per strategy set and direction, the largest recovered impulse,
     beside the capture limits and the ratio measured / limit; with ``scan`` (impulses [N*s],
     :func:`scan_grid`), each row also holds every one's outcome and the recovered ranges; with
-    ``plant``, every push runs on the identified robot (the limits stay the model's)."""
-    jobs = [EnvelopeJob(config, s, d, duration_s, tolerance_Ns, gains.to_dict() if gains else None, seconds, plant)
+    ``plant``, every push runs on the identified robot (the limits stay the model's); with
+    ``realism_seed``, on a robot with a real one's imperfections (that seed's draw)."""
+    jobs = [EnvelopeJob(config, s, d, duration_s, tolerance_Ns, gains.to_dict() if gains else None, seconds, plant,
+                        realism_seed)
             for s in strategy_sets for d in directions]
     scans = [ScanJob(job, j) for job in jobs for j in scan]
     total = len(jobs) + len(scans)
@@ -174,11 +184,12 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
     for s in strategy_sets:
         for d in directions:
             lim = getattr(by_dir[d], limit_of[s])
-            one_step = by_dir[d].one_step_Ns
+            one_step, stiff = by_dir[d].one_step_Ns, by_dir[d].stiff_body_Ns
             row = {"strategies": s, "direction_deg": d, "recovered_Ns": results[(s, d)],
                    "limit_Ns": None if lim is None else round(lim, 4),
                    "ratio": round(results[(s, d)] / lim, 3) if lim else None,
                    "no_step_limit_Ns": round(by_dir[d].ankle_hip_arm_Ns, 4),
+                   "stiff_body_limit_Ns": None if stiff is None else round(stiff, 4),
                    "one_step_limit_Ns": None if one_step is None else round(one_step, 4)}
             if scan:
                 outcomes = scanned[(s, d)]
@@ -187,7 +198,7 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
                                "recovered": sum(o == "recovered" for o in outcomes)}
             rows.append(row)
     return {"robot": config.name, "duration_s": duration_s, "tolerance_Ns": tolerance_Ns,
-            "plant": plant.source if plant is not None else None,
+            "plant": plant.source if plant is not None else None, "realism_seed": realism_seed,
             "gains": (gains or Gains.defaults(config)).to_dict(), "rows": rows, "limits": limits.to_dict()}
 
 
@@ -197,6 +208,8 @@ def format_envelope(env: dict) -> str:
     cell = {(r["strategies"], r["direction_deg"]): r for r in env["rows"]}
     head = f"{'strategies':<15}" + "".join(f"{f'{d:g} deg':>22}" for d in dirs)
     plant = f" on the plant {env['plant']}" if env.get("plant") else ""
+    if env.get("realism_seed") is not None:
+        plant += f" with realism (seed {env['realism_seed']})"
     lines = [f"robot {env['robot']}{plant}: largest recovered impulse [N*s] of {env['duration_s']:g} s pushes "
              f"(limit, ratio)", head, "-" * len(head)]
     for s in sets:
@@ -208,6 +221,8 @@ def format_envelope(env: dict) -> str:
         lines.append(row)
     first = {d: cell[(sets[0], d)] for d in dirs}
     lines.append(f"{'no-step limit':<15}" + "".join(f"{first[d]['no_step_limit_Ns']:>8.2f}".rjust(22) for d in dirs))
+    if all(first[d].get("stiff_body_limit_Ns") is not None for d in dirs):
+        lines.append(f"{'a stiff body':<15}" + "".join(f"{first[d]['stiff_body_limit_Ns']:>8.2f}".rjust(22) for d in dirs))
     lines.append(f"{'one-step limit':<15}" + "".join(
         ("-" if first[d]["one_step_limit_Ns"] is None else f"{first[d]['one_step_limit_Ns']:.2f}").rjust(8).rjust(22)
         for d in dirs))
