@@ -75,6 +75,11 @@ def test_the_g1_drafted_from_its_model_alone_passes_the_check_unedited(tmp_path)
     assert report.passed, report.lines()
     stood = [m for level, m in report.findings if m.startswith("stands")]
     assert len(stood) == 2
+    # Pushed at its torso, 1.47 times its CoM's height: the check says how much of the LIPM's
+    # limits a stiff body takes there (docs/results/push-height.md: 0.73-0.74).
+    [pushed] = [m for level, m in report.findings if m.startswith("pushed")]
+    shares = [float(x.split()[-1]) for x in pushed.split(": ")[-1].split(" (")[0].split(", ")]
+    assert len(shares) == 4 and all(0.6 < x < 0.85 for x in shares), pushed
 
 
 def test_the_g1_steps_as_its_model_allows_without_a_stepping_table(tmp_path):
