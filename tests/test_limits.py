@@ -277,7 +277,8 @@ def test_where_the_push_lands_the_stiff_body_predicts_what_the_ankles_stand(sure
 
 def test_an_envelope_with_realism_pushes_the_robot_push_test_realism_pushes(surena):
     """--realism-seed S: every push of the envelope is the push test's with ``--realism --seed S``
-    (its outcome push by push, here on a scan), and the report says so."""
+    (its outcome push by push, here on a scan), and the report says so, and whether the robot
+    rocks unpushed with that realism."""
     from app.lab.envelope import compute_envelope, format_envelope
     from app.lab.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
@@ -287,6 +288,9 @@ def test_an_envelope_with_realism_pushes_the_robot_push_test_realism_pushes(sure
     env = compute_envelope(surena, directions=(0.0,), strategy_sets=("ankle+hip+arm",), tolerance_Ns=0.2,
                            seconds=3.0, scan=grid, realism_seed=1)
     assert env["realism_seed"] == 1 and "with realism (seed 1)" in format_envelope(env)
+    # With a servo's tick of latency the default gains rock unpushed (12 mm of CP std; the
+    # delay-margin check's limit cycle), and the report says what that does to a bisection.
+    assert env["unpushed_cp_std_m"] > 0.006 and "the CP rocks" in format_envelope(env)
     for impulse, got in zip(grid, env["rows"][0]["scan"]["outcomes"], strict=True):
         r = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1), seconds=3.0,
                                                realism=Realism.typical(1)))

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
-from app.lab.pushtest import PushTestSpec, run_push_test
+from app.lab.pushtest import TRACE, PushTestSpec, run_push_test, run_push_test_traced
 from backends.base import PushRequest
 from backends.mujoco_backend import Realism
 from backends.plant import Plant
@@ -75,6 +75,22 @@ def recovers(config: RobotConfig, strategy_set: str, direction_deg: float, impul
              realism_seed: int | None = None) -> bool:
     return outcome(config, strategy_set, direction_deg, impulse, duration_s, gains, seconds, plant,
                    realism_seed) == "recovered"
+
+
+ROCKING_M = 0.003
+"""An unpushed robot whose CP's standard deviation is over this rocks (app.lab.delay_margin's
+``STILL_M``): its pushes may stand without settling."""
+
+
+def unpushed_rocking(config: RobotConfig, gains: Gains | None, seconds: float, realism_seed: int) -> float:
+    """The true CP's standard deviation [m] over the second half of an unpushed push test with
+    this realism (the larger axis): with a servo's latency some gains rock, and then an
+    envelope's pushes may stand but not settle."""
+    spec = PushTestSpec(push=PushRequest(impulse=0.0, duration=0.1), gains=gains, seconds=seconds,
+                        realism=Realism.typical(realism_seed))
+    _result, _cols, rows = run_push_test_traced(config, spec)
+    cp = rows[len(rows) // 2:, TRACE["cp_true"]]
+    return float(max(cp[:, 0].std(), cp[:, 1].std()))
 
 
 def largest_recovered(job: EnvelopeJob) -> float:
@@ -170,6 +186,7 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
             scanned[(sj.job.strategy_set, sj.job.direction_deg)].append(o)
             if progress:
                 progress(i, total)
+    rocking = None if realism_seed is None else unpushed_rocking(config, gains, seconds, realism_seed)
     rm = RobotModel(config)
     try:
         step = step_capability(config, rm)
@@ -199,6 +216,7 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
             rows.append(row)
     return {"robot": config.name, "duration_s": duration_s, "tolerance_Ns": tolerance_Ns,
             "plant": plant.source if plant is not None else None, "realism_seed": realism_seed,
+            "unpushed_cp_std_m": None if rocking is None else round(rocking, 5),
             "gains": (gains or Gains.defaults(config)).to_dict(), "rows": rows, "limits": limits.to_dict()}
 
 
@@ -226,6 +244,11 @@ def format_envelope(env: dict) -> str:
     lines.append(f"{'one-step limit':<15}" + "".join(
         ("-" if first[d]["one_step_limit_Ns"] is None else f"{first[d]['one_step_limit_Ns']:.2f}").rjust(8).rjust(22)
         for d in dirs))
+    rocking = env.get("unpushed_cp_std_m")
+    if rocking is not None and rocking > ROCKING_M:
+        lines.append(f"unpushed, with this realism, the CP rocks ({1000 * rocking:.1f} mm std): a push may stand and "
+                     "not settle, and a bisection then stops short (--scan shows it; gains tuned with the "
+                     "latency hold still: pushlab tune, realism on)")
     scanned = [r for r in env["rows"] if "scan" in r]
     if scanned:
         grid = scanned[0]["scan"]["impulses_Ns"]
