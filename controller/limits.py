@@ -251,8 +251,9 @@ def stiff_body_factor(*, mass: float, com_height: float, inertia: float, push_he
     piece turns about it with ``I_p = I_c + m z_c^2`` (``inertia`` = I_c, the whole robot's about
     its CoM in the push's plane), pushed at height ``h``: ``I_p theta'' = m g z_c theta + F h``,
     so with ``w = sqrt(m g z_c / I_p)`` it takes ``J(T) = (m g e / h) T / (1 - e^(-w T))`` where
-    the LIPM takes ``(m g e / z_c) T / (1 - e^(-omega T))``. Their ratio: below 1 when the push
-    lands above the body's centre of percussion (``z_c + I_c / (m z_c)``), above when below it.
+    the LIPM takes ``(m g e / z_c) T / (1 - e^(-omega T))``. Their ratio, for an instantaneous
+    push ``k z_c / h`` with ``k = sqrt(I_p / (m z_c^2))``: below 1 when the push lands higher
+    than ``k z_c``, above when lower (the body's inertia makes it tip more slowly).
     """
     omega = math.sqrt(GRAVITY / com_height)
     w = math.sqrt(mass * GRAVITY * com_height / (inertia + mass * com_height * com_height))

@@ -245,19 +245,21 @@ def test_the_hip_swings_no_further_than_the_fall_criterion_allows(any_robot):
         assert fw.margin_m >= lim.hip[key].margin_m - 1e-12, key
 
 
-def test_the_stiff_body_factor_is_one_for_a_point_mass_pushed_at_its_height():
+def test_the_stiff_body_factor_is_the_lipm_for_a_point_mass_and_k_zc_over_h_for_an_instant_push():
     """``stiff_body_factor``: a point mass (no inertia about its CoM) pushed at the CoM's height is
-    the LIPM; pushed above the centre of percussion (z_c + I_c / (m z_c)) it takes less, below it
-    more, and a body with inertia pushed at its CoM tips more slowly and takes more."""
+    the LIPM; a body with inertia pushed at its CoM tips more slowly and takes more, pushed well
+    above it less; an instantaneous push takes k z_c / h of the LIPM's, k = sqrt(I_p / (m z_c^2))."""
     for t in (0.0, 0.05, 0.2):
         assert stiff_body_factor(mass=3.6, com_height=0.35, inertia=0.0, push_height=0.35, duration_s=t) == \
             pytest.approx(1.0, rel=1e-12)
-        percussion = 0.35 + 0.07 / (3.6 * 0.35)
-        at = stiff_body_factor(mass=3.6, com_height=0.35, inertia=0.07, push_height=percussion, duration_s=t)
         assert stiff_body_factor(mass=3.6, com_height=0.35, inertia=0.07, push_height=0.45, duration_s=t) < 1.0
         assert stiff_body_factor(mass=3.6, com_height=0.35, inertia=0.07, push_height=0.35, duration_s=t) > 1.0
-        if t == 0.0:  # impulsive: exactly the point mass's at the centre of percussion
-            assert at == pytest.approx(math.sqrt(1 + 0.07 / (3.6 * 0.35 ** 2)) * 0.35 / percussion, rel=1e-12)
+        if t == 0.0:
+            k = math.sqrt(1 + 0.07 / (3.6 * 0.35 ** 2))
+            assert stiff_body_factor(mass=3.6, com_height=0.35, inertia=0.07, push_height=0.42, duration_s=t) == \
+                pytest.approx(k * 0.35 / 0.42, rel=1e-12)
+            assert stiff_body_factor(mass=3.6, com_height=0.35, inertia=0.07, push_height=k * 0.35, duration_s=t) == \
+                pytest.approx(1.0, rel=1e-12)
 
 
 def test_where_the_push_lands_the_stiff_body_predicts_what_the_ankles_stand(surena):
