@@ -299,19 +299,20 @@ def test_the_op3_gets_no_foot_clear_in_the_time_a_step_has(op3, surena):
 
 def test_one_step_saves_the_op3_too(op3):
     """The OP3's own forward profile, a planned swing: no step at 1.2 N*s forward (its
-    controller stands it alone); one step recovers 1.8 N*s and 2.0 N*s, from which its
+    controller stands it alone); one step recovers 1.8 N*s and 1.9 N*s, from which its
     controller falls, and 1.9 N*s with a typical robot's imperfections (seed 2; on seed 1 the
     outcome flips 4 % below it).
 
     More than 5 % from where each outcome flips (python -m research.margins; ``pushlab envelope
-    --duration 0.1 --directions 0 --scan 1.1:2.3:0.02``): the controller falls from 1.66 N*s;
-    the step recovers 1.64-2.12 N*s (and 1.1-1.46, 1.5-1.6: 1.48 and 1.62 stand unsettled)."""
+    --duration 0.1 --directions 0 --scan 0.8:2.3:0.02``, with the limits of 2026-12-24 whose hip
+    swing stops at the fall tilt): the controller falls from 1.64 N*s; the step recovers
+    0.8-1.46 and 1.5-2.06 N*s."""
 
     assert not op3.stepping.keyframes and op3.stepping.toward(back=True).keyframes
     small = push(op3, 1.2, 0.0, STEP)
     assert small.recovered and small.steps == 0, small
     assert capture_limits(op3, duration_s=0.1).directions[0].ankle_hip_arm_Ns < 2.1
-    for impulse in (1.8, 2.0):
+    for impulse in (1.8, 1.9):
         stepped = push(op3, impulse, 0.0, STEP)
         assert stepped.recovered and stepped.steps == 1, (impulse, stepped)
         alone = push(op3, impulse, 0.0, PAPER)
@@ -323,13 +324,13 @@ def test_one_step_saves_the_op3_too(op3):
 def test_a_keyframed_step_back_saves_the_op3_where_its_controller_falls(op3):
     """The OP3's [stepping.backward], a searched keyframed motion: 0.1 s pushes back of 1.8 and
     2.0 N*s are recovered with one step, the feet 10+ cm apart from where they stood, where ankle,
-    hip and arms fall; so is 1.9 N*s with a typical robot's imperfections; a 1.0 N*s push, which
+    hip and arms fall; so is 1.9 N*s with a typical robot's imperfections; a 0.9 N*s push, which
     the controller stands, takes no step.
 
-    More than 5 % from where each outcome flips (python -m research.margins): the controller
-    falls from 1.23 N*s back; the step recovers every push of 1.61-2.16 N*s. Past the 2.09
-    ankle+hip+arms limit that leaves 3 %, too little for a test: the envelope's 2.16 is a
-    figure of docs/results/stepping.md."""
+    More than 5 % from where each outcome flips (python -m research.margins; ``--scan
+    0.8:2.3:0.02``): the controller falls from 1.24 N*s back; the step recovers every push of
+    1.62-2.14 N*s, and of 0.8-1.0 (above it, to 1.6, only some: the step starts for some pushes
+    the controller stands)."""
 
     assert op3.stepping.toward(back=True).keyframes
     for impulse in (1.8, 2.0):
@@ -339,7 +340,7 @@ def test_a_keyframed_step_back_saves_the_op3_where_its_controller_falls(op3):
         assert not alone.recovered and alone.fell_at_s is not None, (impulse, alone)
     rough = push(op3, 1.9, 180.0, STEP, realism=Realism.typical(seed=1))
     assert rough.recovered and rough.steps == 1, rough
-    small = push(op3, 1.0, 180.0, STEP)
+    small = push(op3, 0.9, 180.0, STEP)
     assert small.recovered and small.steps == 0, small
 
 
