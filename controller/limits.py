@@ -98,16 +98,16 @@ class DirectionLimits:
     ankle_Ns: float
     ankle_hip_Ns: float
     ankle_hip_arm_Ns: float
+    stiff_body_Ns: float
+    """``ankle_hip_arm_Ns`` for a body that tips over its foot's edge as one piece, pushed where
+    the configuration pushes it (:func:`stiff_body_factor`): what the LIPM's point mass at the
+    CoM height does not see, a push above the CoM, and the body's own inertia."""
     one_step_Ns: float | None
     """With one step (ankle, hip and arms before it), where a step was given or computed
     (:func:`one_step_capture`); never below ``ankle_hip_arm_Ns``: a robot need not step."""
     one_step_length_m: float | None = None
     """The step that gives it: how much further along the push the swing foot comes down."""
     one_step_time_s: float | None = None
-    stiff_body_Ns: float | None = None
-    """``ankle_hip_arm_Ns`` for a body that tips over its foot's edge as one piece, pushed where
-    the configuration pushes it (:func:`stiff_body_factor`): what the LIPM's point mass at the
-    CoM height does not see, a push above the CoM, and the body's own inertia."""
 
 
 @dataclass(frozen=True)
@@ -123,7 +123,7 @@ class CaptureLimits:
     as a dict, or the step given (``length_m``, ``swing_time_s``), or None."""
     duration_s: float
     directions: tuple[DirectionLimits, ...]
-    push_height_m: float | None = None
+    push_height_m: float
     """Height of the configured push point above the soles in the standing pose [m]."""
 
     def to_dict(self) -> dict:
@@ -262,17 +262,6 @@ def stiff_body_factor(*, mass: float, com_height: float, inertia: float, push_he
     return (com_height / push_height) * (1.0 - math.exp(-omega * duration_s)) / (1.0 - math.exp(-w * duration_s))
 
 
-def _centroidal_inertia(rm: RobotModel, d: mujoco.MjData, com: np.ndarray) -> np.ndarray:
-    """The whole robot's inertia about its CoM [kg*m^2], (3, 3), at the pose in ``d``."""
-    m = rm.model
-    inertia = np.zeros((3, 3))
-    for b in rm.robot_bodies:
-        r = d.ximat[b].reshape(3, 3)
-        arm = d.xipos[b] - com
-        inertia += r @ np.diag(m.body_inertia[b]) @ r.T + m.body_mass[b] * (arm @ arm * np.eye(3) - np.outer(arm, arm))
-    return inertia
-
-
 def _push_height(rm: RobotModel, d: mujoco.MjData, config: RobotConfig) -> float:
     """Height [m] of the configured push point above the lowest sole corner, at the pose in ``d``."""
     m, b = rm.model, rm.push_body
@@ -324,11 +313,13 @@ def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *
                 table[f"{plane}.{name}"] = FlywheelLimit(**{**asdict(fw), "margin_m": float(min(margin, ceiling)),
                                                             "ceiling_m": float(ceiling)})
 
-    inertia = _centroidal_inertia(rm, d, d.subtree_com[rm.root_body].copy())
     push_h = _push_height(rm, d, config)
-    stiff = {plane: stiff_body_factor(mass=mass, com_height=z_c, inertia=float(inertia[i, i]), push_height=push_h,
-                                      duration_s=duration_s)
-             for plane, i in (("sagittal", 1), ("lateral", 0))}  # pitch turns about y, roll about x
+    com = d.subtree_com[rm.root_body].copy()
+    bodies = [int(b) for b in rm.robot_bodies]
+    # The whole robot turning about its CoM: pitch about y, roll about x.
+    stiff = {plane: stiff_body_factor(mass=mass, com_height=z_c, push_height=push_h, duration_s=duration_s,
+                                      inertia=turn_inertias(m, d, bodies, com, np.asarray(axis, dtype=float), com)[0])
+             for plane, axis in (("sagittal", (0.0, 1.0, 0.0)), ("lateral", (1.0, 0.0, 0.0)))}
 
     feet = _feet_corners(rm)
     if len(feet) != 2:  # a step is from one foot onto the other
@@ -363,9 +354,9 @@ def capture_limits(config: RobotConfig, robot_model: RobotModel | None = None, *
         given = {"length_m": step_length_m, "swing_time_s": step_time_s} if step_length_m is not None else None
         out.append(DirectionLimits(direction_deg=deg, edge_distance_m=edge, ankle_Ns=mo * edge,
                                    ankle_hip_Ns=mo * (edge + d_hip), ankle_hip_arm_Ns=mo * no_step,
+                                   stiff_body_Ns=mo * no_step * stiff[plane],
                                    one_step_Ns=mo * best[0] if moves else None,
-                                   one_step_length_m=best[1], one_step_time_s=best[2],
-                                   stiff_body_Ns=mo * no_step * stiff[plane]))
+                                   one_step_length_m=best[1], one_step_time_s=best[2]))
     return CaptureLimits(robot=config.name, mass_kg=mass, com_height_m=z_c, omega=omega, hip=hip, arm=arm,
                          step=step.to_dict() if step is not None else given, duration_s=duration_s,
                          directions=tuple(out), push_height_m=push_h)

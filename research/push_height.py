@@ -46,10 +46,10 @@ def models(config: RobotConfig, duration: float) -> tuple[float, float, dict[tup
     lim = capture_limits(config, RobotModel(config), duration_s=duration)
     out = {}
     for dl in lim.directions:
-        factor = (dl.stiff_body_Ns or 0.0) / dl.ankle_hip_arm_Ns
+        factor = dl.stiff_body_Ns / dl.ankle_hip_arm_Ns
         for name, lipm in (("ankle", dl.ankle_Ns), ("paper", dl.ankle_hip_arm_Ns)):
             out[(name, dl.direction_deg)] = {"lipm": lipm, "stiff": lipm * factor}
-    return float(lim.push_height_m or 0.0), lim.com_height_m, out
+    return lim.push_height_m, lim.com_height_m, out
 
 
 def _measure(job: EnvelopeJob) -> float:

@@ -296,4 +296,4 @@ def test_an_envelope_with_realism_pushes_the_robot_push_test_realism_pushes(sure
     for impulse, got in zip(grid, env["rows"][0]["scan"]["outcomes"], strict=True):
         r = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1), seconds=3.0,
                                                realism=Realism.typical(1)))
-        assert got == ("recovered" if r.recovered else "fell" if r.fell_at_s is not None else "stood"), impulse
+        assert got == r.outcome, impulse

@@ -89,9 +89,8 @@ def limits(args: argparse.Namespace) -> int:
         print(f"  no one-step limit: {why_not}")
     what = "instantaneous pushes" if not args.duration else f"{args.duration:g} s pushes"
     print(f"  largest impulses [N*s] for {what}:")
-    if lim.push_height_m is not None:
-        print(f"  (stiff: ankle, hip and arms for a body that tips as one piece, pushed {lim.push_height_m:.3f} m up,"
-              f" {lim.push_height_m / lim.com_height_m:.2f} z_c; docs/control.md)")
+    print(f"  (stiff: ankle, hip and arms for a body that tips as one piece, pushed {lim.push_height_m:.3f} m up,"
+          f" {lim.push_height_m / lim.com_height_m:.2f} z_c; docs/control.md)")
     print(f"  {'direction':>9} {'edge [m]':>9} {'ankle':>8} {'+hip':>8} {'+arms':>8} {'stiff':>8} {'1 step':>8}  the step")
     for d in lim.directions:
         one, how = "-", ""
@@ -99,9 +98,8 @@ def limits(args: argparse.Namespace) -> int:
             one = f"{d.one_step_Ns:.3f}"
             how = ("no step captures more" if d.one_step_length_m is None or d.one_step_time_s is None
                    else f"{100 * d.one_step_length_m:.1f} cm in {d.one_step_time_s:.3f} s")
-        stiff = "-" if d.stiff_body_Ns is None else f"{d.stiff_body_Ns:.3f}"
         print(f"  {d.direction_deg:>9g} {d.edge_distance_m:>9.3f} {d.ankle_Ns:>8.3f} {d.ankle_hip_Ns:>8.3f} "
-              f"{d.ankle_hip_arm_Ns:>8.3f} {stiff:>8} {one:>8}  {how}")
+              f"{d.ankle_hip_arm_Ns:>8.3f} {d.stiff_body_Ns:>8.3f} {one:>8}  {how}")
     return 0
 
 

@@ -22,6 +22,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
+from app.lab.delay_margin import STILL_M
 from app.lab.pushtest import TRACE, PushTestSpec, run_push_test, run_push_test_traced
 from backends.base import PushRequest
 from backends.mujoco_backend import Realism
@@ -60,14 +61,18 @@ def outcome(config: RobotConfig, strategy_set: str, direction_deg: float, impuls
             duration_s: float, gains: Gains | None, seconds: float = 3.0, plant: Plant | None = None,
             realism_seed: int | None = None) -> str:
     """"recovered", "stood" (did not fall, did not settle) or "fell". With ``realism_seed``, the
-    robot has a real one's imperfections (:meth:`Realism.typical`, that seed's draw)."""
+    robot has a real one's imperfections (:func:`realism_of`)."""
     on, strategies = STRATEGY_SETS[strategy_set]
-    realism = Realism() if realism_seed is None else Realism.typical(realism_seed)
     spec = PushTestSpec(push=PushRequest(impulse=impulse, duration=duration_s, direction_deg=direction_deg),
                         controller=on, strategies=strategies, gains=gains, seconds=seconds,
-                        priority=strategy_set == "priority", plant=plant, realism=realism)
-    r = run_push_test(config, spec)
-    return "recovered" if r.recovered else ("fell" if r.fell_at_s is not None else "stood")
+                        priority=strategy_set == "priority", plant=plant, realism=realism_of(realism_seed))
+    return run_push_test(config, spec).outcome
+
+
+def realism_of(seed: int | None) -> Realism:
+    """The perfect simulation (None), or a typical real robot's imperfections drawn with ``seed``
+    (what ``push-test --realism --seed S`` runs)."""
+    return Realism() if seed is None else Realism.typical(seed)
 
 
 def recovers(config: RobotConfig, strategy_set: str, direction_deg: float, impulse: float,
@@ -75,11 +80,6 @@ def recovers(config: RobotConfig, strategy_set: str, direction_deg: float, impul
              realism_seed: int | None = None) -> bool:
     return outcome(config, strategy_set, direction_deg, impulse, duration_s, gains, seconds, plant,
                    realism_seed) == "recovered"
-
-
-ROCKING_M = 0.003
-"""An unpushed robot whose CP's standard deviation is over this rocks (app.lab.delay_margin's
-``STILL_M``): its pushes may stand without settling."""
 
 
 def unpushed_rocking(config: RobotConfig, gains: Gains | None, seconds: float, realism_seed: int) -> float:
@@ -206,7 +206,7 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
                    "limit_Ns": None if lim is None else round(lim, 4),
                    "ratio": round(results[(s, d)] / lim, 3) if lim else None,
                    "no_step_limit_Ns": round(by_dir[d].ankle_hip_arm_Ns, 4),
-                   "stiff_body_limit_Ns": None if stiff is None else round(stiff, 4),
+                   "stiff_body_limit_Ns": round(stiff, 4),
                    "one_step_limit_Ns": None if one_step is None else round(one_step, 4)}
             if scan:
                 outcomes = scanned[(s, d)]
@@ -239,13 +239,12 @@ def format_envelope(env: dict) -> str:
         lines.append(row)
     first = {d: cell[(sets[0], d)] for d in dirs}
     lines.append(f"{'no-step limit':<15}" + "".join(f"{first[d]['no_step_limit_Ns']:>8.2f}".rjust(22) for d in dirs))
-    if all(first[d].get("stiff_body_limit_Ns") is not None for d in dirs):
-        lines.append(f"{'a stiff body':<15}" + "".join(f"{first[d]['stiff_body_limit_Ns']:>8.2f}".rjust(22) for d in dirs))
+    lines.append(f"{'a stiff body':<15}" + "".join(f"{first[d]['stiff_body_limit_Ns']:>8.2f}".rjust(22) for d in dirs))
     lines.append(f"{'one-step limit':<15}" + "".join(
         ("-" if first[d]["one_step_limit_Ns"] is None else f"{first[d]['one_step_limit_Ns']:.2f}").rjust(8).rjust(22)
         for d in dirs))
     rocking = env.get("unpushed_cp_std_m")
-    if rocking is not None and rocking > ROCKING_M:
+    if rocking is not None and rocking > STILL_M:  # the delay-margin check's limit cycle
         lines.append(f"unpushed, with this realism, the CP rocks ({1000 * rocking:.1f} mm std): a push may stand and "
                      "not settle, and a bisection then stops short (--scan shows it; gains tuned with the "
                      "latency hold still: pushlab tune, realism on)")

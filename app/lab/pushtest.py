@@ -112,6 +112,11 @@ class PushTestResult:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    @property
+    def outcome(self) -> str:
+        """"recovered", "fell", or "stood" (neither: it did not fall and did not settle)."""
+        return "recovered" if self.recovered else ("fell" if self.fell_at_s is not None else "stood")
+
     def summary(self) -> str:
         """Two lines for a terminal: the verdict, and the CP error, tilt, settling and steps."""
         if self.recovered:

@@ -107,11 +107,9 @@ def check_robot(config: RobotConfig, *, stand_s: float = STAND_S) -> CheckReport
                      "0.1 s push limits [N*s] (ankle / +hip / +arms): " + ", ".join(
                          f"{d.direction_deg:g} deg {d.ankle_Ns:.2f} / {d.ankle_hip_Ns:.2f} / {d.ankle_hip_arm_Ns:.2f}"
                          for d in lim.directions))
-    if lim.push_height_m is not None:
-        shares = ", ".join(f"{d.direction_deg:g} deg {d.stiff_body_Ns / d.ankle_hip_arm_Ns:.2f}"
-                           for d in lim.directions if d.stiff_body_Ns is not None)
-        report.add("ok", f"pushed {lim.push_height_m:.3f} m up ({lim.push_height_m / lim.com_height_m:.2f} z_c): a stiff "
-                         f"body takes this share of those limits: {shares} (docs/results/push-height.md)")
+    shares = ", ".join(f"{d.direction_deg:g} deg {d.stiff_body_Ns / d.ankle_hip_arm_Ns:.2f}" for d in lim.directions)
+    report.add("ok", f"pushed {lim.push_height_m:.3f} m up ({lim.push_height_m / lim.com_height_m:.2f} z_c): a stiff "
+                     f"body takes this share of those limits: {shares} (docs/results/push-height.md)")
     for key, fw in {**lim.hip, **lim.arm}.items():
         report.add("ok", f"{key}: torque {fw.tau_max:.1f} N*m from {fw.tau_source}, speed {fw.omega_max:.2f} rad/s "
                          f"from {fw.omega_source}, swing {fw.theta_max:.2f} rad")

@@ -20,10 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.lab.envelope import scan_grid
+from app.lab.envelope import realism_of, scan_grid
 from app.lab.pushtest import PushTestSpec, run_push_test
 from backends.base import BallPush, PushRequest
-from backends.mujoco_backend import Realism
 from controller.config import RobotConfig
 from controller.limits import GRAVITY, capture_limits
 from controller.model import RobotModel
@@ -75,7 +74,7 @@ def ball_mass(impulse_Ns: float) -> float:
 def outcome(config: RobotConfig, shape: Shape, share: float, step: bool, realism_seed: int | None = None) -> str:
     """"recovered", "stood" (not fallen, not settled) or "fell"."""
     impulse = share * shape.limit_Ns
-    realism = Realism() if realism_seed is None else Realism.typical(realism_seed)
+    realism = realism_of(realism_seed)
     strategies = WITH_STEP if step else PAPER
     if shape.duration_s is None:
         spec = PushTestSpec(ball=BallPush(mass=ball_mass(impulse), length=BALL_LENGTH_M, angle_deg=BALL_ANGLE_DEG,
@@ -85,8 +84,7 @@ def outcome(config: RobotConfig, shape: Shape, share: float, step: bool, realism
         spec = PushTestSpec(push=PushRequest(impulse=impulse, duration=shape.duration_s,
                                              direction_deg=shape.direction_deg),
                             strategies=strategies, seconds=3.5, realism=realism)
-    r = run_push_test(config, spec)
-    return "recovered" if r.recovered else ("fell" if r.fell_at_s is not None else "stood")
+    return run_push_test(config, spec).outcome
 
 
 def _job(job: tuple) -> str:
