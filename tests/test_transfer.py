@@ -115,3 +115,39 @@ def test_transfer_runs_the_grid_on_the_wire_and_in_the_simulations(tmp_path):
     # the wire recovered 4 of 20, the simulation on its plant 13.
     print("agreement, identified and nominal:", report["simulations"]["identified"]["agreement"],
           report["simulations"]["nominal"]["agreement"])
+
+
+def test_a_strategy_set_the_envelope_does_not_run_is_refused_before_the_bus_is_opened():
+    """``--strategies`` sizes the grid by that set's envelope: an unknown name, or a set the
+    envelope has no row for, is refused naming the flag, and the port is never touched."""
+    for text, why in (("ankle,fly", "unknown strategy fly"), ("ankle,step", "sized by an envelope")):
+        out = _transfer("--port", "/dev/no_such_bus", "--arm", "--strategies", text, timeout=60)
+        assert out.returncode == 2, out.stderr
+        assert "--strategies" in out.stderr and why in out.stderr and "no_such_bus" not in out.stderr, out.stderr
+
+
+def test_the_step_runs_on_the_wire_as_in_the_simulation(tmp_path):
+    """The stepping strategy on the virtual robot, through dynamixel-sdk and the push rig: a push
+    well past what ankle, hip and arms stand there (1.7 N*s forward over 0.1 s with
+    ``gains-hardware.toml``, measured 2026-12-24) makes the robot step, a soft one does not,
+    on the wire and in the simulation alike, and the report counts the steps. Whether the
+    stepped push then stands is what the command measures, not what the test assumes
+    (docs/results/stepping.md, "On the wire")."""
+    grid = tmp_path / "grid.json"
+    grid.write_text(json.dumps({"grid": [{"direction_deg": 0.0, "impulse_Ns": 1.0, "duration_s": 0.1},
+                                         {"direction_deg": 0.0, "impulse_Ns": 2.3, "duration_s": 0.1}]}))
+    proc, device = start_virtual_robot()
+    try:
+        out = _transfer("--port", device, "--arm", "--grid", str(grid), "--strategies", "ankle,hip,arm,step",
+                        "--gains", str(REPO / "robots/surena_mini/gains-hardware.toml"), "--json", timeout=300)
+    finally:
+        stop_virtual_robot(proc)
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads(out.stdout)
+    assert report["strategies"] == "ankle+hip+arm+step"
+    soft, hard = report["wire"]
+    print("wire:", soft, hard)
+    assert soft["steps"] == 0 and soft["recovered"], soft
+    assert hard["steps"] >= 1, hard
+    sim_soft, sim_hard = report["simulations"]["nominal"]["outcomes"]
+    assert sim_soft["steps"] == 0 and sim_hard["steps"] >= 1, (sim_soft, sim_hard)

@@ -203,6 +203,9 @@ def _transfer(sub: argparse._SubParsersAction) -> None:
                         "sizing one: the same pushes for each gains file compared")
     p.add_argument("--realism", choices=("on", "off"), default="on",
                    help="the simulations' encoder, IMU and latency realism (seed per push; default on)")
+    p.add_argument("--strategies", default="ankle,hip,arm",
+                   help="comma list of ankle, hip, arm, step: the controller's on the wire and in the simulations "
+                        "(the grid is sized by their envelope)")
     p.add_argument("--workers", type=int, default=1, help="processes for the simulation's envelope")
     p.add_argument("-o", "--output", metavar="FILE", help="write the report here (JSON)")
     p.add_argument("--json", action="store_true")

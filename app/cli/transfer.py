@@ -11,13 +11,15 @@ from pathlib import Path
 import numpy as np
 
 from app.cli.args import load_gains_file, plant_from_args, robot_from_args
-from app.lab.transfer import GridPush, WirePushes, agreement, format_report, push_grid, simulate
+from app.lab.transfer import GridPush, WirePushes, agreement, format_report, push_grid, simulate, strategy_set
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config
 from backends.dynamixel.push_rig import PushRig
 from backends.mujoco_backend import Realism
 from backends.plant import Plant
-from controller.errors import SafetyError, UsageError
+from controller.balance import parse_strategies
+from controller.config import STEP
+from controller.errors import ConfigError, SafetyError, UsageError
 from controller.model import RobotModel
 
 
@@ -48,6 +50,13 @@ def transfer(args: argparse.Namespace) -> int:
     directions, fractions = _floats("--directions", args.directions), _floats("--fractions", args.fractions)
     if not directions or not fractions or min(fractions) <= 0:
         raise UsageError("--directions and --fractions need at least one value each; fractions > 0")
+    try:
+        strategies = parse_strategies(args.strategies)
+    except ConfigError as exc:
+        raise UsageError(f"--strategies: {exc}") from None
+    strategy_set(strategies)  # refused here, before the bus is opened
+    if STEP in strategies and config.stepping is None:
+        raise UsageError(f"--strategies step: {config.name} has no [stepping] section (docs/robot-config.md)")
     gains = load_gains_file(config, args.gains)
     plant = plant_from_args(args, config)
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if args.json else (lambda s: print(s, flush=True))
@@ -57,7 +66,7 @@ def transfer(args: argparse.Namespace) -> int:
     else:
         log(f"transfer: the grid from the {'identified' if plant else 'nominal'} simulation's envelope")
         grid = push_grid(config, gains, plant, directions=directions, duration_s=args.duration, fractions=fractions,
-                         workers=args.workers)
+                         workers=args.workers, strategies=strategies)
     backend = DynamixelBackend(config, dynamixel_config(config, port=args.port))
     wire, delivered = [], []
     try:
@@ -65,13 +74,13 @@ def transfer(args: argparse.Namespace) -> int:
         rig = PushRig.find(backend)
         log("transfer: " + ("the push rig on the bus pushes" if rig else "no push rig on the bus: push by hand"))
         backend.arm()
-        runner = WirePushes(backend, config, gains, rig=rig, log=log)
+        runner = WirePushes(backend, config, gains, rig=rig, log=log, strategies=strategies)
         for k, push in enumerate(grid, 1):
             out, push_done = runner.run(push)
             wire.append(out)
             delivered.append(push_done)
             log(f"  wire {k}/{len(grid)}: {push_done.impulse_Ns:.3f} N*s at {push_done.direction_deg:g} deg: "
-                f"{'recovered' if out.recovered else out.reason}")
+                f"{'recovered' if out.recovered else out.reason}" + (f", {out.steps} step(s)" if out.steps else ""))
         if rig is not None:  # left standing, as the next command (identify, calibrate) needs it
             backend.disarm()
             rig.stand_up()
@@ -91,11 +100,13 @@ def transfer(args: argparse.Namespace) -> int:
               "wire_command_latency_s": None if latency is None else round(latency, 5),
               "identified_command_latency_s": None if plant is None else round(plant.command_latency_s, 5),
               "gains": (gains.to_dict() if gains else None), "realism": args.realism,
+              "strategies": strategy_set(strategies),
               "grid": [dataclasses.asdict(p) for p in grid],
               "wire": [o.to_dict() for o in wire], "simulations": {}}
     polygon = RobotModel(config).standing_pose().support_polygon
     for name, p in sims.items():
-        outs = [simulate(config, push, gains, p, Realism.typical(seed=k) if args.realism == "on" else Realism(), polygon=polygon)
+        outs = [simulate(config, push, gains, p, Realism.typical(seed=k) if args.realism == "on" else Realism(),
+                         polygon=polygon, strategies=strategies)
                 for k, push in enumerate(delivered)]
         report["simulations"][name] = {**agreement(wire, outs), "outcomes": [o.to_dict() for o in outs]}
     if args.output:

@@ -1,7 +1,7 @@
 """``pushlab transfer``: does the simulation predict the robot?
 
 One grid of pushes (impulses around the identified simulation's envelope, in several
-directions) runs three times: on the robot over the Dynamixel bus, in the simulation with the
+directions; with the controller's strategies, the step among them if asked) runs three times: on the robot over the Dynamixel bus, in the simulation with the
 identified plant (``--plant``), and in the nominal simulation. The report is the outcome
 agreement (recovered or not, per push) of each simulation with the wire, and how far their CP
 traces are from the wire's.
@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from app.lab.envelope import compute_envelope
+from app.lab.envelope import STRATEGY_SETS, compute_envelope
 from app.lab.metrics import score_recovery
 from app.lab.pushtest import PushTestSpec, run_push_test_traced
 from backends.base import BackendError, PushRequest
@@ -36,8 +36,8 @@ from backends.dynamixel.push_rig import PushRig
 from backends.mujoco_backend import Realism
 from backends.plant import Plant
 from controller.balance import BalanceController
-from controller.config import RobotConfig
-from controller.errors import SafetyError
+from controller.config import STEP, STRATEGIES, RobotConfig
+from controller.errors import SafetyError, UsageError
 from controller.gains import Gains
 from controller.model import RobotModel
 
@@ -72,28 +72,43 @@ class Outcome:
     reason: str | None
     max_cp_error_m: float
     cp_error: np.ndarray = field(repr=False)
+    steps: int = 0
+    """Steps the stepping strategy took (0 without it)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"direction_deg": self.push.direction_deg, "impulse_Ns": round(self.push.impulse_Ns, 4),
                 "recovered": self.recovered, "fell": self.fell, "reason": self.reason,
-                "max_cp_error_m": round(self.max_cp_error_m, 4)}
+                "max_cp_error_m": round(self.max_cp_error_m, 4), "steps": self.steps}
+
+
+def strategy_set(strategies: frozenset[str]) -> str:
+    """The envelope's name for a set of strategies (``ankle+hip+arm+step``), which sizes the grid;
+    a set the envelope does not run is refused."""
+    for name, (on, members) in STRATEGY_SETS.items():
+        if on and name != "priority" and members == strategies:
+            return name
+    sets = ", ".join(",".join(s for s in (*STRATEGIES, STEP) if s in m) for n, (on, m) in STRATEGY_SETS.items()
+                     if on and n != "priority")
+    raise UsageError(f"--strategies {','.join(sorted(strategies))}: the grid is sized by an envelope of one of: {sets}")
 
 
 def _score(config: RobotConfig, polygon: np.ndarray, push: GridPush, t: np.ndarray, cp: np.ndarray,
-           cp_ref: np.ndarray, tilt: np.ndarray, fallen: np.ndarray, onset_s: float) -> Outcome:
+           cp_ref: np.ndarray, tilt: np.ndarray, fallen: np.ndarray, onset_s: float, steps: int = 0) -> Outcome:
+    """``cp_ref`` per tick (n, 2): a step moves the reference to over the new stance."""
     s = score_recovery(t=t, cp=cp, cp_ref=cp_ref, tilt=tilt, fallen=fallen, onset_s=onset_s, polygon=polygon,
                        settle_radius_m=config.settle_radius_m, feet_displacement_m=0.0, feet_tolerance_m=math.inf)
     after = t >= onset_s - 1e-9
     return Outcome(push, s.recovered, s.fell_at_s is not None, s.reason, s.max_cp_error_m,
-                   (cp - cp_ref)[after])
+                   (cp - cp_ref)[after], steps)
 
 
 def push_grid(config: RobotConfig, gains: Gains | None, plant: Plant | None, *, directions: Sequence[float],
-              duration_s: float, fractions: Sequence[float] = FRACTIONS, workers: int = 1) -> list[GridPush]:
+              duration_s: float, fractions: Sequence[float] = FRACTIONS, workers: int = 1,
+              strategies: frozenset[str] = frozenset(STRATEGIES)) -> list[GridPush]:
     """Per direction, ``fractions`` of the largest push the (identified) simulation recovers
-    with ankle, hip and arms."""
+    with these strategies (ankle, hip and arms; the step as well if asked)."""
     env = compute_envelope(config, directions=tuple(directions), duration_s=duration_s,
-                           strategy_sets=("ankle+hip+arm",), gains=gains, workers=workers, plant=plant)
+                           strategy_sets=(strategy_set(strategies),), gains=gains, workers=workers, plant=plant)
     grid = []
     for row in env["rows"]:
         centre = max(row["recovered_Ns"], 0.1 * row["limit_Ns"])  # a robot that recovers nothing still gets pushes
@@ -102,12 +117,13 @@ def push_grid(config: RobotConfig, gains: Gains | None, plant: Plant | None, *, 
 
 
 def simulate(config: RobotConfig, push: GridPush, gains: Gains | None, plant: Plant | None, realism: Realism,
-             *, settle_s: float = SETTLE_S, seconds: float = SECONDS, polygon: np.ndarray | None = None) -> Outcome:
+             *, settle_s: float = SETTLE_S, seconds: float = SECONDS, polygon: np.ndarray | None = None,
+             strategies: frozenset[str] = frozenset(STRATEGIES)) -> Outcome:
     """One push of the grid in the simulation, scored from the controller's estimate as on the wire
     (``polygon``: the standing support polygon, computed here when not given)."""
     spec = PushTestSpec(push=push.request(), gains=gains, seconds=settle_s + seconds, settle_s=settle_s,
-                        realism=realism, plant=plant)
-    _, names, rows = run_push_test_traced(config, spec)
+                        realism=realism, plant=plant, strategies=strategies)
+    result, names, rows = run_push_test_traced(config, spec)
     cols = {name: k for k, name in enumerate(names)}
     t = rows[:, cols["t"]]
     cp = rows[:, [cols["cp_est_x"], cols["cp_est_y"]]]
@@ -115,8 +131,8 @@ def simulate(config: RobotConfig, push: GridPush, gains: Gains | None, plant: Pl
     ok = np.all(np.isfinite(cp), axis=1)
     if polygon is None:
         polygon = RobotModel(config).standing_pose().support_polygon
-    return _score(config, polygon, push, t[ok], cp[ok], ref[ok][0], rows[ok, cols["tilt"]],
-                  rows[ok, cols["fallen"]] > 0.5, settle_s)
+    return _score(config, polygon, push, t[ok], cp[ok], ref[ok], rows[ok, cols["tilt"]],
+                  rows[ok, cols["fallen"]] > 0.5, settle_s, result.steps)
 
 
 class WirePushes:
@@ -124,13 +140,15 @@ class WirePushes:
 
     def __init__(self, backend: Any, config: RobotConfig, gains: Gains | None, *, rig: PushRig | None,
                  log: Callable[[str], None] = print, settle_s: float = SETTLE_S, seconds: float = SECONDS,
-                 hand_timeout_s: float = 30.0, stand_timeout_s: float = 120.0) -> None:
+                 hand_timeout_s: float = 30.0, stand_timeout_s: float = 120.0,
+                 strategies: frozenset[str] = frozenset(STRATEGIES)) -> None:
         if not backend.armed:
             raise SafetyError("transfer: the servos are not armed; arm them with the robot standing free")
         if backend.read_only:
             raise SafetyError("transfer: the backend is read-only; the grid moves the robot")
         self.backend, self.config, self.gains, self.rig, self.log = backend, config, gains, rig, log
         self.settle_s, self.seconds = settle_s, seconds
+        self.strategies = strategies
         self.hand_timeout_s, self.stand_timeout_s = hand_timeout_s, stand_timeout_s
         self.period = config.control_period_s
         self.rm = RobotModel(config)
@@ -146,7 +164,7 @@ class WirePushes:
             b.arm()
         elif not b.armed:
             self._wait_standing()
-        ctrl = BalanceController(cfg, gains=self.gains)
+        ctrl = BalanceController(cfg, gains=self.gains, strategies=self.strategies)
         obs = b.reset()
         ctrl.reset(obs.q)
         settle = round(self.settle_s / self.period)
@@ -201,8 +219,9 @@ class WirePushes:
         if self.rig is None and onset is not None:
             delivered = self._measured(push, np.array(t), np.array(vel), onset)
         arr_t = np.array(t)
-        out = _score(cfg, self.polygon, delivered, arr_t, np.array(cp), np.array(ref)[0], np.array(tilt),
-                     np.array(fallen, dtype=bool), onset if onset is not None else arr_t[-1])
+        steps = ctrl.stepper.steps if STEP in self.strategies and ctrl.stepper is not None else 0
+        out = _score(cfg, self.polygon, delivered, arr_t, np.array(cp), np.array(ref), np.array(tilt),
+                     np.array(fallen, dtype=bool), onset if onset is not None else arr_t[-1], steps)
         return out, delivered
 
     def _onset(self, t: list, cp: list, ref: list, since: float) -> float | None:
@@ -268,10 +287,11 @@ def format_report(report: dict) -> str:
     sims = [k for k in ("identified", "nominal") if k in report["simulations"]]
     head = f"{'direction':>9} {'impulse N*s':>11} {'wire':>10}" + "".join(f" {k:>10}" for k in sims)
     lines = [f"pushlab transfer, {report['robot']}: {len(report['wire'])} pushes of {report['duration_s']:g} s "
-             f"(plant {report['plant'] or 'none'})", head, "-" * len(head)]
+             f"(plant {report['plant'] or 'none'}; {report.get('strategies', 'ankle+hip+arm')})", head, "-" * len(head)]
 
     def word(o: dict) -> str:
-        return "recovered" if o["recovered"] else ("fell" if o["fell"] else "unsettled")
+        said = "recovered" if o["recovered"] else ("fell" if o["fell"] else "unsettled")
+        return said + (f"+{o['steps']}" if o.get("steps") else "")  # +1: after one step
 
     for k, w in enumerate(report["wire"]):
         lines.append(f"{w['direction_deg']:>9g} {w['impulse_Ns']:>11.3f} {word(w):>10}"
