@@ -124,7 +124,8 @@ def envelope(args: argparse.Namespace) -> int:
     with Progress("envelope", enabled=not args.json) as progress:
         env = compute_envelope(config, directions=directions, duration_s=args.duration, tolerance_Ns=args.tolerance,
                                workers=args.workers, strategy_sets=sets, gains=load_gains_file(config, args.gains),
-                               progress=progress, scan=scan, plant=plant, realism_seed=args.realism_seed)
+                               progress=progress, scan=scan, plant=plant, realism_seed=args.realism_seed,
+                               seconds=args.seconds)
     if args.plot:
         from app.lab.plots import plot_envelope  # matplotlib is the [plot] extra
 
@@ -149,7 +150,7 @@ def step_check(args: argparse.Namespace) -> int:
         raise UsageError(f"--shares expects LO:HI:STEP (e.g. 0.4:1.2:0.1): {exc}") from None
     with Progress("step-check", enabled=not args.json) as progress:
         result = check(config, shapes=args.shapes, seed=args.seed, shares=shares, workers=args.workers,
-                       realism_seed=args.realism_seed, progress=progress)
+                       realism_seed=args.realism_seed, seconds=args.seconds, progress=progress)
     print(json.dumps(result, indent=2) if args.json else format_step_check(result))
     return 0
 

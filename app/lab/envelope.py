@@ -214,7 +214,7 @@ def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.
                                "recovered_ranges_Ns": recovered_ranges(scan, outcomes),
                                "recovered": sum(o == "recovered" for o in outcomes)}
             rows.append(row)
-    return {"robot": config.name, "duration_s": duration_s, "tolerance_Ns": tolerance_Ns,
+    return {"robot": config.name, "duration_s": duration_s, "tolerance_Ns": tolerance_Ns, "seconds": seconds,
             "plant": plant.source if plant is not None else None, "realism_seed": realism_seed,
             "unpushed_cp_std_m": None if rocking is None else round(rocking, 5),
             "gains": (gains or Gains.defaults(config)).to_dict(), "rows": rows, "limits": limits.to_dict()}
@@ -228,8 +228,9 @@ def format_envelope(env: dict) -> str:
     plant = f" on the plant {env['plant']}" if env.get("plant") else ""
     if env.get("realism_seed") is not None:
         plant += f" with realism (seed {env['realism_seed']})"
+    run = f"; each run {env['seconds']:g} s" if env.get("seconds", 3.0) != 3.0 else ""
     lines = [f"robot {env['robot']}{plant}: largest recovered impulse [N*s] of {env['duration_s']:g} s pushes "
-             f"(limit, ratio)", head, "-" * len(head)]
+             f"(limit, ratio{run})", head, "-" * len(head)]
     for s in sets:
         row = f"{s:<15}"
         for d in dirs:

@@ -71,19 +71,21 @@ def ball_mass(impulse_Ns: float) -> float:
     return impulse_Ns / speed
 
 
-def outcome(config: RobotConfig, shape: Shape, share: float, step: bool, realism_seed: int | None = None) -> str:
-    """"recovered", "stood" (not fallen, not settled) or "fell"."""
+def outcome(config: RobotConfig, shape: Shape, share: float, step: bool, realism_seed: int | None = None,
+            seconds: float = 3.5) -> str:
+    """"recovered", "stood" (not fallen, not settled) or "fell", in a run of ``seconds`` (the
+    push at 0.5 s; the ball's run 0.5 s longer, for its swing)."""
     impulse = share * shape.limit_Ns
     realism = realism_of(realism_seed)
     strategies = WITH_STEP if step else PAPER
     if shape.duration_s is None:
         spec = PushTestSpec(ball=BallPush(mass=ball_mass(impulse), length=BALL_LENGTH_M, angle_deg=BALL_ANGLE_DEG,
                                           direction_deg=shape.direction_deg),
-                            strategies=strategies, seconds=4.0, realism=realism)
+                            strategies=strategies, seconds=seconds + 0.5, realism=realism)
     else:
         spec = PushTestSpec(push=PushRequest(impulse=impulse, duration=shape.duration_s,
                                              direction_deg=shape.direction_deg),
-                            strategies=strategies, seconds=3.5, realism=realism)
+                            strategies=strategies, seconds=seconds, realism=realism)
     return run_push_test(config, spec).outcome
 
 
@@ -92,7 +94,7 @@ def _job(job: tuple) -> str:
 
 
 def step_check(config: RobotConfig, *, shapes: int = 30, seed: int = 1, shares: tuple[float, ...] = (),
-               workers: int = 1, realism_seed: int | None = None,
+               workers: int = 1, realism_seed: int | None = None, seconds: float = 3.5,
                progress: Callable[[int, int], None] | None = None) -> dict:
     """Every shape at every share, without and with the step, as a dict: per shape the
     outcomes and how many the step lost and saved; in all, ``lost`` and ``saved``."""
@@ -100,7 +102,7 @@ def step_check(config: RobotConfig, *, shapes: int = 30, seed: int = 1, shares: 
         raise ValueError(f"{config.name} has no [stepping] table: nothing to check")
     shares = shares or DEFAULT_SHARES
     drawn = draw_shapes(config, shapes, seed)
-    jobs = [(config, s, f, step, realism_seed) for s in drawn for f in shares for step in (False, True)]
+    jobs = [(config, s, f, step, realism_seed, seconds) for s in drawn for f in shares for step in (False, True)]
     outs: list[str] = []
     with ProcessPoolExecutor(max_workers=workers) if workers > 1 else contextlib.nullcontext() as pool:
         run = map if pool is None else pool.map
@@ -116,7 +118,8 @@ def step_check(config: RobotConfig, *, shapes: int = 30, seed: int = 1, shares: 
                      "without_step": without, "with_step": with_step,
                      "lost": sum(w == "recovered" and v == "fell" for w, v in zip(without, with_step, strict=True)),
                      "saved": sum(w == "fell" and v == "recovered" for w, v in zip(without, with_step, strict=True))})
-    return {"robot": config.name, "seed": seed, "realism_seed": realism_seed, "shares": list(shares), "rows": rows,
+    return {"robot": config.name, "seed": seed, "realism_seed": realism_seed, "seconds": seconds,
+            "shares": list(shares), "rows": rows,
             "pushes": len(drawn) * len(shares), "lost": sum(r["lost"] for r in rows),
             "saved": sum(r["saved"] for r in rows)}
 
@@ -124,6 +127,8 @@ def step_check(config: RobotConfig, *, shapes: int = 30, seed: int = 1, shares: 
 def format_step_check(check: dict) -> str:
     shares = check["shares"]
     realism = "" if check["realism_seed"] is None else f", realism seed {check['realism_seed']}"
+    if check.get("seconds", 3.5) != 3.5:
+        realism += f", each run {check['seconds']:g} s"
     lines = [f"robot {check['robot']}: {len(check['rows'])} push shapes (seed {check['seed']}{realism}) at "
              f"{shares[0]:g}-{shares[-1]:g} of each one's no-step limit; R recovered, s stood, . fell",
              f"{'shape':<24}{'limit':>7}  without step / with it"]
