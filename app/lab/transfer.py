@@ -1,8 +1,9 @@
 """``pushlab transfer``: does the simulation predict the robot?
 
 One grid of pushes (impulses around the identified simulation's envelope, in several
-directions; with the controller's strategies, the step among them if asked) runs three times: on the robot over the Dynamixel bus, in the simulation with the
-identified plant (``--plant``), and in the nominal simulation. The report is the outcome
+directions; with the controller's strategies, the step among them if asked) runs three times:
+on the robot over the Dynamixel bus, in the simulation with the identified plant
+(``--plant``), and in the nominal simulation. The report is the outcome
 agreement (recovered or not, per push) of each simulation with the wire, and how far their CP
 traces are from the wire's.
 
@@ -87,7 +88,7 @@ def strategy_set(strategies: frozenset[str]) -> str:
     for name, (on, members) in STRATEGY_SETS.items():
         if on and name != "priority" and members == strategies:
             return name
-    sets = ", ".join(",".join(s for s in (*STRATEGIES, STEP) if s in m) for n, (on, m) in STRATEGY_SETS.items()
+    sets = "; ".join(",".join(s for s in (*STRATEGIES, STEP) if s in m) for n, (on, m) in STRATEGY_SETS.items()
                      if on and n != "priority")
     raise UsageError(f"--strategies {','.join(sorted(strategies))}: the grid is sized by an envelope of one of: {sets}")
 
