@@ -214,6 +214,12 @@ class BalanceController:
         return cached[1]
 
     @property
+    def steps_taken(self) -> int:
+        """Steps the stepping strategy took since the last reset (0 if it never ran; the
+        planner is not built to say so)."""
+        return self._stepper.steps if self._stepper is not None else 0
+
+    @property
     def stepper(self) -> Stepper | None:
         """The stepping strategy's planner (None on a robot without ``[stepping]``)."""
         if self._stepper is None and self.config.stepping is not None:

@@ -66,6 +66,10 @@ def _one(job: tuple) -> tuple[tuple, bool]:
     return job, run_push_test(config, spec).recovered
 
 
+def _floats(text: str) -> list[float]:
+    return [float(x) for x in text.split(",") if x]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robot", default="surena_mini")
@@ -78,15 +82,14 @@ def main() -> int:
     ap.add_argument("--seeds", default="p,0,1,2,3", help="p: the perfect simulation; numbers: realism seeds")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args()
-    floats = lambda text: [float(x) for x in text.split(",") if x]  # noqa: E731
     seeds = [None if s == "p" else int(s) for s in a.seeds.split(",")]
     jobs = [(a.robot, a.model, a.gains, kp, kd, j, a.duration, s)
-            for kp in floats(a.kp) for kd in floats(a.kd) for j in floats(a.impulses) for s in seeds]
+            for kp in _floats(a.kp) for kd in _floats(a.kd) for j in _floats(a.impulses) for s in seeds]
     with Pool(a.workers) as pool:
         done = dict(pool.map(_one, jobs))
     print(f"{a.robot}, {a.duration:g} s pushes forward {a.impulses} N*s, seeds {a.seeds}: recovered (R)")
-    for kp in floats(a.kp):
-        for kd in floats(a.kd):
+    for kp in _floats(a.kp):
+        for kd in _floats(a.kd):
             marks = "".join("R" if done[j] else "." for j in jobs if j[3] == kp and j[4] == kd)
             print(f"landing_kp {kp:<5g} landing_kd {kd:<5g} {marks} {marks.count('R')} of {len(marks)}")
     return 0

@@ -301,20 +301,24 @@ def test_an_envelope_with_realism_pushes_the_robot_push_test_realism_pushes(sure
 
 def test_envelope_and_step_check_run_each_push_as_long_as_asked(surena):
     """``--seconds``: a robot that stepped may fall seconds after its landing, past the 3 s run
-    (2.5 s after the push) the envelope defaults to. Every push of the envelope's scan is the
-    push test's of that run length, the reports say it, and a run too short to watch a push is
-    refused naming the flag."""
+    (2.5 s after the push) the envelope defaults to. The passive robot pushed 1.4 N*s falls
+    0.92 s after the push: a 1 s run ends while it is still falling ("stood"), a 3 s run sees
+    the fall. Every push of the envelope's scan is the push test's of that run length, the
+    reports say it, and a run too short to watch a push is refused naming the flag."""
     from app.lab.envelope import compute_envelope, format_envelope
     from app.lab.pushtest import PushTestSpec, run_push_test
     from backends.base import PushRequest
 
-    grid = (0.8, 1.9)
-    env = compute_envelope(surena, directions=(0.0,), strategy_sets=("ankle+hip+arm",), tolerance_Ns=0.3,
-                           seconds=5.0, scan=grid)
-    assert env["seconds"] == 5.0 and "each run 5 s" in format_envelope(env)
-    for impulse, got in zip(grid, env["rows"][0]["scan"]["outcomes"], strict=True):
-        r = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=impulse, duration=0.1), seconds=5.0))
-        assert got == r.outcome and r.seconds == 5.0, impulse
+    seen = {}
+    for seconds in (1.0, 3.0):
+        env = compute_envelope(surena, directions=(0.0,), strategy_sets=("off",), tolerance_Ns=0.3,
+                               seconds=seconds, scan=(1.4,))
+        assert env["seconds"] == seconds and ("each run 1 s" in format_envelope(env)) == (seconds == 1.0)
+        r = run_push_test(surena, PushTestSpec(push=PushRequest(impulse=1.4, duration=0.1), controller=False,
+                                               seconds=seconds))
+        seen[seconds] = env["rows"][0]["scan"]["outcomes"][0]
+        assert seen[seconds] == r.outcome, seconds
+    assert seen == {1.0: "stood", 3.0: "fell"}, seen
 
     def cli(command: str, *args: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "app.cli", command, *args], capture_output=True, text=True,

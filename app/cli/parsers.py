@@ -97,7 +97,7 @@ def _envelope(sub: argparse._SubParsersAction) -> None:
                         "damping, friction and torque limits and its torso mass")
     p.add_argument("--realism-seed", type=int, default=None, metavar="S",
                    help="push a robot with a real one's imperfections (push-test --realism --seed S)")
-    p.add_argument("--seconds", type=finite("--seconds", 1.0, 30.0), default=3.0,
+    p.add_argument("--seconds", type=finite("--seconds", 1.0, 30.0), default=3.0,  # app.lab.envelope.SECONDS
                    help="each push test's run, the push at 0.5 s [s]: a robot that stepped may fall seconds "
                         "after its landing")
     p.add_argument("--json", action="store_true")
@@ -113,7 +113,7 @@ def _step_check(sub: argparse._SubParsersAction) -> None:
                    help="impulses as shares of each shape's no-step limit (pushlab limits)")
     p.add_argument("--realism-seed", type=int, default=None, metavar="S",
                    help="push the robot with a real one's imperfections (push-test --realism --seed S)")
-    p.add_argument("--seconds", type=finite("--seconds", 1.0, 30.0), default=3.5,
+    p.add_argument("--seconds", type=finite("--seconds", 1.0, 30.0), default=3.5,  # app.lab.stepcheck.SECONDS
                    help="each push test's run, the push at 0.5 s (the ball's 0.5 s longer) [s]: a robot that "
                         "stepped may fall seconds after its landing")
     p.add_argument("--workers", type=int, default=1)

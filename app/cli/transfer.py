@@ -54,7 +54,7 @@ def transfer(args: argparse.Namespace) -> int:
         strategies = parse_strategies(args.strategies)
     except ConfigError as exc:
         raise UsageError(f"--strategies: {exc}") from None
-    strategy_set(strategies)  # refused here, before the bus is opened
+    set_name = strategy_set(strategies)  # a set no envelope runs is refused here, before the bus is opened
     if STEP in strategies and config.stepping is None:
         raise UsageError(f"--strategies step: {config.name} has no [stepping] section (docs/robot-config.md)")
     gains = load_gains_file(config, args.gains)
@@ -100,7 +100,7 @@ def transfer(args: argparse.Namespace) -> int:
               "wire_command_latency_s": None if latency is None else round(latency, 5),
               "identified_command_latency_s": None if plant is None else round(plant.command_latency_s, 5),
               "gains": (gains.to_dict() if gains else None), "realism": args.realism,
-              "strategies": strategy_set(strategies),
+              "strategies": set_name,
               "grid": [dataclasses.asdict(p) for p in grid],
               "wire": [o.to_dict() for o in wire], "simulations": {}}
     polygon = RobotModel(config).standing_pose().support_polygon

@@ -34,6 +34,10 @@ from controller.limits import capture_limits
 from controller.model import RobotModel
 from controller.stepping.reach import step_capability
 
+SECONDS = 3.0
+"""Each push test's run by default [s], the push at 0.5 s (``--seconds``; a stepped robot may
+fall later)."""
+
 STRATEGY_SETS: dict[str, tuple[bool, frozenset[str]]] = {
     "off": (False, frozenset()),
     "ankle": (True, frozenset({"ankle"})),
@@ -58,7 +62,7 @@ class EnvelopeJob:
 
 
 def outcome(config: RobotConfig, strategy_set: str, direction_deg: float, impulse: float,
-            duration_s: float, gains: Gains | None, seconds: float = 3.0, plant: Plant | None = None,
+            duration_s: float, gains: Gains | None, seconds: float = SECONDS, plant: Plant | None = None,
             realism_seed: int | None = None) -> str:
     """"recovered", "stood" (did not fall, did not settle) or "fell". With ``realism_seed``, the
     robot has a real one's imperfections (:func:`realism_of`)."""
@@ -76,7 +80,7 @@ def realism_of(seed: int | None) -> Realism:
 
 
 def recovers(config: RobotConfig, strategy_set: str, direction_deg: float, impulse: float,
-             duration_s: float, gains: Gains | None, seconds: float = 3.0, plant: Plant | None = None,
+             duration_s: float, gains: Gains | None, seconds: float = SECONDS, plant: Plant | None = None,
              realism_seed: int | None = None) -> bool:
     return outcome(config, strategy_set, direction_deg, impulse, duration_s, gains, seconds, plant,
                    realism_seed) == "recovered"
@@ -161,7 +165,7 @@ def recovered_ranges(impulses: tuple[float, ...], outcomes: list[str]) -> list[l
 def compute_envelope(config: RobotConfig, *, directions: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0),
                      duration_s: float = 0.1, tolerance_Ns: float = 0.02, workers: int = 1,
                      strategy_sets: tuple[str, ...] = tuple(STRATEGY_SETS), gains: Gains | None = None,
-                     seconds: float = 3.0, progress: Callable[[int, int], None] | None = None,
+                     seconds: float = SECONDS, progress: Callable[[int, int], None] | None = None,
                      scan: tuple[float, ...] = (), plant: Plant | None = None,
                      realism_seed: int | None = None) -> dict:
     """The envelope as a dict: per strategy set and direction, the largest recovered impulse,
@@ -228,7 +232,7 @@ def format_envelope(env: dict) -> str:
     plant = f" on the plant {env['plant']}" if env.get("plant") else ""
     if env.get("realism_seed") is not None:
         plant += f" with realism (seed {env['realism_seed']})"
-    run = f"; each run {env['seconds']:g} s" if env.get("seconds", 3.0) != 3.0 else ""
+    run = f"; each run {env['seconds']:g} s" if env.get("seconds", SECONDS) != SECONDS else ""
     lines = [f"robot {env['robot']}{plant}: largest recovered impulse [N*s] of {env['duration_s']:g} s pushes "
              f"(limit, ratio{run})", head, "-" * len(head)]
     for s in sets:

@@ -228,7 +228,7 @@ def run_push_test_traced(config: RobotConfig, spec: PushTestSpec, *, compiled: b
         n_done, unstable = _run_python(backend, ctrl, obs, spec, rows, push_tick)
     if feet is not None:
         feet[:] = [standing_feet, foot_outlines(backend)]
-    stepping = spec.controller and STEP in spec.strategies
+    steps = ctrl.steps_taken
     stand_polygon = backend.rm.standing_pose().support_polygon
     rows = rows[:n_done]
     cols = trace_columns(config)
@@ -248,14 +248,13 @@ def run_push_test_traced(config: RobotConfig, spec: PushTestSpec, *, compiled: b
         polygon=stand_polygon, settle_radius_m=config.settle_radius_m,
         feet_displacement_m=backend.ground_truth().feet_displacement,
         feet_tolerance_m=feet_tolerance_m(config, spec.strategies if spec.controller else (),
-                                          ctrl.stepper.steps if stepping and ctrl.stepper is not None else 0),
+                                          steps),
         cop=xy("cop"), cmp=xy("cmp_true"),
-        cp_est=xy("cp_est") if stepping and ctrl.stepper is not None and ctrl.stepper.steps else None,
+        cp_est=xy("cp_est") if steps else None,
     )
     est_err = np.linalg.norm(xy("cp_est") - xy("cp_true"), axis=1)
     before = t < onset
     push = spec.push
-    steps = ctrl.stepper.steps if stepping and ctrl.stepper is not None else 0
     result = PushTestResult(
         robot=config.name, controller="on" if spec.controller else "off",
         strategies=sorted(spec.strategies) if spec.controller else [], priority=spec.priority,

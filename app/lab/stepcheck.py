@@ -34,6 +34,8 @@ BALL_LENGTH_M, BALL_ANGLE_DEG = 0.8, 40.0
 """The ball's rope and release angle (the paper releases it from one height every time)."""
 MARK = {"recovered": "R", "stood": "s", "fell": "."}
 DEFAULT_SHARES = scan_grid(0.4, 1.2, 0.1)
+SECONDS = 3.5
+"""Each push test's run by default [s], the push at 0.5 s; the ball's is 0.5 s longer."""
 """The impulses pushed, as shares of each shape's no-step limit (``pushlab step-check --shares``)."""
 
 
@@ -72,7 +74,7 @@ def ball_mass(impulse_Ns: float) -> float:
 
 
 def outcome(config: RobotConfig, shape: Shape, share: float, step: bool, realism_seed: int | None = None,
-            seconds: float = 3.5) -> str:
+            seconds: float = SECONDS) -> str:
     """"recovered", "stood" (not fallen, not settled) or "fell", in a run of ``seconds`` (the
     push at 0.5 s; the ball's run 0.5 s longer, for its swing)."""
     impulse = share * shape.limit_Ns
@@ -94,7 +96,7 @@ def _job(job: tuple) -> str:
 
 
 def step_check(config: RobotConfig, *, shapes: int = 30, seed: int = 1, shares: tuple[float, ...] = (),
-               workers: int = 1, realism_seed: int | None = None, seconds: float = 3.5,
+               workers: int = 1, realism_seed: int | None = None, seconds: float = SECONDS,
                progress: Callable[[int, int], None] | None = None) -> dict:
     """Every shape at every share, without and with the step, as a dict: per shape the
     outcomes and how many the step lost and saved; in all, ``lost`` and ``saved``."""
@@ -127,7 +129,7 @@ def step_check(config: RobotConfig, *, shapes: int = 30, seed: int = 1, shares: 
 def format_step_check(check: dict) -> str:
     shares = check["shares"]
     realism = "" if check["realism_seed"] is None else f", realism seed {check['realism_seed']}"
-    if check.get("seconds", 3.5) != 3.5:
+    if check.get("seconds", SECONDS) != SECONDS:
         realism += f", each run {check['seconds']:g} s"
     lines = [f"robot {check['robot']}: {len(check['rows'])} push shapes (seed {check['seed']}{realism}) at "
              f"{shares[0]:g}-{shares[-1]:g} of each one's no-step limit; R recovered, s stood, . fell",

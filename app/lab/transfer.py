@@ -220,9 +220,8 @@ class WirePushes:
         if self.rig is None and onset is not None:
             delivered = self._measured(push, np.array(t), np.array(vel), onset)
         arr_t = np.array(t)
-        steps = ctrl.stepper.steps if STEP in self.strategies and ctrl.stepper is not None else 0
         out = _score(cfg, self.polygon, delivered, arr_t, np.array(cp), np.array(ref), np.array(tilt),
-                     np.array(fallen, dtype=bool), onset if onset is not None else arr_t[-1], steps)
+                     np.array(fallen, dtype=bool), onset if onset is not None else arr_t[-1], ctrl.steps_taken)
         return out, delivered
 
     def _onset(self, t: list, cp: list, ref: list, since: float) -> float | None:
