@@ -4,6 +4,7 @@ against the one the virtual robot drew (``--print-plant``), key by key."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import random
@@ -66,6 +67,41 @@ def test_experiments_refuse_a_robot_that_is_not_standing(surena):
         robot.stop()
 
 
+def test_the_lean_is_not_taken_for_a_fall_and_leaves_a_soft_robot_standing(surena):
+    """random:58446 has sagittal ankles at 0.65 of the model's stiffness (the range's floor):
+    leaning the torso 9 deg on the hips (8 and the dither) tilted its IMU 17.5 deg, the fall
+    check (20 deg) stopped identify there, and with that check out of the way the robot went
+    over backwards within 2 s of the lean's end (2026-12-24). The lean is now 6 deg, and the
+    check counts only the tilt beyond the lean asked for."""
+    from app.lab.identify import Experimenter, _tilt
+    from backends.dynamixel.backend import DynamixelBackend
+    from backends.dynamixel.config import dynamixel_config
+    from backends.dynamixel.virtual import VirtualRobot
+    from controller.model import RobotModel
+
+    robot = VirtualRobot(surena, plant="random:58446")
+    robot.start()
+    b = DynamixelBackend(surena, dataclasses.replace(dynamixel_config(surena, port=robot.device), read_current=True))
+    try:
+        b.reset()
+        b.arm()
+        ex = Experimenter(b, surena, RobotModel(surena))
+        ex.to_nominal()
+        up0, tilt0 = _tilt(b.sense().imu_quat), robot.ground_truth().tilt
+        trace = ex.lean(*ex.hip_pitch())
+        leaned = max(math.degrees(math.acos(min(1.0, float(_tilt(q) @ up0)))) for q in trace.quat)
+        ex.run("back to nominal", lambda t: ex.q_nominal, 2.0)  # where the robot fell before
+        assert b.armed
+        tilt = robot.ground_truth().tilt
+        print(f"tilt {math.degrees(tilt0):.1f} deg before the lean, {math.degrees(tilt):.1f} after")
+        assert abs(tilt - tilt0) < math.radians(3), (math.degrees(tilt0), math.degrees(tilt))
+    finally:
+        b.close()
+        robot.stop()
+    print(f"the IMU leaned up to {leaned:.1f} deg")
+    assert leaned > ex.ex.lean_deg  # the torso leaned: the experiment moved the robot
+
+
 @pytest.mark.slow
 def test_identify_finds_a_random_hidden_plant(tmp_path):
     """One plant drawn at random each run (the seed is printed: rerun with it to reproduce).
@@ -80,6 +116,10 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
     0.895-1.01 (random:77 the one outside 10 %), gyro bias within 0.14 deg/s, the response
     within 0.15 ms. The stiffness bound (20 %) keeps a margin over the worst seen (0.87); the
     mass's (15 %) over 0.895: the issue's 10 % on the mass is not met on every plant.
+    2026-12-24, later: random:58446 fell to the lean (the test above); with the lean at 6 deg
+    and the mass fitted on the fitted servos (it was on the model's), seven plants (58446, 77,
+    5, 4242, 9001, 31337, 12) gave the torso mass 0.95-1.12 (it was 0.87-0.94 on the first
+    three) with 5-10x less torque error; stiffness 0.90-1.06.
     """
     seed = random.SystemRandom().randrange(1, 10**6)
     print(f"hidden plant: random:{seed}")

@@ -14,8 +14,8 @@ time, through :class:`~backends.dynamixel.backend.DynamixelBackend` at the contr
 
 Safety: nothing moves unless the caller confirms the robot stands free (``armed``); every goal
 is the nominal pose plus at most ``lean_deg`` inside the joint limits; a fall (the IMU tilted
-past ``tilt_limit_deg`` from where it started) or a servo past ``torque_fraction`` of its torque
-limit stops the experiment and turns the torque off. :mod:`app.lab.identify_fit` fits the
+past ``tilt_limit_deg`` from where it started, beyond the lean the experiment asks for) or a
+servo past ``torque_fraction`` of its torque limit stops the experiment and turns the torque off. :mod:`app.lab.identify_fit` fits the
 simulation's plant to the recording.
 """
 
@@ -51,9 +51,12 @@ class Excitation:
     """How long each step is held [s]."""
     ramp_s: float = 0.05
     """Each step's ramp [s]."""
-    lean_deg: float = 8.0
-    """The torso's largest lean by the hip pitch joints [deg]."""
+    lean_deg: float = 6.0
+    """The torso's largest lean by the hip pitch joints [deg]. At 8, a robot on ankles at 0.65
+    of the model's stiffness (random:58446) went over backwards after the lean."""
     lean_hold_s: float = 1.0
+    lean_move_s: float = 0.3
+    """The move from one lean to the next [s]."""
     dither_deg: float = 1.0
     """The dither on each lean, at ``dither_hz``, averaging out the gears' friction [deg]."""
     dither_hz: float = 3.0
@@ -157,8 +160,9 @@ class Experimenter:
     # -- one experiment ----------------------------------------------------------------------------
 
     def run(self, name: str, plan: Callable[[float], np.ndarray], seconds: float, group: str | None = None,
-            marks: list[tuple[float, float]] | None = None) -> Trace:
-        """Read, send ``plan(t)`` (clipped to the joint ranges), at the control rate, for ``seconds``."""
+            marks: list[tuple[float, float]] | None = None, tilted: Callable[[float], float] | None = None) -> Trace:
+        """Read, send ``plan(t)`` (clipped to the joint ranges), at the control rate, for ``seconds``.
+        ``tilted(t)``: how far the plan itself tilts the IMU then [rad], which the fall check allows."""
         n = int(round(seconds / self.period))
         J = self.rm.n_joints
         t, host = np.empty(n), np.empty(n)
@@ -174,7 +178,7 @@ class Experimenter:
                 host[k] = time.perf_counter() - start
                 now, held[k] = self._servo_side(host[k], k == 0)
                 extra = time.perf_counter() - start - host[k]
-                self._check(obs, name)
+                self._check(obs, name, tilted(host[k]) if tilted else 0.0)
                 g = np.clip(plan(host[k]), self.lo, self.hi)  # the host's clock: n and the marks are on it
                 count = self.backend.latencies_counted
                 self.backend.step(Command(g))
@@ -224,15 +228,17 @@ class Experimenter:
         self._tick = (last_value, host_s, t)
         return t, held
 
-    def _check(self, obs: Observation, name: str) -> None:
+    def _check(self, obs: Observation, name: str, tilted: float = 0.0) -> None:
         up = _tilt(obs.imu_quat)
         if self._up0 is None:
             self._up0 = up
         angle = math.degrees(math.acos(float(np.clip(up @ self._up0, -1.0, 1.0))))
-        if angle > self.ex.tilt_limit_deg:
+        beyond = angle - math.degrees(abs(tilted))
+        if beyond > self.ex.tilt_limit_deg:
             self.backend.disarm()
-            raise IdentifyError(f"identify: {name}: the robot tilted {angle:.0f} deg (limit "
-                                f"{self.ex.tilt_limit_deg:g}): it fell or is falling; torque off")
+            asked = f", {math.degrees(abs(tilted)):.0f} of them asked" if tilted else ""
+            raise IdentifyError(f"identify: {name}: the robot tilted {angle:.0f} deg{asked} (limit "
+                                f"{self.ex.tilt_limit_deg:g} beyond): it fell or is falling; torque off")
         tau = np.abs(self.backend.present_torque_Nm())
         over = np.nan_to_num(tau) > self.ex.torque_fraction * self._torque_limit
         self._over = np.where(over, self._over + 1, 0)
@@ -332,13 +338,14 @@ class Experimenter:
         dither = math.radians(self.ex.dither_deg)
         levels = [lean * f for f in (-1.0, -0.5, 0.0, 0.5, 1.0)]
         hold, hz = self.ex.lean_hold_s, self.ex.dither_hz
-        settle = 0.3  # the move to a level, then whole dither periods
+        settle = self.ex.lean_move_s  # the move to a level, then whole dither periods
         periods = max(1, int((hold - settle) * hz))
         marks = [(k * hold + hold - periods / hz, (k + 1) * hold) for k in range(len(levels))]
 
         path = [*levels, 0.0]  # and back upright, smoothly, without the dither
 
-        def plan(t: float) -> np.ndarray:
+        def leaned(t: float) -> float:
+            """The torso's lean on the hips at ``t`` [rad]."""
             k = min(int(t / hold), len(path) - 1)
             local = t - k * hold
             prev = path[k - 1] if k else 0.0
@@ -346,11 +353,17 @@ class Experimenter:
             u = prev + (path[k] - prev) * s * s * (3 - 2 * s)
             if local >= settle and k < len(levels):
                 u += dither * math.sin(2 * math.pi * hz * (local - settle))
+            return u
+
+        def plan(t: float) -> np.ndarray:
             g = self.q_nominal.copy()
-            g[joints] += signs * u
+            g[joints] += signs * leaned(t)
             return g
 
-        return self.run("lean", plan, hold * len(levels) + settle + 0.2, group="lean", marks=marks)
+        # The fall check allows the lean asked for: leaning the torso 9 deg tilts its IMU 9 deg
+        # more, and soft ankles (0.65 of the model's stiffness, random:58446) add as much again.
+        return self.run("lean", plan, hold * len(levels) + settle + 0.2, group="lean", marks=marks,
+                        tilted=leaned)
 
     def everything(self, groups: list[str] | None = None, *, lean: bool = True) -> Recording:
         """Every experiment, in a safe order: to the nominal pose, still, bus timing, the steps, the lean."""

@@ -14,8 +14,9 @@ What each number comes from:
   no Coulomb friction or backlash, so this damping lumps them in (1-3x the plant's on the
   virtual robot): it is reported with its replay error, and the plant keeps the model's;
 * the torso's mass: how the hip pitch torque (present current) changes with the lean, against
-  the same in the replay at two masses (the torque is affine in the mass); differences between
-  levels cancel the gears' friction, the backlash and a CoM offset;
+  the same in the replay at two masses (the torque is affine in the mass), the replay on the
+  servos just fitted; differences between levels cancel the gears' friction, the backlash and
+  a CoM offset;
 * the gyro's bias: its mean while the robot stood still; the bus's response delay: the median
   single-read round trip less the bytes' time at the baud rate; the command latency (what the
   simulation applies of the bus's timing): the median, over the experiments' ticks, of the
@@ -355,6 +356,13 @@ def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
     identified: list[str] = []
     errors: dict[str, dict[str, float]] = {}
     torso_mass = nominal.torso_mass_kg
+    latency = goal_latency(rec)
+    if latency is not None:
+        replay.latency_s = min(latency, 0.9 * rec.control_period_s)
+        errors["latency"] = {"goal_to_servo_s": round(latency, 5)}
+    errors.update(fit_servos(rec, replay, log=log))
+    # The mass after the servos: the lean tilts a robot on soft ankles and knees further, and
+    # the hip torque it takes follows the torso's tilt, so the replay leans on the fitted servos.
     lean = rec.traces.get("lean")
     if lean is not None:
         hips_names = next((g for g in config.groups if g.key == "sagittal.hip"), None)
@@ -367,11 +375,6 @@ def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
                 errors["lean"] = {"torso_mass_kg": round(found[0], 4), "rms_error_Nm": round(found[1], 5)}
                 log(f"identify: torso mass {found[0]:.3f} kg ({found[0] / nominal.torso_mass_kg:.2f} of the "
                     f"model's), error {found[1]:.4f} N*m rms" if nominal.torso_mass_kg else "")
-    latency = goal_latency(rec)
-    if latency is not None:
-        replay.latency_s = min(latency, 0.9 * rec.control_period_s)
-        errors["latency"] = {"goal_to_servo_s": round(latency, 5)}
-    errors.update(fit_servos(rec, replay, log=log))
     servo = dict(nominal.servo)
     for name, e in errors.items():
         if name.startswith("step "):
