@@ -130,7 +130,7 @@ def test_the_step_runs_on_the_wire_as_in_the_simulation(tmp_path):
     """The stepping strategy on the virtual robot, through dynamixel-sdk and the push rig: a push
     well past what ankle, hip and arms stand there (1.7 N*s forward over 0.1 s with
     ``gains-hardware.toml``, measured 2026-12-24) makes the robot step on the wire and in the
-    simulation, a soft one does not in the simulation, and the report counts the steps. Whether the
+    simulation, a soft one does not in either, and the report counts the steps. Whether the
     stepped push then stands is what the command measures, not what the test assumes
     (docs/results/stepping.md, "On the wire")."""
     grid = tmp_path / "grid.json"
@@ -147,9 +147,11 @@ def test_the_step_runs_on_the_wire_as_in_the_simulation(tmp_path):
     assert report["strategies"] == "ankle+hip+arm+step"
     soft, hard = report["wire"]
     print("wire:", soft, hard)
-    # Not asserted on the wire: in one run of four (2026-12-24, a clean suite on 228237f) the
-    # soft push peaked at 10 cm of CP error there, against 3 cm in the simulation, and stepped;
-    # the cause is not found (the closing note of session 24).
+    # The soft push stepped in one clean suite run of four (2026-12-24) and in 2 of 13 runs beside
+    # two CPU hogs (CP error 10 and 41 cm, against 2.2 cm): transfer's loop ran at the priority
+    # of any work, late ticks rocked the robot. At the control loop's priority: 16 of 16 under
+    # the same load took no step, CP error 2.1-2.8 cm.
+    assert soft["steps"] == 0 and soft["recovered"], soft
     assert hard["steps"] >= 1, hard
     sim_soft, sim_hard = report["simulations"]["nominal"]["outcomes"]
     assert sim_soft["steps"] == 0 and sim_hard["steps"] >= 1, (sim_soft, sim_hard)

@@ -11,6 +11,7 @@ from typing import Any
 from app.cli.args import comma_list, robot_from_args
 from app.lab.calibrate import calibrate_directions, relocate_model, rewrite_directions
 from app.lab.identify import Excitation, Experimenter, IdentifyError
+from app.server.timing import loop_priority
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config
 from controller.errors import UsageError
@@ -28,10 +29,11 @@ def robot_calibrate(args: argparse.Namespace) -> int:
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if args.json else (lambda s: print(s, flush=True))
     backend = DynamixelBackend(config, dynamixel_config(config, port=args.port))
     try:
-        backend.reset()
-        backend.arm()
-        ex = Experimenter(backend, config, RobotModel(config), Excitation(), log=log)
-        checks = calibrate_directions(ex, config, joints, log=log)
+        with loop_priority():
+            backend.reset()
+            backend.arm()
+            ex = Experimenter(backend, config, RobotModel(config), Excitation(), log=log)
+            checks = calibrate_directions(ex, config, joints, log=log)
     except IdentifyError as exc:
         print(f"pushlab robot calibrate: {exc}", file=sys.stderr)
         return 1

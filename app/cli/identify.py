@@ -15,6 +15,7 @@ import numpy as np
 from app.cli.args import comma_list, robot_from_args
 from app.lab.identify import Excitation, Experimenter, IdentifyError
 from app.lab.identify_fit import Replay, fit
+from app.server.timing import loop_priority
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config
 from backends.plant import nominal_plant, plant_from_dict, plant_to_toml
@@ -35,10 +36,11 @@ def identify(args: argparse.Namespace) -> int:
     ex = Excitation(step_deg=args.step_deg, lean_deg=args.lean_deg)
     backend = DynamixelBackend(config, dx)
     try:
-        backend.reset()
-        backend.arm()
-        experimenter = Experimenter(backend, config, rm, ex, log=log, dry_run=Replay(config, nominal).dry_run)
-        recording = experimenter.everything(groups, lean=args.lean_deg > 0)
+        with loop_priority():  # the experiments run on the host's clock, the fit reads their timing
+            backend.reset()
+            backend.arm()
+            experimenter = Experimenter(backend, config, rm, ex, log=log, dry_run=Replay(config, nominal).dry_run)
+            recording = experimenter.everything(groups, lean=args.lean_deg > 0)
     except IdentifyError as exc:
         print(f"pushlab identify: {exc}", file=sys.stderr)
         return 1

@@ -12,6 +12,7 @@ import numpy as np
 
 from app.cli.args import load_gains_file, plant_from_args, robot_from_args
 from app.lab.transfer import GridPush, WirePushes, agreement, format_report, push_grid, simulate, strategy_set
+from app.server.timing import loop_priority
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config
 from backends.dynamixel.push_rig import PushRig
@@ -70,20 +71,22 @@ def transfer(args: argparse.Namespace) -> int:
     backend = DynamixelBackend(config, dynamixel_config(config, port=args.port))
     wire, delivered = [], []
     try:
-        backend.reset()
-        rig = PushRig.find(backend)
-        log("transfer: " + ("the push rig on the bus pushes" if rig else "no push rig on the bus: push by hand"))
-        backend.arm()
-        runner = WirePushes(backend, config, gains, rig=rig, log=log, strategies=strategies)
-        for k, push in enumerate(grid, 1):
-            out, push_done = runner.run(push)
-            wire.append(out)
-            delivered.append(push_done)
-            log(f"  wire {k}/{len(grid)}: {push_done.impulse_Ns:.3f} N*s at {push_done.direction_deg:g} deg: "
-                f"{'recovered' if out.recovered else out.reason}" + (f", {out.steps} step(s)" if out.steps else ""))
-        if rig is not None:  # left standing, as the next command (identify, calibrate) needs it
-            backend.disarm()
-            rig.stand_up()
+        with loop_priority() as got:
+            backend.reset()
+            log(f"transfer: the loop on the robot runs at {got} priority")
+            rig = PushRig.find(backend)
+            log("transfer: " + ("the push rig on the bus pushes" if rig else "no push rig on the bus: push by hand"))
+            backend.arm()
+            runner = WirePushes(backend, config, gains, rig=rig, log=log, strategies=strategies)
+            for k, push in enumerate(grid, 1):
+                out, push_done = runner.run(push)
+                wire.append(out)
+                delivered.append(push_done)
+                log(f"  wire {k}/{len(grid)}: {push_done.impulse_Ns:.3f} N*s at {push_done.direction_deg:g} deg: "
+                    f"{'recovered' if out.recovered else out.reason}" + (f", {out.steps} step(s)" if out.steps else ""))
+            if rig is not None:  # left standing, as the next command (identify, calibrate) needs it
+                backend.disarm()
+                rig.stand_up()
     except SafetyError as exc:
         print(f"pushlab transfer: {exc}", file=sys.stderr)
         return 1

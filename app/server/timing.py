@@ -15,7 +15,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -23,7 +23,7 @@ import numpy as np
 from app.server.collector import LoopCollector
 from app.server.stalls import StallRecorder
 from backends.base import Backend
-from backends.priority import set_session_priority
+from backends.priority import autogroup_nice, set_session_priority
 
 log = logging.getLogger("pushlab.runtime")
 
@@ -287,3 +287,29 @@ def raise_thread_priority(nice: int | None, rt_priority: int = 0, *, busy_waits:
         except OSError as exc:
             log.info("control loop not real-time (could not set SCHED_FIFO %d: %s)", rt_priority, exc)
     return got
+
+
+@contextlib.contextmanager
+def loop_priority(*, busy_waits: bool = True) -> Iterator[str]:
+    """The calling thread at the control loop's priority (:func:`raise_thread_priority`) for a
+    command that runs a loop on the robot itself (``transfer``, ``identify``), and back to what
+    it had after, so that the simulations which follow compete as ordinary work. Yields what it
+    got. A session's group (autogroup scheduling) is raised only where the command leads its
+    session (started with ``setsid``), as for the server."""
+    tid = threading.get_native_id()
+    try:
+        nice_before: int | None = os.getpriority(os.PRIO_PROCESS, tid)
+    except (AttributeError, OSError):
+        nice_before = None
+    group_before = autogroup_nice()
+    got = raise_thread_priority(LOOP_NICE, LOOP_RT_PRIORITY, busy_waits=busy_waits)
+    try:
+        yield got
+    finally:
+        with contextlib.suppress(AttributeError, OSError):
+            if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            if nice_before is not None:
+                os.setpriority(os.PRIO_PROCESS, tid, nice_before)
+        if group_before is not None:
+            set_session_priority(group_before)
