@@ -453,6 +453,20 @@ def test_keyframe_rows_become_leg_angles_that_put_pelvis_and_feet_where_they_say
             assert np.allclose(turn @ r_sw, sole, atol=2e-3), (swing, toe)
 
 
+def test_each_robots_gated_file_gates_its_shipped_step_and_changes_nothing_else(surena, op3):
+    """``stepping-gated.toml`` of ``surena_mini`` and of the OP3: the shipped profiles with the
+    trigger gated on the CP leaving the polygon (``trigger_cp_edge_m = 0``), every other value
+    the robot's own, so that what step-check measures against the shipped step is the gate."""
+    for robot in (surena, op3):
+        gated = resolve_robot(robot.name, model=robot.model_path,
+                              stepping=robot.config_path.parent / "stepping-gated.toml")
+        for back in (False, True):
+            shipped, gate = robot.stepping.toward(back=back), gated.stepping.toward(back=back)
+            assert shipped.trigger_cp_edge_m > 0.0 and gate.trigger_cp_edge_m == 0.0, robot.name
+            assert dataclasses.replace(gate, trigger_cp_edge_m=shipped.trigger_cp_edge_m,
+                                       backward=shipped.backward) == shipped, robot.name
+
+
 def test_a_step_only_once_the_cp_leaves_the_polygon_loses_no_push_ankle_hip_and_arms_stand(op3):
     """``trigger_cp_edge_m = 0`` (``stepping-gated.toml``): the OP3's steps start only once the
     CP itself, as the state has it, is beyond the support polygon; the look-ahead on its rate
