@@ -15,8 +15,8 @@ time, through :class:`~backends.dynamixel.backend.DynamixelBackend` at the contr
 Safety: nothing moves unless the caller confirms the robot stands free (``armed``); every goal
 is the nominal pose plus at most ``lean_deg`` inside the joint limits; a fall (the IMU tilted
 past ``tilt_limit_deg`` from where it started, beyond the lean the experiment asks for) or a
-servo past ``torque_fraction`` of its torque limit stops the experiment and turns the torque off. :mod:`app.lab.identify_fit` fits the
-simulation's plant to the recording.
+servo past ``torque_fraction`` of its torque limit stops the experiment and turns the torque
+off. :mod:`app.lab.identify_fit` fits the simulation's plant to the recording.
 """
 
 from __future__ import annotations
