@@ -119,7 +119,8 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
     2026-12-24, later: random:58446 fell to the lean (the test above); with the lean at 6 deg
     and the mass fitted on the fitted servos (it was on the model's), seven plants (58446, 77,
     5, 4242, 9001, 31337, 12) gave the torso mass 0.95-1.12 (it was 0.87-0.94 on the first
-    three) with 5-10x less torque error; stiffness 0.90-1.06.
+    three) with 5-10x less torque error; stiffness 0.90-1.06. With the lean before the steps
+    (58446, 77, 5, 4242, 31337): mass 0.97-1.07, stiffness 0.88-1.05.
     """
     seed = random.SystemRandom().randrange(1, 10**6)
     print(f"hidden plant: random:{seed}")

@@ -366,13 +366,22 @@ class Experimenter:
                         tilted=leaned)
 
     def everything(self, groups: list[str] | None = None, *, lean: bool = True) -> Recording:
-        """Every experiment, in a safe order: to the nominal pose, still, bus timing, the steps, the lean."""
+        """Every experiment: to the nominal pose, still, bus timing, the lean, the steps.
+
+        The lean comes before the steps: its fit replays it from the model's standing start,
+        and the steps leave the robot standing a little otherwise (the nominal plant's torso
+        came out 1.085 of its mass after all 16 groups' steps, 0.999 after one's; the steps'
+        own fits are relative to where each starts)."""
         traces: dict[str, Trace] = {}
         self.to_nominal()
         self.log("identify: still")
         traces["still"] = self.still()
         self.log("identify: bus timing")
         round_trip = self.backend.time_single_reads(100)
+        hips = self.hip_pitch() if lean else None
+        if hips is not None:
+            self.log("identify: lean")
+            traces["lean"] = self.lean(*hips)
         by_group = self.group_joints()
         for g in groups or list(by_group):
             joints, signs = by_group[g]
@@ -382,10 +391,6 @@ class Experimenter:
                 self.log(f"identify: {g} skipped: no step of it is safe in the dry run")
             else:
                 traces[f"step {g}"] = trace
-        hips = self.hip_pitch() if lean else None
-        if hips is not None:
-            self.log("identify: lean")
-            traces["lean"] = self.lean(*hips)
         self.run("back to nominal", lambda t: self.q_nominal, 0.5)
         return Recording(robot=self.config.name, traces=traces, round_trip_s=round_trip,
                          control_period_s=self.period, excitation=self.ex,
