@@ -13,6 +13,7 @@ import sys
 import time
 import tomllib
 
+import numpy as np
 import pytest
 from support import REPO, start_virtual_robot, stop_virtual_robot
 
@@ -67,13 +68,16 @@ def test_experiments_refuse_a_robot_that_is_not_standing(surena):
         robot.stop()
 
 
-def test_the_lean_is_not_taken_for_a_fall_and_leaves_a_soft_robot_standing(surena):
+def test_the_lean_leaves_a_soft_robot_standing_and_its_fall_check_allows_the_lean_asked(surena):
     """random:58446 has sagittal ankles at 0.65 of the model's stiffness (the range's floor):
     leaning the torso 9 deg on the hips (8 and the dither) tilted its IMU 17.5 deg, the fall
     check (20 deg) stopped identify there, and with that check out of the way the robot went
-    over backwards within 2 s of the lean's end (2026-12-24). The lean is now 6 deg, and the
-    check counts only the tilt beyond the lean asked for."""
-    from app.lab.identify import Experimenter, _tilt
+    over backwards within 2 s of the lean's end (2026-12-24). The lean is now 6 deg (16 deg on
+    the IMU from where identify started, 11 beyond the lean asked), and the fall check counts
+    only the tilt beyond the lean asked for: checked last, on a reading turned 25 deg."""
+    import mujoco
+
+    from app.lab.identify import Experimenter, IdentifyError, _tilt
     from backends.dynamixel.backend import DynamixelBackend
     from backends.dynamixel.config import dynamixel_config
     from backends.dynamixel.virtual import VirtualRobot
@@ -95,6 +99,16 @@ def test_the_lean_is_not_taken_for_a_fall_and_leaves_a_soft_robot_standing(suren
         tilt = robot.ground_truth().tilt
         print(f"tilt {math.degrees(tilt0):.1f} deg before the lean, {math.degrees(tilt):.1f} after")
         assert abs(tilt - tilt0) < math.radians(3), (math.degrees(tilt0), math.degrees(tilt))
+        obs = b.sense()
+        turned = np.zeros(4)
+        mujoco.mju_mulQuat(turned, np.array([math.cos(math.radians(12.5)), math.sin(math.radians(12.5)), 0, 0]),
+                           obs.imu_quat)
+        reading = dataclasses.replace(obs, imu_quat=turned)
+        ex._check(reading, "lean", math.radians(10))  # 25 deg, 10 of them asked: 15 beyond, under 20
+        assert b.armed
+        with pytest.raises(IdentifyError, match="tilted 2[4-6] deg"):
+            ex._check(reading, "lean")
+        assert not b.armed  # and the torque went off
     finally:
         b.close()
         robot.stop()

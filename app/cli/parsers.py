@@ -184,7 +184,7 @@ def _identify(sub: argparse._SubParsersAction) -> None:
     add_bus_args(p, "torque on and move: the robot stands on its feet, free to move, with a hand near it")
     p.add_argument("--step-deg", type=finite("--step-deg", 0.5, 8), default=4.0,
                    help="each joint group's step either way (at most 0.4 of its torque limit) [deg]")
-    p.add_argument("--lean-deg", type=finite("--lean-deg", 0, 15), default=6.0,
+    p.add_argument("--lean-deg", type=finite("--lean-deg", 0, 15), default=6.0,  # app.lab.identify.Excitation.lean_deg
                    help="the torso's largest lean by the hips, for its mass (0: not measured) [deg]")
     p.add_argument("--groups", default=None, help="comma list of the plant groups to step (default all)")
     p.add_argument("-o", "--output", metavar="FILE", help="write the identified plant here (TOML; --plant FILE)")

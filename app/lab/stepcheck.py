@@ -34,9 +34,9 @@ BALL_LENGTH_M, BALL_ANGLE_DEG = 0.8, 40.0
 """The ball's rope and release angle (the paper releases it from one height every time)."""
 MARK = {"recovered": "R", "stood": "s", "fell": "."}
 DEFAULT_SHARES = scan_grid(0.4, 1.2, 0.1)
+"""The impulses pushed, as shares of each shape's no-step limit (``pushlab step-check --shares``)."""
 SECONDS = 3.5
 """Each push test's run by default [s], the push at 0.5 s; the ball's is 0.5 s longer."""
-"""The impulses pushed, as shares of each shape's no-step limit (``pushlab step-check --shares``)."""
 
 
 @dataclass(frozen=True)

@@ -267,9 +267,7 @@ def raise_thread_priority(nice: int | None, rt_priority: int = 0, *, busy_waits:
     tighten_timer_slack()
     tid = threading.get_native_id()
     got = "as it was"
-    with contextlib.suppress(AttributeError, OSError):  # leave the real-time class, if it was in it
-        if os.sched_getscheduler(tid) != os.SCHED_OTHER:
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+    _leave_real_time(tid)
     if nice is not None:
         try:
             os.setpriority(os.PRIO_PROCESS, tid, nice)
@@ -306,10 +304,16 @@ def loop_priority(*, busy_waits: bool = True) -> Iterator[str]:
     try:
         yield got
     finally:
-        with contextlib.suppress(AttributeError, OSError):
-            if os.sched_getscheduler(tid) != os.SCHED_OTHER:
-                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-            if nice_before is not None:
+        _leave_real_time(tid)
+        if nice_before is not None:
+            with contextlib.suppress(AttributeError, OSError):
                 os.setpriority(os.PRIO_PROCESS, tid, nice_before)
         if group_before is not None:
             set_session_priority(group_before)
+
+
+def _leave_real_time(tid: int) -> None:
+    """The thread back in the ordinary scheduling class, if it was in the real-time one."""
+    with contextlib.suppress(AttributeError, OSError):
+        if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
