@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -215,10 +216,11 @@ def _vector(t: dict, key: str, where: str, n: int, bound: float) -> tuple[float,
 def plant_from_dict(data: dict, config: RobotConfig, model: mujoco.MjModel, where: str = "plant") -> Plant:
     """A plant from the data of a plant file (:meth:`Plant.to_dict`'s keys); what it leaves out
     is the model's own value (:func:`nominal_plant`)."""
-    unknown = set(data) - {"source", "servo", "bus", "imu", "joints", "torso"}
+    unknown = set(data) - {"source", "servo", "bus", "imu", "joints", "torso", *REPORT_KEYS}
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}; "
-                          "valid: bus, imu, joints, servo, source, torso")
+                          "valid: bus, fit, identified, imu, joints, not_identified, servo, source, torso")
+    fit_report(data, where)  # the report is not simulated, but a broken one is not passed over either
     nominal = nominal_plant(config, model)
     servo_keys = set(vars(next(iter(nominal.servo.values()))))
     groups = _section(data, "servo", set(nominal.servo), where)
@@ -237,6 +239,10 @@ def plant_from_dict(data: dict, config: RobotConfig, model: mujoco.MjModel, wher
     torso = _section(data, "torso", {"mass_kg", "com_offset_m"}, where)
     offsets = joints.get("zero_offset_rad", {})
     reversed_joints = joints.get("reversed", [])
+    if not isinstance(offsets, dict):
+        raise ConfigError(f"{where}.joints.zero_offset_rad: expected a table of joint = offset [rad]")
+    if not isinstance(reversed_joints, list) or not all(isinstance(j, str) for j in reversed_joints):
+        raise ConfigError(f"{where}.joints.reversed: expected a list of joint names")
     for name in [*offsets, *reversed_joints]:
         if name not in config.joints:
             raise ConfigError(f"{where}.joints: {name!r} is not a joint of {config.name}")
@@ -257,22 +263,57 @@ def plant_from_dict(data: dict, config: RobotConfig, model: mujoco.MjModel, wher
         source=str(data.get("source", where)))
 
 
+REPORT_KEYS = ("identified", "not_identified", "fit")
+"""A plant file's report of how it was found (``pushlab identify -o`` writes it): which values
+were identified, which were not, and each experiment's fitted values and replay error. The
+simulation does not read it; the dashboard shows it."""
+
+
+def fit_report(data: dict, where: str = "plant") -> dict[str, Any]:
+    """The report part of a plant file's data (:data:`REPORT_KEYS`), checked: lists of names,
+    and per experiment a table of numbers. Empty for a plant without one (a drawn one)."""
+    out: dict[str, Any] = {"identified": [], "not_identified": [], "fit": {}}
+    for key in ("identified", "not_identified"):
+        names = data.get(key, [])
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise ConfigError(f"{where}.{key}: expected a list of names, got {names!r}")
+        out[key] = list(names)
+    fit = data.get("fit", {})
+    if not isinstance(fit, dict):
+        raise ConfigError(f"{where}.fit: expected a table per experiment, got {fit!r}")
+    for name, values in fit.items():
+        if not isinstance(values, dict) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values.values()):
+            raise ConfigError(f"{where}.fit.{name}: expected a table of numbers, got {values!r}")
+        out["fit"][name] = {k: float(v) for k, v in values.items()}
+    return out
+
+
+def _plant_data(spec: str) -> dict:
+    path = Path(spec)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"--plant: no file {spec!r} (a plant file, or random:SEED)") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{spec}: not valid TOML: {exc}") from None
+
+
 def load_plant(spec: str, config: RobotConfig, model: mujoco.MjModel) -> Plant:
     """``random:SEED`` or a plant file's path."""
+    return load_plant_with_report(spec, config, model)[0]
+
+
+def load_plant_with_report(spec: str, config: RobotConfig, model: mujoco.MjModel) -> tuple[Plant, dict[str, Any]]:
+    """:func:`load_plant`, and the file's report of how it was found (:func:`fit_report`)."""
     if spec.startswith("random:"):
         try:
             seed = int(spec.split(":", 1)[1])
         except ValueError:
             raise ConfigError(f"--plant random:SEED takes an integer seed, got {spec!r}") from None
-        return random_plant(config, model, seed)
-    path = Path(spec)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"--plant: no file {spec!r} (a plant file, or random:SEED)") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{spec}: not valid TOML: {exc}") from None
-    return plant_from_dict(data, config, model, where=str(path))
+        return random_plant(config, model, seed), fit_report({})
+    data = _plant_data(spec)
+    return plant_from_dict(data, config, model, where=spec), fit_report(data, spec)
 
 
 def apply_to_model(plant: Plant, config: RobotConfig, model: mujoco.MjModel) -> np.ndarray:
@@ -320,9 +361,10 @@ def rotated(quat: np.ndarray, mount: np.ndarray) -> np.ndarray:
     return out
 
 
-def plant_to_toml(plant: Plant) -> str:
+def plant_to_toml(plant: Plant, report: dict[str, Any] | None = None) -> str:
     """A plant file (:func:`load_plant` reads it back); a value JSON writes as null (an
-    unlimited torque, an unknown torso mass) is left out: the model's own value stands."""
+    unlimited torque, an unknown torso mass) is left out: the model's own value stands.
+    ``report``: how it was found (:func:`fit_report`'s keys), written after the plant."""
 
     def value(v: Any) -> str:
         if isinstance(v, str):
@@ -336,14 +378,24 @@ def plant_to_toml(plant: Plant) -> str:
         out += [f"{k} = {value(v)}" for k, v in t.items() if v is not None and not isinstance(v, dict)]
         for k, v in t.items():
             if isinstance(v, dict):
-                out += ["", *table(f"{name}.{json.dumps(k) if '.' in k else k}", v)]
+                out += ["", *table(f"{name}.{k if BARE_KEY.fullmatch(k) else json.dumps(k)}", v)]
         return out
 
     data = plant.to_dict()
     lines = [f"# pushlab plant: {plant.source}", f"source = {value(data.pop('source'))}"]
+    report = fit_report(report or {})
+    for key in ("identified", "not_identified"):
+        if report[key]:
+            lines.append(f"{key} = {value(report[key])}")
     for section, t in data.items():
         lines += ["", *table(section, t)]
+    if report["fit"]:
+        lines += ["", "# how each experiment's replay matched the robot (not simulated)", *table("fit", report["fit"])]
     return "\n".join(lines) + "\n"
+
+
+BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+"""A TOML key that needs no quotes."""
 
 
 def unsimulated(plant: Plant) -> list[str]:

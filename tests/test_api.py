@@ -456,6 +456,67 @@ def test_experiment_runs_apart_from_the_live_robot(server):
     assert client.post("/api/experiments", json={"seconds": 1.5}).status_code == 422
 
 
+def test_the_live_simulation_switches_to_an_identified_plant_and_back(surena, tmp_path):
+    """``PUT /api/plant`` takes a plant as ``pushlab identify --json`` prints it (a bad one is a
+    422 naming its key, and nothing changes); ``POST /api/simulation`` runs the live simulation
+    and the headless experiments on it, keeping the gains, and back on the model; the plant and
+    the choice are kept for the next server."""
+    from app.server.plants import Plants
+    from backends.mujoco_backend import build_model
+    from backends.plant import nominal_plant
+
+    model = build_model(surena, shared=True)
+    plants = Plants(surena, model, data_dir=tmp_path)
+    runtime = Runtime(surena, plants.factory(), trials=TrialBook(tmp_path / "trials"))
+    runtime.start()
+    nominal = nominal_plant(surena, model)
+    torso = model.body(surena.push_body).id
+    # 30 ms from a reading to its goals acting: what a slow bus does; the same push then rocks the robot.
+    plant = {"source": "a test's robot", "bus": {"command_latency_s": 0.03},
+             "torso": {"mass_kg": round(nominal.torso_mass_kg * 1.08, 4)}}
+    try:
+        with TestClient(create_app(Settings(data_dir=tmp_path), runtime, plants=plants)) as client:
+            assert client.get("/api/plant").json()["loaded"] is False
+            r = client.post("/api/simulation", json={"plant": "identified"})
+            assert r.status_code == 409 and "no identified plant" in r.json()["detail"]
+            bad = {"plant": {**plant, "servo": {"l_knee": {"stiffness_Nm_per_rad": -1}}}}
+            r = client.put("/api/plant", json=bad)
+            assert r.status_code == 422 and r.json()["detail"][0]["loc"] == [
+                "body", "plant.servo.l_knee.stiffness_Nm_per_rad"], r.text
+            assert client.get("/api/plant").json()["loaded"] is False
+            assert client.put("/api/plant", json={"plant": plant, "identified": ["torso.mass_kg"],
+                                                  "fit": {"lean": {"torso_mass_kg": 1.7, "rms_error_Nm": 0.004}},
+                                                  }).status_code == 200
+            shown = client.get("/api/plant").json()
+            assert shown["loaded"] and shown["simulation"] == "nominal" and shown["fit"]["lean"]["rms_error_Nm"] == 0.004
+            assert shown["plant"]["bus"]["command_latency_s"] == 0.03 and shown["model"]["bus"]["command_latency_s"] == 0
+            gains = client.get("/api/gains").json()["gains"]
+            push = {"push": {"impulse_Ns": 0.8}, "seconds": 3.0}
+            on_model = client.post("/api/experiments", json=push).json()
+
+            r = client.post("/api/simulation", json={"plant": "identified"})
+            assert r.status_code == 200 and r.json() == {"simulation": "identified", "backend": "mujoco"}, r.text
+            assert client.get("/api/plant").json()["simulation"] == "identified"
+            assert runtime.backend.model.body_mass[torso] == pytest.approx(1.08 * model.body_mass[torso], rel=1e-3)
+            assert client.get("/api/gains").json()["gains"] == gains
+            t0 = client.get("/api/state").json()["time"]  # the identified simulation runs, standing
+            wait_until(lambda: (st := client.get("/api/state").json())["time"] > t0 + 0.5 and not st["fallen"],
+                       timeout=10)
+            on_plant = client.post("/api/experiments", json=push).json()
+            print("max CP error of a 0.8 N*s push, model / identified plant [m]:",
+                  on_model["max_cp_error_m"], on_plant["max_cp_error_m"])
+            assert on_plant["max_cp_error_m"] > 2 * on_model["max_cp_error_m"]  # measured 3.7x
+
+            assert client.post("/api/simulation", json={"plant": "nominal"}).status_code == 200
+            assert runtime.backend.model.body_mass[torso] == pytest.approx(model.body_mass[torso])
+            assert client.post("/api/simulation", json={"plant": "identified"}).status_code == 200
+    finally:
+        runtime.stop()
+    kept = Plants(surena, model, data_dir=tmp_path)
+    assert kept.restore() and kept.simulation == "identified"
+    assert kept.to_dict()["plant"] == shown["plant"] and kept.report["fit"] == shown["fit"]
+
+
 def test_token_rule_on_a_non_loopback_bind(surena, tmp_path):
     runtime = make_runtime(surena)
     runtime.start()

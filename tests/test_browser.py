@@ -17,7 +17,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from support import REPO, start_server, stop
+from support import REPO, start_server, stop, wait_until
 
 ARTIFACTS = REPO / "artifacts"
 CHROMIUM = "/usr/bin/chromium"
@@ -359,3 +359,60 @@ def test_recovery_map_and_tuning_progress_on_the_page(page, server, data_dir):
     assert ok + bad == 24 and ok >= 8 and bad >= 4  # small pushes recovered, big ones not
     assert "recovered" in page.locator("#map-note").inner_text()
     assert page.errors == []
+
+
+def test_the_plant_panel_shows_the_identified_plant_and_switches_the_simulation(page, server):
+    """An identified plant, as ``pushlab identify --json`` prints it, appears beside the robot:
+    each fitted value against the model's and its fit's error. The panel's switch runs the
+    live simulation on it (the API sees it), and a switch back over the API moves the panel."""
+    from backends.mujoco_backend import build_model
+    from backends.plant import random_plant
+    from controller.config import load_robot_config
+
+    config = load_robot_config(REPO / "robots" / "surena_mini" / "robot.toml")
+    drawn = random_plant(config, build_model(config, shared=True), 3)
+    k = drawn.servo["sagittal.ankle"].stiffness_Nm_per_rad
+    body = {"plant": drawn.to_dict(), "identified": ["servo.*.stiffness_Nm_per_rad", "torso.mass_kg"],
+            "fit": {"step sagittal.ankle": {"stiffness_Nm_per_rad": k, "rms_error_deg": 0.123},
+                    "lean": {"torso_mass_kg": drawn.torso_mass_kg, "rms_error_Nm": 0.0042}}}
+    assert httpx.put(server + "/api/plant", json=body, timeout=10).status_code == 200
+    viser = page.frame_locator("#viser")
+    table = viser.get_by_text("simulation runs", exact=False)
+    table.wait_for(timeout=10_000)
+    panel = viser.locator("table").filter(has_text="sagittal.ankle k")
+    panel.wait_for(timeout=10_000)
+    text = panel.inner_text()
+    assert f"{k:.3g} (" in text and "0.12°" in text and "0.004 N·m" in text, text
+    assert "torso mass" in text and "head_pan" not in text  # only what was fitted
+    try:
+        viser.get_by_role("combobox", name="simulate").click()
+        viser.get_by_role("option", name="identified").click()
+        viser.get_by_role("button", name="switch simulation").click()
+        wait_until(lambda: httpx.get(server + "/api/plant", timeout=5).json()["simulation"] == "identified",
+                   timeout=20)
+        page.wait_for_function("() => document.querySelector('#status').dataset.state !== 'halted'", timeout=10_000)
+        viser.get_by_text("identified simulation runs", exact=False).wait_for(timeout=10_000)
+        viser.get_by_text("Plant (simulation)").scroll_into_view_if_needed()
+        page.screenshot(path=str(ARTIFACTS / "dashboard-plant.png"))
+        assert httpx.post(server + "/api/simulation", json={"plant": "nominal"}, timeout=30).status_code == 200
+        combo = viser.get_by_role("combobox", name="simulate")
+        wait_until(lambda: combo.input_value() == "nominal", timeout=10)
+        viser.get_by_text("nominal simulation runs", exact=False).wait_for(timeout=10_000)
+    finally:
+        httpx.post(server + "/api/simulation", json={"plant": "nominal"}, timeout=30)
+
+
+def test_a_backend_picked_in_the_panel_stays_picked_until_switched(page, server):
+    """The dropdown follows a switch made elsewhere, and leaves a user's pick alone (it used to
+    put the running backend back on the next frame, so no other could be picked)."""
+    viser = page.frame_locator("#viser")
+    combo = viser.get_by_role("combobox", name="backend")
+    try:
+        combo.click()
+        viser.get_by_role("option", name="dynamixel").click()
+        page.wait_for_timeout(1000)  # some thirty frames of the dashboard's update thread
+        assert combo.input_value() == "dynamixel"
+        assert httpx.get(server + "/api/backend", timeout=5).json()["backend"] == "mujoco"  # picked, not switched
+    finally:
+        combo.click()
+        viser.get_by_role("option", name="mujoco").click()

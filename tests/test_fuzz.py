@@ -106,3 +106,31 @@ def test_push_model_yields_only_finite_pushes(impulse, force, duration, directio
     assert math.isfinite(request.force_n) and math.isfinite(request.impulse_ns)
     assert 0.001 <= request.duration <= 5 and math.isfinite(request.direction_deg)
     assert (impulse is None) != (force is None)
+
+
+_json = st.recursive(st.none() | st.booleans() | st.floats() | st.integers() | st.text(max_size=12),
+                     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=12), inner, max_size=4),
+                     max_leaves=12)
+_plant_keys = st.sampled_from(["servo", "bus", "imu", "joints", "torso", "source", "fit", "identified",
+                               "not_identified"])
+
+
+@given(data=st.dictionaries(_plant_keys, _json, max_size=5))
+@settings(max_examples=300, deadline=None)
+def test_a_plant_file_is_a_plant_or_a_config_error(surena, data):
+    """What ``PUT /api/plant`` and ``--plant FILE`` read: any data is a plant whose every value
+    is finite, or a ConfigError that names the key, never another exception."""
+    from backends.mujoco_backend import build_model
+    from backends.plant import fit_report, plant_from_dict
+    from controller.errors import ConfigError
+
+    model = build_model(surena, shared=True)
+    try:
+        plant = plant_from_dict(data, surena, model)
+        fit_report(data)
+    except ConfigError as exc:
+        assert str(exc).startswith("plant"), exc
+        return
+    values = [v for s in plant.servo.values() for v in vars(s).values()]
+    values += [plant.command_latency_s, *plant.gyro_bias_rad_s, *plant.tilt_bias_rad, *plant.zero_offset_rad.values()]
+    assert all(math.isfinite(v) for v in values if v != math.inf)

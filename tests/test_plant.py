@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import random
@@ -68,6 +69,29 @@ def test_a_plant_file_with_a_wrong_key_or_joint_is_refused_by_name(surena):
         plant_from_dict({"bus": {"response_delay_s": 0.5}}, surena, model)
 
 
+def test_a_plant_file_carries_how_it_was_found_and_reads_it_back(surena, tmp_path):
+    """``identify -o`` writes the fit's report after the plant (experiment names with spaces and
+    dots quoted); ``--plant FILE`` reads the plant as before, the server the report too; a
+    broken report is refused by its key."""
+    from backends.plant import load_plant_with_report, plant_to_toml
+
+    model = build_model(surena, shared=True)
+    drawn = random_plant(surena, model, 4)
+    report = {"identified": ["servo.*.stiffness_Nm_per_rad", "torso.mass_kg"], "not_identified": ["imu.tilt_bias_rad"],
+              "fit": {"step sagittal.ankle": {"stiffness_Nm_per_rad": 25.1, "rms_error_deg": 0.08},
+                      "step head_pan": {"rms_error_deg": 0.2}, "lean": {"torso_mass_kg": 1.62, "rms_error_Nm": 0.004}}}
+    path = tmp_path / "plant.toml"
+    path.write_text(plant_to_toml(drawn, report))
+    plant, read = load_plant_with_report(str(path), surena, model)
+    assert plant.to_dict() == drawn.to_dict() and read == report
+    assert load_plant_with_report("random:4", surena, model) == (drawn, {"identified": [], "not_identified": [],
+                                                                         "fit": {}})
+    with pytest.raises(ConfigError, match="fit.lean"):
+        plant_from_dict({"fit": {"lean": {"rms_error_Nm": "small"}}}, surena, model)
+    with pytest.raises(ConfigError, match="identified"):
+        plant_from_dict({"identified": "torso"}, surena, model)
+
+
 def _stand_reading(robot: VirtualRobot, surena) -> tuple[np.ndarray, np.ndarray]:
     """Joint angles and IMU orientation as the host reads them, the robot on its stand."""
     b = DynamixelBackend(surena, dynamixel_config(surena, port=robot.device))
@@ -98,6 +122,23 @@ def test_the_host_reads_through_the_hidden_offsets_reversals_and_imu_mount(suren
     # The board is mounted 0.02 rad about x, then -0.015 about y: the reading turns by that.
     turn = quat_to_mat(quat0).T @ quat_to_mat(quat1)
     assert turn[2, 1] == pytest.approx(0.02, abs=0.003) and turn[0, 2] == pytest.approx(-0.015, abs=0.003)
+    # A configuration that knows the mount (`[dynamixel.imu] mount_rad`, what calibrate writes)
+    # turns the reading back: the body's orientation, as without the tilt.
+    robot = VirtualRobot(surena, plant=plant_from_dict(plant, surena, build_model(surena)))
+    robot.start()
+    try:
+        dx = dynamixel_config(surena, port=robot.device)
+        assert dx.imu is not None
+        dx = dataclasses.replace(dx, imu=dataclasses.replace(dx.imu, mount_rad=(0.02, -0.015)))
+        b = DynamixelBackend(surena, dx)
+        try:
+            quat2 = b.reset().imu_quat
+        finally:
+            b.close()
+    finally:
+        robot.stop()
+    back = quat_to_mat(quat0).T @ quat_to_mat(quat2)
+    assert abs(back[2, 1]) < 0.001 and abs(back[0, 2]) < 0.001, back
 
 
 def test_softer_servos_sag_more_under_the_robots_weight(surena):

@@ -11,7 +11,7 @@ from dataclasses import replace
 import httpx
 import numpy as np
 import pytest
-from support import start_server, stop, wait_until
+from support import REPO, start_server, stop, wait_until
 
 from app.server.presets import PresetStore, atomic_write_text
 from app.server.recording import read_recording
@@ -208,10 +208,23 @@ def test_an_interrupted_preset_write_leaves_the_old_preset(surena, tmp_path, mon
 @pytest.mark.slow
 def test_sigkill_loses_nothing_and_a_restart_comes_back(tmp_path):
     """Recordings and trials written as they happen survive SIGKILL; the restarted server
-    has the last active preset and the trial history."""
-    proc, base = start_server(tmp_path)
+    has the last active preset, the trial history and the identified plant it simulated
+    (``serve --plant FILE``, a plant file as ``pushlab identify -o`` writes it)."""
+    from backends.mujoco_backend import build_model
+    from backends.plant import plant_to_toml, random_plant
+    from controller.config import load_robot_config
+
+    config = load_robot_config(REPO / "robots" / "surena_mini" / "robot.toml")
+    drawn = random_plant(config, build_model(config, shared=True), 11)
+    plant_file = tmp_path / "identified.toml"
+    plant_file.write_text(plant_to_toml(drawn, {"identified": ["torso.mass_kg"],
+                                                "fit": {"lean": {"torso_mass_kg": 1.6, "rms_error_Nm": 0.003}}}))
+    proc, base = start_server(tmp_path / "data", "--plant", str(plant_file))
     try:
         c = httpx.Client(base_url=base, timeout=10)
+        shown = c.get("/api/plant").json()
+        assert shown["simulation"] == "identified" and shown["origin"] == str(plant_file)
+        assert shown["plant"] == drawn.to_dict() and shown["fit"]["lean"]["rms_error_Nm"] == 0.003
         gains = {k: {"kp": 0.5, "kd": 0.05} for k in c.get("/api/gains").json()["gains"]}
         gains["sagittal.ankle"] = {"kp": 3.0, "kd": 0.1}
         assert c.put("/api/presets/field-test", json={"gains": gains}).status_code == 200
@@ -222,14 +235,16 @@ def test_sigkill_loses_nothing_and_a_restart_comes_back(tmp_path):
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
-    recordings = sorted((tmp_path / "recordings").glob("*.csv"))
+    recordings = sorted((tmp_path / "data" / "recordings").glob("*.csv"))
     assert recordings
     columns, rows = read_recording(recordings[-1])
     assert columns[0] == "t" and len(rows) > 100
     assert np.all(np.diff(rows[:, 0]) > 0)  # complete, ordered records
-    proc, base = start_server(tmp_path)
+    proc, base = start_server(tmp_path / "data")
     try:
         c = httpx.Client(base_url=base, timeout=10)
+        kept = c.get("/api/plant").json()
+        assert kept["simulation"] == "identified" and kept["plant"] == drawn.to_dict() and kept["fit"] == shown["fit"]
         assert c.get("/api/gains").json()["gains"] == gains
         assert [t["id"] for t in c.get("/api/trials").json()] == [trial["id"]]
         assert c.get(f"/api/trials/{trial['id']}").json()["trace"]["rows"]
@@ -271,8 +286,6 @@ def test_a_second_server_on_one_data_directory_is_refused(tmp_path):
     is refused with a message that names the first one's process, and exits with code 2."""
     import subprocess
     import sys
-
-    from support import REPO
 
     proc, _ = start_server(tmp_path)
     try:

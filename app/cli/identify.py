@@ -52,13 +52,14 @@ def identify(args: argparse.Namespace) -> int:
         np.savez_compressed(args.save_recording, **arrays)  # type: ignore[arg-type]
     result = fit(recording, config, baudrate=dx.baudrate, log=log)
     try:  # what identify writes, --plant must read: a fit outside the plant file's bounds is not written
-        plant_from_dict(tomllib.loads(plant_to_toml(result.plant)), config, rm.model, where="the identified plant")
+        plant_from_dict(tomllib.loads(plant_to_toml(result.plant, result.report())), config, rm.model,
+                        where="the identified plant")
     except ConfigError as exc:
         print(f"pushlab identify: the fit is not a robot: {exc}; nothing written (did the robot stand on its "
               "feet through the experiments?)", file=sys.stderr)
         return 1
     if args.output:
-        Path(args.output).write_text(plant_to_toml(result.plant))
+        Path(args.output).write_text(plant_to_toml(result.plant, result.report()))
         log(f"identify: wrote {args.output}")
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
@@ -79,5 +80,10 @@ def identify(args: argparse.Namespace) -> int:
         print(f"torso mass {p.torso_mass_kg:.3f} kg ({p.torso_mass_kg / nominal.torso_mass_kg:.2f} of the model's)")
     print("gyro bias " + ", ".join(f"{math.degrees(v):+.3f}" for v in p.gyro_bias_rad_s) + " deg/s; "
           f"bus response {1e3 * p.response_delay_s:.2f} ms")
+    if "imu.tilt_bias_rad" in result.identified:
+        print("IMU mounted turned by roll {:+.2f}, pitch {:+.2f} deg".format(*map(math.degrees, p.tilt_bias_rad)))
+    if any(n.startswith("torso.com_offset_m") for n in result.identified):
+        print("torso centre of mass off the model's by " + ", ".join(f"{1e3 * v:+.1f}" for v in p.torso_com_offset_m[:2])
+              + " mm (x, y; only what the turn determines)")
     print("not identified (the model's values stand): " + ", ".join(result.not_identified))
     return 0

@@ -235,13 +235,17 @@ def _robot(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--seconds", type=finite("--seconds", 1, 60), default=10.0, help="how long it stands")
     check.set_defaults(handler="app.cli.robotcfg:robot_check")
     cal = rs.add_parser("calibrate", help="on the robot: find the servos mounted reversed (each joint moved a "
-                                          "little, the IMU against the simulation) and write them to the configuration")
+                                          "little, the IMU against the simulation) and the IMU board's mounting "
+                                          "tilt (its body turned on its own joint), and write them to the configuration")
     add_robot_args(cal)
     add_bus_args(cal, "torque on and move: the robot stands on its feet, free to move, with a hand near it")
     cal.add_argument("--joints", default=None, help="comma list of the joints to check (default all)")
+    cal.add_argument("--no-imu", action="store_true", help="do not measure the IMU board's mount")
+    cal.add_argument("--plant", metavar="FILE", help="the IMU's fit replays on these servos (pushlab identify -o "
+                                                     "FILE; default the model's)")
     cal.add_argument("-o", "--output", metavar="FILE",
-                     help="write the configuration with the reversed servos' direction flipped here "
-                          "(the same file as --robot-config to change it in place)")
+                     help="write the configuration with the reversed servos' direction flipped and the IMU's "
+                          "mount_rad set here (the same file as --robot-config to change it in place)")
     cal.add_argument("--json", action="store_true")
     cal.set_defaults(handler="app.cli.calibrate:robot_calibrate")
 
@@ -286,6 +290,9 @@ def _serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cors-origin", action="append", default=[], help="allow this browser origin (repeatable)")
     p.add_argument("--gains", help="initial gains file (TOML or JSON)")
     p.add_argument("--realism", action="store_true", help="simulate encoder quantisation, IMU noise, latency")
+    p.add_argument("--plant", metavar="FILE|random:SEED",
+                   help="simulate the robot as identified (pushlab identify -o FILE); the dashboard switches "
+                        "between it and the nominal model")
     p.add_argument("--loop-nice", type=int, default=LOOP_NICE,
                    help=f"nice value of the control thread when allowed (root; default {LOOP_NICE}, lower runs first)")
     p.add_argument("--loop-rt-priority", type=int, default=LOOP_RT_PRIORITY, choices=range(0, 100), metavar="0-99",

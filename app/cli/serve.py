@@ -27,12 +27,15 @@ from app.server.launch import (
     limit_malloc_arenas,
     yield_to_the_control_loop,
 )
+from app.server.plants import Plants
 from app.server.presets import ActivePreset, PresetStore
 from app.server.recording import Recorder
 from app.server.settings import Settings
 from app.server.viser_relay import MAX_MESSAGE_BYTES
 from backends.base import Backend
-from backends.mujoco_backend import warm_up
+from backends.mujoco_backend import build_model, warm_up
+from backends.plant import load_plant_with_report, unsimulated
+from controller.config import RobotConfig
 from controller.errors import PushlabError, UsageError
 
 log = logging.getLogger("pushlab.serve")
@@ -60,6 +63,21 @@ def _import_if_present(name: str) -> None:
     """Import ``name`` now if this version of its package has it."""
     with contextlib.suppress(ImportError):
         importlib.import_module(name)
+
+
+def _plants(args: argparse.Namespace, config: RobotConfig, data_dir: Path) -> Plants:
+    """The identified plant the simulation may run on: ``--plant`` (then it does), else the one
+    the last server kept (and the simulation it ran)."""
+    plants = Plants(config, build_model(config, shared=True), realism=args.realism, data_dir=data_dir)
+    if args.plant:
+        plant, report = load_plant_with_report(args.plant, config, plants.model)
+        plants.load(plant, report, origin=args.plant)
+        plants.start_on("identified")
+        left = unsimulated(plant)
+        log.info("simulating the plant %s%s", args.plant, f" (not simulated: {', '.join(left)})" if left else "")
+    elif plants.restore():
+        log.info("the plant kept from the last run: %s; simulating the %s one", plants.origin, plants.simulation)
+    return plants
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -94,17 +112,19 @@ def serve(args: argparse.Namespace) -> int:
         bus = delay_check(config, gains)
         source = args.gains or (f"preset {last}" if gains is not None else "the configuration's defaults")
         (log.info if bus.still else log.warning)("gains %s: %s", source, bus.message())
+    plants = _plants(args, config, settings.data_dir)
     runtime = build_runtime(config, backend=args.backend, realism=args.realism,
                             gains=gains, data_dir=settings.data_dir, device=device,
                             read_only=args.read_only, latency_timer_ms=args.latency_timer_ms,
                             loop_nice=args.loop_nice,
-                            loop_rt_priority=args.loop_rt_priority, lock_reserve_ms=args.lock_reserve_ms)
+                            loop_rt_priority=args.loop_rt_priority, lock_reserve_ms=args.lock_reserve_ms,
+                            plants=plants)
 
     def make_backend(name: str, dev: str | None) -> Callable[[], Backend]:
         return backend_factory(config, name, device=dev or device, realism=args.realism, read_only=args.read_only,
-                               latency_timer_ms=args.latency_timer_ms)
+                               latency_timer_ms=args.latency_timer_ms, plants=plants)
 
-    app = create_app(settings, runtime, make_backend=make_backend)
+    app = create_app(settings, runtime, make_backend=make_backend, plants=plants)
     # uvicorn imports its HTTP and WebSocket protocols (h11, websockets) when it loads its
     # configuration: here, before the loop starts (in uvicorn.run that import held a 32 ms tick).
     server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning",
@@ -129,7 +149,7 @@ def serve(args: argparse.Namespace) -> int:
     recorder.start()
     dashboard = None
     if settings.browser_ui:
-        dashboard = Dashboard(runtime, settings, make_backend=make_backend)
+        dashboard = Dashboard(runtime, settings, make_backend=make_backend, plants=plants)
         dashboard.start()
         app.state.dashboard = dashboard
     print(f"pushlab: {config.name} on {args.backend}; API http://{settings.host}:{settings.port}/ "

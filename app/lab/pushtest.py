@@ -324,20 +324,22 @@ def write_trace(path: str | Path, columns: Iterable[str], rows: np.ndarray) -> N
 
 def run_push_test_plain(config: RobotConfig, push: Mapping[str, Any] | None, ball: Mapping[str, Any] | None,
                         controller: bool, strategies: Sequence[str], gains: Mapping[str, Any] | None,
-                        seconds: float) -> dict[str, Any]:
+                        seconds: float, plant: Plant | None = None) -> dict[str, Any]:
     """:func:`run_push_test` from plain, picklable values (for a worker process)."""
     spec = PushTestSpec(
         push=PushRequest(**push) if push is not None else None,
         ball=BallPush(**ball) if ball is not None else None,
         controller=controller, strategies=parse_strategies(strategies),
-        gains=Gains.from_dict(config, gains) if gains is not None else None, seconds=seconds,
+        gains=Gains.from_dict(config, gains) if gains is not None else None, seconds=seconds, plant=plant,
     )
     return run_push_test(config, spec).to_dict()
 
 
 def recovery_map_plain(config: RobotConfig, gains: dict, strategies: list[str], controller: bool,
-                       directions: list[float], impulses: list[float], duration: float, seconds: float) -> list[dict]:
-    """One push test per (direction, impulse) with these gains: the cells of a recovery map."""
+                       directions: list[float], impulses: list[float], duration: float, seconds: float,
+                       plant: Plant | None = None) -> list[dict]:
+    """One push test per (direction, impulse) with these gains (on ``plant``, if any): the cells
+    of a recovery map."""
     g = Gains.from_dict(config, gains)
     cells = []
     for d in directions:
@@ -345,7 +347,7 @@ def recovery_map_plain(config: RobotConfig, gains: dict, strategies: list[str], 
             r = run_push_test(config, PushTestSpec(
                 push=PushRequest(impulse=j, duration=duration, direction_deg=d), controller=controller,
                 strategies=parse_strategies(strategies) if controller else frozenset(STRATEGIES),
-                gains=g, seconds=seconds))
+                gains=g, seconds=seconds, plant=plant))
             cells.append({"direction_deg": d, "impulse_Ns": j, "recovered": r.recovered, "fell_at_s": r.fell_at_s,
                           "max_cp_error_m": r.max_cp_error_m, "settle_time_s": r.settle_time_s})
     return cells

@@ -17,14 +17,28 @@ from fastapi.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.server import viser_relay
-from app.server.api import analysis, backend, control, experiments, gains, presets, status, telemetry, trials, ws
+from app.server.api import (
+    analysis,
+    backend,
+    control,
+    experiments,
+    gains,
+    plant,
+    presets,
+    status,
+    telemetry,
+    trials,
+    ws,
+)
 from app.server.auth import TokenGate
 from app.server.launch import BackendMaker, backend_factory
 from app.server.origin import SameOrigin
+from app.server.plants import Plants
 from app.server.presets import ActivePreset, PresetStore
 from app.server.runtime import Runtime
 from app.server.settings import Settings
 from backends.base import Backend
+from backends.mujoco_backend import build_model
 
 # In a source checkout the pages are in static/ at the top; a wheel carries them in app/static.
 _HERE = Path(__file__).resolve()
@@ -90,11 +104,14 @@ async def validation_error(request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": _json_safe(errors)}, status_code=422)
 
 
-def create_app(settings: Settings, runtime: Runtime, *, make_backend: BackendMaker | None = None) -> FastAPI:
+def create_app(settings: Settings, runtime: Runtime, *, make_backend: BackendMaker | None = None,
+               plants: Plants | None = None) -> FastAPI:
     """Build the app around a started (or about to start) runtime.
 
     ``make_backend(name, device)`` returns a backend factory for ``POST /api/backend``; by
-    default it builds the simulation and the Dynamixel bus of the runtime's robot.
+    default it builds the simulation (on the plant ``plants`` chose) and the Dynamixel bus of
+    the runtime's robot. ``plants``: the identified plant, if any (by default none, kept in
+    the data directory).
     """
 
     @asynccontextmanager
@@ -116,12 +133,15 @@ def create_app(settings: Settings, runtime: Runtime, *, make_backend: BackendMak
     app.state.runtime = runtime
     app.state.presets = PresetStore(settings.data_dir, runtime.config)
     app.state.active_preset = ActivePreset(settings.data_dir, runtime.config)
+    if plants is None:
+        plants = Plants(runtime.config, build_model(runtime.config, shared=True), data_dir=settings.data_dir)
+    app.state.plants = plants
     if make_backend is None:
         def make_backend(name: str, device: str | None) -> Callable[[], Backend]:
-            return backend_factory(runtime.config, name, device=device)
+            return backend_factory(runtime.config, name, device=device, plants=plants)
     app.state.make_backend = make_backend
     for router in (status.router, gains.router, gains.priority_router, control.router, backend.router, trials.router,
-                   telemetry.router, experiments.router, analysis.router, presets.router, ws.router,
+                   telemetry.router, experiments.router, analysis.router, presets.router, plant.router, ws.router,
                    viser_relay.router):
         app.include_router(router)
     if settings.cors_origins:

@@ -3,7 +3,7 @@
 The page at ``/`` (``static/``) hosts the status line, the e-stop, pushes, reset, trials,
 the gain sliders and the plots; this viser panel, shown in a frame of that page at
 ``/viser/``, the 3D view and the set-up controls (controller and strategies, strategy
-priority, backend and arming, servo gains, presets). Each control appears once.
+priority, backend and arming, the simulation's plant, servo gains, presets). Each control appears once.
 
 It is a client of the runtime like the HTTP API: GUI callbacks submit the same commands
 the API does, and a 30 Hz thread draws the latest snapshot. The camera starts framed on the
@@ -25,6 +25,8 @@ import viser
 
 from app.server.geometry import add_geom, polygon_segments
 from app.server.launch import BackendMaker
+from app.server.plant_panel import PlantPanel
+from app.server.plants import Plants
 from app.server.presets import ActivePreset, PresetStore
 from app.server.runtime import Runtime
 from app.server.settings import Settings
@@ -52,10 +54,12 @@ COLORS = {
 class Dashboard:
     """The viser server and its update thread."""
 
-    def __init__(self, runtime: Runtime, settings: Settings, make_backend: BackendMaker | None = None) -> None:
+    def __init__(self, runtime: Runtime, settings: Settings, make_backend: BackendMaker | None = None,
+                 plants: Plants | None = None) -> None:
         self.runtime = runtime
         self.settings = settings
         self.make_backend = make_backend
+        self.plants = plants
         self.server, self.relay_secret = open_viser("pushlab")
         self.viser_port = self.server.get_port()
         """Where viser listens on 127.0.0.1, for the relay at ``/viser`` only."""
@@ -174,11 +178,13 @@ class Dashboard:
         with gui.add_folder("Robot (backend)"):
             self.backend_choice = gui.add_dropdown("backend", options=["mujoco", "dynamixel"],
                                                    initial_value=rt.backend_name)
+            self._backend_shown = rt.backend_name
             self.device = gui.add_text("device", "", hint="the Dynamixel bus; the robot config's when empty")
             switch = gui.add_button("switch backend")
             switch.on_click(self._on_switch)
             self.arm_button = gui.add_button("arm (torque on)", color="orange")
             self.arm_button.on_click(self._on_arm)
+        self.plant_panel = PlantPanel(gui, self.plants, rt, self.status) if self.plants is not None else None
         with gui.add_folder("Servo gains (hardware)", expand_by_default=False):
             self.servo_sliders: dict[tuple[str, str], viser.GuiSliderHandle[int]] = {}
             for g in config.groups:
@@ -241,7 +247,14 @@ class Dashboard:
             self.status.content = f"**cannot switch**: {exc}"
             return
         self.status.content = f"switching to {name}…"
-        self._report(self.runtime.switch_backend(factory, name), f"backend: {name}", "cannot switch")
+        fut = self.runtime.switch_backend(factory, name)
+        self._report(fut, f"backend: {name}", "cannot switch")
+        fut.add_done_callback(lambda f: self._show_backend_in_force() if f.exception() is not None else None)
+
+    def _show_backend_in_force(self) -> None:
+        """After a failed switch the dropdown shows the backend still running, not the one picked."""
+        self.backend_choice.value = self.runtime.backend_name  # type: ignore[misc]
+        self._backend_shown = self.runtime.backend_name
 
     def _on_arm(self, event: viser.GuiEvent) -> None:
         if self.runtime.snapshot.armed:
@@ -421,8 +434,13 @@ class Dashboard:
         self.hardware.content = f"**servo errors**: {errors}" if errors else ""
 
     def _sync_controls(self, snap: Snapshot) -> None:
-        if self.backend_choice.value != snap.backend and snap.backend in self.backend_choice.options:
-            self.backend_choice.value = snap.backend  # type: ignore[misc]  # the backend in force, not the last pick
+        if snap.backend != self._backend_shown and snap.backend in self.backend_choice.options:
+            # A switch made elsewhere (the API): the dropdown shows the backend now in force. Only
+            # then: a user's pick stands until they switch (set every frame, it was undone at once).
+            self.backend_choice.value = snap.backend  # type: ignore[misc]
+            self._backend_shown = snap.backend
+        if self.plant_panel is not None:
+            self.plant_panel.sync(snap.backend)
         if bool(self.enabled.value) != snap.controller_enabled:
             self.enabled.value = snap.controller_enabled  # type: ignore[misc]  # as above
         for s, box in self.strategy_boxes.items():

@@ -13,6 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from app.server.events import JsonLines
+from app.server.plants import Plants
 from app.server.runtime import Runtime
 from app.server.timing import SERVER_NICE
 from app.server.trials import TrialBook
@@ -33,9 +34,13 @@ BackendMaker = Callable[[str, str | None], Callable[[], Backend]]
 
 
 def backend_factory(config: RobotConfig, name: str, *, device: str | None = None, realism: bool = False,
-                    read_only: bool = False, latency_timer_ms: float | None = None) -> Callable[[], Backend]:
-    """A zero-argument callable that builds the named backend (called in the runtime thread)."""
+                    read_only: bool = False, latency_timer_ms: float | None = None,
+                    plants: Plants | None = None) -> Callable[[], Backend]:
+    """A zero-argument callable that builds the named backend (called in the runtime thread);
+    the simulation runs on the plant ``plants`` has chosen, if any."""
     if name == "mujoco":
+        if plants is not None:
+            return plants.factory()
         return lambda: MuJoCoBackend(config, realism=Realism.typical() if realism else Realism())
     if name == "dynamixel":
         dx = dynamixel_config(config, port=device)  # check the [dynamixel] table now, not in the loop
@@ -47,10 +52,11 @@ def backend_factory(config: RobotConfig, name: str, *, device: str | None = None
 
 def build_runtime(config: RobotConfig, *, backend: str, realism: bool, gains: Gains | None, data_dir: Path,
                   device: str | None = None, read_only: bool = False, latency_timer_ms: float | None = None,
-                  loop_nice: int | None = None, loop_rt_priority: int = 0, lock_reserve_ms: float = 0.0) -> Runtime:
+                  loop_nice: int | None = None, loop_rt_priority: int = 0, lock_reserve_ms: float = 0.0,
+                  plants: Plants | None = None) -> Runtime:
     """A runtime (not yet started) on the named backend, its trials and events kept in ``data_dir``."""
     factory = backend_factory(config, backend, device=device, realism=realism, read_only=read_only,
-                              latency_timer_ms=latency_timer_ms)
+                              latency_timer_ms=latency_timer_ms, plants=plants)
     runtime = Runtime(config, factory, gains=gains, trials=TrialBook(data_dir / "trials" / config.name),
                       backend_name=backend, loop_nice=loop_nice, loop_rt_priority=loop_rt_priority,
                       lock_reserve_s=lock_reserve_ms / 1000.0)

@@ -272,11 +272,11 @@ class Runtime:
 
         return self.submit(apply)
 
-    def switch_backend(self, factory: Callable[[], Backend], name: str) -> Future:
+    def switch_backend(self, factory: Callable[[], Backend], name: str, what: str = "") -> Future:
         """Start another backend, then stop the old one safely (torque off); gains and trials stay.
 
         The new backend is opened first: when it cannot start, the old one goes on untouched.
-        """
+        ``what`` says more in the event (``the identified plant``)."""
 
         def apply() -> dict:
             try:
@@ -301,8 +301,8 @@ class Runtime:
             if self._estop:  # an e-stop is the user's to release, not a switch's
                 self._hold = obs.q.copy()
                 new.stop()
-            self._event("backend", f"switched to {name}" + (" (disarmed)" if getattr(new, "armed", None)
-                                                              is False else "")
+            disarmed = " (disarmed)" if getattr(new, "armed", None) is False else ""
+            self._event("backend", f"switched to {name}" + (f" ({what})" if what else "") + disarmed
                         + ("; the e-stop stays engaged" if self._estop else ""))
             return {"backend": name, "armed": getattr(new, "armed", None)}
 

@@ -59,7 +59,8 @@ class RecoveryMapIn(Strict):
 
 @router.post("/api/recovery-map", dependencies=[TokenDep])
 async def recovery_map(request: Request, runtime: RuntimeDep, body: RecoveryMapIn) -> dict:
-    """Which pushes the live gains and strategies recover (a grid of headless push tests)."""
+    """Which pushes the live gains and strategies recover (a grid of headless push tests, on the
+    simulation the live one runs: nominal or identified)."""
     while True:  # a gains change between the two reads would mislabel the map: read until stable
         version = runtime.gains_version
         gains = runtime.gains
@@ -68,10 +69,12 @@ async def recovery_map(request: Request, runtime: RuntimeDep, body: RecoveryMapI
     enabled = bool(runtime.controller.enabled)
     strategies = sorted(runtime.controller.strategies) if enabled else []
     loop = asyncio.get_running_loop()
+    plant = request.app.state.plants.active()
     cells = await loop.run_in_executor(
         experiment_pool(request), recovery_map_plain, runtime.config, gains.to_dict(), strategies,
-        enabled, list(body.directions_deg), list(body.impulses_Ns), body.duration_s, body.seconds)
-    return {"robot": runtime.config.name, "gains_version": version, "controller": enabled,
+        enabled, list(body.directions_deg), list(body.impulses_Ns), body.duration_s, body.seconds, plant)
+    return {"robot": runtime.config.name, "simulation": "nominal" if plant is None else "identified",
+            "gains_version": version, "controller": enabled,
             "strategies": strategies, "directions_deg": body.directions_deg, "impulses_Ns": body.impulses_Ns,
             "duration_s": body.duration_s, "cells": cells}
 

@@ -42,7 +42,8 @@ def experiment_pool(request: Request) -> ProcessPoolExecutor:
 
 @router.post("", dependencies=[TokenDep])
 async def run_experiment(request: Request, runtime: RuntimeDep, body: ExperimentIn) -> dict:
-    """Run one push test (the ``pushlab push-test`` JSON comes back). Gains default to the live ones."""
+    """Run one push test (the ``pushlab push-test`` JSON comes back) on the simulation the live one
+    runs (nominal or identified: ``GET /api/plant``). Gains default to the live ones."""
     config = runtime.config
     gains = (Gains(config, validate_gains(config, body.gains, whole=True)) if body.gains is not None
              else runtime.gains)
@@ -57,6 +58,7 @@ async def run_experiment(request: Request, runtime: RuntimeDep, body: Experiment
     loop = asyncio.get_running_loop()
     try:
         return await loop.run_in_executor(experiment_pool(request), run_push_test_plain, config, push, ball,
-                                          body.controller, list(body.strategies), gains.to_dict(), body.seconds)
+                                          body.controller, list(body.strategies), gains.to_dict(), body.seconds,
+                                          request.app.state.plants.active())
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
