@@ -134,7 +134,10 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
     and the mass fitted on the fitted servos (it was on the model's), seven plants (58446, 77,
     5, 4242, 9001, 31337, 12) gave the torso mass 0.95-1.12 (it was 0.87-0.94 on the first
     three) with 5-10x less torque error; stiffness 0.90-1.06. With the lean before the steps
-    (58446, 77, 5, 4242, 31337): mass 0.97-1.07, stiffness 0.88-1.05.
+    (58446, 77, 5, 4242, 31337): mass 0.97-1.07, stiffness 0.88-1.05. With the waist's slow
+    turn (six plants: 4242, 77, 58446, 5, 31337, 12): the IMU's mounting tilt within 0.06 deg
+    of the hidden one, the torso's CoM across the waist's axis within 1.3 mm. The bounds (0.3
+    deg: the issue's; 3 mm) keep a margin over those.
     """
     seed = random.SystemRandom().randrange(1, 10**6)
     print(f"hidden plant: random:{seed}")
@@ -163,8 +166,27 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
     for found, hidden in zip(plant["imu"]["gyro_bias_rad_s"], truth["imu"]["gyro_bias_rad_s"], strict=True):
         assert abs(found - hidden) < math.radians(0.3)
     assert abs(plant["bus"]["response_delay_s"] - truth["bus"]["response_delay_s"]) < 0.01  # one tick
+    for found, hidden in zip(plant["imu"]["tilt_bias_rad"], truth["imu"]["tilt_bias_rad"], strict=True):
+        print(f"IMU tilt {math.degrees(found):+.2f} deg, hidden {math.degrees(hidden):+.2f}")
+        assert abs(found - hidden) < math.radians(0.3)
+    com = (plant["torso"]["com_offset_m"][1], truth["torso"]["com_offset_m"][1])
+    print(f"torso CoM across the waist: {1e3 * com[0]:+.1f} mm, hidden {1e3 * com[1]:+.1f}")
+    assert abs(com[0] - com[1]) < 0.003
+    assert {"imu.tilt_bias_rad", "torso.com_offset_m[y]"} <= set(result["identified"])
     assert "servo.*.stiffness_Nm_per_rad" in result["identified"] and "torso.mass_kg" in result["identified"]
     # The plant file it wrote reads back as the same plant.
     written = tomllib.loads(out.read_text())
     assert written["servo"] == {g: {k: v for k, v in s.items() if v is not None} for g, s in plant["servo"].items()}
     assert written["torso"]["mass_kg"] == plant["torso"]["mass_kg"]
+    # With how it was found: what the dashboard shows beside the robot (serve --plant FILE).
+    assert written["fit"] == result["fit"] and written["identified"] == result["identified"]
+
+
+def test_the_imu_turns_on_the_joints_of_its_own_body(surena, op3):
+    """The turn that finds the IMU's tilt uses a joint of the body the IMU is on: the torso's
+    waist yaw on surena_mini; none on the OP3, whose IMU is on the floating base."""
+    from app.lab.identify import imu_body_joints
+    from controller.model import RobotModel
+
+    assert [surena.joints[j] for j in imu_body_joints(surena, RobotModel(surena))] == ["waist_yaw"]
+    assert imu_body_joints(op3, RobotModel(op3)) == []

@@ -10,7 +10,10 @@ time, through :class:`~backends.dynamixel.backend.DynamixelBackend` at the contr
   steps of ``step_deg`` either way on its joints (their servos' stiffness and damping);
 * ``lean``: the torso leaned through five angles by the hip pitch joints, each held with a
   small dither so that the gears' friction averages out (the torso's mass, from the hip
-  torques the servos' present current reports).
+  torques the servos' present current reports);
+* ``turn <joint>``: the IMU's own body turned slowly on its joint (a waist yaw; with that
+  joint's steps, the IMU's mounting tilt and the torso's centre of mass across the axis:
+  :mod:`app.lab.identify_imu`).
 
 Safety: nothing moves unless the caller confirms the robot stands free (``armed``); every goal
 is the nominal pose plus at most ``lean_deg`` inside the joint limits; a fall (the IMU tilted
@@ -26,6 +29,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 
 from backends.dynamixel.backend import DynamixelBackend, _sdk
@@ -61,6 +65,13 @@ class Excitation:
     """The dither on each lean, at ``dither_hz``, averaging out the gears' friction [deg]."""
     dither_hz: float = 3.0
     still_s: float = 2.0
+    turn_deg: float = 8.0
+    """The slow turn of the IMU's own body on its joint (a waist yaw), either way [deg]."""
+    turn_hz: float = 0.25
+    """Well below the robot's sway on its feet (about 1 Hz): the turn leans it only as its
+    torso's centre of mass moves, where the steps of the same joint rock it (the IMU's tilt)."""
+    turn_cycles: int = 2
+    """Whole cycles at full amplitude, after one that ramps up."""
     tilt_limit_deg: float = 20.0
     torque_fraction: float = 0.9
     limit_margin_deg: float = 2.0
@@ -91,6 +102,9 @@ class Trace:
     """(n, joints): the goal each servo held at the reading, read back [rad] (NaN: not read)."""
     amplitude: float = 0.0
     """A step experiment's step [rad]; the robot stands still for its first ``hold_s``."""
+    accel: np.ndarray | None = None
+    """(n, 3): the accelerometer [m/s^2] (recorded for what the fits do not use yet: a lever
+    arm's direction in a leg's step says how the leg's pitch offsets split)."""
 
 
 @dataclass
@@ -104,6 +118,20 @@ class Recording:
     excitation: Excitation
     command_latency_s: list[float] = field(default_factory=list)
     """Each tick's time from its reading's start to its goals sent (the backend's own count)."""
+
+
+def imu_body_joints(config: RobotConfig, rm: RobotModel) -> list[int]:
+    """The hinge joints (indices into ``config.joints``) that turn the IMU's own body about an
+    axis fixed in it: the joints of the body its site is on (a torso's waist yaw). None where
+    the IMU is on the floating base (it has no joint of its own)."""
+    m = rm.model
+    body = int(m.site_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, config.imu_site)])
+    out = []
+    for j in range(int(m.body_jntadr[body]), int(m.body_jntadr[body] + m.body_jntnum[body])):
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j)
+        if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and name in config.joints:
+            out.append(config.joints.index(name))
+    return out
 
 
 def _tilt(quat: np.ndarray) -> np.ndarray:
@@ -167,7 +195,7 @@ class Experimenter:
         J = self.rm.n_joints
         t, host = np.empty(n), np.empty(n)
         goal, q, torque, held = np.empty((n, J)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
-        gyro, quat = np.empty((n, 3)), np.empty((n, 4))
+        gyro, quat, accel = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3))
         start = time.perf_counter()
         try:
             for k in range(n):
@@ -188,12 +216,12 @@ class Experimenter:
                     self.command_latencies_s.append(max(0.0, self.backend.command_latencies_s[-1] - extra))
                 t[k], goal[k], q[k] = now, g, obs.q
                 torque[k] = self.backend.present_torque_Nm()
-                gyro[k], quat[k] = obs.gyro, obs.imu_quat
+                gyro[k], quat[k], accel[k] = obs.gyro, obs.imu_quat, obs.accel
         except BaseException:
             self.backend.disarm()
             raise
         return Trace(name=name, group=group, t=t, goal=goal, q=q, torque=torque, gyro=gyro, quat=quat,
-                     marks=marks or [], held=held, t_host=host)
+                     marks=marks or [], held=held, t_host=host, accel=accel)
 
     def _servo_side(self, host_s: float, first: bool) -> tuple[float, np.ndarray]:
         """What the servos say about the reading just taken: when it was on their own clock (the
@@ -265,6 +293,26 @@ class Experimenter:
     def still(self) -> Trace:
         return self.run("still", lambda t: self.q_nominal, self.ex.still_s)
 
+    def turn(self, joint: int) -> Trace | None:
+        """The IMU's own body turned on ``joint`` by a slow sinusoid (:attr:`Excitation.turn_hz`),
+        its amplitude ramped up over the first cycle; None when the dry run finds it unsafe."""
+        amp, hz = math.radians(self.ex.turn_deg), self.ex.turn_hz
+        seconds = (self.ex.turn_cycles + 1) / hz
+        name = f"turn {self.config.joints[joint]}"
+
+        def plan(t: float) -> np.ndarray:
+            g = self.q_nominal.copy()
+            g[joint] += amp * min(1.0, t * hz) * math.sin(2 * math.pi * hz * min(t, seconds))
+            return g
+
+        problem = self._dry(name, None, plan, seconds, amp)
+        if problem:
+            self.log(f"identify: {name}: {problem} in the dry run")
+            return None
+        trace = self.run(name, plan, seconds + 0.3, group=None)
+        trace.amplitude = amp
+        return trace
+
     def group_joints(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Plant group -> (its joints' indices, the sign each moves with: a gain group's own)."""
         groups = group_of_joint(self.config)
@@ -308,23 +356,28 @@ class Experimenter:
 
         return plan
 
+    def _dry(self, name: str, group: str | None, plan: Callable[[float], np.ndarray], seconds: float,
+             amplitude: float) -> str | None:
+        """What the dry run (when given) finds wrong with ``plan`` over ``seconds``, or None."""
+        if self.dry_run is None:
+            return None
+        n = int(round(seconds / self.period))
+        t = np.arange(n) * self.period
+        goal = np.array([np.clip(plan(x), self.lo, self.hi) for x in t])
+        return self.dry_run(Trace(name=name, group=group, t=t, goal=goal, q=goal, torque=goal,
+                                  gyro=np.zeros((n, 3)), quat=np.zeros((n, 4)), amplitude=amplitude))
+
     def step(self, group: str, joints: np.ndarray, signs: np.ndarray) -> Trace | None:
         """Steps on the group's joints, ``hold_s`` each: the first of :meth:`step_candidates` that
         the dry run (when given) finds safe, or None when none is."""
         for levels, ramp in self.step_candidates(joints):
             plan = self.step_plan(joints, signs, levels, ramp)
             seconds = self.ex.hold_s * len(levels)
-            if self.dry_run is not None:
-                n = int(round(seconds / self.period))
-                t = np.arange(n) * self.period
-                goal = np.array([np.clip(plan(x), self.lo, self.hi) for x in t])
-                trial = Trace(name=f"step {group}", group=group, t=t, goal=goal, q=goal, torque=goal,
-                              gyro=np.zeros((n, 3)), quat=np.zeros((n, 4)), amplitude=abs(levels[1]))
-                problem = self.dry_run(trial)
-                if problem:
-                    self.log(f"identify: step {group} {levels[1]:+.3f} rad{' ramped' if ramp else ''}: "
-                             f"{problem} in the dry run")
-                    continue
+            problem = self._dry(f"step {group}", group, plan, seconds, abs(levels[1]))
+            if problem:
+                self.log(f"identify: step {group} {levels[1]:+.3f} rad{' ramped' if ramp else ''}: "
+                         f"{problem} in the dry run")
+                continue
             trace = self.run(f"step {group}", plan, seconds, group=group)
             trace.amplitude = abs(levels[1])
             return trace
@@ -382,6 +435,11 @@ class Experimenter:
         if hips is not None:
             self.log("identify: lean")
             traces["lean"] = self.lean(*hips)
+        for j in imu_body_joints(self.config, self.rm):
+            self.log(f"identify: turn {self.config.joints[j]}")
+            trace = self.turn(j)
+            if trace is not None:
+                traces[trace.name] = trace
         by_group = self.group_joints()
         for g in groups or list(by_group):
             joints, signs = by_group[g]

@@ -17,14 +17,18 @@ What each number comes from:
   the same in the replay at two masses (the torque is affine in the mass), the replay on the
   servos just fitted; differences between levels cancel the gears' friction, the backlash and
   a CoM offset;
+* the IMU board's mounting tilt, and the torso's CoM offset across the axis of a joint of the
+  IMU's own body (a waist yaw): from the gyro in that joint's steps and slow turn, against their
+  replays (:mod:`app.lab.identify_imu`);
 * the gyro's bias: its mean while the robot stood still; the bus's response delay: the median
   single-read round trip less the bytes' time at the baud rate; the command latency (what the
   simulation applies of the bus's timing): the median, over the experiments' ticks, of the
   backend's time from a reading's start to its goals sent.
 
 Not identified here (the plant keeps the model's values, and the result lists them): damping,
-Coulomb friction, deadband, torque limits, IMU tilt and latency (coupled to the joints' zero
-offsets: calibration's), joint zero offsets and reversed joints, the torso's CoM offset.
+Coulomb friction, deadband, torque limits, the IMU's latency, joint zero offsets and reversed
+joints (calibration's), the torso's CoM offset along the turning axis's other direction; and
+the IMU's tilt where its body has no joint of its own (an IMU on the floating base).
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ import mujoco
 import numpy as np
 
 from app.lab.identify import Recording, Trace
+from app.lab.identify_imu import fit_imu
 from backends.plant import Plant, ServoPlant, group_of_joint, nominal_plant, torque_limits
 from controller.config import RobotConfig
 from controller.model import RobotModel, load_mj_model
@@ -67,6 +72,11 @@ class Replay:
             self.set_servo(g, s.stiffness_Nm_per_rad, s.damping_Nms_per_rad)
         if plant.torso_mass_kg is not None:
             self.set_torso_mass(plant.torso_mass_kg)
+
+    @property
+    def torso(self) -> int:
+        """The torso's (push body's) body id; -1 where the model has none."""
+        return self._torso
 
     def joints_of(self, group: str) -> np.ndarray:
         return np.array([k for k, j in enumerate(self.config.joints) if self.groups[j] == group])
@@ -194,9 +204,12 @@ class Fit:
     identified: list[str]
     not_identified: tuple[str, ...] = NOT_IDENTIFIED
 
+    def report(self) -> dict:
+        """How the plant was found, as its plant file carries it (:func:`backends.plant.fit_report`)."""
+        return {"identified": list(self.identified), "not_identified": list(self.not_identified), "fit": self.errors}
+
     def to_dict(self) -> dict:
-        return {"plant": self.plant.to_dict(), "identified": self.identified,
-                "not_identified": list(self.not_identified), "fit": self.errors}
+        return {"plant": self.plant.to_dict(), **self.report()}
 
 
 def _relative(q: np.ndarray, t: np.ndarray, before_s: float) -> np.ndarray:
@@ -393,6 +406,23 @@ def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
         gyro_bias = tuple(float(v) for v in still.gyro.mean(axis=0))  # type: ignore[assignment]
         identified.append("imu.gyro_bias_rad_s")
         errors["still"] = {"gyro_std_rad_s": round(float(still.gyro.std(axis=0).max()), 6)}
+    tilt, com = (0.0, 0.0), (0.0, 0.0, 0.0)
+    imu = fit_imu(rec, replay, np.asarray(gyro_bias)) if still is not None else None
+    if imu is not None:
+        errors["imu"] = {"tilt_roll_rad": round(imu.tilt_rad[0], 6), "tilt_pitch_rad": round(imu.tilt_rad[1], 6),
+                         "tilt_sigma_rad": round(float(imu.sigma[:2].max()), 6), "com_x_m": round(imu.com_m[0], 5),
+                         "com_y_m": round(imu.com_m[1], 5), "com_x_sigma_m": round(float(imu.sigma[2]), 5),
+                         "com_y_sigma_m": round(float(imu.sigma[3]), 5), "ratio_rms_error": round(imu.residual, 6)}
+        if imu.tilt_determined:
+            tilt = imu.tilt_rad
+            identified.append("imu.tilt_bias_rad")
+        determined = imu.com_determined()
+        com = (*(v if ok else 0.0 for v, ok in zip(imu.com_m, determined, strict=True)), 0.0)  # type: ignore[assignment]
+        if any(determined):
+            identified.append("torso.com_offset_m" + ("" if all(determined) else "[" + "xy"[determined.index(True)] + "]"))
+        log(f"identify: IMU tilt roll {math.degrees(imu.tilt_rad[0]):+.2f}, pitch {math.degrees(imu.tilt_rad[1]):+.2f} "
+            f"deg (sd {math.degrees(float(imu.sigma[:2].max())):.2f}); torso CoM {imu.com_m[0] * 1e3:+.1f}, "
+            f"{imu.com_m[1] * 1e3:+.1f} mm (sd {imu.sigma[2] * 1e3:.1f}, {imu.sigma[3] * 1e3:.1f})")
     delay = 0.0
     if rec.round_trip_s:
         wire_s = (14 + 15) * 10 / baudrate if baudrate else 0.0  # a 4-byte read's two packets
@@ -408,6 +438,8 @@ def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
         errors["bus"] = {**errors.get("bus", {}), "command_latency_median_s": round(command_latency, 6),
                          "command_latency_p99_s": round(float(np.percentile(rec.command_latency_s, 99)), 6)}
     plant = Plant(servo={g: ServoPlant(**vars(s)) for g, s in servo.items()}, response_delay_s=delay,
-                  command_latency_s=command_latency, gyro_bias_rad_s=gyro_bias, torso_mass_kg=torso_mass,
-                  source=f"identified on {rec.robot}")
-    return Fit(plant=plant, errors=errors, identified=identified)
+                  command_latency_s=command_latency, gyro_bias_rad_s=gyro_bias, tilt_bias_rad=tilt,
+                  torso_mass_kg=torso_mass, torso_com_offset_m=com, source=f"identified on {rec.robot}")
+    # A value found in part (the CoM across the turning axis only) stays listed as not identified too.
+    return Fit(plant=plant, errors=errors, identified=identified,
+               not_identified=tuple(n for n in NOT_IDENTIFIED if n not in identified))
