@@ -10,6 +10,7 @@ import subprocess
 import sys
 import tomllib
 
+import numpy as np
 import pytest
 from support import REPO, start_virtual_robot, stop_virtual_robot
 
@@ -18,6 +19,7 @@ pytest.importorskip("dynamixel_sdk")
 from app.lab.calibrate import relocate_model, rewrite_directions  # noqa: E402
 from backends.mujoco_backend import build_model  # noqa: E402
 from backends.plant import plant_from_dict, plant_to_toml, random_plant  # noqa: E402
+from controller.estimator import quat_to_mat  # noqa: E402
 
 
 def test_rewriting_flips_only_the_reversed_servos_and_keeps_the_rest_of_the_file(tmp_path):
@@ -43,6 +45,24 @@ def test_rewriting_flips_only_the_reversed_servos_and_keeps_the_rest_of_the_file
         (REPO / "robots" / "surena_mini" / "scene.xml").resolve()
     with pytest.raises(ValueError, match="no_such_joint"):
         rewrite_directions(text, ["no_such_joint"])
+
+
+def test_the_imu_mount_is_written_into_the_imu_table_and_replaced_there():
+    from app.lab.calibrate import rewrite_imu_mount
+
+    text = (REPO / "robots" / "surena_mini" / "robot.toml").read_text()
+    out, changed = rewrite_imu_mount(text, (0.0123, -0.00456))
+    assert tomllib.loads(out)["dynamixel"]["imu"]["mount_rad"] == [0.0123, -0.00456]
+    assert changed == ["[dynamixel.imu] mount_rad: none -> [0.01230, -0.00456]"]
+    assert len(out.splitlines()) == len(text.splitlines()) + 1
+    again, changed = rewrite_imu_mount(out, (0.001, 0.002))
+    assert tomllib.loads(again)["dynamixel"]["imu"]["mount_rad"] == [0.001, 0.002]
+    assert changed[0].startswith("[dynamixel.imu] mount_rad: [0.0123, -0.00456] -> ")
+    assert len(again.splitlines()) == len(out.splitlines())
+    rest = {k: v for k, v in tomllib.loads(again).items() if k != "dynamixel"}
+    assert rest == {k: v for k, v in tomllib.loads(text).items() if k != "dynamixel"}
+    with pytest.raises(ValueError, match="dynamixel.imu"):
+        rewrite_imu_mount("[dynamixel]\nport = 'x'\n", (0.0, 0.0))
 
 
 @pytest.mark.slow
@@ -83,12 +103,34 @@ def test_calibrate_finds_the_reversed_servos_and_the_new_configuration_reads_the
             import time
 
             time.sleep(0.3)
-            q = b.reset().q
+            obs = b.reset()
+            q, b_quat = obs.q, obs.imu_quat
         finally:
             b.close()
         for j in chosen:
             k = fixed.joints.index(j)
             # Its zero offset (at most 1.5 deg in a random plant) is not calibrated yet.
             assert q[k] == pytest.approx(fixed.nominal_vector()[k], abs=math.radians(2.0)), (j, q[k])
+        # The IMU board's mount: found within the 0.3 deg, written, and the new
+        # configuration's reading on the stand is the torso's own (the model's standing pose).
+        hidden = drawn["imu"]["tilt_bias_rad"]
+        found = result["imu"]["tilt_found_rad"]
+        print("IMU tilt hidden, found [deg]:", [round(math.degrees(v), 3) for v in (*hidden, *found)])
+        assert all(abs(f - h) < math.radians(0.3) for f, h in zip(found, hidden, strict=True))
+        assert tomllib.loads((tmp_path / "robot.toml").read_text())["dynamixel"]["imu"]["mount_rad"] == \
+            pytest.approx(found, abs=1e-5)
+        import mujoco
+
+        from controller.model import RobotModel
+
+        rm = RobotModel(fixed)
+        d = mujoco.MjData(rm.model)
+        d.qpos[:] = rm.standing_pose().qpos
+        mujoco.mj_kinematics(rm.model, d)
+        site = rm.model.site(fixed.imu_site).id
+        up = d.site_xmat[site].reshape(3, 3).T @ np.array([0.0, 0.0, 1.0])  # the world's up, in the torso
+        read = quat_to_mat(b_quat).T @ np.array([0.0, 0.0, 1.0])
+        print("the reading's tilt from the torso's [deg]:", math.degrees(math.acos(min(1.0, float(up @ read)))))
+        assert math.degrees(math.acos(min(1.0, float(up @ read)))) < 0.3
     finally:
         stop_virtual_robot(proc)

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
 
-from app.cli.args import comma_list, robot_from_args
-from app.lab.calibrate import calibrate_directions, relocate_model, rewrite_directions
+from app.cli.args import comma_list, plant_from_args, robot_from_args
+from app.lab.calibrate import calibrate_directions, calibrate_imu, relocate_model, rewrite_directions, rewrite_imu_mount
 from app.lab.identify import Excitation, Experimenter, IdentifyError
 from app.server.timing import loop_priority
 from backends.dynamixel.backend import DynamixelBackend
@@ -34,6 +35,9 @@ def robot_calibrate(args: argparse.Namespace) -> int:
             backend.arm()
             ex = Experimenter(backend, config, RobotModel(config), Excitation(), log=log)
             checks = calibrate_directions(ex, config, joints, log=log)
+            imu = None if args.no_imu else calibrate_imu(
+                ex, config, log=log, plant=plant_from_args(args, config),
+                reversed_joints=[c.joint for c in checks if c.verdict == "reversed"])
     except IdentifyError as exc:
         print(f"pushlab robot calibrate: {exc}", file=sys.stderr)
         return 1
@@ -43,10 +47,21 @@ def robot_calibrate(args: argparse.Namespace) -> int:
     result: dict[str, Any] = {"robot": config.name, "joints": [c.to_dict() for c in checks], "reversed": reversed_joints,
               "undetermined": [c.joint for c in checks if c.verdict in ("undetermined", "not moved")],
               "zero_offsets": "not measured (not built yet)", "changed": []}
+    mount = None
+    if imu is not None:
+        # The readings were turned back by the configuration's mount already: what is found is the rest.
+        before = backend.dx.imu.mount_rad if backend.dx.imu is not None else (0.0, 0.0)
+        mount = (before[0] + imu.tilt_rad[0], before[1] + imu.tilt_rad[1])
+        result["imu"] = {"tilt_found_rad": [round(v, 6) for v in imu.tilt_rad], "mount_rad": [round(v, 6) for v in mount],
+                         "sigma_rad": round(float(imu.sigma[:2].max()), 6), "determined": imu.tilt_determined,
+                         "experiments": imu.experiments}
     if args.output:  # written even with nothing to change: the next commands name it
         assert config.config_path is not None
         source = Path(config.config_path)
         text, changed = rewrite_directions(source.read_text(), reversed_joints)
+        if mount is not None and imu is not None and imu.tilt_determined:
+            text, more = rewrite_imu_mount(text, mount)
+            changed += more
         Path(args.output).write_text(relocate_model(text, source.parent, Path(args.output).parent))
         result["changed"] = changed
         result["written"] = args.output
@@ -55,6 +70,9 @@ def robot_calibrate(args: argparse.Namespace) -> int:
         return 0
     print(f"\n{config.name}: {len(reversed_joints)} reversed: {', '.join(reversed_joints) or 'none'}; "
           f"undetermined: {', '.join(result['undetermined']) or 'none'}")
+    if imu is not None:
+        print("IMU board turned by roll {:+.2f}, pitch {:+.2f} deg (sd {:.2f})".format(
+            *(math.degrees(v) for v in (*imu.tilt_rad, float(imu.sigma[:2].max())))))
     for line in result["changed"]:
         print(f"  {args.output}: {line}")
     return 0

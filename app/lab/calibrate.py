@@ -19,6 +19,7 @@ ankle torques together; see docs/hardware.md).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -29,11 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
-from app.lab.identify import Experimenter
+from app.lab.identify import Experimenter, Recording, imu_body_joints
+from app.lab.identify_fit import Replay
+from app.lab.identify_imu import ImuFit, fit_imu
 from backends.mujoco_backend import MuJoCoBackend
-from backends.plant import torque_limits
+from backends.plant import Plant, group_of_joint, nominal_plant, torque_limits
 from controller.config import RobotConfig
-from controller.model import RobotModel
+from controller.model import RobotModel, load_mj_model
 from controller.types import Command
 
 RAMP_S = 0.15
@@ -283,6 +286,66 @@ def calibrate_directions(ex: Experimenter, config: RobotConfig, joints: Sequence
             f"(predicted {check.predicted:.0f})")
         out.append(check)
     return out
+
+
+def calibrate_imu(ex: Experimenter, config: RobotConfig, log: Callable[[str], None] = print,
+                  plant: Plant | None = None, reversed_joints: Sequence[str] = ()) -> ImuFit | None:
+    """The IMU board's mounting tilt (:mod:`app.lab.identify_imu`): the robot still, then the
+    steps and the slow turn of a joint of the IMU's own body, around where it stands, fitted
+    against their replays at the model's servos (or ``plant``'s). The replays stand the robot
+    as it physically stood: a joint found reversed at the angle opposite to what it read
+    (replayed as read, one hip bent the wrong way, the tilt came out 0.18 deg off, against
+    0.06 deg). None where the IMU's body has no joint of its own (an IMU on the floating base)."""
+    joints = imu_body_joints(config, ex.rm)
+    if not joints:
+        log("calibrate: the IMU's body has no joint of its own to turn it: its mount is not measured")
+        return None
+    base = ex.q_nominal
+    ex.q_nominal = np.clip(ex.backend.sense().q, ex.lo, ex.hi)  # where it stands: a reversed joint reads so
+    try:
+        traces = {"still": ex.still()}
+        groups, by_group = group_of_joint(config), ex.group_joints()
+        for j in joints:
+            g = groups[config.joints[j]]
+            log(f"calibrate: the IMU's mount: step and turn {config.joints[j]}")
+            step, turn = ex.step(g, *by_group[g]), ex.turn(j)
+            if step is not None and turn is not None:
+                traces[f"step {g}"], traces[turn.name] = step, turn
+    finally:
+        ex.q_nominal = base
+    flip = np.ones(len(config.joints))
+    flip[[config.joints.index(j) for j in reversed_joints]] = -1.0
+    physical = {name: dataclasses.replace(tr, goal=tr.goal * flip, q=tr.q * flip) for name, tr in traces.items()}
+    rec = Recording(robot=config.name, traces=physical, round_trip_s=[], control_period_s=ex.period,
+                    excitation=ex.ex)
+    replay = Replay(config, plant or nominal_plant(config, load_mj_model(config)))
+    return fit_imu(rec, replay, traces["still"].gyro.mean(axis=0))
+
+
+def rewrite_imu_mount(text: str, mount_rad: tuple[float, float]) -> tuple[str, list[str]]:
+    """A robot configuration's text with ``[dynamixel.imu]``'s ``mount_rad`` set (replaced, or
+    added as the table's last line), everything else as it was."""
+    lines, where, old = text.splitlines(keepends=True), None, None
+    in_imu = False
+    for k, line in enumerate(lines):
+        head = line.strip()
+        if head.startswith("["):
+            if in_imu:
+                break
+            in_imu = head.split("#")[0].strip() == "[dynamixel.imu]"
+            where = k + 1 if in_imu else where
+            continue
+        if in_imu and head and not head.startswith("#"):
+            where = k + 1
+            if re.match(r"^mount_rad\s*=", head):
+                old = tomllib.loads(head)["mount_rad"]
+                lines[k] = ""
+                where = k
+    if where is None:
+        raise ValueError("no [dynamixel.imu] table to write the IMU's mount into")
+    value = f"[{mount_rad[0]:.5f}, {mount_rad[1]:.5f}]"
+    lines.insert(where, f"mount_rad = {value}   # roll, pitch: pushlab robot calibrate found the board turned so\n")
+    return "".join(lines), [f"[dynamixel.imu] mount_rad: {old if old is not None else 'none'} -> {value}"]
 
 
 _SERVO_LINE = re.compile(r"^(\s*)([A-Za-z0-9_.\-\"]+)(\s*=\s*)(\{.*\})(\s*(#.*)?)$")

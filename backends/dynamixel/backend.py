@@ -18,7 +18,6 @@ import collections
 import contextlib
 import functools
 import logging
-import math
 import struct
 import time
 from dataclasses import dataclass, field
@@ -28,7 +27,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from backends.base import Backend, BackendError
-from backends.dynamixel.config import DynamixelConfig, ImuField, dynamixel_config
+from backends.dynamixel.config import DynamixelConfig, dynamixel_config
 from backends.dynamixel.control_table import (
     CURRENT_UNIT_A,
     TORQUE_PER_AMP_NM,
@@ -37,6 +36,7 @@ from backends.dynamixel.control_table import (
     signed,
     ticks_to_rad,
 )
+from backends.dynamixel.imu import ImuDecoder
 from backends.dynamixel.ports import FIRST_ANSWER_S, PTY_LATENCY_TIMER_MS, PTY_SETUP_PATIENCE_S, is_pseudo_terminal
 from controller.config import RobotConfig
 from controller.errors import PushlabError, SafetyError
@@ -103,6 +103,7 @@ class DynamixelBackend(Backend):
         sdk = _sdk()
         self.config = config
         self.dx = dx or dynamixel_config(config, port=port)
+        self._imu = ImuDecoder(self.dx.imu) if self.dx.imu is not None else None
         self.read_only = read_only
         self.joint_names, self.control_period_s, self.stats = config.joints, config.control_period_s, BusStats()
         self.command_latencies_s: collections.deque[float] = collections.deque(maxlen=6000)  # read -> goals sent [s]
@@ -477,23 +478,15 @@ class DynamixelBackend(Backend):
 
     def _read_imu(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         imu = self.dx.imu
-        if imu is None:
+        if imu is None or self._imu is None:
             return np.array([1.0, 0, 0, 0]), np.zeros(3), np.array([0, 0, 9.81])
         data, result, error = self.ph.readTxRx(self.port, imu.id, imu.start, imu.length)
         if result != 0:
             raise _CommError(f"IMU read failed: {self.ph.getTxRxResult(result)}")
-        raw = bytes(data)
-
-        def field(f: ImuField) -> np.ndarray:
-            fmt = "<" + ("i" if f.size == 4 else "h") * f.count
-            off = f.address - imu.start
-            return np.array(struct.unpack(fmt, raw[off:off + f.size * f.count]), dtype=float) * f.scale
-
-        quat = field(imu.quat)
-        norm = math.sqrt(float(quat @ quat))
-        if not math.isfinite(norm) or norm < 0.5:
-            raise _CommError(f"IMU orientation is not a unit quaternion: {quat}")
-        return quat / norm, field(imu.gyro), field(imu.accel)
+        try:
+            return self._imu.decode(bytes(data))
+        except ValueError as exc:
+            raise _CommError(str(exc)) from None
 
 
 class _CommError(BackendError):

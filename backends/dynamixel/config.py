@@ -48,6 +48,9 @@ class ImuConfig:
     gyro: ImuField
     accel: ImuField
     quat: ImuField
+    mount_rad: tuple[float, float] = (0.0, 0.0)
+    """The board mounted turned in the body by (roll about x, then pitch) [rad], as ``pushlab
+    robot calibrate`` finds it: the readings are turned back by it."""
 
     @property
     def start(self) -> int:
@@ -156,15 +159,20 @@ def dynamixel_config(config: RobotConfig, *, port: str | None = None) -> Dynamix
     if "imu" in raw:
         t = raw["imu"]
         iw = f"{where}.imu"
-        if not isinstance(t, dict) or set(t) - {"id", "model_number", "gyro", "accel", "quat"}:
-            raise ConfigError(f"{iw}: expected id, model_number, gyro, accel, quat")
+        if not isinstance(t, dict) or set(t) - {"id", "model_number", "gyro", "accel", "quat", "mount_rad"}:
+            raise ConfigError(f"{iw}: expected id, model_number, gyro, accel, quat (and mount_rad)")
+        mount = t.get("mount_rad", [0.0, 0.0])
+        if (not isinstance(mount, list) or len(mount) != 2
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) <= 0.2 for v in mount)):
+            raise ConfigError(f"{iw}.mount_rad: expected [roll, pitch] within +-0.2 rad, got {mount!r}")
         iid = _int(t, "id", iw, 0, 252)
         if iid in ids:
             raise ConfigError(f"{iw}.id: id {iid} is also a servo's")
         imu = ImuConfig(id=iid, model_number=_int(t, "model_number", iw, 0, 65535),
                         gyro=_imu_field(t.get("gyro"), f"{iw}.gyro", 3),
                         accel=_imu_field(t.get("accel"), f"{iw}.accel", 3),
-                        quat=_imu_field(t.get("quat"), f"{iw}.quat", 4))
+                        quat=_imu_field(t.get("quat"), f"{iw}.quat", 4),
+                        mount_rad=(float(mount[0]), float(mount[1])))
     on_watchdog = raw.get("on_watchdog", "hold")
     if on_watchdog not in ("hold", "torque_off"):
         raise ConfigError(f"{where}.on_watchdog: 'hold' or 'torque_off'")
