@@ -56,9 +56,19 @@ def test_the_push_rig_pushes_and_stands_the_virtual_robot_up(surena):
         assert rig is not None
         b.arm()
         goal = Command(surena.nominal_vector())
+
+        def hold(seconds: float) -> None:
+            """The host holding the goal for ``seconds`` of the robot's own (simulated) time: a
+            count of host ticks once saw 0.18 s of it go by in a loaded suite, the robot still
+            tipping over."""
+            until = robot.ground_truth().time + seconds
+            for _ in range(3000):
+                if robot.ground_truth().time >= until:
+                    return
+                b.step(goal)
+
         rig.push(PushRequest(impulse=3.0, duration=0.1, direction_deg=0.0))  # far past the limit: it falls
-        for _ in range(150):
-            b.step(goal)
+        hold(1.5)
         fallen = robot.ground_truth()
         assert fallen.tilt > math.radians(20), math.degrees(fallen.tilt)
         b.disarm()
@@ -66,8 +76,7 @@ def test_the_push_rig_pushes_and_stands_the_virtual_robot_up(surena):
         held = robot.ground_truth()
         assert held.tilt < math.radians(1) and not held.fallen
         b.arm()
-        for _ in range(100):
-            b.step(goal)
+        hold(1.0)
         standing = robot.ground_truth()
         assert standing.tilt < math.radians(3) and not standing.fallen
     finally:
