@@ -33,13 +33,15 @@ Measured 2026-12-25 on surena_mini (random:3, 7, 11; 40 s each):
   carries the contact's chatter (15-90 mm/s^2 at the physics step), and the sway modulates it:
   the samples' lock-in along the torso read -12.1 / -21.7 mm/s^2 where the site's kinematics
   (and the tick-averaged accelerometer, its velocity's change over the tick) read 4.8 / -19.4
-  (random:3; random:7: -8.6 against 2.6). A real MEMS IMU filters before it samples (a DLPF);
-  a calibration through the accelerometer needs the simulated one to do the same.
+  (random:3; random:7: -8.6 against 2.6). A real MEMS IMU filters before it is read (a DLPF):
+  the virtual robot's accelerometer now averages its last 10 ms
+  (``backends.dynamixel.virtual.ACCEL_FILTER_S``), and through the wire the swing then reads
+  0.5-1 mm/s^2 from the kinematics (6-8 bare).
 
 So the accelerometer can tell the split, to a few tenths of a degree per leg motion, where
 statics cannot. Not built into ``pushlab robot calibrate``: it needs the kinematic fit of all
-the legs' offsets at once (the IMU's gravity per pose, the feet's closure, these lever arms),
-the virtual IMU's anti-alias filter, and the motions run through the wire's experimenter.
+the legs' offsets at once (the IMU's gravity per pose, the feet's closure, these lever arms)
+and the motions run through the wire's experimenter.
 """
 
 from __future__ import annotations

@@ -16,6 +16,7 @@ servo's hardware error bit, and the whole bus disappearing.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
 import os
@@ -107,6 +108,11 @@ class VirtualDevice:
 # About a MEMS IMU's at 100 Hz (0.005 deg/s/sqrt(Hz), 150 ug/sqrt(Hz)); the fused orientation
 # jitters by a tenth of a milliradian.
 IMU_NOISE = (0.001, 0.015, 1e-4)
+ACCEL_FILTER_S = 0.01
+"""The accelerometer's digital low-pass filter: the mean of the last 10 ms of samples (about a
+MEMS IMU's at 44 Hz, an MPU-6050's DLPF: -3 dB near 44 Hz, 5 ms of delay). A MEMS chip filters
+before it is read; sampled bare once a tick, the simulated accelerometer aliases the feet's
+contact chatter (research/zero_sway.py)."""
 
 class VirtualRobot:
     """The simulated robot and its bus.
@@ -130,6 +136,8 @@ class VirtualRobot:
         self.faults = Faults()
         self._rng = random.Random(seed)
         self._imu_rng = np.random.default_rng(seed)
+        self._accel_window: collections.deque = collections.deque(
+            maxlen=max(1, round(ACCEL_FILTER_S / config.physics_dt_s)))
         # The simulation steps at the physics rate (2 ms), reading goals and writing present
         # values every step: servos act on a goal within a millisecond, not at the next 10 ms.
         # keep_lock=False: the bus thread answers the SDK while the physics steps.
@@ -292,6 +300,7 @@ class VirtualRobot:
         self._obs = self.sim.reset()
         self._gears.reset()
         self._board.reset()
+        self._accel_window.clear()
         self._armed_once = False
         self._torque[:] = False  # the next step applies the servos' torque state afresh
         self.sim.model.actuator_gainprm[self._act, 0] = self.sim.model.actuator_biasprm[self._act, 1] = 0.0
@@ -331,6 +340,8 @@ class VirtualRobot:
             accel = obs.accel
             if not self._armed_once:  # held still on the stand: the accelerometer feels gravity only
                 accel = quat_to_mat(obs.imu_quat).T @ np.array([0.0, 0.0, 9.81])
+            self._accel_window.append(accel)
+            accel = np.mean(self._accel_window, axis=0)  # its low-pass filter (one sample a physics step)
             # The board as mounted (its tilt), its latency, its bias, then its noise.
             gyro, accel, quat = self._board.sense(obs.gyro, accel, obs.imu_quat)
             gyro_std, accel_std, tilt_std = self._imu_noise
