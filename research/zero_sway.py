@@ -39,9 +39,9 @@ Measured 2026-12-25 on surena_mini (random:3, 7, 11; 40 s each):
   0.5-1 mm/s^2 from the kinematics (6-8 bare).
 
 So the accelerometer can tell the split, to a few tenths of a degree per leg motion, where
-statics cannot. Not built into ``pushlab robot calibrate``: it needs the kinematic fit of all
-the legs' offsets at once (the IMU's gravity per pose, the feet's closure, these lever arms)
-and the motions run through the wire's experimenter.
+statics cannot: ``pushlab robot calibrate`` now fits every leg's offsets to the standing
+gravity and three swings at 0.5 Hz (thigh, shank, sideways; ``app/lab/calibrate_zero.py``,
+``research/zero_legs.py``).
 """
 
 from __future__ import annotations
@@ -87,15 +87,25 @@ class Kinematics:
         return p, r
 
 
+def held_joints(config, kind: str) -> set[str]:
+    """The joints a swing holds: a thigh swing the sagittal ankles, a shank swing the sagittal
+    hips (the configuration's groups, so any robot's); a lateral sway none."""
+    group = {"thigh": "sagittal.ankle", "shank": "sagittal.hip"}.get(kind)
+    return {j for g in config.groups if g.key == group for j in g.joints}
+
+
 def leg_motion(rm: RobotModel, kind: str, size: float) -> np.ndarray:
-    """Joint moves that move the torso ``size`` [m] over flat feet, its orientation kept: a
-    squat (down), or a thigh swing (forward with the ankles' pitch held)."""
+    """Joint moves that move the torso ``size`` [m] over flat feet, its orientation kept, its
+    height left to follow: a thigh swing (forward, the ankles' pitch held: the hips and knees
+    move), a shank swing (forward, the hips' pitch held: the ankles and knees move), a lateral
+    sway (sideways), or a squat (down)."""
     m = rm.model
     d = mujoco.MjData(m)
     d.qpos[:] = rm.standing_pose().qpos
     mujoco.mj_forward(m, d)
     dq_all = np.zeros(len(rm.config.joints))
     dof_of = {int(a): k for k, a in enumerate(rm.dof_adr)}
+    held = held_joints(rm.config, kind)
     for foot in rm.foot_body_ids.tolist():
         jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         mujoco.mj_jacBody(m, d, jacp, jacr, int(foot))
@@ -103,16 +113,14 @@ def leg_motion(rm: RobotModel, kind: str, size: float) -> np.ndarray:
         while b > 0:
             for j in range(m.body_jntnum[b]):
                 dof = int(m.jnt_dofadr[int(m.body_jntadr[b]) + j])
-                if dof in dof_of:
-                    name = rm.config.joints[dof_of[dof]]
-                    if not (kind == "thigh" and "ankle_pitch" in name):
-                        chain.append(dof)
+                if dof in dof_of and rm.config.joints[dof_of[dof]] not in held:
+                    chain.append(dof)
             b = int(m.body_parentid[b])
         jac = np.vstack([jacp, jacr])[:, chain]
-        want = np.array([0, 0, size, 0, 0, 0]) if kind == "squat" else np.array([-size, 0, 0, 0, 0, 0])
-        # the thigh swing leaves the height free (the ankle held, the torso moves on an arc)
-        w = np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0]) if kind == "thigh" else np.ones(6)
-        dq, *_ = np.linalg.lstsq(jac * w[:, None], want * w, rcond=None)
+        # the foot's move relative to the torso: the torso's, reversed
+        want = {"squat": [0, 0, size], "lateral": [0, -size, 0]}.get(kind, [-size, 0, 0]) + [0, 0, 0]
+        w = np.ones(6) if kind == "squat" else np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0])
+        dq, *_ = np.linalg.lstsq(jac * w[:, None], np.asarray(want, dtype=float) * w, rcond=None)
         for dof, v in zip(chain, dq, strict=True):
             dq_all[dof_of[dof]] += v
     return dq_all

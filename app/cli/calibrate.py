@@ -1,4 +1,5 @@
-"""``pushlab robot calibrate``: the direction checks on the bus (:mod:`app.lab.calibrate`)."""
+"""``pushlab robot calibrate``: the direction checks, the IMU's mount and the legs' zero offsets
+on the bus (:mod:`app.lab.calibrate`, :mod:`app.lab.calibrate_zero`)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,15 @@ from pathlib import Path
 from typing import Any
 
 from app.cli.args import comma_list, plant_from_args, robot_from_args
-from app.lab.calibrate import calibrate_directions, calibrate_imu, relocate_model, rewrite_directions, rewrite_imu_mount
+from app.lab.calibrate import (
+    calibrate_directions,
+    calibrate_imu,
+    relocate_model,
+    rewrite_directions,
+    rewrite_imu_mount,
+    rewrite_offsets,
+)
+from app.lab.calibrate_zero import calibrate_zero
 from app.lab.identify import Excitation, Experimenter, IdentifyError
 from app.server.timing import loop_priority
 from backends.dynamixel.backend import DynamixelBackend
@@ -35,9 +44,12 @@ def robot_calibrate(args: argparse.Namespace) -> int:
             backend.arm()
             ex = Experimenter(backend, config, RobotModel(config), Excitation(), log=log)
             checks = calibrate_directions(ex, config, joints, log=log)
-            imu = None if args.no_imu else calibrate_imu(
-                ex, config, log=log, plant=plant_from_args(args, config),
-                reversed_joints=[c.joint for c in checks if c.verdict == "reversed"])
+            flipped = [c.joint for c in checks if c.verdict == "reversed"]
+            plant = plant_from_args(args, config)
+            imu = None if args.no_imu else calibrate_imu(ex, config, log=log, plant=plant, reversed_joints=flipped)
+            zero = None if args.no_zero else calibrate_zero(
+                ex, config, mount_rad=imu.tilt_rad if imu is not None and imu.tilt_determined else (0.0, 0.0),
+                reversed_joints=flipped, plant=plant, log=log)
     except IdentifyError as exc:
         print(f"pushlab robot calibrate: {exc}", file=sys.stderr)
         return 1
@@ -46,7 +58,9 @@ def robot_calibrate(args: argparse.Namespace) -> int:
     reversed_joints = [c.joint for c in checks if c.verdict == "reversed"]
     result: dict[str, Any] = {"robot": config.name, "joints": [c.to_dict() for c in checks], "reversed": reversed_joints,
               "undetermined": [c.joint for c in checks if c.verdict in ("undetermined", "not moved")],
-              "zero_offsets": "not measured (not built yet)", "changed": []}
+              "changed": []}
+    if zero is not None:
+        result["zero_offsets"] = zero.to_dict()
     mount = None
     if imu is not None:
         # The readings were turned back by the configuration's mount already: what is found is the rest.
@@ -62,6 +76,9 @@ def robot_calibrate(args: argparse.Namespace) -> int:
         if mount is not None and imu is not None and imu.tilt_determined:
             text, more = rewrite_imu_mount(text, mount)
             changed += more
+        if zero is not None and zero.offsets_rad:
+            text, more = rewrite_offsets(text, zero.offsets_rad)
+            changed += more
         Path(args.output).write_text(relocate_model(text, source.parent, Path(args.output).parent))
         result["changed"] = changed
         result["written"] = args.output
@@ -73,6 +90,10 @@ def robot_calibrate(args: argparse.Namespace) -> int:
     if imu is not None:
         print("IMU board turned by roll {:+.2f}, pitch {:+.2f} deg (sd {:.2f})".format(
             *(math.degrees(v) for v in (*imu.tilt_rad, float(imu.sigma[:2].max())))))
+    if zero is not None:
+        print("zero offsets [deg]: " + ", ".join(f"{j} {math.degrees(v):+.2f} (sd {math.degrees(zero.sd_rad[j]):.2f})"
+                                                 for j, v in zero.offsets_rad.items()))
+        print(f"  not measured: {', '.join(zero.not_measured) or 'none'} (the legs' kinematics do not see them)")
     for line in result["changed"]:
         print(f"  {args.output}: {line}")
     return 0

@@ -235,17 +235,22 @@ def _robot(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--seconds", type=finite("--seconds", 1, 60), default=10.0, help="how long it stands")
     check.set_defaults(handler="app.cli.robotcfg:robot_check")
     cal = rs.add_parser("calibrate", help="on the robot: find the servos mounted reversed (each joint moved a "
-                                          "little, the IMU against the simulation) and the IMU board's mounting "
-                                          "tilt (its body turned on its own joint), and write them to the configuration")
+                                          "little, the IMU against the simulation), the IMU board's mounting tilt "
+                                          "(its body turned on its own joint) and the legs' zero offsets (the torso "
+                                          "swung over the feet, the accelerometer against the legs' kinematics), and "
+                                          "write them to the configuration")
     add_robot_args(cal)
     add_bus_args(cal, "torque on and move: the robot stands on its feet, free to move, with a hand near it")
     cal.add_argument("--joints", default=None, help="comma list of the joints to check (default all)")
     cal.add_argument("--no-imu", action="store_true", help="do not measure the IMU board's mount")
+    cal.add_argument("--no-zero", action="store_true",
+                     help="do not measure the legs' zero offsets (three 32 s swings of the torso over the feet)")
     cal.add_argument("--plant", metavar="FILE", help="the IMU's fit replays on these servos (pushlab identify -o "
                                                      "FILE; default the model's)")
     cal.add_argument("-o", "--output", metavar="FILE",
-                     help="write the configuration with the reversed servos' direction flipped and the IMU's "
-                          "mount_rad set here (the same file as --robot-config to change it in place)")
+                     help="write the configuration with the reversed servos' direction flipped, the IMU's "
+                          "mount_rad set and the legs' offset_rad corrected here (the same file as "
+                          "--robot-config to change it in place)")
     cal.add_argument("--json", action="store_true")
     cal.set_defaults(handler="app.cli.calibrate:robot_calibrate")
 

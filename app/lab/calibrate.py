@@ -1,4 +1,5 @@
-"""``pushlab robot calibrate``: which servos are mounted the other way round.
+"""``pushlab robot calibrate``: which servos are mounted the other way round, the IMU's mount,
+the legs' zero offsets.
 
 A servo mounted reversed reads and moves consistently with itself: its encoder says the joint
 went where it was sent, and its current says the torque it holds. Only the world can tell, so
@@ -13,8 +14,8 @@ Each move is simulated first: a move that would tip the simulated robot past
 :data:`TIP_DEG` is not made on the robot. On the robot the moves run through
 :class:`app.lab.identify.Experimenter` (its fall and torque stops).
 
-Zero offsets are not measured here yet (they need the standing poses' kinematics and the
-ankle torques together; see docs/hardware.md).
+Then the IMU board's mount (:func:`calibrate_imu`) and the legs' zero offsets
+(:mod:`app.lab.calibrate_zero`).
 """
 
 from __future__ import annotations
@@ -375,6 +376,32 @@ def rewrite_directions(text: str, reversed_joints: Sequence[str]) -> tuple[str, 
         lines[k] = f"{m.group(1)}{m.group(2)}{m.group(3)}{{ {body} }}{m.group(5) or ''}\n"
         changes.append(f"{joint}: direction {-direction} -> {direction}")
         todo.discard(joint)
+    if todo:
+        raise ValueError(f"no [dynamixel.servos] line for {', '.join(sorted(todo))}")
+    return "".join(lines), changes
+
+
+def rewrite_offsets(text: str, offsets_rad: dict[str, float]) -> tuple[str, list[str]]:
+    """A robot configuration's text with each joint's servo ``offset_rad`` less the offset found
+    (a joint reading its angle plus ``e`` reads its angle after), everything else as it was.
+    Made after :func:`rewrite_directions`: the offsets are in the joints' own frame."""
+    lines, changes, in_servos = text.splitlines(keepends=True), [], False
+    todo = dict(offsets_rad)
+    for k, line in enumerate(lines):
+        head = line.strip()
+        if head.startswith("["):
+            in_servos = head.split("#")[0].strip() == "[dynamixel.servos]"
+            continue
+        m = _SERVO_LINE.match(line.rstrip("\n"))
+        if not in_servos or m is None or m.group(2).strip('"') not in todo:
+            continue
+        joint = m.group(2).strip('"')
+        table = tomllib.loads(f"x = {m.group(4)}")["x"]
+        old = float(table.get("offset_rad", 0.0))
+        table["offset_rad"] = round(old - todo.pop(joint), 5)
+        body = ", ".join(f"{key} = {_toml(v)}" for key, v in table.items())
+        lines[k] = f"{m.group(1)}{m.group(2)}{m.group(3)}{{ {body} }}{m.group(5) or ''}\n"
+        changes.append(f"{joint}: offset_rad {old:.5f} -> {table['offset_rad']:.5f}")
     if todo:
         raise ValueError(f"no [dynamixel.servos] line for {', '.join(sorted(todo))}")
     return "".join(lines), changes

@@ -1,0 +1,397 @@
+"""The legs' zero offsets: standing says each leg's sums, three swings say how they split.
+
+A zero offset ``e`` makes a joint's encoder read ``q + e``. Standing on flat feet, the IMU's
+gravity in the torso against each leg's kinematics from its foot gives the sum of a leg's
+pitch offsets and of its roll offsets; how a sum splits between ankle, knee and hip standing
+cannot tell (research/zero_fit.py). An accelerometer can while the robot moves: the torso's
+acceleration is the joints' motion times lever arms, and a lever arm is where the joints are
+(research/zero_sway.py). Three swings, each a slow sinusoid of the torso over flat feet with
+its orientation kept:
+
+* ``thigh``: the hips and knees move, the ankles' pitch held: the torso moves across the thigh,
+  whose angle is the ankle's and the knee's offsets;
+* ``shank``: the ankles and knees move, the hips' pitch held: across the shank (the ankle's);
+* ``lateral``: the legs sway sideways as a parallelogram: across the legs' roll.
+
+Each is locked in at its frequency (in phase and in quadrature), along the torso's axis (where
+gravity enters only at second order) and forward (for the accelerometer's delay behind the
+encoders, a nuisance fitted with the offsets). Each leg's offsets (every joint between its
+foot and the IMU, with a prior) are fitted to all of it through that leg's kinematics, by
+Gauss-Newton. The feet are not quite flat while the robot swings (they rock a milliradian and
+slide a tenth of a millimetre on the floor, and a leg's offsets make the legs press against
+each other): a replay of the same swings in the simulation, given the offsets found, says
+what of the readings the flat-feet kinematics miss, and the fit is made again without it.
+
+What the legs' kinematics cannot see is reported, not guessed: a hip's yaw, the waist's, the
+arms' and the head's offsets (:data:`MEASURED_SD_DEG`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from app.lab.identify import Experimenter
+from backends.mujoco_backend import MuJoCoBackend
+from backends.plant import Plant, mount_quat, nominal_plant
+from controller.config import RobotConfig
+from controller.estimator import quat_to_mat
+from controller.model import RobotModel, load_mj_model
+from controller.types import Command
+
+SWINGS = ("thigh", "shank", "lateral")
+SWING_HZ = 0.5
+"""Well below the robot's sway on its feet (about 1 Hz on surena_mini): at 0.7 Hz and above the
+feet rock, and the flat-feet kinematics err by more than a degree's split moves the reading."""
+SWING_M = 0.012
+"""The torso's travel either way [m]."""
+SWING_CYCLES = 15
+RAMP_S = 2.0
+"""The swing's amplitude ramps up over this, and the cycles after it are locked in."""
+STILL_S = 2.0
+PRIOR_DEG = 1.5
+"""One standard deviation of an offset before measuring: a horn assembled within a degree or two."""
+DELAY_PRIOR_S = 0.02
+SIGMA_GRAVITY = 1e-3
+"""What the standing gravity is taken to be off by [rad]: the feet not quite flat."""
+SIGMA_ACCEL = (3e-3, 1e-3)
+"""What a lock-in is taken to be off by [m/s^2], forward and along the torso."""
+MEASURED_SD_DEG = 0.75
+"""An offset whose posterior standard deviation is under this is measured; above, it is
+reported as not measured and left as it was."""
+GN_ITERATIONS = 3
+G = 9.81
+
+
+def _chain_up(m: mujoco.MjModel, body: int, joint_index: dict[int, int]) -> list[int]:
+    out = []
+    while body > 0:
+        adr = int(m.body_jntadr[body])
+        out += [joint_index[j] for j in range(adr, adr + int(m.body_jntnum[body])) if j in joint_index]
+        body = int(m.body_parentid[body])
+    return out
+
+
+def leg_chain(rm: RobotModel, foot: int) -> list[int]:
+    """The joints (configuration order) between foot ``foot`` and the IMU's body."""
+    jidx = {int(j): k for k, j in enumerate(rm.joint_ids)}
+    a = _chain_up(rm.model, int(rm.foot_body_ids[foot]), jidx)
+    b = _chain_up(rm.model, int(rm.model.site_bodyid[rm.imu_site]), jidx)
+    return sorted(set(a) ^ set(b))
+
+
+def swing_vector(rm: RobotModel, kind: str, size: float = SWING_M) -> np.ndarray:
+    """The joints' move [rad] that moves the torso ``size`` over flat feet with its orientation
+    kept and its height free: forward (``thigh``: the sagittal ankle group held; ``shank``: the
+    sagittal hip group held) or sideways (``lateral``). From each leg's Jacobian at the
+    standing pose, so any robot's."""
+    config, m = rm.config, rm.model
+    held_group = {"thigh": "sagittal.ankle", "shank": "sagittal.hip"}.get(kind)
+    held = {j for g in config.groups if g.key == held_group for j in g.joints}
+    d = mujoco.MjData(m)
+    d.qpos[:] = rm.standing_pose().qpos
+    mujoco.mj_forward(m, d)
+    dof_of = {int(a): k for k, a in enumerate(rm.dof_adr)}
+    out = np.zeros(len(config.joints))
+    want = np.array([0.0, -size, 0.0, 0, 0, 0]) if kind == "lateral" else np.array([-size, 0.0, 0.0, 0, 0, 0])
+    weight = np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0])  # the height follows
+    for foot in rm.foot_body_ids.tolist():
+        jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacBody(m, d, jacp, jacr, int(foot))  # the foot's move against the torso's: reversed
+        chain = [dof for dof, k in dof_of.items() if k in _foot_joints(rm, int(foot)) and config.joints[k] not in held]
+        jac = np.vstack([jacp, jacr])[:, chain]
+        dq, *_ = np.linalg.lstsq(jac * weight[:, None], want * weight, rcond=None)
+        for dof, v in zip(chain, dq, strict=True):
+            out[dof_of[dof]] += v
+    return out
+
+
+def _foot_joints(rm: RobotModel, foot_body: int) -> set[int]:
+    jidx = {int(j): k for k, j in enumerate(rm.joint_ids)}
+    return set(_chain_up(rm.model, foot_body, jidx))
+
+
+def swing_plan(q0: np.ndarray, vec: np.ndarray, flip: np.ndarray) -> tuple[Callable[[float], np.ndarray], float]:
+    """Goals in the encoders' frame (``flip``: -1 for a joint that reads reversed) of a swing
+    about ``q0`` (the physical pose), and its length [s]."""
+    w = 2.0 * math.pi * SWING_HZ
+
+    def at(t: float) -> np.ndarray:
+        return flip * (q0 + vec * min(1.0, max(t, 0.0) / RAMP_S) * math.sin(w * t))
+
+    return at, RAMP_S + (SWING_CYCLES + 0.25) / SWING_HZ
+
+
+@dataclass
+class Swing:
+    """One swing as read: times [s], the joints' physical readings (n, joints) [rad], the
+    accelerometer in the IMU site's frame (n, 3) [m/s^2]."""
+
+    kind: str
+    t: np.ndarray
+    q: np.ndarray
+    accel: np.ndarray
+
+    def cycles(self) -> Swing:
+        """The whole cycles after the ramp."""
+        keep = (self.t >= RAMP_S) & (self.t < RAMP_S + SWING_CYCLES / SWING_HZ)
+        return Swing(self.kind, self.t[keep], self.q[keep], self.accel[keep])
+
+
+def _basis(t: np.ndarray, harmonics: int = 3) -> np.ndarray:
+    w = 2.0 * math.pi * SWING_HZ
+    cols = [np.ones_like(t), t - t.mean()]
+    for h in range(1, harmonics + 1):
+        cols += [np.cos(h * w * t), np.sin(h * w * t)]
+    return np.stack(cols, axis=1)
+
+
+def lock_in(x: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(2, columns): each column's component in phase (cos) and in quadrature (sin) at the swing's frequency."""
+    coef, *_ = np.linalg.lstsq(_basis(t), x, rcond=None)
+    return coef[2:4]
+
+
+class FootKinematics:
+    """The IMU site's pose in a foot's frame for joint angles; the foot flat as it stands."""
+
+    def __init__(self, rm: RobotModel, foot: int) -> None:
+        self.rm, self.m = rm, rm.model
+        self.d = mujoco.MjData(self.m)
+        self.foot = int(rm.foot_body_ids[foot])
+        self.d.qpos[:] = rm.standing_pose().qpos
+        mujoco.mj_kinematics(self.m, self.d)
+        self.foot_world = self.d.xmat[self.foot].reshape(3, 3).copy()
+
+    def pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = self.d
+        d.qpos[self.rm.qpos_adr] = q
+        mujoco.mj_kinematics(self.m, d)
+        rf = d.xmat[self.foot].reshape(3, 3)
+        return rf.T @ (d.site_xpos[self.rm.imu_site] - d.xpos[self.foot]), rf.T @ d.site_xmat[self.rm.imu_site].reshape(3, 3)
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """The unit vector up in the IMU site's frame."""
+        return self.pose(q)[1].T @ self.foot_world.T @ np.array([0.0, 0.0, 1.0])
+
+    def specific_force(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """(n, 3): what an accelerometer at the site reads, the joints at ``q`` (n, joints)."""
+        poses = [self.pose(qk) for qk in q]
+        p = np.array([x[0] for x in poses])
+        b = _basis(t)
+        coef, *_ = np.linalg.lstsq(b, p, rcond=None)
+        w = 2.0 * math.pi * SWING_HZ
+        acc = np.zeros_like(p)
+        for h in range(1, 4):  # the fitted motion's second derivative
+            acc -= (h * w) ** 2 * (np.outer(np.cos(h * w * t), coef[2 * h]) + np.outer(np.sin(h * w * t), coef[2 * h + 1]))
+        fw, up = self.foot_world, np.array([0.0, 0.0, G])
+        return np.array([(fw @ r).T @ (fw @ a + up) for (_, r), a in zip(poses, acc, strict=True)])
+
+
+def _delayed(li: np.ndarray, delay: float) -> np.ndarray:
+    """A lock-in (2, k) of a signal delayed by ``delay`` [s]."""
+    c, s = math.cos(2 * math.pi * SWING_HZ * delay), math.sin(2 * math.pi * SWING_HZ * delay)
+    return np.array([li[0] * c - li[1] * s, li[0] * s + li[1] * c])
+
+
+def features(gravity: np.ndarray, lock_ins: Sequence[np.ndarray]) -> np.ndarray:
+    """Standing gravity (x, y) and each swing's lock-in forward and along the torso, in units of
+    what each is taken to be off by."""
+    out = [gravity[:2] / SIGMA_GRAVITY]
+    for li in lock_ins:
+        out.append((li[:, [0, 2]] / np.array(SIGMA_ACCEL)).ravel())
+    return np.concatenate(out)
+
+
+def measured_features(still_gravity: np.ndarray, swings: Sequence[Swing]) -> np.ndarray:
+    g = still_gravity / np.linalg.norm(still_gravity)
+    return features(g, [lock_in(s.accel, s.t) for s in swings])
+
+
+def predicted_features(kin: FootKinematics, still_q: np.ndarray, swings: Sequence[Swing], offsets: np.ndarray,
+                       delay: float) -> np.ndarray:
+    return features(kin.gravity(still_q - offsets),
+                    [_delayed(lock_in(kin.specific_force(s.q - offsets, s.t), s.t), delay) for s in swings])
+
+
+@dataclass
+class LegFit:
+    joints: list[int]
+    offsets: np.ndarray
+    """(joints of the configuration,): the offsets found, zero outside ``joints``."""
+    sd: np.ndarray
+    """(len(joints),): their posterior standard deviations [rad]."""
+    delay_s: float
+    residual: np.ndarray
+
+
+def fit_leg(kin: FootKinematics, joints: list[int], still_q: np.ndarray, swings: Sequence[Swing], y: np.ndarray,
+            n_joints: int) -> LegFit:
+    """Offsets of ``joints`` and the accelerometer's delay fitted to ``y`` (:func:`features`)."""
+    d, delay = np.zeros(n_joints), 0.0
+    prior = np.concatenate([np.full(len(joints), math.radians(PRIOR_DEG)), [DELAY_PRIOR_S]])
+    step = np.concatenate([np.full(len(joints), math.radians(0.5)), [0.002]])
+    for _ in range(GN_ITERATIONS):
+        f0 = predicted_features(kin, still_q, swings, d, delay)
+        jac = np.empty((len(f0), len(joints) + 1))
+        for c in range(len(joints) + 1):
+            dd, tau = d.copy(), delay
+            if c < len(joints):
+                dd[joints[c]] += step[c]
+            else:
+                tau += step[c]
+            jac[:, c] = (predicted_features(kin, still_q, swings, dd, tau) - f0) / step[c]
+        x = np.concatenate([d[joints], [delay]])
+        a = np.vstack([jac, np.diag(1.0 / prior)])
+        b = np.concatenate([y - f0, -x / prior])
+        dx, *_ = np.linalg.lstsq(a, b, rcond=None)
+        d[joints] += dx[:-1]
+        delay += float(dx[-1])
+    sd = np.sqrt(np.diag(np.linalg.inv(a.T @ a)))[:-1]
+    return LegFit(joints, d, sd, delay, y - predicted_features(kin, still_q, swings, d, delay))
+
+
+def replay(config: RobotConfig, plant: Plant, offsets: np.ndarray, q0: np.ndarray,
+           vectors: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, list[Swing]]:
+    """The still stand and the swings in the simulation given ``plant`` with ``offsets`` as its
+    zero offsets: what the robot would read if it were that plant (the accelerometer averaged
+    over each tick, as an IMU's filter does). Returns the still readings, gravity, the swings."""
+    sim = dataclasses.replace(plant, zero_offset_rad={j: float(v) for j, v in zip(config.joints, offsets, strict=True)},
+                              reversed_joints=(), tilt_bias_rad=(0.0, 0.0), imu_latency_s=0.0)
+    b = MuJoCoBackend(config, plant=sim)
+    b.reset()
+    dt, site = config.control_period_s, b.rm.imu_site
+    hold = Command(q0 + offsets)
+    for _ in range(round(2.0 / dt)):
+        b.step(hold)
+    qs, ups = [], []
+    for _ in range(round(STILL_S / dt)):
+        obs = b.step(hold)
+        qs.append(obs.q)
+        ups.append(b.data.site_xmat[site].reshape(3, 3)[2].copy())  # the world's up in the site's frame
+    swings = []
+    ones = np.ones(len(config.joints))
+    for kind in SWINGS:
+        at, seconds = swing_plan(q0, vectors[kind], ones)
+        n = round(seconds / dt)
+        t, q, acc = np.arange(n) * dt, np.empty((n, len(q0))), np.empty((n, 3))
+        v_prev = np.zeros(3)
+        for k in range(n):
+            obs = b.step(Command(at(t[k]) + offsets))
+            v6 = np.zeros(6)
+            mujoco.mj_objectVelocity(b.model, b.data, mujoco.mjtObj.mjOBJ_SITE, site, v6, 0)
+            r = b.data.site_xmat[site].reshape(3, 3)
+            q[k], acc[k] = obs.q, r.T @ ((v6[3:] - v_prev) / dt + np.array([0.0, 0.0, G]))
+            v_prev = v6[3:].copy()
+        swings.append(Swing(kind, t, q, acc).cycles())
+        for _ in range(round(1.0 / dt)):
+            b.step(hold)
+    b.close()
+    return np.mean(qs, axis=0), np.mean(ups, axis=0), swings
+
+
+@dataclass
+class ZeroFit:
+    """The legs' offsets found (physical joint frame: a joint reads its angle plus this)."""
+
+    offsets_rad: dict[str, float]
+    sd_rad: dict[str, float]
+    not_measured: list[str]
+    delay_s: float
+    residual: float
+    """The features' RMS residual, in units of what each is taken to be off by."""
+
+    def to_dict(self) -> dict:
+        return {"offsets_rad": {j: round(v, 6) for j, v in self.offsets_rad.items()},
+                "sd_rad": {j: round(v, 6) for j, v in self.sd_rad.items()}, "not_measured": self.not_measured,
+                "accelerometer_delay_s": round(self.delay_s, 4), "residual": round(self.residual, 3)}
+
+
+def fit_zero_offsets(config: RobotConfig, still_q: np.ndarray, still_gravity: np.ndarray, swings: Sequence[Swing],
+                     plant: Plant | None = None, corrections: int = 2,
+                     log: Callable[[str], None] = print) -> ZeroFit:
+    """Every leg's offsets from the standing gravity and the swings (physical readings), each
+    fit made again ``corrections`` times without what a replay at the offsets found says the
+    flat-feet kinematics miss."""
+    model = load_mj_model(config)
+    rm = RobotModel(config, model)
+    plant = plant or nominal_plant(config, model)
+    n = len(config.joints)
+    y = measured_features(still_gravity, swings)
+    kins = [FootKinematics(rm, f) for f in range(len(rm.foot_body_ids))]
+    chains = [leg_chain(rm, f) for f in range(len(kins))]
+    vectors = {kind: swing_vector(rm, kind) for kind in SWINGS}
+    misses = [np.zeros_like(y) for _ in kins]
+    q0 = still_q.copy()
+    for it in range(corrections + 1):
+        fits = [fit_leg(kin, chain, still_q, swings, y - miss, n) for kin, chain, miss in zip(kins, chains, misses, strict=True)]
+        est = np.zeros(n)
+        counts = np.zeros(n)
+        for f in fits:
+            est[f.joints] += f.offsets[f.joints]
+            counts[f.joints] += 1
+        est = est / np.maximum(counts, 1)  # a joint both legs' chains share (the waist): their mean
+        log(f"calibrate: zero offsets, fit {it + 1}: residual {np.sqrt(np.mean(np.concatenate([f.residual for f in fits]) ** 2)):.2f}")
+        if it == corrections:
+            break
+        rq, rup, rswings = replay(config, plant, est, q0 - est, vectors)
+        y_sim = measured_features(rup, rswings)
+        misses = [y_sim - predicted_features(kin, rq, rswings, est, 0.0) for kin in kins]
+    offsets: dict[str, float] = {}
+    sds: dict[str, float] = {}
+    for f in fits:
+        for k, j in enumerate(f.joints):
+            name = config.joints[j]
+            sd = float(f.sd[k])
+            if name not in sds or sd < sds[name]:
+                offsets[name], sds[name] = float(est[j]), sd
+    not_measured = [j for j, sd in sds.items() if sd > math.radians(MEASURED_SD_DEG)]
+    residual = float(np.sqrt(np.mean(np.concatenate([f.residual for f in fits]) ** 2)))
+    return ZeroFit({j: v for j, v in offsets.items() if j not in not_measured},
+                   {j: v for j, v in sds.items()}, not_measured, float(np.mean([f.delay_s for f in fits])), residual)
+
+
+def calibrate_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[float] = (0.0, 0.0),
+                   reversed_joints: Sequence[str] = (), plant: Plant | None = None,
+                   log: Callable[[str], None] = print) -> ZeroFit:
+    """On the robot (through ``ex``): :func:`record_zero`, then :func:`fit_zero_offsets`."""
+    still_q, up, swings = record_zero(ex, config, mount_rad, reversed_joints, log)
+    return fit_zero_offsets(config, still_q, up, swings, plant=plant, log=log)
+
+
+def record_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[float] = (0.0, 0.0),
+                reversed_joints: Sequence[str] = (),
+                log: Callable[[str], None] = print) -> tuple[np.ndarray, np.ndarray, list[Swing]]:
+    """On the robot (through ``ex``): stand still, then the three swings about where it stands.
+    ``mount_rad``: the IMU board's tilt beyond what the backend already turns back (what
+    :func:`app.lab.calibrate.calibrate_imu` found this run); ``reversed_joints``: joints that
+    read reversed (their goals and readings are flipped). Returns the still physical readings,
+    the world's up in the IMU site's frame, and the swings."""
+    flip = np.ones(len(config.joints))
+    flip[[config.joints.index(j) for j in reversed_joints]] = -1.0
+    board = quat_to_mat(mount_quat(*mount_rad))  # v_board = M^T v_site
+    q_here = flip * ex.backend.sense().q
+    still = ex.run("zero still", lambda t: flip * q_here, STILL_S)
+    still_q = flip * still.q.mean(axis=0)
+    ups = [board @ quat_to_mat(q)[2] for q in still.quat]  # the world's up in the site's frame
+    swings = []
+    for kind in SWINGS:
+        vec = swing_vector(ex.rm, kind)
+        at, seconds = swing_plan(still_q, vec, flip)
+        # A joint that reads reversed reads outside its range in the model (its angle's
+        # negative): the goals keep the swing's own extent around where it reads.
+        ends = flip * np.stack([still_q - np.abs(vec), still_q + np.abs(vec)])
+        ex.lo = np.minimum(ex.lo, ends.min(axis=0) - 1e-3)
+        ex.hi = np.maximum(ex.hi, ends.max(axis=0) + 1e-3)
+        log(f"calibrate: zero offsets: the {kind} swing ({seconds:.0f} s)")
+        trace = ex.run(f"zero swing {kind}", at, seconds)
+        t = trace.t_host if trace.t_host is not None else trace.t
+        assert trace.accel is not None
+        swings.append(Swing(kind, t - t[0], flip * trace.q, trace.accel @ board.T).cycles())
+        ex.run("zero rest", lambda t: flip * still_q, 1.0)
+    return still_q, np.mean(ups, axis=0), swings

@@ -1,0 +1,60 @@
+"""The legs' zero offsets as `pushlab robot calibrate` finds them, without the wire.
+
+    python -m research.zero_legs [--seed 5] [--corrections 2]
+
+The robot is the simulation given a random plant (zero offsets within 1.5 deg, its servos,
+friction and play, its torso), read as :func:`app.lab.calibrate_zero.replay` reads a
+simulation (the accelerometer averaged over each tick, as an IMU's filter does) with the
+virtual IMU's white noise added; the fit is :func:`app.lab.calibrate_zero.fit_zero_offsets`
+with its replays on the model's servos, as calibrate's without ``--plant``.
+
+Measured 2026-12-25 on surena_mini: every leg joint but the hips' yaw within 0.30 deg
+(random:5) and 0.17 deg (random:3) with two corrections; 0.4-1.1 deg with none (the flat-feet
+kinematics alone: the feet rock a milliradian and slide a tenth of a millimetre as the robot
+swings, and a leg's offsets press it against the other). The hips' and the waist's yaw stay
+at their prior (not measured). Through the wire the same fit found them within 0.30 and 0.51
+deg (docs/hardware.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from app.lab.calibrate_zero import SWINGS, fit_zero_offsets, replay, swing_vector
+from backends.dynamixel.virtual import IMU_NOISE
+from backends.mujoco_backend import build_model
+from backends.plant import random_plant
+from controller.model import RobotModel
+from robots import resolve_robot
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--robot", default="surena_mini")
+    ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--corrections", type=int, default=2, help="fits made again without a replay's miss")
+    args = ap.parse_args()
+    config = resolve_robot(args.robot)
+    model = build_model(config)
+    plant = random_plant(config, model, args.seed)
+    rm = RobotModel(config, model)
+    hidden = np.array([plant.zero_offset_rad.get(j, 0.0) for j in config.joints])
+    vectors = {kind: swing_vector(rm, kind) for kind in SWINGS}
+    still_q, up, swings = replay(config, plant, hidden, rm.q_nominal.copy(), vectors)
+    rng = np.random.default_rng(args.seed)
+    for s in swings:
+        s.accel += IMU_NOISE[1] * plant.imu_noise_scale * rng.standard_normal(s.accel.shape)
+    fit = fit_zero_offsets(config, still_q, up, swings, corrections=args.corrections)
+    errors = {j: math.degrees(v - plant.zero_offset_rad.get(j, 0.0)) for j, v in fit.offsets_rad.items()}
+    for j, e in errors.items():
+        print(f"  {j:16s} found {math.degrees(fit.offsets_rad[j]):+6.2f} deg, error {e:+5.2f} "
+              f"(sd {math.degrees(fit.sd_rad[j]):.2f})")
+    print(f"worst {max(abs(e) for e in errors.values()):.2f} deg; not measured: {', '.join(fit.not_measured)}; "
+          f"delay {1e3 * fit.delay_s:.1f} ms, residual {fit.residual:.2f}")
+
+
+if __name__ == "__main__":
+    main()
