@@ -30,12 +30,16 @@ from backends.plant import random_plant
 from controller.model import RobotModel
 from robots import resolve_robot
 
+STEP = 2.0 * math.pi / 4096
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robot", default="surena_mini")
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--corrections", type=int, default=2, help="fits made again without a replay's miss")
+    ap.add_argument("--quantise", action="store_true", help="the readings in a 4096-step encoder's steps")
+    ap.add_argument("--noise-seed", type=int, default=None, help="the IMU noise's draw (default --seed)")
     args = ap.parse_args()
     config = resolve_robot(args.robot)
     model = build_model(config)
@@ -43,11 +47,15 @@ def main() -> None:
     rm = RobotModel(config, model)
     hidden = np.array([plant.zero_offset_rad.get(j, 0.0) for j in config.joints])
     vectors = {kind: swing_vector(rm, kind) for kind in SWINGS}
-    still_q, up, swings = replay(config, plant, hidden, rm.q_nominal.copy(), vectors)
-    rng = np.random.default_rng(args.seed)
+    still_q, still_up, swings = replay(config, plant, hidden, rm.q_nominal.copy(), vectors)
+    rng = np.random.default_rng(args.noise_seed if args.noise_seed is not None else args.seed)
     for s in swings:
         s.accel += IMU_NOISE[1] * plant.imu_noise_scale * rng.standard_normal(s.accel.shape)
-    fit = fit_zero_offsets(config, still_q, up, swings, corrections=args.corrections)
+        if args.quantise:
+            s.q = np.round(s.q / STEP) * STEP
+    if args.quantise:
+        still_q = np.round(still_q / STEP) * STEP
+    fit = fit_zero_offsets(config, still_q, swings, still_up, corrections=args.corrections)
     errors = {j: math.degrees(v - plant.zero_offset_rad.get(j, 0.0)) for j, v in fit.offsets_rad.items()}
     for j, e in errors.items():
         print(f"  {j:16s} found {math.degrees(fit.offsets_rad[j]):+6.2f} deg, error {e:+5.2f} "

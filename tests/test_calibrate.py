@@ -86,10 +86,9 @@ def test_zero_offsets_are_taken_off_each_servos_offset_and_keep_the_rest_of_the_
 
 ZERO_DEG = 0.75
 """The legs' zero offsets found within this of the hidden ones. Measured through the wire
-(2026-12-25, surena_mini): random:5 with r_knee reversed within 0.30 deg, random:7 with
-l_hip_pitch reversed within 0.51 (the knees' and hips' pitch, the split that a thigh swing
-alone tells, the worst), random:2240 with l_ankle_pitch reversed within 0.24; the issue asks
-0.5."""
+(2026-12-25, surena_mini): with 15 cycles a swing 0.24-0.85 deg over six runs (random:5, 7,
+2240; random:5, whose IMU is the noisiest, the worst); with 40 (``SWING_CYCLES``) random:5
+with r_knee reversed within 0.35. The issue asks 0.5 (docs/hardware.md)."""
 
 
 @pytest.mark.slow
@@ -112,7 +111,7 @@ def test_calibrate_finds_the_reversed_servos_and_the_new_configuration_reads_the
     try:
         out = subprocess.run([sys.executable, "-m", "app.cli", "robot", "calibrate", "--port", device, "--arm",
                               "--json", "-o", str(tmp_path / "robot.toml")],
-                             capture_output=True, text=True, cwd=REPO, timeout=900)
+                             capture_output=True, text=True, cwd=REPO, timeout=1500)
         assert out.returncode == 0, out.stderr[-3000:]
         result = json.loads(out.stdout)
         by_joint = {c["joint"]: c for c in result["joints"]}

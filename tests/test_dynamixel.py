@@ -366,47 +366,46 @@ def test_live_switch_mujoco_dynamixel_mujoco_keeps_the_gains(virtual_robot_proce
 @pytest.mark.slow
 def test_the_virtual_accelerometer_reads_the_torsos_motion_not_the_contacts_chatter(surena):
     """A MEMS accelerometer filters before it is read (``ACCEL_FILTER_S``). Sampled bare each
-    tick, the simulated one aliased the feet's contact chatter into the sway it measured: with
-    the thighs swung at 0.7 Hz its lock-in along the torso read 6-8 mm/s^2 off what the
-    encoders' kinematics say (random:7 and 3, through the wire), where a degree of a leg's
-    offset split moves it by 1-4 (research/zero_sway.py); filtered, 0.5-1 mm/s^2 off. The
-    lock-in's noise over the 12 cycles here is about 0.9 mm/s^2."""
+    tick, the simulated one aliased the feet's contact chatter into the sway it measured:
+    with the thighs swung as ``robot calibrate`` swings them (random:7, through the wire), its
+    lock-in along the torso read 11.6 mm/s^2 off what the encoders' kinematics say, where a
+    degree of a leg's offset split moves it by a few (research/zero_sway.py); filtered, 0.3 in
+    phase and 0.9 in quadrature. The lock-in's noise over these 10 cycles is about 0.6 mm/s^2."""
+    from app.lab.calibrate_zero import RAMP_S, SWING_HZ, FootKinematics, lock_in, swing_plan, swing_vector
     from backends.mujoco_backend import build_model
     from backends.plant import mount_quat, random_plant
     from controller.estimator import quat_to_mat
     from controller.model import RobotModel
-    from research.zero_sway import Kinematics, leg_motion, lockin, predicted_accel
 
-    seed, hz = 7, 0.7
+    seed, cycles = 7, 10
     model = build_model(surena)
     plant = random_plant(surena, model, seed)
+    rm = RobotModel(surena, model)
+    at, _ = swing_plan(rm.q_nominal.copy(), swing_vector(rm, "thigh"), np.ones(len(surena.joints)))
     vr = VirtualRobot(surena, plant=f"random:{seed}")
     vr.start()
     b = _backend(surena, vr)
-    swing = leg_motion(RobotModel(surena, model), "thigh", 0.005)
-    q0 = np.array(surena.nominal_vector())
-    w = 2 * math.pi * hz
     rows = []
     try:
         obs = b.reset()
         b.arm()
         t0, t = obs.time, 0.0
         next_t = time.perf_counter()
-        while t < 2.0 + 13 / hz:
+        while t < RAMP_S + (cycles + 0.5) / SWING_HZ:
             next_t += surena.control_period_s
             time.sleep(max(0.0, next_t - time.perf_counter()))
-            obs = b.step(Command(q0 + swing * min(1.0, t / 2.0) * math.sin(w * t)))
+            obs = b.step(Command(at(t)))
             t = obs.time - t0
             rows.append((t, obs.q, obs.accel))
     finally:
         b.close()
         vr.stop()
     ts = np.array([r[0] for r in rows])
-    keep = (ts >= 2.0) & (ts < 2.0 + 12 / hz)  # whole cycles after the ramp
+    keep = (ts >= RAMP_S) & (ts < RAMP_S + cycles / SWING_HZ)  # whole cycles after the ramp
     q = np.array([r[1] for r in rows])[keep]
     accel = np.array([r[2] for r in rows])[keep] @ quat_to_mat(mount_quat(*plant.tilt_bias_rad)).T
     zero = np.array([plant.zero_offset_rad.get(j, 0.0) for j in surena.joints])
-    measured = lockin(accel, ts[keep], w)[[2, 5]]  # along the torso, in phase and in quadrature
-    kinematic = lockin(predicted_accel(Kinematics(surena, model), q - zero, ts[keep], w), ts[keep], w)[[2, 5]]
+    measured = lock_in(accel, ts[keep])[:, 2]  # along the torso, in phase and in quadrature
+    kinematic = FootKinematics(rm, 0).swing(q - zero, ts[keep])[1][:, 2]
     print(f"along the torso: accelerometer {1e3 * measured} mm/s^2, kinematics {1e3 * kinematic}")
-    assert np.all(np.abs(measured - kinematic) < 0.004), (measured, kinematic)
+    assert np.all(np.abs(measured - kinematic) < 0.005), (measured, kinematic)

@@ -15,7 +15,9 @@ its orientation kept:
 
 Each is locked in at its frequency (in phase and in quadrature), along the torso's axis (where
 gravity enters only at second order) and forward (for the accelerometer's delay behind the
-encoders, a nuisance fitted with the offsets). Each leg's offsets (every joint between its
+encoders, a nuisance fitted with the offsets); and the IMU's gravity is averaged over each
+swing (the sums: standing still, a joint reads one encoder step for up to half of one, 0.04
+deg on a 4096-step encoder; swinging, its readings dither across the steps). Each leg's offsets (every joint between its
 foot and the IMU, with a prior) are fitted to all of it through that leg's kinematics, by
 Gauss-Newton. The feet are not quite flat while the robot swings (they rock a milliradian and
 slide a tenth of a millimetre on the floor, and a leg's offsets make the legs press against
@@ -50,7 +52,10 @@ SWING_HZ = 0.5
 feet rock, and the flat-feet kinematics err by more than a degree's split moves the reading."""
 SWING_M = 0.012
 """The torso's travel either way [m]."""
-SWING_CYCLES = 15
+SWING_CYCLES = 40
+"""Whole cycles locked in (80 s a swing): the lock-ins are noise-limited (random:5's IMU, at
+1.5 times the virtual one's white noise: 15 cycles left a leg offset 0.34-0.75 deg off over
+three noise draws in the simulation, 40 cycles 0.23-0.28)."""
 RAMP_S = 2.0
 """The swing's amplitude ramps up over this, and the cycles after it are locked in."""
 STILL_S = 2.0
@@ -65,6 +70,8 @@ MEASURED_SD_DEG = 0.75
 """An offset whose posterior standard deviation is under this is measured; above, it is
 reported as not measured and left as it was."""
 GN_ITERATIONS = 3
+STILL_GRAVITY = True
+"""Whether the still stand's gravity is fitted beside the swings' (see :func:`features`)."""
 G = 9.81
 
 
@@ -130,17 +137,18 @@ def swing_plan(q0: np.ndarray, vec: np.ndarray, flip: np.ndarray) -> tuple[Calla
 @dataclass
 class Swing:
     """One swing as read: times [s], the joints' physical readings (n, joints) [rad], the
-    accelerometer in the IMU site's frame (n, 3) [m/s^2]."""
+    accelerometer (n, 3) [m/s^2] and the world's up (n, 3), both in the IMU site's frame."""
 
     kind: str
     t: np.ndarray
     q: np.ndarray
     accel: np.ndarray
+    up: np.ndarray
 
     def cycles(self) -> Swing:
         """The whole cycles after the ramp."""
         keep = (self.t >= RAMP_S) & (self.t < RAMP_S + SWING_CYCLES / SWING_HZ)
-        return Swing(self.kind, self.t[keep], self.q[keep], self.accel[keep])
+        return Swing(self.kind, self.t[keep], self.q[keep], self.accel[keep], self.up[keep])
 
 
 def _basis(t: np.ndarray, harmonics: int = 3) -> np.ndarray:
@@ -175,22 +183,25 @@ class FootKinematics:
         rf = d.xmat[self.foot].reshape(3, 3)
         return rf.T @ (d.site_xpos[self.rm.imu_site] - d.xpos[self.foot]), rf.T @ d.site_xmat[self.rm.imu_site].reshape(3, 3)
 
-    def gravity(self, q: np.ndarray) -> np.ndarray:
-        """The unit vector up in the IMU site's frame."""
-        return self.pose(q)[1].T @ self.foot_world.T @ np.array([0.0, 0.0, 1.0])
+    def up(self, q: np.ndarray) -> np.ndarray:
+        """The world's up in the IMU site's frame, the joints at ``q``."""
+        return (self.foot_world @ self.pose(q)[1])[2]
 
-    def specific_force(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """(n, 3): what an accelerometer at the site reads, the joints at ``q`` (n, joints)."""
+    def swing(self, q: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For the joints at ``q`` (n, joints): the world's up in the IMU site's frame, averaged
+        (3,), and the lock-in (2, 3) of what an accelerometer at the site reads."""
         poses = [self.pose(qk) for qk in q]
         p = np.array([x[0] for x in poses])
-        b = _basis(t)
-        coef, *_ = np.linalg.lstsq(b, p, rcond=None)
+        coef, *_ = np.linalg.lstsq(_basis(t), p, rcond=None)
         w = 2.0 * math.pi * SWING_HZ
         acc = np.zeros_like(p)
         for h in range(1, 4):  # the fitted motion's second derivative
             acc -= (h * w) ** 2 * (np.outer(np.cos(h * w * t), coef[2 * h]) + np.outer(np.sin(h * w * t), coef[2 * h + 1]))
-        fw, up = self.foot_world, np.array([0.0, 0.0, G])
-        return np.array([(fw @ r).T @ (fw @ a + up) for (_, r), a in zip(poses, acc, strict=True)])
+        fw = self.foot_world
+        world = np.array([fw @ r for _, r in poses])  # the site's orientation, the foot flat
+        up = world[:, 2, :]  # each row: the world's up in the site's frame
+        force = np.einsum("nji,nj->ni", world, acc @ fw.T + np.array([0.0, 0.0, G]))
+        return up.mean(axis=0), lock_in(force, t)
 
 
 def _delayed(li: np.ndarray, delay: float) -> np.ndarray:
@@ -199,24 +210,29 @@ def _delayed(li: np.ndarray, delay: float) -> np.ndarray:
     return np.array([li[0] * c - li[1] * s, li[0] * s + li[1] * c])
 
 
-def features(gravity: np.ndarray, lock_ins: Sequence[np.ndarray]) -> np.ndarray:
-    """Standing gravity (x, y) and each swing's lock-in forward and along the torso, in units of
+def features(ups: Sequence[np.ndarray], lock_ins: Sequence[np.ndarray], still_up: np.ndarray | None = None) -> np.ndarray:
+    """Per swing: the world's up in the IMU site's frame over it (x, y: the legs' sums, each
+    joint's reading dithered by the swing through its encoder's steps, where a still pose reads
+    one step for up to half of one) and its lock-in forward and along the torso, in units of
     what each is taken to be off by."""
-    out = [gravity[:2] / SIGMA_GRAVITY]
-    for li in lock_ins:
-        out.append((li[:, [0, 2]] / np.array(SIGMA_ACCEL)).ravel())
+    out = [] if still_up is None else [still_up[:2] / np.linalg.norm(still_up) / SIGMA_GRAVITY]
+    for up, li in zip(ups, lock_ins, strict=True):
+        out += [up[:2] / np.linalg.norm(up) / SIGMA_GRAVITY, (li[:, [0, 2]] / np.array(SIGMA_ACCEL)).ravel()]
     return np.concatenate(out)
 
 
-def measured_features(still_gravity: np.ndarray, swings: Sequence[Swing]) -> np.ndarray:
-    g = still_gravity / np.linalg.norm(still_gravity)
-    return features(g, [lock_in(s.accel, s.t) for s in swings])
+def measured_features(swings: Sequence[Swing], still_up: np.ndarray | None = None) -> np.ndarray:
+    return features([s.up.mean(axis=0) for s in swings], [lock_in(s.accel, s.t) for s in swings], still_up)
 
 
-def predicted_features(kin: FootKinematics, still_q: np.ndarray, swings: Sequence[Swing], offsets: np.ndarray,
-                       delay: float) -> np.ndarray:
-    return features(kin.gravity(still_q - offsets),
-                    [_delayed(lock_in(kin.specific_force(s.q - offsets, s.t), s.t), delay) for s in swings])
+def predicted_features(kin: FootKinematics, swings: Sequence[Swing], offsets: np.ndarray, delay: float,
+                       still_q: np.ndarray | None = None) -> np.ndarray:
+    ups, lock_ins = [], []
+    for s in swings:
+        up, li = kin.swing(s.q - offsets, s.t)
+        ups.append(up)
+        lock_ins.append(_delayed(li, delay))
+    return features(ups, lock_ins, None if still_q is None else kin.up(still_q - offsets))
 
 
 @dataclass
@@ -230,14 +246,14 @@ class LegFit:
     residual: np.ndarray
 
 
-def fit_leg(kin: FootKinematics, joints: list[int], still_q: np.ndarray, swings: Sequence[Swing], y: np.ndarray,
-            n_joints: int) -> LegFit:
+def fit_leg(kin: FootKinematics, joints: list[int], swings: Sequence[Swing], y: np.ndarray, n_joints: int,
+            still_q: np.ndarray | None = None) -> LegFit:
     """Offsets of ``joints`` and the accelerometer's delay fitted to ``y`` (:func:`features`)."""
     d, delay = np.zeros(n_joints), 0.0
     prior = np.concatenate([np.full(len(joints), math.radians(PRIOR_DEG)), [DELAY_PRIOR_S]])
     step = np.concatenate([np.full(len(joints), math.radians(0.5)), [0.002]])
     for _ in range(GN_ITERATIONS):
-        f0 = predicted_features(kin, still_q, swings, d, delay)
+        f0 = predicted_features(kin, swings, d, delay, still_q)
         jac = np.empty((len(f0), len(joints) + 1))
         for c in range(len(joints) + 1):
             dd, tau = d.copy(), delay
@@ -245,7 +261,7 @@ def fit_leg(kin: FootKinematics, joints: list[int], still_q: np.ndarray, swings:
                 dd[joints[c]] += step[c]
             else:
                 tau += step[c]
-            jac[:, c] = (predicted_features(kin, still_q, swings, dd, tau) - f0) / step[c]
+            jac[:, c] = (predicted_features(kin, swings, dd, tau, still_q) - f0) / step[c]
         x = np.concatenate([d[joints], [delay]])
         a = np.vstack([jac, np.diag(1.0 / prior)])
         b = np.concatenate([y - f0, -x / prior])
@@ -253,42 +269,43 @@ def fit_leg(kin: FootKinematics, joints: list[int], still_q: np.ndarray, swings:
         d[joints] += dx[:-1]
         delay += float(dx[-1])
     sd = np.sqrt(np.diag(np.linalg.inv(a.T @ a)))[:-1]
-    return LegFit(joints, d, sd, delay, y - predicted_features(kin, still_q, swings, d, delay))
+    return LegFit(joints, d, sd, delay, y - predicted_features(kin, swings, d, delay, still_q))
 
 
 def replay(config: RobotConfig, plant: Plant, offsets: np.ndarray, q0: np.ndarray,
            vectors: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, list[Swing]]:
-    """The still stand and the swings in the simulation given ``plant`` with ``offsets`` as its
-    zero offsets: what the robot would read if it were that plant (the accelerometer averaged
-    over each tick, as an IMU's filter does). Returns the still readings, gravity, the swings."""
+    """The still stand at ``q0`` (the physical pose) and the swings about it in the simulation
+    given ``plant`` with ``offsets`` as its zero offsets: what the robot would read if it were
+    that plant (the accelerometer averaged over each tick, as an IMU's filter does). Returns
+    the still readings, the world's up in the IMU site's frame then, and the swings."""
     sim = dataclasses.replace(plant, zero_offset_rad={j: float(v) for j, v in zip(config.joints, offsets, strict=True)},
                               reversed_joints=(), tilt_bias_rad=(0.0, 0.0), imu_latency_s=0.0)
     b = MuJoCoBackend(config, plant=sim)
     b.reset()
     dt, site = config.control_period_s, b.rm.imu_site
     hold = Command(q0 + offsets)
-    for _ in range(round(2.0 / dt)):
+    for _ in range(round(STILL_S / dt)):
         b.step(hold)
     qs, ups = [], []
     for _ in range(round(STILL_S / dt)):
         obs = b.step(hold)
         qs.append(obs.q)
-        ups.append(b.data.site_xmat[site].reshape(3, 3)[2].copy())  # the world's up in the site's frame
+        ups.append(b.data.site_xmat[site].reshape(3, 3)[2].copy())
     swings = []
     ones = np.ones(len(config.joints))
     for kind in SWINGS:
         at, seconds = swing_plan(q0, vectors[kind], ones)
         n = round(seconds / dt)
-        t, q, acc = np.arange(n) * dt, np.empty((n, len(q0))), np.empty((n, 3))
+        t, q, acc, up = np.arange(n) * dt, np.empty((n, len(q0))), np.empty((n, 3)), np.empty((n, 3))
         v_prev = np.zeros(3)
         for k in range(n):
             obs = b.step(Command(at(t[k]) + offsets))
             v6 = np.zeros(6)
             mujoco.mj_objectVelocity(b.model, b.data, mujoco.mjtObj.mjOBJ_SITE, site, v6, 0)
             r = b.data.site_xmat[site].reshape(3, 3)
-            q[k], acc[k] = obs.q, r.T @ ((v6[3:] - v_prev) / dt + np.array([0.0, 0.0, G]))
+            q[k], acc[k], up[k] = obs.q, r.T @ ((v6[3:] - v_prev) / dt + np.array([0.0, 0.0, G])), r[2]
             v_prev = v6[3:].copy()
-        swings.append(Swing(kind, t, q, acc).cycles())
+        swings.append(Swing(kind, t, q, acc, up).cycles())
         for _ in range(round(1.0 / dt)):
             b.step(hold)
     b.close()
@@ -312,24 +329,26 @@ class ZeroFit:
                 "accelerometer_delay_s": round(self.delay_s, 4), "residual": round(self.residual, 3)}
 
 
-def fit_zero_offsets(config: RobotConfig, still_q: np.ndarray, still_gravity: np.ndarray, swings: Sequence[Swing],
-                     plant: Plant | None = None, corrections: int = 2,
+def fit_zero_offsets(config: RobotConfig, still_q: np.ndarray, swings: Sequence[Swing],
+                     still_up: np.ndarray | None = None, plant: Plant | None = None, corrections: int = 2,
                      log: Callable[[str], None] = print) -> ZeroFit:
-    """Every leg's offsets from the standing gravity and the swings (physical readings), each
-    fit made again ``corrections`` times without what a replay at the offsets found says the
+    """Every leg's offsets from the swings about ``still_q`` (physical readings; ``still_up``:
+    the world's up in the IMU site's frame standing there, fitted too when given), each fit
+    made again ``corrections`` times without what a replay at the offsets found says the
     flat-feet kinematics miss."""
     model = load_mj_model(config)
     rm = RobotModel(config, model)
     plant = plant or nominal_plant(config, model)
     n = len(config.joints)
-    y = measured_features(still_gravity, swings)
+    y = measured_features(swings, still_up)
+    at = None if still_up is None else still_q
     kins = [FootKinematics(rm, f) for f in range(len(rm.foot_body_ids))]
     chains = [leg_chain(rm, f) for f in range(len(kins))]
     vectors = {kind: swing_vector(rm, kind) for kind in SWINGS}
     misses = [np.zeros_like(y) for _ in kins]
     q0 = still_q.copy()
     for it in range(corrections + 1):
-        fits = [fit_leg(kin, chain, still_q, swings, y - miss, n) for kin, chain, miss in zip(kins, chains, misses, strict=True)]
+        fits = [fit_leg(kin, chain, swings, y - miss, n, at) for kin, chain, miss in zip(kins, chains, misses, strict=True)]
         est = np.zeros(n)
         counts = np.zeros(n)
         for f in fits:
@@ -340,8 +359,8 @@ def fit_zero_offsets(config: RobotConfig, still_q: np.ndarray, still_gravity: np
         if it == corrections:
             break
         rq, rup, rswings = replay(config, plant, est, q0 - est, vectors)
-        y_sim = measured_features(rup, rswings)
-        misses = [y_sim - predicted_features(kin, rq, rswings, est, 0.0) for kin in kins]
+        y_sim = measured_features(rswings, None if still_up is None else rup)
+        misses = [y_sim - predicted_features(kin, rswings, est, 0.0, None if still_up is None else rq) for kin in kins]
     offsets: dict[str, float] = {}
     sds: dict[str, float] = {}
     for f in fits:
@@ -360,8 +379,8 @@ def calibrate_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[fl
                    reversed_joints: Sequence[str] = (), plant: Plant | None = None,
                    log: Callable[[str], None] = print) -> ZeroFit:
     """On the robot (through ``ex``): :func:`record_zero`, then :func:`fit_zero_offsets`."""
-    still_q, up, swings = record_zero(ex, config, mount_rad, reversed_joints, log)
-    return fit_zero_offsets(config, still_q, up, swings, plant=plant, log=log)
+    still_q, still_up, swings = record_zero(ex, config, mount_rad, reversed_joints, log)
+    return fit_zero_offsets(config, still_q, swings, still_up if STILL_GRAVITY else None, plant=plant, log=log)
 
 
 def record_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[float] = (0.0, 0.0),
@@ -370,15 +389,16 @@ def record_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[float
     """On the robot (through ``ex``): stand still, then the three swings about where it stands.
     ``mount_rad``: the IMU board's tilt beyond what the backend already turns back (what
     :func:`app.lab.calibrate.calibrate_imu` found this run); ``reversed_joints``: joints that
-    read reversed (their goals and readings are flipped). Returns the still physical readings,
-    the world's up in the IMU site's frame, and the swings."""
+    read reversed (their goals and readings are flipped). Returns the physical readings
+    standing still (the swings' centre), the world's up in the IMU site's frame then, and the
+    swings."""
     flip = np.ones(len(config.joints))
     flip[[config.joints.index(j) for j in reversed_joints]] = -1.0
     board = quat_to_mat(mount_quat(*mount_rad))  # v_board = M^T v_site
     q_here = flip * ex.backend.sense().q
     still = ex.run("zero still", lambda t: flip * q_here, STILL_S)
     still_q = flip * still.q.mean(axis=0)
-    ups = [board @ quat_to_mat(q)[2] for q in still.quat]  # the world's up in the site's frame
+    still_up = np.mean([board @ quat_to_mat(q)[2] for q in still.quat], axis=0)
     swings = []
     for kind in SWINGS:
         vec = swing_vector(ex.rm, kind)
@@ -392,6 +412,7 @@ def record_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[float
         trace = ex.run(f"zero swing {kind}", at, seconds)
         t = trace.t_host if trace.t_host is not None else trace.t
         assert trace.accel is not None
-        swings.append(Swing(kind, t - t[0], flip * trace.q, trace.accel @ board.T).cycles())
+        up = np.array([board @ quat_to_mat(q)[2] for q in trace.quat])  # the world's up in the site's frame
+        swings.append(Swing(kind, t, flip * trace.q, trace.accel @ board.T, up).cycles())
         ex.run("zero rest", lambda t: flip * still_q, 1.0)
-    return still_q, np.mean(ups, axis=0), swings
+    return still_q, still_up, swings
