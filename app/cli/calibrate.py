@@ -47,9 +47,15 @@ def robot_calibrate(args: argparse.Namespace) -> int:
             flipped = [c.joint for c in checks if c.verdict == "reversed"]
             plant = plant_from_args(args, config)
             imu = None if args.no_imu else calibrate_imu(ex, config, log=log, plant=plant, reversed_joints=flipped)
-            zero = None if args.no_zero else calibrate_zero(
-                ex, config, mount_rad=imu.tilt_rad if imu is not None and imu.tilt_determined else (0.0, 0.0),
-                reversed_joints=flipped, plant=plant, log=log)
+            zero, zero_failed = None, None
+            if not args.no_zero:
+                try:
+                    zero = calibrate_zero(
+                        ex, config, mount_rad=imu.tilt_rad if imu is not None and imu.tilt_determined else (0.0, 0.0),
+                        reversed_joints=flipped, plant=plant, log=log)
+                except IdentifyError as exc:  # the directions and the mount found stand
+                    zero_failed = str(exc)
+                    print(f"pushlab robot calibrate: the zero offsets were not measured: {exc}", file=sys.stderr)
     except IdentifyError as exc:
         print(f"pushlab robot calibrate: {exc}", file=sys.stderr)
         return 1
@@ -61,6 +67,8 @@ def robot_calibrate(args: argparse.Namespace) -> int:
               "changed": []}
     if zero is not None:
         result["zero_offsets"] = zero.to_dict()
+    elif zero_failed is not None:
+        result["zero_offsets"] = {"error": zero_failed}
     mount = None
     if imu is not None:
         # The readings were turned back by the configuration's mount already: what is found is the rest.
@@ -82,9 +90,10 @@ def robot_calibrate(args: argparse.Namespace) -> int:
         Path(args.output).write_text(relocate_model(text, source.parent, Path(args.output).parent))
         result["changed"] = changed
         result["written"] = args.output
+    rc = 1 if zero_failed is not None else 0  # what was found is written; the run says it fell short
     if args.json:
         print(json.dumps(result, indent=2))
-        return 0
+        return rc
     print(f"\n{config.name}: {len(reversed_joints)} reversed: {', '.join(reversed_joints) or 'none'}; "
           f"undetermined: {', '.join(result['undetermined']) or 'none'}")
     if imu is not None:
@@ -94,6 +103,8 @@ def robot_calibrate(args: argparse.Namespace) -> int:
         print("zero offsets [deg]: " + ", ".join(f"{j} {math.degrees(v):+.2f} (sd {math.degrees(zero.sd_rad[j]):.2f})"
                                                  for j, v in zero.offsets_rad.items()))
         print(f"  not measured: {', '.join(zero.not_measured) or 'none'} (the legs' kinematics do not see them)")
+    elif zero_failed is not None:
+        print(f"zero offsets not measured: {zero_failed}")
     for line in result["changed"]:
         print(f"  {args.output}: {line}")
-    return 0
+    return rc

@@ -331,11 +331,12 @@ class ZeroFit:
 
 def fit_zero_offsets(config: RobotConfig, still_q: np.ndarray, swings: Sequence[Swing],
                      still_up: np.ndarray | None = None, plant: Plant | None = None, corrections: int = 2,
-                     log: Callable[[str], None] = print) -> ZeroFit:
-    """Every leg's offsets from the swings about ``still_q`` (physical readings; ``still_up``:
-    the world's up in the IMU site's frame standing there, fitted too when given), each fit
-    made again ``corrections`` times without what a replay at the offsets found says the
-    flat-feet kinematics miss."""
+                     log: Callable[[str], None] = print, centre: np.ndarray | None = None) -> ZeroFit:
+    """Every leg's offsets from the swings (``still_q``: the readings standing still between
+    them; ``still_up``: the world's up in the IMU site's frame then, fitted too when given),
+    each fit made again ``corrections`` times without what a replay at the offsets found says
+    the flat-feet kinematics miss. ``centre``: the goals the swings were about (default
+    ``still_q``), which the replays send too."""
     model = load_mj_model(config)
     rm = RobotModel(config, model)
     plant = plant or nominal_plant(config, model)
@@ -346,7 +347,7 @@ def fit_zero_offsets(config: RobotConfig, still_q: np.ndarray, swings: Sequence[
     chains = [leg_chain(rm, f) for f in range(len(kins))]
     vectors = {kind: swing_vector(rm, kind) for kind in SWINGS}
     misses = [np.zeros_like(y) for _ in kins]
-    q0 = still_q.copy()
+    q0 = (still_q if centre is None else centre).copy()
     for it in range(corrections + 1):
         fits = [fit_leg(kin, chain, swings, y - miss, n, at) for kin, chain, miss in zip(kins, chains, misses, strict=True)]
         est = np.zeros(n)
@@ -379,40 +380,51 @@ def calibrate_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[fl
                    reversed_joints: Sequence[str] = (), plant: Plant | None = None,
                    log: Callable[[str], None] = print) -> ZeroFit:
     """On the robot (through ``ex``): :func:`record_zero`, then :func:`fit_zero_offsets`."""
-    still_q, still_up, swings = record_zero(ex, config, mount_rad, reversed_joints, log)
-    return fit_zero_offsets(config, still_q, swings, still_up if STILL_GRAVITY else None, plant=plant, log=log)
+    centre, still_q, still_up, swings = record_zero(ex, config, mount_rad, reversed_joints, log)
+    return fit_zero_offsets(config, still_q, swings, still_up if STILL_GRAVITY else None, plant=plant, log=log,
+                            centre=centre)
 
 
 def record_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[float] = (0.0, 0.0),
                 reversed_joints: Sequence[str] = (),
-                log: Callable[[str], None] = print) -> tuple[np.ndarray, np.ndarray, list[Swing]]:
+                log: Callable[[str], None] = print) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[Swing]]:
     """On the robot (through ``ex``): stand still, then the three swings about where it stands.
     ``mount_rad``: the IMU board's tilt beyond what the backend already turns back (what
     :func:`app.lab.calibrate.calibrate_imu` found this run); ``reversed_joints``: joints that
-    read reversed (their goals and readings are flipped). Returns the physical readings
-    standing still (the swings' centre), the world's up in the IMU site's frame then, and the
-    swings."""
+    read reversed (their goals and readings are flipped). Returns, in the joints' own frame,
+    the goals the swings are about and the readings standing still there, the world's up in
+    the IMU site's frame then, and the swings."""
     flip = np.ones(len(config.joints))
     flip[[config.joints.index(j) for j in reversed_joints]] = -1.0
     board = quat_to_mat(mount_quat(*mount_rad))  # v_board = M^T v_site
-    q_here = flip * ex.backend.sense().q
+    # Around the goals the servos hold, not where the joints read: a loaded servo stands off
+    # its goal by what it holds over its stiffness (a knee 2-3 deg), and a goal sent where it
+    # reads lets it sink by that again (one robot so sank into a fall).
+    reading = ex.backend.sense().q
+    held = ex.held_goals()
+    q_here = flip * np.where(np.isfinite(held), held, reading)
+    vectors = {kind: swing_vector(ex.rm, kind) for kind in SWINGS}
+    # A joint that reads reversed reads outside its range in the model (its angle's negative):
+    # the goals keep the swings' own extent around where it reads.
+    extent = np.max([np.abs(v) for v in vectors.values()], axis=0)
+    ends = flip * np.stack([q_here - extent, q_here + extent])
+    ex.lo = np.minimum(ex.lo, ends.min(axis=0) - 1e-3)
+    ex.hi = np.maximum(ex.hi, ends.max(axis=0) + 1e-3)
     still = ex.run("zero still", lambda t: flip * q_here, STILL_S)
-    still_q = flip * still.q.mean(axis=0)
+    still_q = flip * still.q.mean(axis=0)  # where the joints read: the kinematics' pose
     still_up = np.mean([board @ quat_to_mat(q)[2] for q in still.quat], axis=0)
     swings = []
     for kind in SWINGS:
-        vec = swing_vector(ex.rm, kind)
-        at, seconds = swing_plan(still_q, vec, flip)
-        # A joint that reads reversed reads outside its range in the model (its angle's
-        # negative): the goals keep the swing's own extent around where it reads.
-        ends = flip * np.stack([still_q - np.abs(vec), still_q + np.abs(vec)])
-        ex.lo = np.minimum(ex.lo, ends.min(axis=0) - 1e-3)
-        ex.hi = np.maximum(ex.hi, ends.max(axis=0) + 1e-3)
+        at, seconds = swing_plan(q_here, vectors[kind], flip)
         log(f"calibrate: zero offsets: the {kind} swing ({seconds:.0f} s)")
-        trace = ex.run(f"zero swing {kind}", at, seconds)
-        t = trace.t_host if trace.t_host is not None else trace.t
+        # On the robot's own clock (its servos'), the plan and the lock-in alike: what it
+        # measured happened in that time. A virtual robot starved of CPU runs slow, and a swing
+        # on the host's clock reached it faster, near the robot's sway (one fell so, in a
+        # loaded suite).
+        trace = ex.run(f"zero swing {kind}", at, seconds, robot_clock=True)
+        t = trace.t
         assert trace.accel is not None
         up = np.array([board @ quat_to_mat(q)[2] for q in trace.quat])  # the world's up in the site's frame
         swings.append(Swing(kind, t, flip * trace.q, trace.accel @ board.T, up).cycles())
-        ex.run("zero rest", lambda t: flip * still_q, 1.0)
-    return still_q, still_up, swings
+        ex.run("zero rest", lambda t: flip * q_here, 1.0)
+    return q_here, still_q, still_up, swings

@@ -188,9 +188,12 @@ class Experimenter:
     # -- one experiment ----------------------------------------------------------------------------
 
     def run(self, name: str, plan: Callable[[float], np.ndarray], seconds: float, group: str | None = None,
-            marks: list[tuple[float, float]] | None = None, tilted: Callable[[float], float] | None = None) -> Trace:
+            marks: list[tuple[float, float]] | None = None, tilted: Callable[[float], float] | None = None,
+            robot_clock: bool = False) -> Trace:
         """Read, send ``plan(t)`` (clipped to the joint ranges), at the control rate, for ``seconds``.
-        ``tilted(t)``: how far the plan itself tilts the IMU then [rad], which the fall check allows."""
+        ``tilted(t)``: how far the plan itself tilts the IMU then [rad], which the fall check allows.
+        ``robot_clock``: ``t`` on the robot's clock (its servos'), not the host's: a motion that
+        must keep its frequency where it happens (a virtual robot starved of CPU runs slow)."""
         n = int(round(seconds / self.period))
         J = self.rm.n_joints
         t, host = np.empty(n), np.empty(n)
@@ -207,7 +210,7 @@ class Experimenter:
                 now, held[k] = self._servo_side(host[k], k == 0)
                 extra = time.perf_counter() - start - host[k]
                 self._check(obs, name, tilted(host[k]) if tilted else 0.0)
-                g = np.clip(plan(host[k]), self.lo, self.hi)  # the host's clock: n and the marks are on it
+                g = np.clip(plan(now if robot_clock else host[k]), self.lo, self.hi)  # n and the marks: the host's
                 count = self.backend.latencies_counted
                 self.backend.step(Command(g))
                 if self.backend.latencies_counted != count:
@@ -222,6 +225,10 @@ class Experimenter:
             raise
         return Trace(name=name, group=group, t=t, goal=goal, q=q, torque=torque, gyro=gyro, quat=quat,
                      marks=marks or [], held=held, t_host=host, accel=accel)
+
+    def held_goals(self) -> np.ndarray:
+        """The goal each servo holds now [rad] (NaN where it was not read back)."""
+        return self._servo_side(0.0, True)[1]
 
     def _servo_side(self, host_s: float, first: bool) -> tuple[float, np.ndarray]:
         """What the servos say about the reading just taken: when it was on their own clock (the
