@@ -53,11 +53,13 @@ import math
 import mujoco
 import numpy as np
 
+from app.lab.calibrate_zero import swing_vector
 from backends.mujoco_backend import MuJoCoBackend, build_model
 from backends.plant import mount_quat, random_plant
 from controller.estimator import quat_to_mat
 from controller.model import RobotModel
 from controller.types import Command
+from research.zero_fit import squat
 from robots import resolve_robot
 
 G = 9.81
@@ -87,43 +89,16 @@ class Kinematics:
         return p, r
 
 
-def held_joints(config, kind: str) -> set[str]:
-    """The joints a swing holds: a thigh swing the sagittal ankles, a shank swing the sagittal
-    hips (the configuration's groups, so any robot's); a lateral sway none."""
-    group = {"thigh": "sagittal.ankle", "shank": "sagittal.hip"}.get(kind)
-    return {j for g in config.groups if g.key == group for j in g.joints}
-
-
 def leg_motion(rm: RobotModel, kind: str, size: float) -> np.ndarray:
-    """Joint moves that move the torso ``size`` [m] over flat feet, its orientation kept, its
-    height left to follow: a thigh swing (forward, the ankles' pitch held: the hips and knees
-    move), a shank swing (forward, the hips' pitch held: the ankles and knees move), a lateral
-    sway (sideways), or a squat (down)."""
-    m = rm.model
-    d = mujoco.MjData(m)
-    d.qpos[:] = rm.standing_pose().qpos
-    mujoco.mj_forward(m, d)
-    dq_all = np.zeros(len(rm.config.joints))
-    dof_of = {int(a): k for k, a in enumerate(rm.dof_adr)}
-    held = held_joints(rm.config, kind)
-    for foot in rm.foot_body_ids.tolist():
-        jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-        mujoco.mj_jacBody(m, d, jacp, jacr, int(foot))
-        chain, b = [], int(foot)
-        while b > 0:
-            for j in range(m.body_jntnum[b]):
-                dof = int(m.jnt_dofadr[int(m.body_jntadr[b]) + j])
-                if dof in dof_of and rm.config.joints[dof_of[dof]] not in held:
-                    chain.append(dof)
-            b = int(m.body_parentid[b])
-        jac = np.vstack([jacp, jacr])[:, chain]
-        # the foot's move relative to the torso: the torso's, reversed
-        want = {"squat": [0, 0, size], "lateral": [0, -size, 0]}.get(kind, [-size, 0, 0]) + [0, 0, 0]
-        w = np.ones(6) if kind == "squat" else np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0])
-        dq, *_ = np.linalg.lstsq(jac * w[:, None], np.asarray(want, dtype=float) * w, rcond=None)
-        for dof, v in zip(chain, dq, strict=True):
-            dq_all[dof_of[dof]] += v
-    return dq_all
+    """Joint moves that move the torso ``size`` [m] over flat feet, its orientation kept: the
+    swings of ``pushlab robot calibrate`` (thigh, shank, lateral; :func:`swing_vector`) or a
+    squat (down; :func:`research.zero_fit.squat`)."""
+    if kind != "squat":
+        return swing_vector(rm, kind, size)
+    q = squat(rm, size)
+    if q is None:
+        raise SystemExit("no squat: a leg cannot keep its foot flat")
+    return q - rm.q_nominal
 
 
 def basis(t: np.ndarray, w: float, harmonics: int = 3) -> np.ndarray:

@@ -352,12 +352,13 @@ def rewrite_imu_mount(text: str, mount_rad: tuple[float, float]) -> tuple[str, l
 _SERVO_LINE = re.compile(r"^(\s*)([A-Za-z0-9_.\-\"]+)(\s*=\s*)(\{.*\})(\s*(#.*)?)$")
 
 
-def rewrite_directions(text: str, reversed_joints: Sequence[str]) -> tuple[str, list[str]]:
-    """A robot configuration's text with each reversed joint's servo ``direction`` flipped (and
-    its ``offset_rad`` negated, so that it names the same joint angle), everything else as it
-    was. Returns the text and what changed, one line each."""
+def _rewrite_servos(text: str, joints: Sequence[str],
+                    edit: Callable[[str, dict], str]) -> tuple[str, list[str]]:
+    """A robot configuration's text with the ``[dynamixel.servos]`` line of each of ``joints``
+    rewritten by ``edit(joint, table)`` (which changes the table in place and says what it
+    changed), everything else as it was. Returns the text and the changes, one line each."""
     lines, changes, in_servos = text.splitlines(keepends=True), [], False
-    todo = set(reversed_joints)
+    todo = set(joints)
     for k, line in enumerate(lines):
         head = line.strip()
         if head.startswith("["):
@@ -368,43 +369,41 @@ def rewrite_directions(text: str, reversed_joints: Sequence[str]) -> tuple[str, 
             continue
         joint = m.group(2).strip('"')
         table = tomllib.loads(f"x = {m.group(4)}")["x"]
-        direction = -int(table.get("direction", 1))
-        table["direction"] = direction
-        if "offset_rad" in table:
-            table["offset_rad"] = -float(table["offset_rad"])
+        changes.append(edit(joint, table))
         body = ", ".join(f"{key} = {_toml(v)}" for key, v in table.items())
         lines[k] = f"{m.group(1)}{m.group(2)}{m.group(3)}{{ {body} }}{m.group(5) or ''}\n"
-        changes.append(f"{joint}: direction {-direction} -> {direction}")
         todo.discard(joint)
     if todo:
         raise ValueError(f"no [dynamixel.servos] line for {', '.join(sorted(todo))}")
     return "".join(lines), changes
 
 
+def rewrite_directions(text: str, reversed_joints: Sequence[str]) -> tuple[str, list[str]]:
+    """A robot configuration's text with each reversed joint's servo ``direction`` flipped (and
+    its ``offset_rad`` negated, so that it names the same joint angle), everything else as it
+    was. Returns the text and what changed, one line each."""
+
+    def flip(joint: str, table: dict) -> str:
+        direction = -int(table.get("direction", 1))
+        table["direction"] = direction
+        if "offset_rad" in table:
+            table["offset_rad"] = -float(table["offset_rad"])
+        return f"{joint}: direction {-direction} -> {direction}"
+
+    return _rewrite_servos(text, reversed_joints, flip)
+
+
 def rewrite_offsets(text: str, offsets_rad: dict[str, float]) -> tuple[str, list[str]]:
     """A robot configuration's text with each joint's servo ``offset_rad`` less the offset found
     (a joint reading its angle plus ``e`` reads its angle after), everything else as it was.
     Made after :func:`rewrite_directions`: the offsets are in the joints' own frame."""
-    lines, changes, in_servos = text.splitlines(keepends=True), [], False
-    todo = dict(offsets_rad)
-    for k, line in enumerate(lines):
-        head = line.strip()
-        if head.startswith("["):
-            in_servos = head.split("#")[0].strip() == "[dynamixel.servos]"
-            continue
-        m = _SERVO_LINE.match(line.rstrip("\n"))
-        if not in_servos or m is None or m.group(2).strip('"') not in todo:
-            continue
-        joint = m.group(2).strip('"')
-        table = tomllib.loads(f"x = {m.group(4)}")["x"]
+
+    def less(joint: str, table: dict) -> str:
         old = float(table.get("offset_rad", 0.0))
-        table["offset_rad"] = round(old - todo.pop(joint), 5)
-        body = ", ".join(f"{key} = {_toml(v)}" for key, v in table.items())
-        lines[k] = f"{m.group(1)}{m.group(2)}{m.group(3)}{{ {body} }}{m.group(5) or ''}\n"
-        changes.append(f"{joint}: offset_rad {old:.5f} -> {table['offset_rad']:.5f}")
-    if todo:
-        raise ValueError(f"no [dynamixel.servos] line for {', '.join(sorted(todo))}")
-    return "".join(lines), changes
+        table["offset_rad"] = round(old - offsets_rad[joint], 5)
+        return f"{joint}: offset_rad {old:.5f} -> {table['offset_rad']:.5f}"
+
+    return _rewrite_servos(text, list(offsets_rad), less)
 
 
 def _toml(v: object) -> str:

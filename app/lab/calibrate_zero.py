@@ -70,25 +70,24 @@ MEASURED_SD_DEG = 0.75
 """An offset whose posterior standard deviation is under this is measured; above, it is
 reported as not measured and left as it was."""
 GN_ITERATIONS = 3
-STILL_GRAVITY = True
-"""Whether the still stand's gravity is fitted beside the swings' (see :func:`features`)."""
 G = 9.81
 
 
-def _chain_up(m: mujoco.MjModel, body: int, joint_index: dict[int, int]) -> list[int]:
+def _joints_up(rm: RobotModel, body: int) -> list[int]:
+    """The joints (configuration order) from ``body`` up to the root."""
+    m, index = rm.model, {int(j): k for k, j in enumerate(rm.joint_ids)}
     out = []
     while body > 0:
         adr = int(m.body_jntadr[body])
-        out += [joint_index[j] for j in range(adr, adr + int(m.body_jntnum[body])) if j in joint_index]
+        out += [index[j] for j in range(adr, adr + int(m.body_jntnum[body])) if j in index]
         body = int(m.body_parentid[body])
     return out
 
 
 def leg_chain(rm: RobotModel, foot: int) -> list[int]:
     """The joints (configuration order) between foot ``foot`` and the IMU's body."""
-    jidx = {int(j): k for k, j in enumerate(rm.joint_ids)}
-    a = _chain_up(rm.model, int(rm.foot_body_ids[foot]), jidx)
-    b = _chain_up(rm.model, int(rm.model.site_bodyid[rm.imu_site]), jidx)
+    a = _joints_up(rm, int(rm.foot_body_ids[foot]))
+    b = _joints_up(rm, int(rm.model.site_bodyid[rm.imu_site]))
     return sorted(set(a) ^ set(b))
 
 
@@ -103,24 +102,17 @@ def swing_vector(rm: RobotModel, kind: str, size: float = SWING_M) -> np.ndarray
     d = mujoco.MjData(m)
     d.qpos[:] = rm.standing_pose().qpos
     mujoco.mj_forward(m, d)
-    dof_of = {int(a): k for k, a in enumerate(rm.dof_adr)}
     out = np.zeros(len(config.joints))
     want = np.array([0.0, -size, 0.0, 0, 0, 0]) if kind == "lateral" else np.array([-size, 0.0, 0.0, 0, 0, 0])
     weight = np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0])  # the height follows
     for foot in rm.foot_body_ids.tolist():
         jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         mujoco.mj_jacBody(m, d, jacp, jacr, int(foot))  # the foot's move against the torso's: reversed
-        chain = [dof for dof, k in dof_of.items() if k in _foot_joints(rm, int(foot)) and config.joints[k] not in held]
-        jac = np.vstack([jacp, jacr])[:, chain]
+        joints = [k for k in _joints_up(rm, int(foot)) if config.joints[k] not in held]
+        jac = np.vstack([jacp, jacr])[:, rm.dof_adr[joints]]
         dq, *_ = np.linalg.lstsq(jac * weight[:, None], want * weight, rcond=None)
-        for dof, v in zip(chain, dq, strict=True):
-            out[dof_of[dof]] += v
+        out[joints] += dq
     return out
-
-
-def _foot_joints(rm: RobotModel, foot_body: int) -> set[int]:
-    jidx = {int(j): k for k, j in enumerate(rm.joint_ids)}
-    return set(_chain_up(rm.model, foot_body, jidx))
 
 
 def swing_plan(q0: np.ndarray, vec: np.ndarray, flip: np.ndarray) -> tuple[Callable[[float], np.ndarray], float]:
@@ -373,7 +365,7 @@ def fit_zero_offsets(config: RobotConfig, still_q: np.ndarray, swings: Sequence[
     not_measured = [j for j, sd in sds.items() if sd > math.radians(MEASURED_SD_DEG)]
     residual = float(np.sqrt(np.mean(np.concatenate([f.residual for f in fits]) ** 2)))
     return ZeroFit({j: v for j, v in offsets.items() if j not in not_measured},
-                   {j: v for j, v in sds.items()}, not_measured, float(np.mean([f.delay_s for f in fits])), residual)
+                   sds, not_measured, float(np.mean([f.delay_s for f in fits])), residual)
 
 
 def calibrate_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[float] = (0.0, 0.0),
@@ -381,8 +373,7 @@ def calibrate_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[fl
                    log: Callable[[str], None] = print) -> ZeroFit:
     """On the robot (through ``ex``): :func:`record_zero`, then :func:`fit_zero_offsets`."""
     centre, still_q, still_up, swings = record_zero(ex, config, mount_rad, reversed_joints, log)
-    return fit_zero_offsets(config, still_q, swings, still_up if STILL_GRAVITY else None, plant=plant, log=log,
-                            centre=centre)
+    return fit_zero_offsets(config, still_q, swings, still_up, plant=plant, log=log, centre=centre)
 
 
 def record_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[float] = (0.0, 0.0),
