@@ -1,6 +1,7 @@
 """The legs' zero offsets as `pushlab robot calibrate` finds them, without the wire.
 
-    python -m research.zero_legs [--seed 5] [--corrections 2]
+    python -m research.zero_legs [--seed 5] [--corrections 2] [--quantise] [--noise-seed N]
+                                 [--cycles 40] [--size-mm 12]
 
 The robot is the simulation given a random plant (zero offsets within 1.5 deg, its servos,
 friction and play, its torso), read as :func:`app.lab.calibrate_zero.replay` reads a
@@ -23,6 +24,7 @@ import math
 
 import numpy as np
 
+from app.lab import calibrate_zero
 from app.lab.calibrate_zero import SWINGS, fit_zero_offsets, replay, swing_vector
 from backends.dynamixel.virtual import IMU_NOISE
 from backends.mujoco_backend import build_model
@@ -39,8 +41,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--corrections", type=int, default=2, help="fits made again without a replay's miss")
     ap.add_argument("--quantise", action="store_true", help="the readings in a 4096-step encoder's steps")
+    ap.add_argument("--cycles", type=int, default=calibrate_zero.SWING_CYCLES, help="whole cycles a swing")
+    ap.add_argument("--size-mm", type=float, default=1e3 * calibrate_zero.SWING_M, help="the torso's travel either way")
     ap.add_argument("--noise-seed", type=int, default=None, help="the IMU noise's draw (default --seed)")
     args = ap.parse_args()
+    calibrate_zero.SWING_CYCLES, calibrate_zero.SWING_M = args.cycles, 1e-3 * args.size_mm
     config = resolve_robot(args.robot)
     model = build_model(config)
     plant = random_plant(config, model, args.seed)

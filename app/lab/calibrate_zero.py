@@ -91,11 +91,12 @@ def leg_chain(rm: RobotModel, foot: int) -> list[int]:
     return sorted(set(a) ^ set(b))
 
 
-def swing_vector(rm: RobotModel, kind: str, size: float = SWING_M) -> np.ndarray:
+def swing_vector(rm: RobotModel, kind: str, size: float | None = None) -> np.ndarray:
     """The joints' move [rad] that moves the torso ``size`` over flat feet with its orientation
     kept and its height free: forward (``thigh``: the sagittal ankle group held; ``shank``: the
-    sagittal hip group held) or sideways (``lateral``). From each leg's Jacobian at the
-    standing pose, so any robot's."""
+    sagittal hip group held) or sideways (``lateral``); ``size`` defaults to :data:`SWING_M`.
+    From each leg's Jacobian at the standing pose, so any robot's."""
+    size = SWING_M if size is None else size
     config, m = rm.config, rm.model
     held_group = {"thigh": "sagittal.ankle", "shank": "sagittal.hip"}.get(kind)
     held = {j for g in config.groups if g.key == held_group for j in g.joints}
