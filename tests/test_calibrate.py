@@ -89,7 +89,8 @@ ZERO_DEG = 0.75
 (2026-12-25, surena_mini): with 15 cycles a swing 0.24-0.85 deg over six runs (random:5, 7,
 2240; random:5, whose IMU is the noisiest, the worst); with 40 (``SWING_CYCLES``) random:5
 with r_knee reversed within 0.35, random:4446 with r_knee reversed within 0.24 (it fell
-when the swings were centred where the joints read). The issue asks 0.5 (docs/hardware.md)."""
+when the swings were centred where the joints read), random:1585 with l_hip_roll reversed
+within 0.57 (both knees). The issue asks 0.5 (docs/hardware.md)."""
 
 
 @pytest.mark.slow
