@@ -73,8 +73,9 @@ def test_the_lean_leaves_a_soft_robot_standing_and_its_fall_check_allows_the_lea
     leaning the torso 9 deg on the hips (8 and the dither) tilted its IMU 17.5 deg, the fall
     check (20 deg) stopped identify there, and with that check out of the way the robot went
     over backwards within 2 s of the lean's end (2026-12-24). The lean is now 6 deg (16 deg on
-    the IMU from where identify started, 11 beyond the lean asked), and the fall check counts
-    only the tilt beyond the lean asked for: checked last, on a reading turned 25 deg."""
+    the IMU from where identify started, 11 beyond the lean asked, with the levels; a slow
+    sinusoid since 2026-12-25), and the fall check counts only the tilt beyond the lean asked
+    for: checked last, on a reading turned 25 deg."""
     import mujoco
 
     from app.lab.identify import Experimenter, IdentifyError, _tilt
@@ -137,7 +138,11 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
     (58446, 77, 5, 4242, 31337): mass 0.97-1.07, stiffness 0.88-1.05. With the waist's slow
     turn (six plants: 4242, 77, 58446, 5, 31337, 12): the IMU's mounting tilt within 0.06 deg
     of the hidden one, the torso's CoM across the waist's axis within 1.3 mm. The bounds (0.3
-    deg: the issue's; 3 mm) keep a margin over those.
+    deg: the issue's; 3 mm) keep a margin over those. 2026-12-25: the lean is a slow sinusoid
+    with a dither on the legs (the levels' windows had caught the sway each move set off, and
+    friction the replay does not know stiffened the legs): nine plants (77, 4242, 31337, 5,
+    58446, 9001, 12, 271828, 1585) gave the torso mass 1.001-1.025 of the hidden one (the same
+    recordings' levels gave 0.965-1.057), so the bound is now the issue's 10 %.
     """
     seed = random.SystemRandom().randrange(1, 10**6)
     print(f"hidden plant: random:{seed}")
@@ -162,7 +167,8 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
         assert 0.8 < ratio < 1.2, (g, ratio)
         assert abs(found["backlash_rad"] - hidden["backlash_rad"]) < math.radians(0.3), g
     mass = plant["torso"]["mass_kg"] / truth["torso"]["mass_kg"]
-    assert 0.85 < mass < 1.15, mass
+    print(f"torso mass {mass:.3f} of the hidden plant's")
+    assert 0.9 < mass < 1.1, mass
     for found, hidden in zip(plant["imu"]["gyro_bias_rad_s"], truth["imu"]["gyro_bias_rad_s"], strict=True):
         assert abs(found - hidden) < math.radians(0.3)
     assert abs(plant["bus"]["response_delay_s"] - truth["bus"]["response_delay_s"]) < 0.01  # one tick

@@ -8,9 +8,9 @@ time, through :class:`~backends.dynamixel.backend.DynamixelBackend` at the contr
 * ``bus``: timed single reads of one servo (the bus's response time);
 * ``step <group>``: for each plant group (:func:`backends.plant.group_of_joint`),
   steps of ``step_deg`` either way on its joints (their servos' stiffness and damping);
-* ``lean``: the torso leaned through five angles by the hip pitch joints, each held with a
-  small dither so that the gears' friction averages out (the torso's mass, from the hip
-  torques the servos' present current reports);
+* ``lean``: the torso leaned forward and back slowly by the hip pitch joints, a sinusoid
+  well below the robot's sway, with a small fast dither on the legs' joints (the torso's mass,
+  from the part of the hip torques the servos' present current reports that follows the lean);
 * ``turn <joint>``: the IMU's own body turned slowly on its joint (a waist yaw; with that
   joint's steps, the IMU's mounting tilt and the torso's centre of mass across the axis:
   :mod:`app.lab.identify_imu`).
@@ -38,6 +38,7 @@ from backends.plant import group_of_joint, torque_limits
 from controller.config import RobotConfig
 from controller.errors import SafetyError
 from controller.model import RobotModel
+from controller.stepping.reach import leg_chains
 from controller.types import Command, Observation
 
 
@@ -58,12 +59,18 @@ class Excitation:
     lean_deg: float = 6.0
     """The torso's largest lean by the hip pitch joints [deg]. At 8, a robot on ankles at 0.65
     of the model's stiffness (random:58446) went over backwards after the lean."""
-    lean_hold_s: float = 1.0
-    lean_move_s: float = 0.3
-    """The move from one lean to the next [s]."""
-    dither_deg: float = 1.0
-    """The dither on each lean, at ``dither_hz``, averaging out the gears' friction [deg]."""
-    dither_hz: float = 3.0
+    lean_hz: float = 0.25
+    """The lean's frequency: a quarter of the robot's sway on its feet (about 1 Hz), so that it
+    leans as if held at each angle, yet slow drifts and the gears' friction (in phase with the
+    lean's rate, not with the lean) fall out of its lock-in."""
+    lean_cycles: int = 2
+    """Whole cycles at ``lean_deg``, after one that ramps up and before one that ramps down."""
+    dither_deg: float = 0.3
+    """A dither on every leg joint through the lean, at ``dither_hz``: it keeps the gears
+    sliding, so that their friction acts as a damping and not as a stiffness. Without it, a
+    leg's joints stick as the lean loads them, the torso tilts less than it would, and the
+    mass came out 0.92 of the hidden one on random:77 (0.05 N*m joints; 0.99-1.0 with it)."""
+    dither_hz: float = 8.0
     still_s: float = 2.0
     turn_deg: float = 8.0
     """The slow turn of the IMU's own body on its joint (a waist yaw), either way [deg]."""
@@ -391,39 +398,34 @@ class Experimenter:
         return None
 
     def lean(self, joints: np.ndarray, signs: np.ndarray) -> Trace:
-        """The torso leaned to -1, -1/2, 0, 1/2, 1 of ``lean_deg`` by the hip pitch joints, each
-        held ``lean_hold_s`` with the dither on; ``marks`` are the windows of whole dither
-        periods at the end of each level."""
-        lean = math.radians(self.ex.lean_deg)
-        dither = math.radians(self.ex.dither_deg)
-        levels = [lean * f for f in (-1.0, -0.5, 0.0, 0.5, 1.0)]
-        hold, hz = self.ex.lean_hold_s, self.ex.dither_hz
-        settle = self.ex.lean_move_s  # the move to a level, then whole dither periods
-        periods = max(1, int((hold - settle) * hz))
-        marks = [(k * hold + hold - periods / hz, (k + 1) * hold) for k in range(len(levels))]
+        """The torso leaned ``lean_deg`` forward and back by the hip pitch joints at ``lean_hz``:
+        one cycle ramping up, ``lean_cycles`` at full lean, one ramping down. ``marks`` holds
+        the window of the full cycles on the host's clock."""
+        lean, w = math.radians(self.ex.lean_deg), 2.0 * math.pi * self.ex.lean_hz
+        dither, wd = math.radians(self.ex.dither_deg), 2.0 * math.pi * self.ex.dither_hz
+        legs = sorted({self.config.joints.index(j) for chain in leg_chains(self.rm) for j in chain})
+        period = 1.0 / self.ex.lean_hz
+        full = self.ex.lean_cycles * period
+        seconds = full + 2.0 * period
 
-        path = [*levels, 0.0]  # and back upright, smoothly, without the dither
+        def envelope(t: float) -> float:
+            """Ramps up over a cycle, holds, ramps down over a cycle."""
+            s = min(1.0, max(0.0, t / period), max(0.0, (seconds - t) / period))
+            return s * s * (3 - 2 * s)
 
         def leaned(t: float) -> float:
             """The torso's lean on the hips at ``t`` [rad]."""
-            k = min(int(t / hold), len(path) - 1)
-            local = t - k * hold
-            prev = path[k - 1] if k else 0.0
-            s = min(1.0, local / settle)
-            u = prev + (path[k] - prev) * s * s * (3 - 2 * s)
-            if local >= settle and k < len(levels):
-                u += dither * math.sin(2 * math.pi * hz * (local - settle))
-            return u
+            return lean * envelope(t) * math.sin(w * t)
 
         def plan(t: float) -> np.ndarray:
             g = self.q_nominal.copy()
             g[joints] += signs * leaned(t)
+            g[legs] += dither * envelope(t) * math.sin(wd * t)
             return g
 
         # The fall check allows the lean asked for: leaning the torso 9 deg tilts its IMU 9 deg
         # more, and soft ankles (0.65 of the model's stiffness, random:58446) add as much again.
-        return self.run("lean", plan, hold * len(levels) + settle + 0.2, group="lean", marks=marks,
-                        tilted=leaned)
+        return self.run("lean", plan, seconds + 0.2, group="lean", marks=[(period, period + full)], tilted=leaned)
 
     def everything(self, groups: list[str] | None = None, *, lean: bool = True) -> Recording:
         """Every experiment: to the nominal pose, still, bus timing, the lean, the steps.

@@ -13,10 +13,12 @@ What each number comes from:
   goal-to-servo latency after the reading it followed), by Levenberg-Marquardt. The replay has
   no Coulomb friction or backlash, so this damping lumps them in (1-3x the plant's on the
   virtual robot): it is reported with its replay error, and the plant keeps the model's;
-* the torso's mass: how the hip pitch torque (present current) changes with the lean, against
+* the torso's mass: the hip pitch torque (present current) in phase with a slow lean, against
   the same in the replay at two masses (the torque is affine in the mass), the replay on the
-  servos just fitted; differences between levels cancel the gears' friction, the backlash and
-  a CoM offset;
+  servos just fitted; the lock-in leaves out an offset and a drift (zero offsets, a CoM
+  offset, a joint settling) and what follows the lean's rate (the gears' friction and play),
+  and the legs' dither keeps their friction from stiffening them (which the replay, at the
+  model's friction, would not share);
 * the IMU board's mounting tilt, and the torso's CoM offset across the axis of a joint of the
   IMU's own body (a waist yaw): from the gyro in that joint's steps and slow turn, against their
   replays (:mod:`app.lab.identify_imu`);
@@ -40,7 +42,7 @@ from dataclasses import dataclass, replace
 import mujoco
 import numpy as np
 
-from app.lab.identify import Recording, Trace
+from app.lab.identify import Excitation, Recording, Trace
 from app.lab.identify_imu import fit_imu
 from backends.plant import Plant, ServoPlant, group_of_joint, nominal_plant, torque_limits
 from controller.config import RobotConfig
@@ -334,30 +336,41 @@ def fit_servos(rec: Recording, replay: Replay, log: Callable[[str], None] = lamb
     return errors
 
 
-def fit_torso_mass(trace: Trace, replay: Replay, hips: np.ndarray, signs: np.ndarray) -> tuple[float, float] | None:
+def fit_torso_mass(trace: Trace, replay: Replay, hips: np.ndarray, signs: np.ndarray, ex: Excitation
+                   ) -> tuple[float, float] | None:
     """The torso's mass [kg] and the fit's rms torque error [N*m] from the lean experiment, or
     None without present current (see the module's docstring)."""
     if not trace.marks or not np.all(np.isfinite(trace.torque[:, hips])) or replay.plant.torso_mass_kg is None:
         return None
-
     clock = trace.t_host if trace.t_host is not None else trace.t  # the plan's clock, which the marks are on
+    inside = (clock >= trace.marks[0][0]) & (clock < trace.marks[0][1])
+    t = clock[inside]
+    phase = 2.0 * math.pi * ex.lean_hz * t
+    # The lean's sine, beside what is not the torso's weight: an offset and a drift (zero
+    # offsets, a CoM off the model's, a knee settling), and the part in phase with the lean's
+    # rate (the gears' friction and play, the servos' damping).
+    basis = np.column_stack([np.sin(phase), np.ones_like(t), t - t.mean(), np.cos(phase)])
 
-    def levels(tau: np.ndarray) -> np.ndarray:
-        out = np.array([(tau[(clock >= a) & (clock < b)][:, hips] * signs).sum(axis=1).mean()
-                        for a, b in trace.marks])
-        return out - out.mean()
+    def hip_torque(tau: np.ndarray) -> np.ndarray:
+        return (tau[inside][:, hips] * signs).sum(axis=1)
 
-    wire = levels(trace.torque)
+    def in_phase(y: np.ndarray) -> float:
+        return float(np.linalg.lstsq(basis, y, rcond=None)[0][0])
+
+    wire = hip_torque(trace.torque)
     m0 = replay.plant.torso_mass_kg
     sims = []
     for mass in (m0, 1.25 * m0):
         replay.set_torso_mass(mass)
-        sims.append(levels(replay.run(trace)[1]))
-    slope = (sims[1] - sims[0]) / (0.25 * m0)
-    mass = m0 + float(slope @ (wire - sims[0]) / (slope @ slope))
+        sims.append(hip_torque(replay.run(trace)[1]))
+    slope = (in_phase(sims[1]) - in_phase(sims[0])) / (0.25 * m0)
+    mass = m0 + (in_phase(wire) - in_phase(sims[0])) / slope
     replay.set_torso_mass(mass)
-    error = float(np.sqrt(np.mean((sims[0] + (mass - m0) * slope - wire) ** 2)))
-    return mass, error
+    miss = wire - (sims[0] + (mass - m0) / (0.25 * m0) * (sims[1] - sims[0]))
+    miss -= basis[:, 1:3] @ np.linalg.lstsq(basis[:, 1:3], miss, rcond=None)[0]  # less its offset and drift
+    ticks = max(1, round(1.0 / (ex.dither_hz * float(np.median(np.diff(t))))))
+    miss = np.convolve(miss, np.ones(ticks) / ticks, mode="valid")  # averaged over the dither's period
+    return mass, float(np.sqrt(np.mean(miss ** 2)))
 
 
 def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
@@ -381,7 +394,8 @@ def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
         hips_names = next((g for g in config.groups if g.key == "sagittal.hip"), None)
         if hips_names is not None:
             hips = np.array([config.joints.index(j) for j in hips_names.joints])
-            found = fit_torso_mass(lean, replay, hips, np.array([float(s) for s in hips_names.signs]))
+            found = fit_torso_mass(lean, replay, hips, np.array([float(s) for s in hips_names.signs]),
+                                   rec.excitation)
             if found is not None:
                 torso_mass = found[0]
                 identified.append("torso.mass_kg")
