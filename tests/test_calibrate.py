@@ -92,6 +92,11 @@ with r_knee reversed within 0.35, random:4446 with r_knee reversed within 0.24 (
 when the swings were centred where the joints read), random:1585 with l_hip_roll reversed
 within 0.57 (both knees). The issue asks 0.5 (docs/hardware.md)."""
 
+LIMB_DEG = 0.5
+"""The arms' zero offsets found within this of the hidden ones (the issue's). Measured through
+the wire (2026-12-25, surena_mini, random:5 with a shoulder reversed): 0.43 deg with two cycles
+a swing (an elbow), 0.19 with four (``app.lab.calibrate_limbs.SWING_CYCLES``)."""
+
 
 @pytest.mark.slow
 def test_calibrate_finds_the_reversed_servos_and_the_new_configuration_reads_the_robot_right(surena, tmp_path):
@@ -151,10 +156,17 @@ def test_calibrate_finds_the_reversed_servos_and_the_new_configuration_reads_the
             assert abs(zero["offsets_rad"][j] - hidden_zero(j)) < math.radians(ZERO_DEG), j
             k = fixed.joints.index(j)
             assert q[k] == pytest.approx(fixed.nominal_vector()[k], abs=math.radians(ZERO_DEG + 0.1)), (j, q[k])
-        for j in chosen:
+        # The arms' zero offsets: every arm joint but the wrists' yaw measured, each within
+        # LIMB_DEG, and written (the head's tilt may be left: its weight turns on a short lever).
+        limb = result["limb_offsets"]
+        print("limb offsets found - hidden [deg]:", {j: round(math.degrees(v - hidden_zero(j)), 2)
+                                                     for j, v in limb["offsets_rad"].items()})
+        assert set(limb["not_measured"]) <= {"head_pan", "head_tilt", "l_wrist_yaw", "r_wrist_yaw"}, limb["not_measured"]
+        arm_joints = [j for j in fixed.joints if j[2:].startswith(("shoulder", "elbow"))]
+        for j in arm_joints:
+            assert abs(limb["offsets_rad"][j] - hidden_zero(j)) < math.radians(LIMB_DEG), j
             k = fixed.joints.index(j)
-            # An arm's zero offset (at most 1.5 deg in a random plant) is not calibrated.
-            assert q[k] == pytest.approx(fixed.nominal_vector()[k], abs=math.radians(2.0)), (j, q[k])
+            assert q[k] == pytest.approx(fixed.nominal_vector()[k], abs=math.radians(LIMB_DEG + 0.1)), (j, q[k])
         # The IMU board's mount: found within the issue's 0.3 deg, written, and the new
         # configuration's reading on the stand is the torso's own (the model's standing pose).
         hidden = drawn["imu"]["tilt_bias_rad"]
@@ -178,3 +190,48 @@ def test_calibrate_finds_the_reversed_servos_and_the_new_configuration_reads_the
         assert math.degrees(math.acos(min(1.0, float(up @ read)))) < 0.3
     finally:
         stop_virtual_robot(proc)
+
+
+def test_the_limbs_swung_for_their_offsets_are_the_arms_and_head_of_any_robot(surena, op3, tmp_path):
+    """Every robot's limbs are what hangs off its trunk, legs left out; the joints swung are
+    those whose axis is not upright at the nominal pose and that carry a light part of it
+    (not the G1's waist, whose IMU is on the pelvis: its upper body is one limb)."""
+    import mujoco
+
+    from app.lab.calibrate_limbs import MASS_FRACTION, UPRIGHT, limbs, swings_to_make
+    from app.lab.robot_init import draft_config
+    from controller.config import load_robot_config
+    from controller.model import RobotModel
+    from controller.stepping.reach import leg_chains
+    from tests.conftest import SHARED
+
+    g1_model = SHARED / "robots" / "unitree_g1" / "scene.xml"
+    configs = [surena, op3]
+    if g1_model.is_file():
+        (tmp_path / "robot.toml").write_text(draft_config(g1_model, tmp_path / "robot.toml", try_gains=False).text)
+        configs.append(load_robot_config(tmp_path / "robot.toml"))
+    for config in configs:
+        rm = RobotModel(config)
+        chains = limbs(rm)
+        named = [[config.joints[k] for k in chain] for chain in chains]
+        swung = [[config.joints[k] for k in s] for s in swings_to_make(rm)]
+        print(config.name, named, swung)
+        legs = {j for chain in leg_chains(rm) for j in chain}
+        flat = [j for chain in named for j in chain]
+        assert len(flat) == len(set(flat)) and not legs & set(flat)
+        d = mujoco.MjData(rm.model)
+        d.qpos[:] = rm.standing_pose().qpos
+        mujoco.mj_kinematics(rm.model, d)
+        for s in swings_to_make(rm):
+            for k in s:
+                assert abs(d.xaxis[rm.joint_ids[k]][2]) < UPRIGHT
+                assert rm.model.body_subtreemass[rm.model.jnt_bodyid[rm.joint_ids[k]]] <= MASS_FRACTION * rm.total_mass
+        shoulders = [j for s in swung for j in s if "sho" in j]
+        assert len(shoulders) >= 4, swung  # both arms' pitch and roll
+        if config is surena:
+            assert named == [["head_pan", "head_tilt"], ["l_shoulder_pitch", "l_shoulder_roll", "l_elbow", "l_wrist_yaw"],
+                             ["r_shoulder_pitch", "r_shoulder_roll", "r_elbow", "r_wrist_yaw"]]
+            assert swung == [["l_shoulder_pitch", "r_shoulder_pitch"], ["l_elbow", "r_elbow"],
+                             ["l_shoulder_roll", "r_shoulder_roll"], ["head_tilt"]]
+        if config.name == "unitree_g1":  # its IMU on the pelvis: the waist and both arms, one limb
+            assert not {"waist_roll_joint", "waist_pitch_joint"} & {j for s in swung for j in s}

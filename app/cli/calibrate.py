@@ -1,5 +1,6 @@
-"""``pushlab robot calibrate``: the direction checks, the IMU's mount and the legs' zero offsets
-on the bus (:mod:`app.lab.calibrate`, :mod:`app.lab.calibrate_zero`)."""
+"""``pushlab robot calibrate``: the direction checks, the IMU's mount, the legs' zero offsets and
+the arms' and head's on the bus (:mod:`app.lab.calibrate`, :mod:`app.lab.calibrate_zero`,
+:mod:`app.lab.calibrate_limbs`)."""
 
 from __future__ import annotations
 
@@ -19,11 +20,14 @@ from app.lab.calibrate import (
     rewrite_imu_mount,
     rewrite_offsets,
 )
+from app.lab.calibrate_limbs import calibrate_limbs
 from app.lab.calibrate_zero import calibrate_zero
 from app.lab.identify import Excitation, Experimenter, IdentifyError
+from app.lab.identify_fit import Replay
 from app.server.timing import loop_priority
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config
+from backends.plant import nominal_plant
 from controller.errors import UsageError
 from controller.model import RobotModel
 
@@ -42,20 +46,24 @@ def robot_calibrate(args: argparse.Namespace) -> int:
         with loop_priority():
             backend.reset()
             backend.arm()
-            ex = Experimenter(backend, config, RobotModel(config), Excitation(), log=log)
+            rm = RobotModel(config)
+            plant = plant_from_args(args, config)
+            ex = Experimenter(backend, config, rm, Excitation(), log=log)
             checks = calibrate_directions(ex, config, joints, log=log)
             flipped = [c.joint for c in checks if c.verdict == "reversed"]
-            plant = plant_from_args(args, config)
             imu = None if args.no_imu else calibrate_imu(ex, config, log=log, plant=plant, reversed_joints=flipped)
-            zero, zero_failed = None, None
-            if not args.no_zero:
-                try:
-                    zero = calibrate_zero(
-                        ex, config, mount_rad=imu.tilt_rad if imu is not None and imu.tilt_determined else (0.0, 0.0),
-                        reversed_joints=flipped, plant=plant, log=log)
-                except IdentifyError as exc:  # the directions and the mount found stand
-                    zero_failed = str(exc)
-                    print(f"pushlab robot calibrate: the zero offsets were not measured: {exc}", file=sys.stderr)
+            mount_rad = imu.tilt_rad if imu is not None and imu.tilt_determined else (0.0, 0.0)
+            zero, zero_failed, limb = None, None, None
+            try:  # a fall here leaves the directions and the mount found standing
+                if not args.no_zero:
+                    zero = calibrate_zero(ex, config, mount_rad=mount_rad, reversed_joints=flipped, plant=plant, log=log)
+                if not args.no_limbs:  # each swing simulated first (a hand into the torso)
+                    ex.dry_run = Replay(config, plant or nominal_plant(config, rm.model)).dry_run
+                    backend.set_read_current(True)  # their torques (and a servo held near its limit stops it)
+                    limb = calibrate_limbs(ex, config, mount_rad=mount_rad, reversed_joints=flipped, log=log)
+            except IdentifyError as exc:
+                zero_failed = str(exc)
+                print(f"pushlab robot calibrate: the zero offsets were not measured: {exc}", file=sys.stderr)
     except IdentifyError as exc:
         print(f"pushlab robot calibrate: {exc}", file=sys.stderr)
         return 1
@@ -67,8 +75,10 @@ def robot_calibrate(args: argparse.Namespace) -> int:
               "changed": []}
     if zero is not None:
         result["zero_offsets"] = zero.to_dict()
-    elif zero_failed is not None:
-        result["zero_offsets"] = {"error": zero_failed}
+    if limb is not None:
+        result["limb_offsets"] = limb.to_dict()
+    if zero_failed is not None:
+        result["zero_offsets" if zero is None else "limb_offsets"] = {"error": zero_failed}
     mount = None
     if imu is not None:
         # The readings were turned back by the configuration's mount already: what is found is the rest.
@@ -84,8 +94,9 @@ def robot_calibrate(args: argparse.Namespace) -> int:
         if mount is not None and imu is not None and imu.tilt_determined:
             text, more = rewrite_imu_mount(text, mount)
             changed += more
-        if zero is not None and zero.offsets_rad:
-            text, more = rewrite_offsets(text, zero.offsets_rad)
+        offsets = {**(zero.offsets_rad if zero is not None else {}), **(limb.offsets_rad if limb is not None else {})}
+        if offsets:
+            text, more = rewrite_offsets(text, offsets)
             changed += more
         Path(args.output).write_text(relocate_model(text, source.parent, Path(args.output).parent))
         result["changed"] = changed
@@ -103,7 +114,11 @@ def robot_calibrate(args: argparse.Namespace) -> int:
         print("zero offsets [deg]: " + ", ".join(f"{j} {math.degrees(v):+.2f} (sd {math.degrees(zero.sd_rad[j]):.2f})"
                                                  for j, v in zero.offsets_rad.items()))
         print(f"  not measured: {', '.join(zero.not_measured) or 'none'} (the legs' kinematics do not see them)")
-    elif zero_failed is not None:
+    if limb is not None:
+        print("arms' and head's zero offsets [deg]: " + ", ".join(
+            f"{j} {math.degrees(v):+.2f} (sd {math.degrees(limb.sd_rad[j]):.2f})" for j, v in limb.offsets_rad.items()))
+        print(f"  not measured: {', '.join(limb.not_measured) or 'none'} (an upright axis carries no weight that turns)")
+    if zero_failed is not None:
         print(f"zero offsets not measured: {zero_failed}")
     for line in result["changed"]:
         print(f"  {args.output}: {line}")

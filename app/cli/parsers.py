@@ -237,14 +237,17 @@ def _robot(sub: argparse._SubParsersAction) -> None:
     cal = rs.add_parser("calibrate", help="on the robot: find the servos mounted reversed (each joint moved a "
                                           "little, the IMU against the simulation), the IMU board's mounting tilt "
                                           "(its body turned on its own joint) and the legs' zero offsets (the torso "
-                                          "swung over the feet, the accelerometer against the legs' kinematics), and "
-                                          "write them to the configuration")
+                                          "swung over the feet, the accelerometer against the legs' kinematics), the "
+                                          "arms' and head's (each swung, its current against the model's weights), "
+                                          "and write them to the configuration")
     add_robot_args(cal)
     add_bus_args(cal, "torque on and move: the robot stands on its feet, free to move, with a hand near it")
     cal.add_argument("--joints", default=None, help="comma list of the joints to check (default all)")
     cal.add_argument("--no-imu", action="store_true", help="do not measure the IMU board's mount")
     cal.add_argument("--no-zero", action="store_true",
                      help="do not measure the legs' zero offsets (three 82 s swings of the torso over the feet)")
+    cal.add_argument("--no-limbs", action="store_true",
+                     help="do not measure the arms' and head's zero offsets (a 16 s swing of each joint group)")
     cal.add_argument("--plant", metavar="FILE", help="the IMU's fit replays on these servos (pushlab identify -o "
                                                      "FILE; default the model's)")
     cal.add_argument("-o", "--output", metavar="FILE",

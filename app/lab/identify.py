@@ -170,6 +170,8 @@ class Experimenter:
         self.log = log
         self.dry_run = dry_run
         """Simulates a planned experiment first: what would go wrong on the robot, or None."""
+        self.torque_watch: np.ndarray | None = None
+        """The joints (a mask) whose torque the fall check watches; None: every joint."""
         self.period = config.control_period_s
         margin = math.radians(self.ex.limit_margin_deg)
         self.lo = rm.q_min + margin
@@ -283,6 +285,8 @@ class Experimenter:
                                 f"{self.ex.tilt_limit_deg:g} beyond): it fell or is falling; torque off")
         tau = np.abs(self.backend.present_torque_Nm())
         over = np.nan_to_num(tau) > self.ex.torque_fraction * self._torque_limit
+        if self.torque_watch is not None:
+            over &= self.torque_watch
         self._over = np.where(over, self._over + 1, 0)
         if self._over.max() > 2:  # three ticks in a row: held there, not a step's first kick
             k = int(np.argmax(self._over))
@@ -319,7 +323,7 @@ class Experimenter:
             g[joint] += amp * min(1.0, t * hz) * math.sin(2 * math.pi * hz * min(t, seconds))
             return g
 
-        problem = self._dry(name, None, plan, seconds, amp)
+        problem = self.dry(name, None, plan, seconds, amp)
         if problem:
             self.log(f"identify: {name}: {problem} in the dry run")
             return None
@@ -370,9 +374,10 @@ class Experimenter:
 
         return plan
 
-    def _dry(self, name: str, group: str | None, plan: Callable[[float], np.ndarray], seconds: float,
-             amplitude: float) -> str | None:
-        """What the dry run (when given) finds wrong with ``plan`` over ``seconds``, or None."""
+    def dry(self, name: str, group: str | None, plan: Callable[[float], np.ndarray], seconds: float,
+            amplitude: float) -> str | None:
+        """What the dry run (when given) finds wrong with ``plan`` (the joints' physical goals)
+        over ``seconds``, or None."""
         if self.dry_run is None:
             return None
         n = int(round(seconds / self.period))
@@ -387,7 +392,7 @@ class Experimenter:
         for levels, ramp in self.step_candidates(joints):
             plan = self.step_plan(joints, signs, levels, ramp)
             seconds = self.ex.hold_s * len(levels)
-            problem = self._dry(f"step {group}", group, plan, seconds, abs(levels[1]))
+            problem = self.dry(f"step {group}", group, plan, seconds, abs(levels[1]))
             if problem:
                 self.log(f"identify: step {group} {levels[1]:+.3f} rad{' ramped' if ramp else ''}: "
                          f"{problem} in the dry run")

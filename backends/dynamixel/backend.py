@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import dataclasses
 import functools
 import logging
 import struct
@@ -359,6 +360,11 @@ class DynamixelBackend(Backend):
             if read(self.port, s.id, self._pos_item.address)[1] == 0:
                 out.append(time.perf_counter() - t0)
         return out
+
+    def set_read_current(self, on: bool) -> None:
+        """Read each servo's present current with its position from the next reading on, or not."""
+        self.dx = dataclasses.replace(self.dx, read_current=on)
+        self._build_groups(_sdk())
 
     def status(self) -> dict:
         out = {"armed": self.armed, "read_only": self.read_only, "port": self.dx.port,
