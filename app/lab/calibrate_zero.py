@@ -57,7 +57,8 @@ SWING_CYCLES = 40
 1.5 times the virtual one's white noise: 15 cycles left a leg offset 0.34-0.75 deg off over
 three noise draws in the simulation, 40 cycles 0.23-0.28)."""
 RAMP_S = 2.0
-"""The swing's amplitude ramps up over this, and the cycles after it are locked in."""
+"""The swing's amplitude ramps up over this, the cycles after it are locked in, and it ramps
+down over this again."""
 STILL_S = 2.0
 PRIOR_DEG = 1.5
 """One standard deviation of an offset before measuring: a horn assembled within a degree or two."""
@@ -120,11 +121,16 @@ def swing_plan(q0: np.ndarray, vec: np.ndarray, flip: np.ndarray) -> tuple[Calla
     """Goals in the encoders' frame (``flip``: -1 for a joint that reads reversed) of a swing
     about ``q0`` (the physical pose), and its length [s]."""
     w = 2.0 * math.pi * SWING_HZ
+    seconds = 2.0 * RAMP_S + SWING_CYCLES / SWING_HZ
 
     def at(t: float) -> np.ndarray:
-        return flip * (q0 + vec * min(1.0, max(t, 0.0) / RAMP_S) * math.sin(w * t))
+        # Up over RAMP_S, the cycles locked in, then down over RAMP_S: the swing ended at its
+        # crest once, and the rest's hold stepped the torso back 12 mm in one tick (random:7's
+        # ankle then held 2.4 N*m, and the robot fell in the next swing).
+        s = min(1.0, max(t, 0.0) / RAMP_S, max(seconds - t, 0.0) / RAMP_S)
+        return flip * (q0 + vec * s * math.sin(w * t))
 
-    return at, RAMP_S + (SWING_CYCLES + 0.25) / SWING_HZ
+    return at, seconds
 
 
 @dataclass
