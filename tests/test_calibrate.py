@@ -94,8 +94,9 @@ within 0.57 (both knees). The issue asks 0.5 (docs/hardware.md)."""
 
 LIMB_DEG = 0.5
 """The arms' zero offsets found within this of the hidden ones (the issue's). Measured through
-the wire (2026-12-25, surena_mini, random:5 with a shoulder reversed): 0.43 deg with two cycles
-a swing (an elbow), 0.19 with four (``app.lab.calibrate_limbs.SWING_CYCLES``)."""
+the wire (2026-12-25, surena_mini): random:5 with a shoulder reversed, 0.43 deg with two cycles
+a swing (an elbow), 0.19 and 0.21 with four; random:7, 0.44 with four, 0.30 with six
+(``app.lab.calibrate_limbs.SWING_CYCLES``)."""
 
 
 @pytest.mark.slow
@@ -235,3 +236,41 @@ def test_the_limbs_swung_for_their_offsets_are_the_arms_and_head_of_any_robot(su
                              ["l_shoulder_roll", "r_shoulder_roll"], ["head_tilt"]]
         if config.name == "unitree_g1":  # its IMU on the pelvis: the waist and both arms, one limb
             assert not {"waist_roll_joint", "waist_pitch_joint"} & {j for s in swung for j in s}
+
+
+def test_the_limbs_fit_finds_offsets_in_swings_the_model_makes(surena):
+    """Swings whose torques are the model's own weights at the true angles, read with offsets:
+    the fit recovers every measured offset, and reports as not measured what no weight turns
+    (the yaws) and what the current's steps cannot resolve (the head's tilt)."""
+    import mujoco
+
+    from app.lab import calibrate_limbs as cl
+    from controller.model import RobotModel
+
+    rm = RobotModel(surena)
+    weights = cl._Weights(rm)
+    rng = np.random.default_rng(3)
+    offsets = np.zeros(len(surena.joints))
+    limb_joints = [k for chain in cl.limbs(rm) for k in chain]
+    offsets[limb_joints] = np.radians(rng.uniform(-1.5, 1.5, len(limb_joints)))
+    d = mujoco.MjData(rm.model)
+    d.qpos[:] = rm.standing_pose().qpos
+    mujoco.mj_kinematics(rm.model, d)
+    up = d.site_xmat[rm.imu_site].reshape(3, 3).T @ np.array([0.0, 0.0, 1.0])
+    period, dt = 1.0 / cl.SWING_HZ, surena.control_period_s
+    t = period + np.arange(int(cl.SWING_CYCLES * period / dt)) * dt
+    swings = []
+    for joints in cl.swings_to_make(rm):
+        q = np.tile(rm.q_nominal, (len(t), 1))
+        q[:, joints] += math.radians(cl.SWING_DEG) * np.sin(2 * math.pi * cl.SWING_HZ * t)[:, None]
+        ups = np.tile(up, (len(t), 1))
+        torque = np.full_like(q, np.nan)
+        for chain in cl.limbs(rm):
+            torque[:, chain] = weights.torques(q, ups, chain)
+        swings.append(cl.LimbSwing(joints, t, q + offsets, torque, ups))
+    fit = cl.fit_limbs(surena, swings, rm, log=lambda s: None)
+    assert fit.not_measured == ["head_pan", "head_tilt", "l_wrist_yaw", "r_wrist_yaw"]
+    assert set(fit.offsets_rad) == {"l_shoulder_pitch", "l_shoulder_roll", "l_elbow",
+                                    "r_shoulder_pitch", "r_shoulder_roll", "r_elbow"}
+    for j, v in fit.offsets_rad.items():
+        assert abs(v - offsets[surena.joints.index(j)]) < math.radians(0.05), j

@@ -245,9 +245,9 @@ def _robot(sub: argparse._SubParsersAction) -> None:
     cal.add_argument("--joints", default=None, help="comma list of the joints to check (default all)")
     cal.add_argument("--no-imu", action="store_true", help="do not measure the IMU board's mount")
     cal.add_argument("--no-zero", action="store_true",
-                     help="do not measure the legs' zero offsets (three 82 s swings of the torso over the feet)")
+                     help="do not measure the legs' zero offsets (three 84 s swings of the torso over the feet)")
     cal.add_argument("--no-limbs", action="store_true",
-                     help="do not measure the arms' and head's zero offsets (a 16 s swing of each joint group)")
+                     help="do not measure the arms' and head's zero offsets (a 32 s swing of each joint group)")
     cal.add_argument("--plant", metavar="FILE", help="the IMU's fit replays on these servos (pushlab identify -o "
                                                      "FILE; default the model's)")
     cal.add_argument("-o", "--output", metavar="FILE",

@@ -21,9 +21,10 @@ worse here: its inertial torque does not average out of a limb this light.
 Assumed: the model's limb masses and the servos' torque constant. A limb held off its hanging
 pose by an angle ``a`` moves its offset by about that fraction of ``a`` for a fraction's error in
 either (an elbow bent 17 deg, a 10 % error: 1.7 deg). Joints whose axis stands upright at the
-nominal pose (a wrist's or the head's yaw) carry no weight that turns with them, and a joint on
-the way from the IMU's body to the floating base (a waist) moves the IMU with it: both are
-reported as not measured.
+nominal pose (a wrist's or the head's yaw) carry no weight that turns with them, a joint on
+the way from the IMU's body to the floating base (a waist) moves the IMU with it, and a joint
+whose weight's torque changes too little for the current's steps (:data:`RESOLUTION`: the
+head's tilt on a short lever) cannot be told: all are reported as not measured.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ import mujoco
 import numpy as np
 
 from app.lab.identify import Experimenter
+from backends.dynamixel.control_table import CURRENT_UNIT_A, TORQUE_PER_AMP_NM
 from backends.plant import mount_quat
 from controller.config import RobotConfig
 from controller.estimator import quat_to_mat
@@ -45,7 +47,7 @@ from controller.stepping.reach import leg_chains
 SWING_DEG = 15.0
 """Each joint's swing either way about where it holds [deg] (less where its range ends)."""
 SWING_HZ = 0.25
-SWING_CYCLES = 4
+SWING_CYCLES = 6
 """Whole cycles fitted, after one that ramps up and before one that ramps down."""
 UPRIGHT = 0.9
 """A joint whose axis is this close to the world's vertical (|cos|) at the nominal pose is not swung."""
@@ -56,6 +58,11 @@ carries 0.07-0.11 (surena_mini, the OP3, the G1)."""
 PRIOR_DEG = 1.5
 MEASURED_SD_DEG = 0.3
 """A limb joint whose offset's posterior sd is above this is reported as not measured."""
+RESOLUTION = 0.2
+"""A limb joint whose own torque moves by less than this fraction of the current's step (X
+series: 2.69 mA) for a 0.5 deg offset is reported as not measured: a staircase that fine does
+not average out. surena_mini's head tilt is 0.15 of a step, and came out 0.4-0.6 deg off at
+a posterior sd of 0.3-0.6; its elbows are 0.31, its shoulders 0.98."""
 GN_ITERATIONS = 4
 BLOCK_S = 0.1
 """The torques are compared in blocks this long (the current's steps and noise averaged)."""
@@ -230,6 +237,7 @@ def fit_limbs(config: RobotConfig, swings: Sequence[LimbSwing], rm: RobotModel |
     weights = _Weights(rm)
     n_block = max(1, round(BLOCK_S / config.control_period_s))
     offsets, sds, miss = {}, {}, []
+    fine: list[str] = []  # below the current's resolution
     swung = {k for s in swings for k in s.joints}
     for chain in limbs(rm):
         if not swung & set(chain):
@@ -267,11 +275,16 @@ def fit_limbs(config: RobotConfig, swings: Sequence[LimbSwing], rm: RobotModel |
         a = np.vstack([jac / sigma, np.eye(len(chain)) / prior])
         sd = np.sqrt(np.diag(np.linalg.inv(a.T @ a)))
         miss.append(r)
-        for k, v, e in zip(chain, d, sd, strict=True):
+        # How far each joint's own torque moves per radian of its offset (the blocks' rms).
+        own = np.sqrt(np.mean(jac.reshape(-1, len(chain), len(chain)) ** 2, axis=0)).diagonal()
+        step = CURRENT_UNIT_A * TORQUE_PER_AMP_NM
+        for k, v, e, moves in zip(chain, d, sd, own, strict=True):
             offsets[config.joints[k]], sds[config.joints[k]] = float(v), float(e)
+            if moves * math.radians(0.5) < RESOLUTION * step:
+                fine.append(config.joints[k])
         log("calibrate: limb offsets: " + ", ".join(f"{config.joints[k]} {math.degrees(v):+.2f} (sd {math.degrees(e):.2f})"
                                                     for k, v, e in zip(chain, d, sd, strict=True)))
-    not_measured = [j for j, e in sds.items() if e > math.radians(MEASURED_SD_DEG)]
+    not_measured = [j for j, e in sds.items() if e > math.radians(MEASURED_SD_DEG) or j in fine]
     limb_joints = {config.joints[k] for chain in limbs(rm) for k in chain}
     not_measured += sorted(limb_joints - set(sds), key=config.joints.index)
     residual_Nm = float(np.sqrt(np.mean(np.concatenate(miss) ** 2))) if miss else 0.0
