@@ -202,7 +202,7 @@ class _Weights:
     def __init__(self, rm: RobotModel) -> None:
         self.rm, self.model = rm, rm.model
         self.data = mujoco.MjData(rm.model)
-        self.free = slice(3, 7)
+        self.free = slice(rm.root_qpos_adr + 3, rm.root_qpos_adr + 7)  # the floating base's orientation
 
     def torques(self, q: np.ndarray, up: np.ndarray, joints: list[int]) -> np.ndarray:
         m, d, rm = self.model, self.data, self.rm

@@ -69,7 +69,8 @@ class Excitation:
     """A dither on every leg joint through the lean, at ``dither_hz``: it keeps the gears
     sliding, so that their friction acts as a damping and not as a stiffness. Without it, a
     leg's joints stick as the lean loads them, the torso tilts less than it would, and the
-    mass came out 0.92 of the hidden one on random:77 (0.05 N*m joints; 0.99-1.0 with it)."""
+    mass came out 0.92 of the hidden one on random:77 (0.05 N*m joints; 0.997 and 1.001 with
+    0.2 and 0.4 deg of dither, in the simulation given that plant)."""
     dither_hz: float = 8.0
     still_s: float = 2.0
     turn_deg: float = 8.0
