@@ -61,8 +61,9 @@ MEASURED_SD_DEG = 0.3
 RESOLUTION = 0.2
 """A limb joint whose own torque moves by less than this fraction of the current's step (X
 series: 2.69 mA) for a 0.5 deg offset is reported as not measured: a staircase that fine does
-not average out. surena_mini's head tilt is 0.15 of a step, and came out 0.4-0.6 deg off at
-a posterior sd of 0.3-0.6; its elbows are 0.31, its shoulders 0.98."""
+not average out. surena_mini's head tilt is 0.15 of a step, and came out 0.2-0.8 deg off in
+five runs through the wire (0.5 or more in four) at a posterior sd of 0.25-0.6; its elbows
+are 0.31, its shoulders 0.98."""
 GN_ITERATIONS = 4
 BLOCK_S = 0.1
 """The torques are compared in blocks this long (the current's steps and noise averaged)."""
