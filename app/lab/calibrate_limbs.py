@@ -62,7 +62,7 @@ RESOLUTION = 0.2
 """A limb joint whose own torque moves by less than this fraction of the current's step (X
 series: 2.69 mA) for a 0.5 deg offset is reported as not measured: a staircase that fine does
 not average out. surena_mini's head tilt is 0.15 of a step, and came out 0.2-0.8 deg off in
-five runs through the wire (0.5 or more in four) at a posterior sd of 0.25-0.6; its elbows
+five runs through the wire (0.5 or more in four) at a posterior sd of 0.27-0.61; its elbows
 are 0.31, its shoulders 0.98."""
 GN_ITERATIONS = 4
 BLOCK_S = 0.1
