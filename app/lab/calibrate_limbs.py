@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from app.lab.calibrate_zero import offsets_dict
 from app.lab.identify import Experimenter
 from backends.dynamixel.control_table import CURRENT_UNIT_A, TORQUE_PER_AMP_NM
 from backends.plant import mount_quat
@@ -92,9 +93,7 @@ class LimbFit:
     residual_Nm: float
 
     def to_dict(self) -> dict:
-        return {"offsets_rad": {j: round(v, 6) for j, v in self.offsets_rad.items()},
-                "sd_rad": {j: round(v, 6) for j, v in self.sd_rad.items()}, "not_measured": self.not_measured,
-                "residual_Nm": round(self.residual_Nm, 5)}
+        return {**offsets_dict(self.offsets_rad, self.sd_rad, self.not_measured), "residual_Nm": round(self.residual_Nm, 5)}
 
 
 def limbs(rm: RobotModel) -> list[list[int]]:

@@ -323,9 +323,14 @@ class ZeroFit:
     """The features' RMS residual, in units of what each is taken to be off by."""
 
     def to_dict(self) -> dict:
-        return {"offsets_rad": {j: round(v, 6) for j, v in self.offsets_rad.items()},
-                "sd_rad": {j: round(v, 6) for j, v in self.sd_rad.items()}, "not_measured": self.not_measured,
+        return {**offsets_dict(self.offsets_rad, self.sd_rad, self.not_measured),
                 "accelerometer_delay_s": round(self.delay_s, 4), "residual": round(self.residual, 3)}
+
+
+def offsets_dict(offsets_rad: dict[str, float], sd_rad: dict[str, float], not_measured: list[str]) -> dict:
+    """Offsets found, their posterior sd and what was not measured, as calibrate's JSON has them."""
+    return {"offsets_rad": {j: round(v, 6) for j, v in offsets_rad.items()},
+            "sd_rad": {j: round(v, 6) for j, v in sd_rad.items()}, "not_measured": not_measured}
 
 
 def fit_zero_offsets(config: RobotConfig, still_q: np.ndarray, swings: Sequence[Swing],
