@@ -90,7 +90,11 @@ ZERO_DEG = 0.75
 2240; random:5, whose IMU is the noisiest, the worst); with 40 (``SWING_CYCLES``) random:5
 with r_knee reversed within 0.35, random:4446 with r_knee reversed within 0.24 (it fell
 when the swings were centred where the joints read), random:1585 with l_hip_roll reversed
-within 0.57 (both knees). The issue asks 0.5 (docs/hardware.md)."""
+within 0.57 (both knees). With the swings at 20 mm (was 12) random:7, 1585 and 5 within 0.38,
+0.39 and 0.23, random:5160 (this test) 0.19; random:1585 with r_knee reversed 0.66 and 0.42 (the
+knees low: the replays' servos are the model's; given its own, 0.15; calibrated again with
+identify's plant, 0.31). This test calibrates once, on the model's servos, so the bound keeps
+its margin. The issue asks 0.5 (docs/hardware.md)."""
 
 LIMB_DEG = 0.5
 """The arms' zero offsets found within this of the hidden ones (the issue's). Measured through

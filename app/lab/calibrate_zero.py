@@ -50,8 +50,13 @@ SWINGS = ("thigh", "shank", "lateral")
 SWING_HZ = 0.5
 """Well below the robot's sway on its feet (about 1 Hz on surena_mini): at 0.7 Hz and above the
 feet rock, and the flat-feet kinematics err by more than a degree's split moves the reading."""
-SWING_M = 0.012
-"""The torso's travel either way [m]."""
+SWING_PER_COM_HEIGHT = 0.057
+"""The torso's travel either way, per metre of the CoM's height standing (20 mm on surena_mini, so
+the joints turn as far on any robot: 10 deg at its hips in the thigh swing). An offset's signal
+is the travel times its angle (how far the torso rises for it), so the farther the better, as
+far as the feet stay flat: in the simulation given random:5 the worst leg offset came out
+0.21-0.30 deg off at 12 mm and 0.08-0.12 at 20 (two noise draws each; random:7 0.24-0.38 and
+0.27-0.29)."""
 SWING_CYCLES = 40
 """Whole cycles locked in (80 s a swing): the lock-ins are noise-limited (random:5's IMU, at
 1.5 times the virtual one's white noise: 15 cycles left a leg offset 0.34-0.75 deg off over
@@ -92,12 +97,17 @@ def leg_chain(rm: RobotModel, foot: int) -> list[int]:
     return sorted(set(a) ^ set(b))
 
 
+def swing_size(rm: RobotModel) -> float:
+    """The torso's travel either way in the swings [m] (:data:`SWING_PER_COM_HEIGHT`)."""
+    return SWING_PER_COM_HEIGHT * rm.standing_pose().com_height
+
+
 def swing_vector(rm: RobotModel, kind: str, size: float | None = None) -> np.ndarray:
     """The joints' move [rad] that moves the torso ``size`` over flat feet with its orientation
     kept and its height free: forward (``thigh``: the sagittal ankle group held; ``shank``: the
-    sagittal hip group held) or sideways (``lateral``); ``size`` defaults to :data:`SWING_M`.
+    sagittal hip group held) or sideways (``lateral``); ``size`` defaults to :func:`swing_size`.
     From each leg's Jacobian at the standing pose, so any robot's."""
-    size = SWING_M if size is None else size
+    size = swing_size(rm) if size is None else size
     config, m = rm.config, rm.model
     held_group = {"thigh": "sagittal.ankle", "shank": "sagittal.hip"}.get(kind)
     held = {j for g in config.groups if g.key == held_group for j in g.joints}
@@ -125,7 +135,7 @@ def swing_plan(q0: np.ndarray, vec: np.ndarray, flip: np.ndarray) -> tuple[Calla
 
     def at(t: float) -> np.ndarray:
         # Up over RAMP_S, the cycles locked in, then down over RAMP_S: the swing ended at its
-        # crest once, and the rest's hold stepped the torso back 12 mm in one tick (random:7's
+        # crest once, and the rest's hold stepped the torso back by its travel in one tick (random:7's
         # ankle then held 2.4 N*m, and the robot fell in the next swing).
         s = min(1.0, max(t, 0.0) / RAMP_S, max(seconds - t, 0.0) / RAMP_S)
         return flip * (q0 + vec * s * math.sin(w * t))
