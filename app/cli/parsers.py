@@ -248,8 +248,10 @@ def _robot(sub: argparse._SubParsersAction) -> None:
                      help="do not measure the legs' zero offsets (three 84 s swings of the torso over the feet)")
     cal.add_argument("--no-limbs", action="store_true",
                      help="do not measure the arms' and head's zero offsets (a 32 s swing of each joint group)")
-    cal.add_argument("--plant", metavar="FILE", help="the IMU's fit replays on these servos (pushlab identify -o "
-                                                     "FILE; default the model's)")
+    cal.add_argument("--plant", metavar="FILE", help="the fits' replays (the IMU's mount, the legs' zero offsets) "
+                                                     "and the limbs' dry runs on these servos (pushlab identify -o "
+                                                     "FILE; default the model's): calibrate again with it once "
+                                                     "identified, and the legs' offsets come out closer")
     cal.add_argument("-o", "--output", metavar="FILE",
                      help="write the configuration with the reversed servos' direction flipped, the IMU's "
                           "mount_rad set and the legs' offset_rad corrected here (the same file as "
