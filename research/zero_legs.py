@@ -1,7 +1,7 @@
 """The legs' zero offsets as `pushlab robot calibrate` finds them, without the wire.
 
     python -m research.zero_legs [--seed 5] [--corrections 2] [--quantise] [--noise-seed N]
-                                 [--cycles 40] [--size-mm MM] [--replay-hidden]
+                                 [--cycles 40] [--size-mm MM] [--replay-hidden] [--as-on-the-wire]
 
 The robot is the simulation given a random plant (zero offsets within 1.5 deg, its servos,
 friction and play, its torso), read as :func:`app.lab.calibrate_zero.replay` reads a
