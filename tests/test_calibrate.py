@@ -201,6 +201,43 @@ def test_calibrate_finds_the_reversed_servos_and_the_new_configuration_reads_the
         stop_virtual_robot(proc)
 
 
+def test_the_legs_swings_move_the_torso_as_planned_and_turn_any_robots_joints_alike(surena, op3):
+    """The leg swings are sized by the robot's CoM height, so a robot's joints turn about as far
+    as surena_mini's (10 deg at its hips, 8 at the OP3's), and each swing moves the torso the planned travel
+    over flat feet, forward or sideways, its orientation kept (the Jacobian's first order)."""
+    import mujoco
+
+    from app.lab.calibrate_zero import SWINGS, swing_size, swing_vector
+    from controller.model import RobotModel
+
+    travel = {}
+    for config in (surena, op3):
+        rm = RobotModel(config)
+        size = swing_size(rm)
+        assert 0.01 < size < 0.03, (config.name, size)
+        m, d = rm.model, mujoco.MjData(rm.model)
+        site = rm.imu_site
+        for kind in SWINGS:
+            vec = swing_vector(rm, kind)
+            travel[config.name, kind] = math.degrees(np.max(np.abs(vec)))
+            poses = []
+            for s in (-1e-3, 1e-3):  # a small share of the swing, where it is linear
+                d.qpos[:] = rm.standing_pose().qpos
+                d.qpos[rm.qpos_adr] += s / size * vec
+                mujoco.mj_kinematics(m, d)
+                foot = int(rm.foot_body_ids[0])
+                rf = d.xmat[foot].reshape(3, 3)
+                poses.append((rf.T @ (d.site_xpos[site] - d.xpos[foot]), rf.T @ d.site_xmat[site].reshape(3, 3)))
+            moved = (poses[1][0] - poses[0][0]) / 2e-3 * size  # the IMU site's move over the foot, per swing
+            want = np.array([0.0, size]) if kind == "lateral" else np.array([size, 0.0])
+            assert np.allclose(moved[:2], want, atol=0.1 * size), (config.name, kind, moved)
+            turn = poses[1][1] @ poses[0][1].T
+            assert math.acos(min(1.0, (np.trace(turn) - 1.0) / 2.0)) / 2e-3 * size < 0.002, (config.name, kind)
+    for kind in SWINGS:  # the same joint travel on both robots, within a factor of 1.5
+        ratio = travel["robotis_op3", kind] / travel["surena_mini", kind]
+        assert 0.67 < ratio < 1.5, (kind, travel)
+
+
 def test_the_limbs_swung_for_their_offsets_are_the_arms_and_head_of_any_robot(surena, op3, tmp_path):
     """Every robot's limbs are what hangs off its trunk, legs left out; the joints swung are
     those whose axis is not upright at the nominal pose and that carry a light part of it

@@ -51,8 +51,9 @@ SWING_HZ = 0.5
 """Well below the robot's sway on its feet (about 1 Hz on surena_mini): at 0.7 Hz and above the
 feet rock, and the flat-feet kinematics err by more than a degree's split moves the reading."""
 SWING_PER_COM_HEIGHT = 0.057
-"""The torso's travel either way, per metre of the CoM's height standing (20 mm on surena_mini, so
-the joints turn as far on any robot: 10 deg at its hips in the thigh swing). An offset's signal
+"""The torso's travel either way, per metre of the CoM's height standing (20 mm on surena_mini, 15
+on the OP3), so that the joints turn about as far on any robot (at the hips in the thigh swing:
+10 deg on surena_mini, 8 on the OP3) and a large robot swings farther. An offset's signal
 is the travel times its angle (how far the torso rises for it), so the farther the better, as
 far as the feet stay flat: in the simulation given random:5 the worst leg offset came out
 0.21-0.30 deg off at 12 mm and 0.08-0.12 at 20 (two noise draws each; random:7 0.24-0.38 and
