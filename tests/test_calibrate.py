@@ -93,7 +93,7 @@ when the swings were centred where the joints read), random:1585 with l_hip_roll
 within 0.57 (both knees). With the swings at 20 mm (was 12) random:7, 1585 and 5 within 0.38,
 0.39 and 0.23, random:5160 (this test) 0.19; random:1585 with r_knee reversed 0.66 and 0.42 (the
 knees low: the replays' servos are the model's; given its own, 0.15; calibrated again with
-identify's plant, 0.31). This test calibrates once, on the model's servos, so the bound keeps
+identify's plant, 0.31; on random:7 and 2240 0.13 and 0.37). This test calibrates once, on the model's servos, so the bound keeps
 its margin. The issue asks 0.5 (docs/hardware.md)."""
 
 LIMB_DEG = 0.5

@@ -251,7 +251,7 @@ def _robot(sub: argparse._SubParsersAction) -> None:
     cal.add_argument("--plant", metavar="FILE", help="the fits' replays (the IMU's mount, the legs' zero offsets) "
                                                      "and the limbs' dry runs on these servos (pushlab identify -o "
                                                      "FILE; default the model's): calibrate again with it once "
-                                                     "identified, and the legs' offsets come out closer")
+                                                     "identified (the legs' offsets: docs/hardware.md)")
     cal.add_argument("-o", "--output", metavar="FILE",
                      help="write the configuration with the reversed servos' direction flipped, the IMU's "
                           "mount_rad set and the legs' offset_rad corrected here (the same file as "
