@@ -93,8 +93,8 @@ when the swings were centred where the joints read), random:1585 with l_hip_roll
 within 0.57 (both knees). With the swings at 20 mm (was 12) random:7, 1585 and 5 within 0.38,
 0.39 and 0.23, random:5160 (this test) 0.19; random:1585 with r_knee reversed 0.66 and 0.42 (the
 knees low: the replays' servos are the model's; given its own, 0.15; calibrated again with
-identify's plant, 0.31; on random:7 and 2240 0.13 and 0.37). This test calibrates once, on the model's servos, so the bound keeps
-its margin. The issue asks 0.5 (docs/hardware.md)."""
+identify's plant, 0.31; on random:7 and 2240 0.13 and 0.37). This test calibrates once, on
+the model's servos, so the bound keeps its margin. The issue asks 0.5 (docs/hardware.md)."""
 
 LIMB_DEG = 0.5
 """The arms' zero offsets found within this of the hidden ones (the issue's). Measured through
@@ -205,9 +205,7 @@ def test_the_legs_swings_move_the_torso_as_planned_and_turn_any_robots_joints_al
     """The leg swings are sized by the robot's CoM height, so a robot's joints turn about as far
     as surena_mini's (10 deg at its hips, 8 at the OP3's), and each swing moves the torso the planned travel
     over flat feet, forward or sideways, its orientation kept (the Jacobian's first order)."""
-    import mujoco
-
-    from app.lab.calibrate_zero import SWINGS, swing_size, swing_vector
+    from app.lab.calibrate_zero import SWINGS, FootKinematics, swing_size, swing_vector
     from controller.model import RobotModel
 
     travel = {}
@@ -215,19 +213,13 @@ def test_the_legs_swings_move_the_torso_as_planned_and_turn_any_robots_joints_al
         rm = RobotModel(config)
         size = swing_size(rm)
         assert 0.01 < size < 0.03, (config.name, size)
-        m, d = rm.model, mujoco.MjData(rm.model)
-        site = rm.imu_site
+        kin = FootKinematics(rm, 0)
+        q0 = rm.standing_pose().qpos[rm.qpos_adr]
         for kind in SWINGS:
             vec = swing_vector(rm, kind)
             travel[config.name, kind] = math.degrees(np.max(np.abs(vec)))
-            poses = []
-            for s in (-1e-3, 1e-3):  # a small share of the swing, where it is linear
-                d.qpos[:] = rm.standing_pose().qpos
-                d.qpos[rm.qpos_adr] += s / size * vec
-                mujoco.mj_kinematics(m, d)
-                foot = int(rm.foot_body_ids[0])
-                rf = d.xmat[foot].reshape(3, 3)
-                poses.append((rf.T @ (d.site_xpos[site] - d.xpos[foot]), rf.T @ d.site_xmat[site].reshape(3, 3)))
+            # The IMU site's pose over the foot at a small share of the swing either way (linear there).
+            poses = [kin.pose(q0 + s / size * vec) for s in (-1e-3, 1e-3)]
             moved = (poses[1][0] - poses[0][0]) / 2e-3 * size  # the IMU site's move over the foot, per swing
             want = np.array([0.0, size]) if kind == "lateral" else np.array([size, 0.0])
             assert np.allclose(moved[:2], want, atol=0.1 * size), (config.name, kind, moved)

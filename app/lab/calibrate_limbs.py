@@ -238,6 +238,7 @@ def fit_limbs(config: RobotConfig, swings: Sequence[LimbSwing], rm: RobotModel |
     n_block = max(1, round(BLOCK_S / config.control_period_s))
     offsets, sds, miss = {}, {}, []
     fine: list[str] = []  # below the current's resolution
+    step = CURRENT_UNIT_A * TORQUE_PER_AMP_NM  # one step of the current, as a torque [N*m]
     swung = {k for s in swings for k in s.joints}
     for chain in limbs(rm):
         if not swung & set(chain):
@@ -277,7 +278,6 @@ def fit_limbs(config: RobotConfig, swings: Sequence[LimbSwing], rm: RobotModel |
         miss.append(r)
         # How far each joint's own torque moves per radian of its offset (the blocks' rms).
         own = np.sqrt(np.mean(jac.reshape(-1, len(chain), len(chain)) ** 2, axis=0)).diagonal()
-        step = CURRENT_UNIT_A * TORQUE_PER_AMP_NM
         for k, v, e, moves in zip(chain, d, sd, own, strict=True):
             offsets[config.joints[k]], sds[config.joints[k]] = float(v), float(e)
             if moves * math.radians(0.5) < RESOLUTION * step:
