@@ -7,12 +7,17 @@ What each number comes from:
   direction it last moved (a linear least squares over the readings whose goal has been in
   effect for two ticks, so that the bus's timing drops out); without current, the stiffness
   is fitted to the step's trajectory instead;
-* an effective damping per group: the step's joint trajectories (relative to where they stood
-  before the step, so that zero offsets drop out) against a replay in the robot's MuJoCo model
-  (the same goals at the same times, from the same standing start, each applied the measured
-  goal-to-servo latency after the reading it followed), by Levenberg-Marquardt. The replay has
-  no Coulomb friction or backlash, so this damping lumps them in (1-3x the plant's on the
-  virtual robot): it is reported with its replay error, and the plant keeps the model's;
+* a group's damping and Coulomb friction: its sway, at two amplitudes, against a replay, with
+  the goals' latency from the free joints' rings after their steps (:mod:`app.lab.identify_damping`);
+  a group whose sway does not show its own servos (an ankle that sways the whole robot) keeps
+  the model's, and the result names it;
+* without a sway (``sway_cycles = 0``), an effective damping per group: the step's joint
+  trajectories (relative to where they stood before the step, so that zero offsets drop out)
+  against a replay in the robot's MuJoCo model (the same goals at the same times, from the same
+  standing start, each applied the measured goal-to-servo latency after the reading it
+  followed), by Levenberg-Marquardt. It lumps in the friction and play the replay lacks (1-3x
+  the plant's damping on the virtual robot): it is reported with its replay error, and the
+  plant keeps the model's;
 * the torso's mass: the hip pitch torque (present current) in phase with a slow lean, against
   the same in the replay at two masses (the torque is affine in the mass), the replay on the
   servos just fitted; the lock-in leaves out an offset and a drift (zero offsets, a CoM
@@ -27,10 +32,11 @@ What each number comes from:
   simulation applies of the bus's timing): the median, over the experiments' ticks, of the
   backend's time from a reading's start to its goals sent.
 
-Not identified here (the plant keeps the model's values, and the result lists them): damping,
-Coulomb friction, deadband, torque limits, the IMU's latency, joint zero offsets and reversed
-joints (calibration's), the torso's CoM offset along the turning axis's other direction; and
-the IMU's tilt where its body has no joint of its own (an IMU on the floating base).
+Not identified here (the plant keeps the model's values, and the result lists them): the
+damping and friction of a group its sway does not show, deadband, torque limits, the IMU's
+latency, joint zero offsets and reversed joints (calibration's), the torso's CoM offset along
+the turning axis's other direction; and the IMU's tilt where its body has no joint of its own
+(an IMU on the floating base).
 """
 
 from __future__ import annotations
@@ -43,10 +49,14 @@ import mujoco
 import numpy as np
 
 from app.lab.identify import Excitation, Recording, Trace
+from app.lab.identify_damping import fit_damping
+from app.lab.identify_damping import identified as damping_found
 from app.lab.identify_imu import fit_imu
 from backends.plant import Plant, ServoPlant, group_of_joint, nominal_plant, torque_limits
+from backends.plant_effects import Gears
 from controller.config import RobotConfig
 from controller.model import RobotModel, load_mj_model
+from controller.stepping.reach import leg_chains
 
 NOT_IDENTIFIED = ("servo.*.damping_Nms_per_rad", "servo.*.friction_Nm", "servo.*.deadband_rad", "servo.*.torque_limit_Nm",
                   "imu.tilt_bias_rad", "imu.noise_scale", "imu.latency_s", "joints", "torso.com_offset_m")
@@ -70,6 +80,11 @@ class Replay:
         self.plant = plant
         self.latency_s = 0.0
         """From a reading to the servos acting on the goal computed from it [s]."""
+        self.host_latency_s: float | None = None
+        """The same on the host's clock, where set (:meth:`applied_at`)."""
+        self.play = np.zeros(self.rm.n_joints)
+        """Each joint's gear play [rad] between its goal and its servo's target (as
+        :class:`backends.plant_effects.Gears` applies a plant's backlash); none unless set."""
         for g, s in plant.servo.items():
             self.set_servo(g, s.stiffness_Nm_per_rad, s.damping_Nms_per_rad)
         if plant.torso_mass_kg is not None:
@@ -83,12 +98,14 @@ class Replay:
     def joints_of(self, group: str) -> np.ndarray:
         return np.array([k for k, j in enumerate(self.config.joints) if self.groups[j] == group])
 
-    def set_servo(self, group: str, stiffness: float, damping: float) -> None:
+    def set_servo(self, group: str, stiffness: float, damping: float, friction: float | None = None) -> None:
         m, idx = self.model, self.joints_of(group)
         acts, dofs = self.rm.actuator_ids[idx], self.rm.dof_adr[idx]
         m.actuator_gainprm[acts, 0] = stiffness
         m.actuator_biasprm[acts, 1] = -stiffness
         m.dof_damping[dofs] = damping
+        if friction is not None:
+            m.dof_frictionloss[dofs] = friction
 
     def set_torso_mass(self, mass: float) -> None:
         if self._torso < 0 or self._mass0 is None or self._inertia0 is None:
@@ -139,35 +156,49 @@ class Replay:
 
         return self.run(trace, watch=watch)[2]
 
+    def applied_at(self, trace: Trace) -> np.ndarray:
+        """When each goal acts, on the trace's (the robot's) clock: ``latency_s`` after the
+        reading it followed; or, with ``host_latency_s`` set and the host's clock recorded,
+        that long after the reading on the host's clock, carried onto the robot's through the
+        readings (the two clocks drift apart by milliseconds over seconds on a busy host)."""
+        if self.host_latency_s is None or trace.t_host is None:
+            return trace.t + self.latency_s
+        return np.interp(trace.t_host + self.host_latency_s, trace.t_host, trace.t,
+                         right=float(trace.t[-1] + self.host_latency_s))
+
     def run(self, trace: Trace, settle_s: float = 0.5, watch: Callable[[int], str | None] | None = None
             ) -> tuple[np.ndarray, np.ndarray, str | None]:
         """The joints' positions and actuator torques at the trace's reading times, each goal
-        applied from the reading it followed (the bus writes it within a physics step);
+        applied when :meth:`applied_at` says (the bus writes it within a physics step);
         ``watch(k)`` after each reading stops the replay with what it returns, if anything."""
         m, d, rm = self.model, self.data, self.rm
         mujoco.mj_resetData(m, d)
         d.qpos[:] = rm.standing_pose().qpos
         acts, qadr = rm.actuator_ids, rm.qpos_adr
-        d.ctrl[acts] = trace.goal[0]
+        gears = Gears(np.ones(rm.n_joints), np.zeros(rm.n_joints), np.zeros(rm.n_joints), self.play)
+        d.ctrl[acts] = gears.target(trace.goal[0])
         dt = m.opt.timestep
         mujoco.mj_step(m, d, nstep=max(1, int(round(settle_s / dt))))
         n = len(trace.t)
         q, tau = np.empty((n, rm.n_joints)), np.empty((n, rm.n_joints))
+        # Readings and goals in the order they happen (a goal before the reading it follows: never).
+        applied = np.maximum(self.applied_at(trace), trace.t)
+        events = sorted([(float(trace.t[k]), 0, k) for k in range(n)] + [(float(applied[k]), 1, k) for k in range(n)])
         steps_done = 0
-        for k in range(n):
-            for at in (trace.t[k], trace.t[k] + self.latency_s):  # the reading, then the goal it led to
-                due = int(round((at - trace.t[0]) / dt))
-                if due > steps_done:
-                    mujoco.mj_step(m, d, nstep=due - steps_done)
-                    steps_done = due
-                if at == trace.t[k]:
-                    q[k] = d.qpos[qadr]
-                    tau[k] = d.actuator_force[acts]
-                    if watch is not None:
-                        problem = watch(k)
-                        if problem:
-                            return q, tau, problem
-            d.ctrl[acts] = trace.goal[k]
+        for at, kind, k in events:
+            due = int(round((at - trace.t[0]) / dt))
+            if due > steps_done:
+                mujoco.mj_step(m, d, nstep=due - steps_done)
+                steps_done = due
+            if kind == 1:
+                d.ctrl[acts] = gears.target(trace.goal[k])
+                continue
+            q[k] = d.qpos[qadr]
+            tau[k] = d.actuator_force[acts]
+            if watch is not None:
+                problem = watch(k)
+                if problem:
+                    return q, tau, problem
         return q, tau, None
 
 
@@ -287,10 +318,11 @@ def goal_latency(rec: Recording, threshold_Nm: float = 0.2) -> float | None:
     return float(np.median(out)) if out else None
 
 
-def fit_servos(rec: Recording, replay: Replay, log: Callable[[str], None] = lambda s: None
-               ) -> dict[str, dict[str, float]]:
+def fit_servos(rec: Recording, replay: Replay, log: Callable[[str], None] = lambda s: None,
+               effective: set[str] | None = None) -> dict[str, dict[str, float]]:
     """Each group's stiffness (from its current, else with the damping from its trajectory) and
-    damping (from its trajectory) from its step experiment (see the module's docstring)."""
+    damping (from its trajectory) from its step experiment (see the module's docstring); the
+    effective damping only for the groups in ``effective`` (every group: None)."""
     nominal = replay.plant
     hold = rec.excitation.hold_s
     errors: dict[str, dict[str, float]] = {}
@@ -304,7 +336,7 @@ def fit_servos(rec: Recording, replay: Replay, log: Callable[[str], None] = lamb
         k0, d0 = nominal.servo[g].stiffness_Nm_per_rad, nominal.servo[g].damping_Nms_per_rad
         wire = _relative(trace.q, trace.t, 0.9 * hold)[:, idx]
         measured = stiffness_from_current(trace, idx)
-        fit_k, fit_d = measured is None, d0 > 0
+        fit_k, fit_d = measured is None, d0 > 0 and (effective is None or g in effective or measured is None)
 
         def residual(p: np.ndarray, g: str = g, idx: np.ndarray = idx, wire: np.ndarray = wire,
                      trace: Trace = trace, k0: float = k0, d0: float = d0, step: float = step,
@@ -327,12 +359,15 @@ def fit_servos(rec: Recording, replay: Replay, log: Callable[[str], None] = lamb
         d = d0 * math.exp(p[-1]) if fit_d else d0
         replay.set_servo(g, k, d)
         rms = math.sqrt(cost / wire.size) * step
-        errors[name] = {"stiffness_Nm_per_rad": round(k, 4), "effective_damping_Nms_per_rad": round(d, 5),
-                        "rms_error_deg": round(math.degrees(rms), 4), "relative_error": round(rms / step, 4)}
+        errors[name] = {"stiffness_Nm_per_rad": round(k, 4), "rms_error_deg": round(math.degrees(rms), 4),
+                        "relative_error": round(rms / step, 4)}
+        if fit_d:
+            errors[name]["effective_damping_Nms_per_rad"] = round(d, 5)
         if measured is not None:
             errors[name]["backlash_rad"] = round(measured[1], 6)
-        log(f"identify: {name}: stiffness {k:.3g} N*m/rad ({k / k0:.2f} of the model's), effective damping "
-            f"{d:.3g} N*m*s/rad ({d / d0 if d0 else 1:.2f}), replay error {math.degrees(rms):.3f} deg rms")
+        log(f"identify: {name}: stiffness {k:.3g} N*m/rad ({k / k0:.2f} of the model's)"
+            + (f", effective damping {d:.3g} N*m*s/rad ({d / d0 if d0 else 1:.2f})" if fit_d else "")
+            + f", replay error {math.degrees(rms):.3f} deg rms")
     return errors
 
 
@@ -386,7 +421,17 @@ def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
     if latency is not None:
         replay.latency_s = min(latency, 0.9 * rec.control_period_s)
         errors["latency"] = {"goal_to_servo_s": round(latency, 5)}
-    errors.update(fit_servos(rec, replay, log=log))
+    # The servos' stiffness and play from the steps, then their damping and friction from the
+    # sways (the effective damping of the steps' trajectories only where there is no sway).
+    swayed = {n[5:] for n in rec.traces if n.startswith("sway ")}
+    errors.update(fit_servos(rec, replay, log=log, effective=set(nominal.servo) - swayed))
+    steps = {n[5:]: e for n, e in errors.items() if n.startswith("step ")}
+    in_legs = {j for chain in leg_chains(replay.rm) for j in chain}
+    free = {g for g in nominal.servo if not any(replay.groups[j] == g for j in in_legs)}
+    damped = fit_damping(rec, replay, {g: e["stiffness_Nm_per_rad"] for g, e in steps.items()},
+                         {g: e.get("backlash_rad", 0.0) for g, e in steps.items()}, free, log=log)
+    replay.play[:] = 0.0  # the fits below were measured on replays without play
+    errors.update(damped)
     # The mass after the servos: the lean tilts a robot on soft ankles and knees further, and
     # the hip torque it takes follows the torso's tilt, so the replay leans on the fitted servos.
     lean = rec.traces.get("lean")
@@ -414,6 +459,12 @@ def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
         identified.append("servo.*.stiffness_Nm_per_rad")
         if any("backlash_rad" in e for e in errors.values()):
             identified.append("servo.*.backlash_rad")
+    seen = {n[5:]: e for n, e in damped.items() if damping_found(e)}
+    for g, e in seen.items():
+        servo[g] = replace(servo[g], damping_Nms_per_rad=e["damping_Nms_per_rad"], friction_Nm=e["friction_Nm"])
+    unseen = [g for g in nominal.servo if g not in seen]
+    if seen:
+        identified += ["servo.*.damping_Nms_per_rad", "servo.*.friction_Nm"]
     gyro_bias = (0.0, 0.0, 0.0)
     still = rec.traces.get("still")
     if still is not None:
@@ -455,5 +506,8 @@ def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
                   command_latency_s=command_latency, gyro_bias_rad_s=gyro_bias, tilt_bias_rad=tilt,
                   torso_mass_kg=torso_mass, torso_com_offset_m=com, source=f"identified on {rec.robot}")
     # A value found in part (the CoM across the turning axis only) stays listed as not identified too.
-    return Fit(plant=plant, errors=errors, identified=identified,
-               not_identified=tuple(n for n in NOT_IDENTIFIED if n not in identified))
+    # A group whose damping the sway did not see keeps the model's, and is named.
+    missing = [n for n in NOT_IDENTIFIED if n not in identified]
+    if seen:
+        missing += [f"servo.{g}.{k}" for g in unseen for k in ("damping_Nms_per_rad", "friction_Nm")]
+    return Fit(plant=plant, errors=errors, identified=identified, not_identified=tuple(missing))
