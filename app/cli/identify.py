@@ -49,6 +49,11 @@ def identify(args: argparse.Namespace) -> int:
     if args.save_recording:
         arrays = {f"{name}/{k}": v for name, tr in recording.traces.items()
                   for k, v in vars(tr).items() if isinstance(v, np.ndarray)}
+        for name, tr in recording.traces.items():  # the windows and the step's size, for a fit again
+            arrays[f"{name}/marks"] = np.array(tr.marks, dtype=float).reshape(-1, 2)
+            arrays[f"{name}/amplitude"] = np.array(tr.amplitude)
+        arrays["bus/command_latency_s"] = np.array(recording.command_latency_s)
+        arrays["bus/round_trip_s"] = np.array(recording.round_trip_s)
         np.savez_compressed(args.save_recording, **arrays)  # type: ignore[arg-type]
     result = fit(recording, config, baudrate=dx.baudrate, log=log)
     try:  # what identify writes, --plant must read: a fit outside the plant file's bounds is not written
@@ -65,16 +70,18 @@ def identify(args: argparse.Namespace) -> int:
         print(json.dumps(result.to_dict(), indent=2))
         return 0
     print(f"\n{'group':24s} {'stiffness N*m/rad':>18s} {'x model':>8s} {'backlash deg':>13s}"
-          f" {'eff. damping':>13s} {'replay error deg':>17s}")
+          f" {'damping N*m*s/rad':>18s} {'friction N*m':>13s}")
     for g, s in result.plant.servo.items():
         e = result.errors.get(f"step {g}")
         if e is None:
             print(f"{g:24s} {'(not stepped)':>18s}")
             continue
         k0 = nominal.servo[g].stiffness_Nm_per_rad
+        kept = f"servo.{g}.damping_Nms_per_rad" in result.not_identified or \
+            "servo.*.damping_Nms_per_rad" in result.not_identified
+        mark = " (model's)" if kept else ""
         print(f"{g:24s} {s.stiffness_Nm_per_rad:18.3f} {s.stiffness_Nm_per_rad / k0:8.2f} "
-              f"{math.degrees(s.backlash_rad):13.2f} {e['effective_damping_Nms_per_rad']:13.4f} "
-              f"{e['rms_error_deg']:17.3f}")
+              f"{math.degrees(s.backlash_rad):13.2f} {s.damping_Nms_per_rad:18.4f} {s.friction_Nm:13.4f}{mark}")
     p = result.plant
     if "torso.mass_kg" in result.identified and p.torso_mass_kg and nominal.torso_mass_kg:
         print(f"torso mass {p.torso_mass_kg:.3f} kg ({p.torso_mass_kg / nominal.torso_mass_kg:.2f} of the model's)")

@@ -7,7 +7,10 @@ time, through :class:`~backends.dynamixel.backend.DynamixelBackend` at the contr
 * ``still``: the nominal pose held (the gyro's zero-rate bias);
 * ``bus``: timed single reads of one servo (the bus's response time);
 * ``step <group>``: for each plant group (:func:`backends.plant.group_of_joint`),
-  steps of ``step_deg`` either way on its joints (their servos' stiffness and damping);
+  steps of ``step_deg`` either way on its joints (their servos' stiffness and play; a free
+  joint's ring after each step, its damping);
+* ``sway <group>``: the same joints swayed at two amplitudes (their damping and Coulomb
+  friction: :mod:`app.lab.identify_damping`);
 * ``lean``: the torso leaned forward and back slowly by the hip pitch joints, a sinusoid
   well below the robot's sway, with a small fast dither on the legs' joints (the torso's mass,
   from the part of the hip torques the servos' present current reports that follows the lean);
@@ -32,6 +35,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from app.lab.identify_damping import sway
 from backends.dynamixel.backend import DynamixelBackend, _sdk
 from backends.dynamixel.control_table import signed, ticks_to_rad
 from backends.plant import group_of_joint, torque_limits
@@ -72,6 +76,13 @@ class Excitation:
     mass came out 0.92 of the hidden one on random:77 (0.05 N*m joints; 0.997 and 1.001 with
     0.2 and 0.4 deg of dither, in the simulation given that plant)."""
     dither_hz: float = 8.0
+    sway_hz: float = 2.0
+    """Each group's sway (its damping and friction: :mod:`app.lab.identify_damping`), at the
+    step's amplitude and at ``sway_ratio`` of it, ``sway_cycles`` whole cycles each (0: no
+    sway), its goals rounded to ``sway_grid_deg``, more than a servo's deadband."""
+    sway_cycles: int = 3
+    sway_ratio: float = 0.5
+    sway_grid_deg: float = 0.25
     still_s: float = 2.0
     turn_deg: float = 8.0
     """The slow turn of the IMU's own body on its joint (a waist yaw), either way [deg]."""
@@ -462,8 +473,13 @@ class Experimenter:
             trace = self.step(g, joints, signs)
             if trace is None:
                 self.log(f"identify: {g} skipped: no step of it is safe in the dry run")
-            else:
-                traces[f"step {g}"] = trace
+                continue
+            traces[f"step {g}"] = trace
+            if self.ex.sway_cycles > 0:
+                self.log(f"identify: sway {g}")
+                trace = sway(self, g, joints, signs)
+                if trace is not None:
+                    traces[trace.name] = trace
         self.run("back to nominal", lambda t: self.q_nominal, 0.5)
         return Recording(robot=self.config.name, traces=traces, round_trip_s=round_trip,
                          control_period_s=self.period, excitation=self.ex,
