@@ -15,7 +15,7 @@ import pytest
 
 from app.lab.identify import Excitation, Recording, Trace
 from app.lab.identify_damping import fit_damping, identified, sway_figure, sway_plan
-from app.lab.identify_fit import Replay
+from app.lab.replay import Replay
 from backends.plant import nominal_plant
 from controller.model import load_mj_model
 

@@ -23,7 +23,7 @@ from app.lab.calibrate import (
 from app.lab.calibrate_limbs import calibrate_limbs
 from app.lab.calibrate_zero import calibrate_zero
 from app.lab.identify import Excitation, Experimenter, IdentifyError
-from app.lab.identify_fit import Replay
+from app.lab.replay import Replay
 from app.server.timing import loop_priority
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config

@@ -14,7 +14,8 @@ import numpy as np
 
 from app.cli.args import comma_list, robot_from_args
 from app.lab.identify import Excitation, Experimenter, IdentifyError
-from app.lab.identify_fit import Replay, fit
+from app.lab.identify_fit import fit
+from app.lab.replay import Replay
 from app.server.timing import loop_priority
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config

@@ -38,7 +38,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from app.lab.identify import Experimenter, Recording, Trace
-    from app.lab.identify_fit import Replay
+    from app.lab.replay import Replay
 
 SENSITIVITY_MIN = 0.5
 """A group's damping is identified where its sway's figure moves by at least this much of a

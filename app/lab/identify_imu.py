@@ -36,7 +36,7 @@ from app.lab.identify import Recording, Trace, imu_body_joints
 from backends.plant import group_of_joint, mount_quat
 
 if TYPE_CHECKING:  # identify_fit imports this module
-    from app.lab.identify_fit import Replay
+    from app.lab.replay import Replay
 
 HP_SAMPLES = 25
 """The running mean taken off the steps' gyro [samples]."""
