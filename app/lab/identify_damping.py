@@ -169,11 +169,12 @@ def ring_segments(trace: Trace, q: np.ndarray, idx: np.ndarray, skip: int = 3, l
 
 
 def ring_damping(segments: list[tuple[np.ndarray, np.ndarray, float]], stiffness: float, damping: float,
-                 friction: float, iterations: int = 20) -> float | None:
+                 friction: float, iterations: int = 20, fit_friction: bool = False) -> float | None:
     """The damping [N*m*s/rad] of a joint ringing on its own about a still goal: a damped
     oscillator ``J q'' = k (goal + c - q) - b q' - f sign(q')`` (``k`` known; ``J``, ``b``, ``f``
     shared, an offset ``c`` and a start velocity per stretch) fitted to every stretch at once,
-    from ``damping`` and ``friction`` and the inertia that rings best at 2-32 Hz."""
+    from ``damping`` and the inertia that rings best at 2-32 Hz; the friction held at
+    ``friction`` (the sway's: a ring alone trades it for damping) unless ``fit_friction``."""
     m = len(segments)
     if m == 0:
         return None
@@ -204,9 +205,10 @@ def ring_damping(segments: list[tuple[np.ndarray, np.ndarray, float]], stiffness
         return np.where(seen, out - q_w, 0.0).reshape(len(p), -1) / 0.01
 
     b0, f0 = max(damping, 1e-3), max(friction, 1e-3)
-    lo = np.concatenate([[math.log(stiffness / (2 * math.pi * 64) ** 2), math.log(0.1 * b0), math.log(0.1 * f0)],
+    spread = 10.0 if fit_friction else 1.0 + 1e-9  # the friction free, or held where the sway put it
+    lo = np.concatenate([[math.log(stiffness / (2 * math.pi * 64) ** 2), math.log(0.1 * b0), math.log(f0 / spread)],
                          np.full(m, -0.02), np.full(m, -3.0)])
-    hi = np.concatenate([[math.log(stiffness / (2 * math.pi * 1) ** 2), math.log(10.0 * b0), math.log(10.0 * f0)],
+    hi = np.concatenate([[math.log(stiffness / (2 * math.pi * 1) ** 2), math.log(10.0 * b0), math.log(f0 * spread)],
                          np.full(m, 0.02), np.full(m, 3.0)])
     starts = np.array([np.concatenate([[math.log(stiffness / (2 * math.pi * hz) ** 2), math.log(b0), math.log(f0)],
                                        np.zeros(2 * m)]) for hz in (2.0, 4.0, 8.0, 16.0, 32.0)])
