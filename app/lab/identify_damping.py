@@ -50,8 +50,15 @@ damping came out 0.61-1.34 of the hidden plant's; above 0.5, within 0.90-1.18)."
 RATE_MATCH = 0.05
 """The replay's sway rate on the values found is within this share of the wire's, or they are
 not taken (the model lacks what the wire's sway shows)."""
-FRICTION_MATCH_NM = 0.01
-"""... and its friction figure within this [N*m]."""
+FRICTION_MATCH = 0.004
+"""... and its friction figure within this share of the servo's torque limit (0.01 N*m on a
+2.5 N*m servo)."""
+FRICTION_MAX = 0.08
+"""A friction fitted stays within this share of the servo's torque limit (0.5-2 % of stall
+torque is typical: :data:`backends.plant.RANGES`)."""
+DAMPING_TIME_S = 0.01
+"""Where the model has no damping, the fit starts from this time constant times the servo's
+stiffness (``surena_mini``'s servos: 0.018 s)."""
 RING_H = 0.0005
 """The ring-down model's integration step [s]."""
 
@@ -242,21 +249,22 @@ def ring_damping(segments: list[tuple[np.ndarray, np.ndarray, float]], stiffness
 # -- the fit ---------------------------------------------------------------------------------------
 
 def _match(replay: Replay, trace: Trace, group: str, idx: np.ndarray, k: float, wire: np.ndarray,
-           damping: float, friction: float, nominal_damping: float, hz: float
+           damping: float, friction: float, damping_scale: float, torque: float, hz: float
            ) -> tuple[float, float, np.ndarray]:
     """One Newton step of (damping, friction) towards the replay's figure being the wire's;
     returns them and the figures' sensitivities to them (rate, friction figure by damping,
     friction)."""
     figures = []
-    for b, f in ((damping, friction), (1.3 * damping, friction), (damping, friction + 0.02)):
+    db, df = 0.3 * damping, 0.1 * FRICTION_MAX * torque
+    for b, f in ((damping, friction), (damping + db, friction), (damping, friction + df)):
         replay.set_servo(group, k, b, f)
         q, tau, _ = replay.run(trace)
         figures.append(_group_figure(trace, q, tau, idx, hz))
-    jac = np.column_stack([(figures[1] - figures[0]) / (0.3 * damping), (figures[2] - figures[0]) / 0.02])
+    jac = np.column_stack([(figures[1] - figures[0]) / db, (figures[2] - figures[0]) / df])
     if _sees(jac):
         step = np.linalg.solve(jac, wire - figures[0])
-        damping = float(np.clip(damping + step[0], 0.3 * nominal_damping, 3.0 * nominal_damping))
-        friction = float(np.clip(friction + step[1], 0.0, 0.2))
+        damping = float(np.clip(damping + step[0], 0.3 * damping_scale, 3.0 * damping_scale))
+        friction = float(np.clip(friction + step[1], 0.0, FRICTION_MAX * torque))
     replay.set_servo(group, k, damping, friction)
     return damping, friction, jac
 
@@ -281,11 +289,17 @@ def fit_damping(rec: Recording, replay: Replay, stiffness: dict[str, float], bac
     if not sways:
         return {}
     nominal = {g: replay.plant.servo[g] for g in sways}
+    # Each group's scales from its servos: the model's damping (or a time constant of its
+    # stiffness where the model has none) and its torque limit (or a tenth of a radian's torque).
+    scale = {g: nominal[g].damping_Nms_per_rad or DAMPING_TIME_S * stiffness[g] for g in sways}
+    torque = {g: nominal[g].torque_limit_Nm if math.isfinite(nominal[g].torque_limit_Nm) else 0.1 * stiffness[g]
+              for g in sways}
     for g, b in backlash.items():
         replay.play[replay.joints_of(g)] = b
     wire = {g: _group_figure(tr, tr.q, tr.torque, idx[g], hz) for g, tr in sways.items()}
-    damping = {g: nominal[g].damping_Nms_per_rad for g in sways}
-    friction = {g: float(np.clip(wire[g][1], 0.0, 0.2)) if g in free else nominal[g].friction_Nm for g in sways}
+    damping = dict(scale)
+    friction = {g: float(np.clip(wire[g][1], 0.0, FRICTION_MAX * torque[g])) if g in free else nominal[g].friction_Nm
+                for g in sways}
     for g in sways:
         replay.set_servo(g, stiffness[g], damping[g], friction[g])
 
@@ -318,7 +332,7 @@ def fit_damping(rec: Recording, replay: Replay, stiffness: dict[str, float], bac
             got = []
             for g in rings:
                 b, _, _ = _match(replay, sways[g], g, idx[g], stiffness[g], wire[g], damping[g], friction[g],
-                                 nominal[g].damping_Nms_per_rad, hz)
+                                 scale[g], torque[g], hz)
                 got.append(b / rings[g])
                 replay.set_servo(g, stiffness[g], damping[g], friction[g])
             ratios.append(float(np.median(got)))  # a ring gone wrong (one in eight, seen) must not move it
@@ -332,10 +346,11 @@ def fit_damping(rec: Recording, replay: Replay, stiffness: dict[str, float], bac
     for _ in range(passes):
         for g, tr in sways.items():
             damping[g], friction[g], jac = _match(replay, tr, g, idx[g], stiffness[g], wire[g], damping[g],
-                                                   friction[g], nominal[g].damping_Nms_per_rad, hz)
+                                                   friction[g], scale[g], torque[g], hz)
             out[f"sway {g}"] = {"damping_Nms_per_rad": round(damping[g], 5), "friction_Nm": round(friction[g], 5),
                                 "sensitivity": round(float(jac[0, 0]), 3),
-                                "friction_sensitivity": round(float(jac[1, 1]), 3), "wire_rate_Nms_per_rad": round(float(wire[g][0]), 5),
+                                "friction_sensitivity": round(float(jac[1, 1]), 3),
+                                "wire_rate_Nms_per_rad": round(float(wire[g][0]), 5),
                                 "amplitude_rad": round(tr.amplitude, 5), "latency_s": round(replay.host_latency_s, 5)}
             if g in rings:
                 out[f"sway {g}"]["ring_damping_Nms_per_rad"] = round(rings[g], 5)
@@ -348,7 +363,7 @@ def fit_damping(rec: Recording, replay: Replay, stiffness: dict[str, float], bac
         e["wire_friction_Nm"] = round(float(wire[g][1]), 5)
         e["own_share"] = round(e["sensitivity"] * damping[g] / max(abs(float(wire[g][0])), 1e-9), 3)
         e["matched"] = float(abs(rate - wire[g][0]) <= RATE_MATCH * abs(wire[g][0])
-                             and abs(fric - wire[g][1]) <= FRICTION_MATCH_NM)
+                             and abs(fric - wire[g][1]) <= FRICTION_MATCH * torque[g])
     for g in sways:  # what the figure does not see stays the model's
         if not identified(out[f"sway {g}"]):
             replay.set_servo(g, stiffness[g], nominal[g].damping_Nms_per_rad, nominal[g].friction_Nm)
