@@ -372,8 +372,12 @@ def test_the_plant_panel_shows_the_identified_plant_and_switches_the_simulation(
     config = load_robot_config(REPO / "robots" / "surena_mini" / "robot.toml")
     drawn = random_plant(config, build_model(config, shared=True), 3)
     k = drawn.servo["sagittal.ankle"].stiffness_Nm_per_rad
-    body = {"plant": drawn.to_dict(), "identified": ["servo.*.stiffness_Nm_per_rad", "torso.mass_kg"],
+    b = drawn.servo["sagittal.ankle"].damping_Nms_per_rad
+    body = {"plant": drawn.to_dict(), "identified": ["servo.*.stiffness_Nm_per_rad", "servo.*.damping_Nms_per_rad",
+                                                      "torso.mass_kg"],
             "fit": {"step sagittal.ankle": {"stiffness_Nm_per_rad": k, "rms_error_deg": 0.123},
+                    "sway sagittal.ankle": {"damping_Nms_per_rad": b, "wire_rate_Nms_per_rad": 0.5,
+                                            "replay_rate_Nms_per_rad": 0.51},
                     "lean": {"torso_mass_kg": drawn.torso_mass_kg, "rms_error_Nm": 0.0042}}}
     assert httpx.put(server + "/api/plant", json=body, timeout=10).status_code == 200
     viser = page.frame_locator("#viser")
@@ -383,6 +387,7 @@ def test_the_plant_panel_shows_the_identified_plant_and_switches_the_simulation(
     panel.wait_for(timeout=10_000)
     text = panel.inner_text()
     assert f"{k:.3g} (" in text and "0.12°" in text and "0.004 N·m" in text, text
+    assert "sagittal.ankle b" in text and f"{b:.3g} (" in text and "2.0% of its rate" in text, text  # its damping
     assert "torso mass" in text and "head_pan" not in text  # only what was fitted
     try:
         viser.get_by_role("combobox", name="simulate").click()

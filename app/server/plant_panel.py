@@ -71,7 +71,8 @@ class PlantPanel:
         lines = [f"**{p.simulation}** simulation runs. Plant: `{p.origin}`", "",
                  "| | found (× model) | fit error |", "|---|---|---|"]
         lines += [f"| {a} | {b} | {c} |" for a, b, c in p.rows()]
-        lines += ["", "k: a servo group's stiffness [N·m/rad]; the error: the replay's against the robot's."]
+        lines += ["", "k: a servo group's stiffness [N·m/rad]; b: its damping [N·m·s/rad] and f its Coulomb "
+                  "friction, from its sway; the error: the replay's against the robot's."]
         missing = p.report["not_identified"]
         if missing:
             lines += ["", "Not identified (the model's values): " + ", ".join(missing)]

@@ -198,6 +198,14 @@ class Plants:
             err = f"{step['rms_error_deg']:.2f}°" if step and "rms_error_deg" in step else ""
             ratio = f" ({s.stiffness_Nm_per_rad / k0:.2f}×)" if k0 else ""
             out.append((f"{g} k", f"{s.stiffness_Nm_per_rad:.3g}{ratio}", err))
+            sway = fit.get(f"sway {g}")
+            if (sway and "servo.*.damping_Nms_per_rad" in report["identified"]
+                    and f"servo.{g}.damping_Nms_per_rad" not in report["not_identified"]):
+                b0 = self.nominal.servo[g].damping_Nms_per_rad
+                ratio = f" ({s.damping_Nms_per_rad / b0:.2f}×)" if b0 else ""
+                wire, rate = sway.get("wire_rate_Nms_per_rad"), sway.get("replay_rate_Nms_per_rad")
+                err = f"{abs(rate - wire) / abs(wire):.1%} of its rate" if wire and rate is not None else ""
+                out.append((f"{g} b", f"{s.damping_Nms_per_rad:.3g}{ratio}, f {s.friction_Nm:.3g} N·m", err))
         if plant.torso_mass_kg is not None and self.nominal.torso_mass_kg:
             lean = fit.get("lean", {})
             err = f"{lean['rms_error_Nm']:.3f} N·m" if "rms_error_Nm" in lean else ""
