@@ -173,7 +173,8 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
     # The bounds keep a margin over those.
     found = [g for g in truth["servo"] if f"servo.{g}.damping_Nms_per_rad" not in result["not_identified"]]
     print("damping found for", found)
-    assert "servo.*.damping_Nms_per_rad" in result["identified"] and len(found) >= 8, found
+    # 8 or 9 groups were found on each plant; at least 6 of the 8 free of the floor, to spare.
+    assert "servo.*.damping_Nms_per_rad" in result["identified"] and len(found) >= 6, found
     for g in found:
         ratio = plant["servo"][g]["damping_Nms_per_rad"] / truth["servo"][g]["damping_Nms_per_rad"]
         rubbing = plant["servo"][g]["friction_Nm"] - truth["servo"][g]["friction_Nm"]

@@ -111,4 +111,5 @@ def test_the_fit_finds_the_damping_and_friction_its_replay_was_given(surena):
         assert identified(e), g
         assert e["damping_Nms_per_rad"] == pytest.approx(hidden[g].damping_Nms_per_rad, rel=0.05), g
         assert e["friction_Nm"] == pytest.approx(hidden[g].friction_Nm, abs=0.006), g
-        assert e["latency_s"] == pytest.approx(0.004, abs=0.0015)
+        # The replay applies a goal at its next physics step (2 ms): any latency in that step is the same.
+        assert e["latency_s"] == pytest.approx(0.004, abs=0.0021)
