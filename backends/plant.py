@@ -269,6 +269,12 @@ were identified, which were not, and each experiment's fitted values and replay 
 simulation does not read it; the dashboard shows it."""
 
 
+def found_for(report: dict[str, Any], group: str, key: str) -> bool:
+    """Whether a plant's report (:func:`fit_report`) says ``key`` of ``group``'s servos was
+    identified: found for the groups (``servo.*.KEY``) and not named as left (``servo.GROUP.KEY``)."""
+    return f"servo.*.{key}" in report["identified"] and f"servo.{group}.{key}" not in report["not_identified"]
+
+
 def fit_report(data: dict, where: str = "plant") -> dict[str, Any]:
     """The report part of a plant file's data (:data:`REPORT_KEYS`), checked: lists of names,
     and per experiment a table of numbers. Empty for a plant without one (a drawn one)."""

@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 from support import REPO, start_virtual_robot, stop_virtual_robot
 
+from backends.plant import found_for
+
 pytest.importorskip("dynamixel_sdk")
 
 
@@ -166,12 +168,12 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
         print(f"{g}: stiffness {ratio:.3f} of the hidden plant's")
         assert 0.8 < ratio < 1.2, (g, ratio)
         assert abs(found["backlash_rad"] - hidden["backlash_rad"]) < math.radians(0.3), g
-    # Damping and friction from the sways (2026-12-25, seven plants: 5, 77, 4242, 9001, 73246,
-    # 486394, 367275): where found (the head, the arms, the waist, mostly the sagittal hips: the groups
+    # Damping and friction from the sways (2026-12-25, nine plants: 5, 77, 4242, 9001, 73246,
+    # 486394, 367275, 1585, 208489): where found (the head, the arms, the waist, mostly the sagittal hips: the groups
     # whose own servos make most of their sway's rate) 0.90-1.20 of the hidden damping, their
     # friction within 0.032 N*m; the knees, hip yaws, ankles and lateral hips keep the model's.
     # The bounds keep a margin over those.
-    found = [g for g in truth["servo"] if f"servo.{g}.damping_Nms_per_rad" not in result["not_identified"]]
+    found = [g for g in truth["servo"] if found_for(result, g, "damping_Nms_per_rad")]
     print("damping found for", found)
     # 8 or 9 groups were found on each plant; at least 6 of the 8 free of the floor, to spare.
     assert "servo.*.damping_Nms_per_rad" in result["identified"] and len(found) >= 6, found

@@ -19,7 +19,7 @@ from app.lab.replay import Replay
 from app.server.timing import loop_priority
 from backends.dynamixel.backend import DynamixelBackend
 from backends.dynamixel.config import dynamixel_config
-from backends.plant import nominal_plant, plant_from_dict, plant_to_toml
+from backends.plant import found_for, nominal_plant, plant_from_dict, plant_to_toml
 from controller.errors import ConfigError, UsageError
 from controller.model import RobotModel
 
@@ -78,9 +78,7 @@ def identify(args: argparse.Namespace) -> int:
             print(f"{g:24s} {'(not stepped)':>18s}")
             continue
         k0 = nominal.servo[g].stiffness_Nm_per_rad
-        kept = f"servo.{g}.damping_Nms_per_rad" in result.not_identified or \
-            "servo.*.damping_Nms_per_rad" in result.not_identified
-        mark = " (model's)" if kept else ""
+        mark = "" if found_for(result.report(), g, "damping_Nms_per_rad") else " (model's)"
         print(f"{g:24s} {s.stiffness_Nm_per_rad:18.3f} {s.stiffness_Nm_per_rad / k0:8.2f} "
               f"{math.degrees(s.backlash_rad):13.2f} {s.damping_Nms_per_rad:18.4f} {s.friction_Nm:13.4f}{mark}")
     p = result.plant

@@ -280,7 +280,8 @@ def fit_damping(rec: Recording, replay: Replay, stiffness: dict[str, float], bac
                 free: set[str], passes: int = 2, log: Callable[[str], None] = lambda s: None
                 ) -> dict[str, dict[str, float]]:
     """Each swayed group's damping and friction (see the module's docstring), as ``sway <group>``
-    entries of the fit's report; the replay is left on them. ``stiffness``, ``backlash``: per
+    entries of the fit's report; the replay is left on them (its play and latency as they were).
+    ``stiffness``, ``backlash``: per
     group, from the steps; ``free``: the groups whose joints move free of the floor."""
     hz = rec.excitation.sway_hz
     sways = {n[5:]: tr for n, tr in rec.traces.items() if n.startswith("sway ") and len(tr.marks) == 2}
@@ -294,6 +295,7 @@ def fit_damping(rec: Recording, replay: Replay, stiffness: dict[str, float], bac
     scale = {g: nominal[g].damping_Nms_per_rad or DAMPING_TIME_S * stiffness[g] for g in sways}
     torque = {g: nominal[g].torque_limit_Nm if math.isfinite(nominal[g].torque_limit_Nm) else 0.1 * stiffness[g]
               for g in sways}
+    play0 = replay.play.copy()  # the sways replay with the play found; the caller's replay gets its own back
     for g, b in backlash.items():
         replay.play[replay.joints_of(g)] = b
     wire = {g: _group_figure(tr, tr.q, tr.torque, idx[g], hz) for g, tr in sways.items()}
@@ -368,6 +370,7 @@ def fit_damping(rec: Recording, replay: Replay, stiffness: dict[str, float], bac
         if not identified(out[f"sway {g}"]):
             replay.set_servo(g, stiffness[g], nominal[g].damping_Nms_per_rad, nominal[g].friction_Nm)
     replay.host_latency_s = None
+    replay.play[:] = play0
     for name, e in out.items():
         if identified(e):
             log(f"identify: {name}: damping {e['damping_Nms_per_rad']:.3g} N*m*s/rad, friction {e['friction_Nm']:.3g} N*m")

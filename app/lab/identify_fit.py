@@ -291,7 +291,6 @@ def fit(rec: Recording, config: RobotConfig, *, baudrate: int | None = None,
     free = {g for g in nominal.servo if not any(replay.groups[j] == g for j in in_legs)}
     damped = fit_damping(rec, replay, {g: e["stiffness_Nm_per_rad"] for g, e in steps.items()},
                          {g: e.get("backlash_rad", 0.0) for g, e in steps.items()}, free, log=log)
-    replay.play[:] = 0.0  # the fits below were measured on replays without play
     errors.update(damped)
     # The mass after the servos: the lean tilts a robot on soft ankles and knees further, and
     # the hip torque it takes follows the torso's tilt, so the replay leans on the fitted servos.

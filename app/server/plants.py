@@ -28,6 +28,7 @@ from backends.mujoco_backend import MuJoCoBackend, Realism
 from backends.plant import (
     Plant,
     fit_report,
+    found_for,
     load_plant_with_report,
     nominal_plant,
     plant_from_dict,
@@ -199,8 +200,7 @@ class Plants:
             ratio = f" ({s.stiffness_Nm_per_rad / k0:.2f}×)" if k0 else ""
             out.append((f"{g} k", f"{s.stiffness_Nm_per_rad:.3g}{ratio}", err))
             sway = fit.get(f"sway {g}")
-            if (sway and "servo.*.damping_Nms_per_rad" in report["identified"]
-                    and f"servo.{g}.damping_Nms_per_rad" not in report["not_identified"]):
+            if sway and found_for(report, g, "damping_Nms_per_rad"):
                 b0 = self.nominal.servo[g].damping_Nms_per_rad
                 ratio = f" ({s.damping_Nms_per_rad / b0:.2f}×)" if b0 else ""
                 wire, rate = sway.get("wire_rate_Nms_per_rad"), sway.get("replay_rate_Nms_per_rad")
