@@ -168,10 +168,10 @@ def test_identify_finds_a_random_hidden_plant(tmp_path):
         print(f"{g}: stiffness {ratio:.3f} of the hidden plant's")
         assert 0.8 < ratio < 1.2, (g, ratio)
         assert abs(found["backlash_rad"] - hidden["backlash_rad"]) < math.radians(0.3), g
-    # Damping and friction from the sways (2026-12-25, nine plants: 5, 77, 4242, 9001, 73246,
-    # 486394, 367275, 1585, 208489): where found (the head, the arms, the waist, mostly the sagittal hips: the groups
-    # whose own servos make most of their sway's rate) 0.90-1.20 of the hidden damping, their
-    # friction within 0.032 N*m; the knees, hip yaws, ankles and lateral hips keep the model's.
+    # Damping and friction from the sways (2026-12-25, ten plants: 5, 77, 4242, 9001, 73246,
+    # 486394, 367275, 1585, 208489, 942683): where found (the head, the arms, the waist, mostly
+    # the sagittal hips: the groups whose own servos make most of their sway's rate) 0.90-1.26 of
+    # the hidden damping, their friction within 0.032 N*m; the knees, hip yaws, ankles and lateral hips keep the model's.
     # The bounds keep a margin over those.
     found = [g for g in truth["servo"] if found_for(result, g, "damping_Nms_per_rad")]
     print("damping found for", found)
