@@ -13,9 +13,10 @@ import math
 import numpy as np
 import pytest
 
-from app.lab.identify import Excitation, Recording, Trace
+from app.lab.identify import Excitation
 from app.lab.identify_damping import fit_damping, identified, sway_figure, sway_plan
 from app.lab.replay import Replay
+from app.lab.trace import Recording, Trace
 from backends.plant import nominal_plant
 from controller.model import load_mj_model
 

@@ -31,9 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from app.lab.identify import Experimenter, Recording, imu_body_joints
+from app.lab.identify import Experimenter, imu_body_joints
 from app.lab.identify_imu import ImuFit, fit_imu
 from app.lab.replay import Replay
+from app.lab.trace import Recording
 from backends.mujoco_backend import MuJoCoBackend
 from backends.plant import Plant, group_of_joint, nominal_plant, torque_limits
 from controller.config import RobotConfig

@@ -30,12 +30,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from app.lab.identify_damping import sway
+from app.lab.trace import Recording, Trace
 from backends.dynamixel.backend import DynamixelBackend, _sdk
 from backends.dynamixel.control_table import signed, ticks_to_rad
 from backends.plant import group_of_joint, torque_limits
@@ -95,48 +96,6 @@ class Excitation:
     torque_fraction: float = 0.9
     limit_margin_deg: float = 2.0
     """Goals stay this far inside each joint's range [deg]."""
-
-
-@dataclass
-class Trace:
-    """One experiment as the host saw it: at each tick, the reading and the goals sent after it."""
-
-    name: str
-    group: str | None
-    t: np.ndarray
-    """When each reading was taken, from the experiment's start [s]."""
-    goal: np.ndarray
-    """(n, joints): the goals sent after each reading [rad]."""
-    q: np.ndarray
-    """(n, joints): the joints' readings [rad]."""
-    torque: np.ndarray
-    """(n, joints): present current times the servo's torque constant [N*m] (NaN: not read)."""
-    gyro: np.ndarray
-    quat: np.ndarray
-    marks: list[tuple[float, float]] = field(default_factory=list)
-    """(start, end) [s] on the host's clock of the windows an experiment averages over (the lean's levels)."""
-    t_host: np.ndarray | None = None
-    """When each reading was taken on the host's clock, the clock the plan runs on [s]."""
-    held: np.ndarray | None = None
-    """(n, joints): the goal each servo held at the reading, read back [rad] (NaN: not read)."""
-    amplitude: float = 0.0
-    """A step experiment's step [rad]; the robot stands still for its first ``hold_s``."""
-    accel: np.ndarray | None = None
-    """(n, 3): the accelerometer [m/s^2] (recorded for what the fits do not use yet: a lever
-    arm's direction in a leg's step says how the leg's pitch offsets split)."""
-
-
-@dataclass
-class Recording:
-    """Every experiment of one identification run, and what the bus timing gave."""
-
-    robot: str
-    traces: dict[str, Trace]
-    round_trip_s: list[float]
-    control_period_s: float
-    excitation: Excitation
-    command_latency_s: list[float] = field(default_factory=list)
-    """Each tick's time from its reading's start to its goals sent (the backend's own count)."""
 
 
 def imu_body_joints(config: RobotConfig, rm: RobotModel) -> list[int]:
@@ -210,17 +169,22 @@ class Experimenter:
 
     def run(self, name: str, plan: Callable[[float], np.ndarray], seconds: float, group: str | None = None,
             marks: list[tuple[float, float]] | None = None, tilted: Callable[[float], float] | None = None,
-            robot_clock: bool = False) -> Trace:
+            robot_clock: bool = False,
+            watch: Callable[[Observation, np.ndarray], str | None] | None = None) -> Trace:
         """Read, send ``plan(t)`` (clipped to the joint ranges), at the control rate, for ``seconds``.
         ``tilted(t)``: how far the plan itself tilts the IMU then [rad], which the fall check allows.
         ``robot_clock``: ``t`` on the robot's clock (its servos'), not the host's: a motion that
-        must keep its frequency where it happens (a virtual robot starved of CPU runs slow)."""
+        must keep its frequency where it happens (a virtual robot starved of CPU runs slow).
+        ``watch(reading, held)`` (``held``: the goals the servos hold, read back, or else the last
+        sent): why to stop here (the torque stays on, the goals where they were; the trace ends
+        at that reading, :attr:`Trace.stopped` says why), or None to go on."""
         n = int(round(seconds / self.period))
         J = self.rm.n_joints
         t, host = np.empty(n), np.empty(n)
         goal, q, torque, held = np.empty((n, J)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
         gyro, quat, accel = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3))
         start = time.perf_counter()
+        stopped = None
         try:
             for k in range(n):
                 delay = start + k * self.period - time.perf_counter()
@@ -231,21 +195,31 @@ class Experimenter:
                 now, held[k] = self._servo_side(host[k], k == 0)
                 extra = time.perf_counter() - start - host[k]
                 self._check(obs, name, tilted(host[k]) if tilted else 0.0)
-                g = np.clip(plan(now if robot_clock else host[k]), self.lo, self.hi)  # n and the marks: the host's
-                count = self.backend.latencies_counted
-                self.backend.step(Command(g))
-                if self.backend.latencies_counted != count:
-                    # The live loop sends its goals right after the reading; here the held goals'
-                    # read comes between, and is not the robot's latency.
-                    self.command_latencies_s.append(max(0.0, self.backend.command_latencies_s[-1] - extra))
+                if watch is not None:
+                    sent = goal[k - 1] if k else obs.q
+                    stopped = watch(obs, np.where(np.isfinite(held[k]), held[k], sent))
+                if stopped is None:
+                    g = np.clip(plan(now if robot_clock else host[k]), self.lo, self.hi)  # n and the marks: the host's
+                    count = self.backend.latencies_counted
+                    self.backend.step(Command(g))
+                    if self.backend.latencies_counted != count:
+                        # The live loop sends its goals right after the reading; here the held goals'
+                        # read comes between, and is not the robot's latency.
+                        self.command_latencies_s.append(max(0.0, self.backend.command_latencies_s[-1] - extra))
+                else:  # nothing sent: the goals stay
+                    g = goal[k - 1] if k else held[k]
                 t[k], goal[k], q[k] = now, g, obs.q
                 torque[k] = self.backend.present_torque_Nm()
                 gyro[k], quat[k], accel[k] = obs.gyro, obs.imu_quat, obs.accel
+                if stopped is not None:
+                    n = k + 1
+                    break
         except BaseException:
             self.backend.disarm()
             raise
-        return Trace(name=name, group=group, t=t, goal=goal, q=q, torque=torque, gyro=gyro, quat=quat,
-                     marks=marks or [], held=held, t_host=host, accel=accel)
+        return Trace(name=name, group=group, t=t[:n], goal=goal[:n], q=q[:n], torque=torque[:n], gyro=gyro[:n],
+                     quat=quat[:n], marks=marks or [], held=held[:n], t_host=host[:n], accel=accel[:n],
+                     stopped=stopped)
 
     def held_goals(self) -> np.ndarray:
         """The goal each servo holds now [rad] (NaN where it was not read back)."""

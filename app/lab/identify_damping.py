@@ -37,8 +37,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from app.lab.identify import Experimenter, Recording, Trace
+    from app.lab.identify import Experimenter
     from app.lab.replay import Replay
+    from app.lab.trace import Recording, Trace
 
 SENSITIVITY_MIN = 0.5
 """A group's damping is identified where its sway's figure moves by at least this much of a

@@ -47,11 +47,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from app.lab.identify import Excitation, Recording, Trace
+from app.lab.identify import Excitation
 from app.lab.identify_damping import fit_damping
 from app.lab.identify_damping import identified as damping_found
 from app.lab.identify_imu import fit_imu
 from app.lab.replay import Replay
+from app.lab.trace import Recording, Trace
 from backends.plant import Plant, ServoPlant, nominal_plant
 from controller.config import RobotConfig
 from controller.model import load_mj_model

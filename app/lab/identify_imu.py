@@ -32,7 +32,8 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from app.lab.identify import Recording, Trace, imu_body_joints
+from app.lab.identify import imu_body_joints
+from app.lab.trace import Recording, Trace
 from backends.plant import group_of_joint, mount_quat
 
 if TYPE_CHECKING:  # identify_fit imports this module

@@ -10,7 +10,7 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
-from app.lab.identify import Trace
+from app.lab.trace import Trace
 from backends.plant import Plant, group_of_joint, torque_limits
 from backends.plant_effects import Gears
 from controller.config import RobotConfig
