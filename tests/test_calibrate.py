@@ -124,7 +124,7 @@ def test_calibrate_finds_the_reversed_servos_and_the_new_configuration_reads_the
     try:
         out = subprocess.run([sys.executable, "-m", "app.cli", "robot", "calibrate", "--port", device, "--arm",
                               "--json", "-o", str(tmp_path / "robot.toml")],
-                             capture_output=True, text=True, cwd=REPO, timeout=1500)
+                             capture_output=True, text=True, cwd=REPO, timeout=2400)  # a soft robot's 1000 s
         assert out.returncode == 0, out.stderr[-3000:]
         result = json.loads(out.stdout)
         by_joint = {c["joint"]: c for c in result["joints"]}
@@ -311,3 +311,96 @@ def test_the_limbs_fit_finds_offsets_in_swings_the_model_makes(surena):
                                     "r_shoulder_pitch", "r_shoulder_roll", "r_elbow"}
     for j, v in fit.offsets_rad.items():
         assert abs(v - offsets[surena.joints.index(j)]) < math.radians(0.05), j
+
+
+def test_the_tip_gauge_reads_the_centre_of_pressure_the_floor_feels(surena, op3):
+    """The gauge's centre of pressure from the ankles' pitch servos against the contact forces'
+    in the simulation, the robot pushed forward and back at its torso (any robot: the OP3's
+    ankle axes point opposite ways)."""
+    import mujoco
+
+    from app.lab.calibrate_tip import TipGauge
+    from backends.mujoco_backend import MuJoCoBackend
+    from controller.types import Command
+
+    for config in (surena, op3):
+        b = MuJoCoBackend(config)
+        b.reset()
+        gauge = TipGauge(b.rm)
+        assert len(gauge.joints) == 2 and gauge.heel < -0.03 and gauge.toe > 0.03, (config.name, gauge.heel, gauge.toe)
+        m, d, rm = b.model, b.data, b.rm
+        torso = int(m.site_bodyid[rm.imu_site])
+        hold = Command(rm.q_nominal.copy())
+        feet = rm.foot_body_ids.tolist()
+        anchors = [d.xanchor[int(rm.joint_ids[k])][0] for k in gauge.joints]
+        for push in (-2.0, 2.0):
+            d.xfrc_applied[torso, 0] = push
+            for _ in range(150):
+                obs = b.step(hold)
+            force, fz, moment = np.zeros(6), 0.0, 0.0
+            for i in range(d.ncon):  # each contact's vertical force times where it is, ahead of its foot's ankle
+                c = d.contact[i]
+                mujoco.mj_contactForce(m, d, i, force)
+                up = (c.frame.reshape(3, 3).T @ force[:3])[2]
+                body = {int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])}
+                foot = next(f for f, fb in enumerate(feet) if fb in body)
+                fz, moment = fz + up, moment + up * (c.pos[0] - anchors[foot])
+            floor = moment / fz
+            read = gauge.ahead(obs.q, hold.q_target)  # from how far the ankles stand off their goals
+            share = gauge.share(read)
+            print(config.name, push, f"floor {1e3 * floor:+.1f} mm, gauge {1e3 * read:+.1f} mm ({share:.2f} of the way)")
+            assert share == pytest.approx(read / (gauge.toe if push > 0 else gauge.heel))
+            assert abs(floor) > 0.01 and np.sign(floor) == np.sign(push)
+            assert abs(read - floor) < 0.2 * abs(floor) + 0.003, (config.name, push, floor, read)
+        b.close()
+
+
+def test_a_soft_robot_swings_for_its_zero_offsets_within_its_feet_and_stands(surena, monkeypatch):
+    """random:8989's sagittal ankles are 0.66 of the model's stiffness: in calibrate's 20 mm
+    thigh swing (the ankles' goals held) it swayed onto its heels and fell (CI, 2026-12-25).
+    Now a small swing first says how far the feet's centre of pressure goes per mm, the swing
+    is sized to keep it within the feet, and the robot stands. Four cycles a swing, not forty."""
+    from app.lab import calibrate_zero as cz
+    from app.lab.calibrate_tip import TipGauge
+    from app.lab.identify import Experimenter
+    from backends.dynamixel.backend import DynamixelBackend
+    from backends.dynamixel.config import dynamixel_config
+    from backends.dynamixel.virtual import VirtualRobot
+    from controller.model import RobotModel
+
+    monkeypatch.setattr(cz, "SWINGS", ("thigh",))
+    monkeypatch.setattr(cz, "SWING_CYCLES", 4)
+    robot = VirtualRobot(surena, plant="random:8989")
+    robot.start()
+    b = DynamixelBackend(surena, dynamixel_config(surena, port=robot.device))
+    lines: list[str] = []
+    try:
+        b.reset()
+        b.arm()
+        rm = RobotModel(surena)
+        ex = Experimenter(b, surena, rm, log=lines.append)
+        ex.to_nominal()
+        b.set_read_current(True)
+        still = ex.run("settle", lambda t: ex.q_nominal, 1.0)
+        # Standing, the gauge from the ankles' current and from how far they stand off their
+        # goals: the same side of the ankles (the latter high by the model's stiffness over theirs).
+        gauge = TipGauge(rm)
+        held = np.where(np.isfinite(still.held), still.held, still.goal)
+        by_current = np.mean([gauge.ahead(q, h, tau) for q, h, tau in zip(still.q, held, still.torque, strict=True)])
+        by_stiffness = np.mean([gauge.ahead(q, h) for q, h in zip(still.q, held, strict=True)])
+        print(f"standing: {1e3 * by_current:+.1f} mm by the current, {1e3 * by_stiffness:+.1f} by the stiffness")
+        assert abs(by_current) > 0.005 and 0.8 < by_stiffness / by_current < 2.5
+        b.set_read_current(False)
+
+        tilt0 = robot.ground_truth().tilt
+        _, _, _, swings = cz.record_zero(ex, surena, log=lines.append)
+        print("\n".join(lines))
+        assert b.armed and not b.dx.read_current  # as it was
+        (swing,) = swings
+        assert swing.size < 0.8 * cz.swing_size(rm)  # smaller than a stiffer robot's
+        assert swing.n_cycles > cz.SWING_CYCLES  # made for longer
+        assert len(swing.t) > 0.9 * swing.n_cycles / cz.SWING_HZ / surena.control_period_s  # whole cycles
+        assert abs(robot.ground_truth().tilt - tilt0) < math.radians(3)
+    finally:
+        b.close()
+        robot.stop()

@@ -38,7 +38,10 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from app.lab.identify import Experimenter
+from app.lab import calibrate_tip as tip
+from app.lab.calibrate_tip import TipGauge, fitting_size, smoothstep, tip_watch
+from app.lab.identify import Experimenter, IdentifyError
+from app.lab.trace import Trace
 from backends.mujoco_backend import MuJoCoBackend
 from backends.plant import Plant, mount_quat, nominal_plant
 from controller.config import RobotConfig
@@ -48,8 +51,9 @@ from controller.types import Command
 
 SWINGS = ("thigh", "shank", "lateral")
 SWING_HZ = 0.5
-"""Well below the robot's sway on its feet (about 1 Hz on surena_mini): at 0.7 Hz and above the
-feet rock, and the flat-feet kinematics err by more than a degree's split moves the reading."""
+"""Below the robot's sway on its ankles, not far below: at 0.7 Hz and above the feet rock, and
+the flat-feet kinematics err by more than a degree's split moves the reading; at 0.5 the sway
+still doubles the centre of mass's travel on surena_mini (:mod:`app.lab.calibrate_tip`)."""
 SWING_PER_COM_HEIGHT = 0.057
 """The torso's travel either way, per metre of the CoM's height standing (20 mm on surena_mini, 15
 on the OP3), so that the joints turn about as far on any robot (at the hips in the thigh swing:
@@ -128,11 +132,13 @@ def swing_vector(rm: RobotModel, kind: str, size: float | None = None) -> np.nda
     return out
 
 
-def swing_plan(q0: np.ndarray, vec: np.ndarray, flip: np.ndarray) -> tuple[Callable[[float], np.ndarray], float]:
+def swing_plan(q0: np.ndarray, vec: np.ndarray, flip: np.ndarray,
+               cycles: int | None = None) -> tuple[Callable[[float], np.ndarray], float]:
     """Goals in the encoders' frame (``flip``: -1 for a joint that reads reversed) of a swing
-    about ``q0`` (the physical pose), and its length [s]."""
+    about ``q0`` (the physical pose) of ``cycles`` whole cycles (default ``SWING_CYCLES``)
+    after its ramp, and its length [s]."""
     w = 2.0 * math.pi * SWING_HZ
-    seconds = 2.0 * RAMP_S + SWING_CYCLES / SWING_HZ
+    seconds = 2.0 * RAMP_S + (SWING_CYCLES if cycles is None else cycles) / SWING_HZ
 
     def at(t: float) -> np.ndarray:
         # Up over RAMP_S, the cycles locked in, then down over RAMP_S: the swing ended at its
@@ -154,11 +160,16 @@ class Swing:
     q: np.ndarray
     accel: np.ndarray
     up: np.ndarray
+    size: float | None = None
+    """The torso's travel either way it was planned at [m] (None: :func:`swing_size`'s)."""
+    n_cycles: int | None = None
+    """Its whole cycles after the ramp (None: ``SWING_CYCLES``)."""
 
     def cycles(self) -> Swing:
         """The whole cycles after the ramp."""
-        keep = (self.t >= RAMP_S) & (self.t < RAMP_S + SWING_CYCLES / SWING_HZ)
-        return Swing(self.kind, self.t[keep], self.q[keep], self.accel[keep], self.up[keep])
+        n = SWING_CYCLES if self.n_cycles is None else self.n_cycles
+        keep = (self.t >= RAMP_S) & (self.t < RAMP_S + n / SWING_HZ)
+        return dataclasses.replace(self, t=self.t[keep], q=self.q[keep], accel=self.accel[keep], up=self.up[keep])
 
 
 def _basis(t: np.ndarray, harmonics: int = 3) -> np.ndarray:
@@ -360,7 +371,7 @@ def fit_zero_offsets(config: RobotConfig, still_q: np.ndarray, swings: Sequence[
     at = None if still_up is None else still_q
     kins = [FootKinematics(rm, f) for f in range(len(rm.foot_body_ids))]
     chains = [leg_chain(rm, f) for f in range(len(kins))]
-    vectors = {kind: swing_vector(rm, kind) for kind in SWINGS}
+    vectors = {s.kind: swing_vector(rm, s.kind, s.size) for s in swings}  # the replays swing as the robot did
     misses = [np.zeros_like(y) for _ in kins]
     q0 = (still_q if centre is None else centre).copy()
     for it in range(corrections + 1):
@@ -427,18 +438,63 @@ def record_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[float
     still = ex.run("zero still", lambda t: flip * q_here, STILL_S)
     still_q = flip * still.q.mean(axis=0)  # where the joints read: the kinematics' pose
     still_up = np.mean([board @ quat_to_mat(q)[2] for q in still.quat], axis=0)
-    swings = []
-    for kind in SWINGS:
-        at, seconds = swing_plan(q_here, vectors[kind], flip)
-        log(f"calibrate: zero offsets: the {kind} swing ({seconds:.0f} s)")
+    gauge = TipGauge(ex.rm)
+    reading_current = ex.backend.dx.read_current
+    ex.backend.set_read_current(True)  # the ankles' torques say where the feet's centre of pressure is
+    try:
+        swings = [_swing(ex, gauge, kind, q_here, flip, board, log) for kind in SWINGS]
+    finally:
+        ex.backend.set_read_current(reading_current)
+    return q_here, still_q, still_up, swings
+
+
+def _swing(ex: Experimenter, gauge: TipGauge, kind: str, q_here: np.ndarray, flip: np.ndarray, board: np.ndarray,
+           log: Callable[[str], None]) -> Swing:
+    """One swing (:func:`_swing_within_the_feet`), as the fit takes it, and the rest after it."""
+    trace, size, cycles = _swing_within_the_feet(ex, gauge, kind, q_here, flip, log)
+    assert trace.accel is not None
+    up = np.array([board @ quat_to_mat(q)[2] for q in trace.quat])  # the world's up in the site's frame
+    ex.run("zero rest", lambda t: flip * q_here, 1.0)
+    return Swing(kind, trace.t, flip * trace.q, trace.accel @ board.T, up, size, cycles).cycles()
+
+
+def _swing_within_the_feet(ex: Experimenter, gauge: TipGauge, kind: str, q_here: np.ndarray, flip: np.ndarray,
+                           log: Callable[[str], None]) -> tuple[Trace, float, int]:
+    """One swing of ``kind`` about ``q_here``, sized by a short swing first so that the feet's
+    centre of pressure stays within :data:`~app.lab.calibrate_tip.TIP_PLAN` of the way to the
+    soles' edge (up to :func:`swing_size`), stopped where it comes past
+    :data:`~app.lab.calibrate_tip.TIP_SHARE` and made again smaller; a smaller swing is made for
+    more cycles (:data:`~app.lab.calibrate_tip.MORE_CYCLES`). Returns it, its travel and its cycles."""
+    full = swing_size(ex.rm)
+
+    def swing(name: str, size: float, cycles: int | None = None) -> Trace:
+        at, seconds = swing_plan(q_here, swing_vector(ex.rm, kind, size), flip, cycles)
         # On the robot's own clock (its servos'), the plan and the lock-in alike: what it
         # measured happened in that time. A virtual robot starved of CPU runs slow, and a swing
         # on the host's clock reached it faster, near the robot's sway (one fell so, in a
         # loaded suite).
-        trace = ex.run(f"zero swing {kind}", at, seconds, robot_clock=True)
-        t = trace.t
-        assert trace.accel is not None
-        up = np.array([board @ quat_to_mat(q)[2] for q in trace.quat])  # the world's up in the site's frame
-        swings.append(Swing(kind, t, flip * trace.q, trace.accel @ board.T, up).cycles())
-        ex.run("zero rest", lambda t: flip * q_here, 1.0)
-    return q_here, still_q, still_up, swings
+        trace = ex.run(name, at, seconds, robot_clock=True, watch=tip_watch(gauge, flip, ex.backend.present_torque_Nm))
+        if trace.stopped is not None:  # back to the stand from where it stopped, smoothly; settle
+            last = trace.goal[-1].copy()
+            ex.run("zero return", lambda t: last + smoothstep(t / tip.RETURN_S) * (flip * q_here - last), tip.RETURN_S)
+            ex.run("zero rest", lambda t: flip * q_here, tip.SETTLE_S)
+        return trace
+
+    small = tip.PROBE_SHARE * full
+    log(f"calibrate: zero offsets: the {kind} swing, first at {1e3 * small:.0f} mm")
+    probe = swing(f"zero probe {kind}", small, tip.PROBE_CYCLES)
+    size = None if probe.stopped else fitting_size(gauge, probe, flip, small, full, RAMP_S, SWING_HZ)
+    if size is None:
+        why = probe.stopped or f"the centre of pressure past {tip.TIP_PLAN:.0%} of the way to the soles' edge"
+        raise IdentifyError(f"calibrate: zero swing {kind}: {why} even at {1e3 * small:.0f} mm either way: the feet "
+                            "would not stay flat")
+    for _ in range(tip.SWING_TRIES):
+        cycles = round(SWING_CYCLES * min(tip.MORE_CYCLES, (full / size) ** 2))
+        log(f"calibrate: zero offsets: the {kind} swing, {1e3 * size:.0f} mm ({2 * RAMP_S + cycles / SWING_HZ:.0f} s)")
+        trace = swing(f"zero swing {kind}", size, cycles)
+        if trace.stopped is None:
+            return trace, size, cycles
+        log(f"calibrate: zero offsets: the {kind} swing stopped at {trace.t[-1]:.1f} s: {trace.stopped}")
+        size *= tip.SWING_SHRINK
+    raise IdentifyError(f"calibrate: zero swing {kind}: {trace.stopped} after {tip.SWING_TRIES} tries, the last at "
+                        f"{1e3 * size / tip.SWING_SHRINK:.0f} mm either way: the feet would not stay flat")
