@@ -439,23 +439,23 @@ def record_zero(ex: Experimenter, config: RobotConfig, mount_rad: Sequence[float
     still_q = flip * still.q.mean(axis=0)  # where the joints read: the kinematics' pose
     still_up = np.mean([board @ quat_to_mat(q)[2] for q in still.quat], axis=0)
     gauge = TipGauge(ex.rm)
-    reading_current = ex.backend.dx.read_current
-    ex.backend.set_read_current(True)  # the ankles' torques say where the feet's centre of pressure is
+    # The ankles' torques say where the centre of pressure is; the fall check's torque limit
+    # stays off, as it was: the unwritten offsets press the legs on each other.
+    reading_current, watched = ex.backend.dx.read_current, ex.torque_watch
+    ex.backend.set_read_current(True)
+    ex.torque_watch = np.zeros(len(config.joints), dtype=bool)
+    swings = []
     try:
-        swings = [_swing(ex, gauge, kind, q_here, flip, board, log) for kind in SWINGS]
+        for kind in SWINGS:
+            trace, size, cycles = _swing_within_the_feet(ex, gauge, kind, q_here, flip, log)
+            assert trace.accel is not None
+            up = np.array([board @ quat_to_mat(q)[2] for q in trace.quat])  # the world's up in the site's frame
+            swings.append(Swing(kind, trace.t, flip * trace.q, trace.accel @ board.T, up, size, cycles).cycles())
+            ex.run("zero rest", lambda t: flip * q_here, 1.0)
     finally:
         ex.backend.set_read_current(reading_current)
+        ex.torque_watch = watched
     return q_here, still_q, still_up, swings
-
-
-def _swing(ex: Experimenter, gauge: TipGauge, kind: str, q_here: np.ndarray, flip: np.ndarray, board: np.ndarray,
-           log: Callable[[str], None]) -> Swing:
-    """One swing (:func:`_swing_within_the_feet`), as the fit takes it, and the rest after it."""
-    trace, size, cycles = _swing_within_the_feet(ex, gauge, kind, q_here, flip, log)
-    assert trace.accel is not None
-    up = np.array([board @ quat_to_mat(q)[2] for q in trace.quat])  # the world's up in the site's frame
-    ex.run("zero rest", lambda t: flip * q_here, 1.0)
-    return Swing(kind, trace.t, flip * trace.q, trace.accel @ board.T, up, size, cycles).cycles()
 
 
 def _swing_within_the_feet(ex: Experimenter, gauge: TipGauge, kind: str, q_here: np.ndarray, flip: np.ndarray,
@@ -469,10 +469,8 @@ def _swing_within_the_feet(ex: Experimenter, gauge: TipGauge, kind: str, q_here:
 
     def swing(name: str, size: float, cycles: int | None = None) -> Trace:
         at, seconds = swing_plan(q_here, swing_vector(ex.rm, kind, size), flip, cycles)
-        # On the robot's own clock (its servos'), the plan and the lock-in alike: what it
-        # measured happened in that time. A virtual robot starved of CPU runs slow, and a swing
-        # on the host's clock reached it faster, near the robot's sway (one fell so, in a
-        # loaded suite).
+        # On the robot's own clock (its servos'), as the lock-in is: a virtual robot starved of CPU
+        # runs slow, and a swing on the host's clock reached it faster, near its sway (one fell so).
         trace = ex.run(name, at, seconds, robot_clock=True, watch=tip_watch(gauge, flip, ex.backend.present_torque_Nm))
         if trace.stopped is not None:  # back to the stand from where it stopped, smoothly; settle
             last = trace.goal[-1].copy()
