@@ -404,3 +404,32 @@ def test_a_soft_robot_swings_for_its_zero_offsets_within_its_feet_and_stands(sur
     finally:
         b.close()
         robot.stop()
+
+
+def test_a_swing_is_sized_from_the_small_ones_centre_of_pressure(surena):
+    """The small swing's centre of pressure (here its ankles' torques, made up) scales to the
+    travel that keeps it within TIP_PLAN of the way to the nearer edge; a robot that would pass
+    it even at the small travel gets none, one that stays far gets the full travel."""
+    from app.lab.calibrate_tip import TIP_PLAN, TipGauge, fitting_size
+    from app.lab.trace import Trace
+    from controller.model import RobotModel
+
+    gauge = TipGauge(RobotModel(surena))
+    n, hz, small, full = 600, 0.5, 0.005, 0.02
+    t = np.arange(n) * 0.01
+    J = len(surena.joints)
+
+    def probe(mean: float, amplitude: float) -> Trace:
+        x = mean + amplitude * np.sin(2 * math.pi * hz * t)  # the centre of pressure ahead of the ankles [m]
+        torque = np.zeros((n, J))
+        for k, sign in zip(gauge.joints, gauge.signs, strict=True):
+            torque[:, k] = sign * x * gauge.weight / len(gauge.joints)
+        q = np.zeros((n, J))
+        return Trace("zero probe thigh", None, t, q, q, torque, np.zeros((n, 3)), np.zeros((n, 4)), held=q)
+
+    flip = np.ones(J)
+    size = fitting_size(gauge, probe(-0.02, 0.012), flip, small, full, 2.0, hz)  # 2.4 mm per mm, 20 mm behind
+    want = min(TIP_PLAN * gauge.toe + 0.02, -0.02 - TIP_PLAN * gauge.heel) / (0.012 / small)
+    assert size == pytest.approx(want, rel=0.02) and size < full
+    assert fitting_size(gauge, probe(0.0, 0.001), flip, small, full, 2.0, hz) == full
+    assert fitting_size(gauge, probe(-0.03, 0.04), flip, small, full, 2.0, hz) is None

@@ -6,8 +6,8 @@ travel: in the simulation the 20 mm thigh swing at 0.5 Hz takes the nominal sure
 centre of mass 39 mm either way and its centre of pressure 52, 0.7 of the way to its heel.
 Its sway on soft ankles is slower and swings wider: random:8989's (0.66 of the model's
 stiffness) resonates near 0.85 Hz, its centre of pressure moves 5.9 mm per mm of the torso's
-travel at 0.5 Hz (the nominal plant's 2.5), and the 20 mm thigh swing tipped it over, and
-random:11 (`research/zero_tip.py`).
+travel at 0.5 Hz (the nominal plant's 2.5), and the 20 mm thigh swing tipped it over (random:11
+too; `research/zero_tip.py`).
 
 So each swing is sized from a short small one first (:func:`fitting_size`), and stopped where
 the centre of pressure comes near the soles' edge all the same (:func:`tip_watch`).
@@ -141,4 +141,4 @@ def fitting_size(gauge: TipGauge, probe: Trace, flip: np.ndarray, small: float, 
     room = min(plan * gauge.toe - mean, mean - plan * gauge.heel)
     if room <= per_m * small:
         return None
-    return min(full, room / per_m)
+    return full if per_m <= 0.0 else min(full, room / per_m)  # a robot without pitching ankles: no gauge
