@@ -428,8 +428,50 @@ def test_a_swing_is_sized_from_the_small_ones_centre_of_pressure(surena):
         return Trace("zero probe thigh", None, t, q, q, torque, np.zeros((n, 3)), np.zeros((n, 4)), held=q)
 
     flip = np.ones(J)
-    size = fitting_size(gauge, probe(-0.02, 0.012), flip, small, full, 2.0, hz)  # 2.4 mm per mm, 20 mm behind
+    size = fitting_size(gauge, probe(-0.02, 0.012), flip, small, full, 2.0)  # 2.4 mm per mm, 20 mm behind
     want = min(TIP_PLAN * gauge.toe + 0.02, -0.02 - TIP_PLAN * gauge.heel) / (0.012 / small)
     assert size == pytest.approx(want, rel=0.02) and size < full
-    assert fitting_size(gauge, probe(0.0, 0.001), flip, small, full, 2.0, hz) == full
-    assert fitting_size(gauge, probe(-0.03, 0.04), flip, small, full, 2.0, hz) is None
+    assert fitting_size(gauge, probe(0.0, 0.001), flip, small, full, 2.0) == full
+    assert fitting_size(gauge, probe(-0.03, 0.04), flip, small, full, 2.0) is None
+
+
+@pytest.mark.slow
+def test_a_swing_past_the_tip_share_stops_goes_back_and_is_made_again_smaller(surena, monkeypatch):
+    """The backstop behind the sizing: with the sizing told to allow any travel, random:8989's
+    full 20 mm thigh swing (its centre of pressure 1.7 of the way to the heel in the simulation)
+    is stopped as it passes TIP_SHARE, brought back to the stand, and made again at 0.6 of its
+    travel (or less), and the robot stands throughout."""
+    from app.lab import calibrate_tip as tip
+    from app.lab import calibrate_zero as cz
+    from app.lab.identify import Experimenter
+    from backends.dynamixel.backend import DynamixelBackend
+    from backends.dynamixel.config import dynamixel_config
+    from backends.dynamixel.virtual import VirtualRobot
+    from controller.model import RobotModel
+
+    monkeypatch.setattr(cz, "SWINGS", ("thigh",))
+    monkeypatch.setattr(cz, "SWING_CYCLES", 4)
+    monkeypatch.setattr(tip, "TIP_PLAN", 10.0)  # the sizing lets the full travel through
+    robot = VirtualRobot(surena, plant="random:8989")
+    robot.start()
+    b = DynamixelBackend(surena, dynamixel_config(surena, port=robot.device))
+    lines: list[str] = []
+    try:
+        b.reset()
+        b.arm()
+        rm = RobotModel(surena)
+        ex = Experimenter(b, surena, rm, log=lines.append)
+        ex.to_nominal()
+        ex.run("settle", lambda t: ex.q_nominal, 1.0)
+        tilt0 = robot.ground_truth().tilt
+        _, _, _, swings = cz.record_zero(ex, surena, log=lines.append)
+        print("\n".join(lines))
+        assert b.armed
+        assert any("thigh swing, 20 mm" in line for line in lines), lines
+        assert any("thigh swing stopped" in line and "centre of pressure" in line for line in lines), lines
+        (swing,) = swings
+        assert swing.size <= tip.SWING_SHRINK * cz.swing_size(rm) + 1e-9
+        assert abs(robot.ground_truth().tilt - tilt0) < math.radians(3)
+    finally:
+        b.close()
+        robot.stop()

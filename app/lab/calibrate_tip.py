@@ -109,35 +109,35 @@ class TipGauge:
         return x / self.toe if x > 0 else x / self.heel if x < 0 else 0.0
 
 
-def tip_watch(gauge: TipGauge, flip: np.ndarray, torque: Callable[[], np.ndarray] | None = None,
-              limit: float = TIP_SHARE) -> Callable[[Observation, np.ndarray], str | None]:
+def tip_watch(gauge: TipGauge, flip: np.ndarray,
+              limit: float | None = None) -> Callable[[Observation, np.ndarray, np.ndarray], str | None]:
     """A watch for :meth:`~app.lab.identify.Experimenter.run`: whether the centre of pressure
-    comes past ``limit`` of the way to the soles' edge (``flip``: -1 for a joint that reads
-    reversed; ``torque()``: the joints' torques with the reading, as the backend has them)."""
+    comes past ``limit`` (default :data:`TIP_SHARE`, read when called) of the way to the soles'
+    edge (``flip``: -1 for a joint that reads reversed)."""
+    limit = TIP_SHARE if limit is None else limit
 
-    def watch(obs: Observation, held: np.ndarray) -> str | None:
-        share = gauge.share(gauge.ahead(flip * obs.q, flip * held, None if torque is None else flip * torque()))
+    def watch(obs: Observation, held: np.ndarray, torque: np.ndarray) -> str | None:
+        share = gauge.share(gauge.ahead(flip * obs.q, flip * held, flip * torque))
         return f"the centre of pressure {share:.0%} of the way to the soles' edge" if share > limit else None
 
     return watch
 
 
 def fitting_size(gauge: TipGauge, probe: Trace, flip: np.ndarray, small: float, full: float, ramp_s: float,
-                 hz: float, plan: float = TIP_PLAN) -> float | None:
-    """The travel of a swing like ``probe`` (a swing of ``small`` travel at ``hz``, ramped over
-    ``ramp_s``) whose centre of pressure, scaled up from the probe's, comes ``plan`` of the way to
-    the soles' edge at most; ``full`` where that is less; None where even ``small`` goes past."""
+                 plan: float | None = None) -> float | None:
+    """The travel of a swing like ``probe`` (a swing of ``small`` travel, ramped over ``ramp_s``
+    up and down) whose centre of pressure, scaled up from the probe's whole cycles about their
+    mean, comes ``plan`` of the way to the soles' edge at most; ``full`` where that is less;
+    None where even ``small`` goes past. ``plan`` defaults to :data:`TIP_PLAN` (read when called)."""
+    plan = TIP_PLAN if plan is None else plan
     held = np.where(np.isfinite(probe.held), probe.held, probe.goal) if probe.held is not None else probe.goal
-    x = np.array([gauge.ahead(flip * q, flip * h, flip * tau) for q, h, tau in zip(probe.q, held, probe.torque, strict=True)])
     keep = (probe.t >= ramp_s) & (probe.t <= probe.t[-1] - ramp_s)  # its whole cycles
     if keep.sum() < 10:
         return None
-    t, x = probe.t[keep], x[keep]
-    w = 2.0 * math.pi * hz
-    basis = np.stack([np.ones_like(t), np.cos(w * t), np.sin(w * t)], axis=1)
-    coef, *_ = np.linalg.lstsq(basis, x, rcond=None)
-    mean = float(coef[0])
-    per_m = max(float(np.hypot(coef[1], coef[2])), float(np.max(np.abs(x - mean)))) / small  # the peak, not only the fundamental
+    x = np.array([gauge.ahead(flip * q, flip * h, flip * tau)
+                  for q, h, tau in zip(probe.q[keep], held[keep], probe.torque[keep], strict=True)])
+    mean = float(np.mean(x))
+    per_m = float(np.max(np.abs(x - mean))) / small  # the centre of pressure's reach per metre of travel
     room = min(plan * gauge.toe - mean, mean - plan * gauge.heel)
     if room <= per_m * small:
         return None

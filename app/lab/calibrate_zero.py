@@ -471,7 +471,7 @@ def _swing_within_the_feet(ex: Experimenter, gauge: TipGauge, kind: str, q_here:
         at, seconds = swing_plan(q_here, swing_vector(ex.rm, kind, size), flip, cycles)
         # On the robot's own clock (its servos'), as the lock-in is: a virtual robot starved of CPU
         # runs slow, and a swing on the host's clock reached it faster, near its sway (one fell so).
-        trace = ex.run(name, at, seconds, robot_clock=True, watch=tip_watch(gauge, flip, ex.backend.present_torque_Nm))
+        trace = ex.run(name, at, seconds, robot_clock=True, watch=tip_watch(gauge, flip))
         if trace.stopped is not None:  # back to the stand from where it stopped, smoothly; settle
             last = trace.goal[-1].copy()
             ex.run("zero return", lambda t: last + smoothstep(t / tip.RETURN_S) * (flip * q_here - last), tip.RETURN_S)
@@ -481,7 +481,7 @@ def _swing_within_the_feet(ex: Experimenter, gauge: TipGauge, kind: str, q_here:
     small = tip.PROBE_SHARE * full
     log(f"calibrate: zero offsets: the {kind} swing, first at {1e3 * small:.0f} mm")
     probe = swing(f"zero probe {kind}", small, tip.PROBE_CYCLES)
-    size = None if probe.stopped else fitting_size(gauge, probe, flip, small, full, RAMP_S, SWING_HZ)
+    size = None if probe.stopped else fitting_size(gauge, probe, flip, small, full, RAMP_S)
     if size is None:
         why = probe.stopped or f"the centre of pressure past {tip.TIP_PLAN:.0%} of the way to the soles' edge"
         raise IdentifyError(f"calibrate: zero swing {kind}: {why} even at {1e3 * small:.0f} mm either way: the feet "

@@ -170,13 +170,13 @@ class Experimenter:
     def run(self, name: str, plan: Callable[[float], np.ndarray], seconds: float, group: str | None = None,
             marks: list[tuple[float, float]] | None = None, tilted: Callable[[float], float] | None = None,
             robot_clock: bool = False,
-            watch: Callable[[Observation, np.ndarray], str | None] | None = None) -> Trace:
+            watch: Callable[[Observation, np.ndarray, np.ndarray], str | None] | None = None) -> Trace:
         """Read, send ``plan(t)`` (clipped to the joint ranges), at the control rate, for ``seconds``.
         ``tilted(t)``: how far the plan itself tilts the IMU then [rad], which the fall check allows.
         ``robot_clock``: ``t`` on the robot's clock (its servos'), not the host's: a motion that
         must keep its frequency where it happens (a virtual robot starved of CPU runs slow).
-        ``watch(reading, held)`` (``held``: the goals the servos hold, read back, or else the last
-        sent): why to stop here (the torque stays on, the goals where they were; the trace ends
+        ``watch(reading, held, torque)`` (``held``: the goals the servos hold, read back, or else
+        the last sent; ``torque``: the joints' [N*m], NaN where not read): why to stop here (the torque stays on, the goals where they were; the trace ends
         at that reading, :attr:`Trace.stopped` says why), or None to go on."""
         n = int(round(seconds / self.period))
         J = self.rm.n_joints
@@ -195,9 +195,9 @@ class Experimenter:
                 now, held[k] = self._servo_side(host[k], k == 0)
                 extra = time.perf_counter() - start - host[k]
                 self._check(obs, name, tilted(host[k]) if tilted else 0.0)
-                if watch is not None:
-                    sent = goal[k - 1] if k else obs.q
-                    stopped = watch(obs, np.where(np.isfinite(held[k]), held[k], sent))
+                torque[k] = self.backend.present_torque_Nm()
+                standing = np.where(np.isfinite(held[k]), held[k], goal[k - 1] if k else obs.q)
+                stopped = watch(obs, standing, torque[k]) if watch is not None else None
                 if stopped is None:
                     g = np.clip(plan(now if robot_clock else host[k]), self.lo, self.hi)  # n and the marks: the host's
                     count = self.backend.latencies_counted
@@ -207,9 +207,8 @@ class Experimenter:
                         # read comes between, and is not the robot's latency.
                         self.command_latencies_s.append(max(0.0, self.backend.command_latencies_s[-1] - extra))
                 else:  # nothing sent: the goals stay
-                    g = goal[k - 1] if k else held[k]
+                    g = standing
                 t[k], goal[k], q[k] = now, g, obs.q
-                torque[k] = self.backend.present_torque_Nm()
                 gyro[k], quat[k], accel[k] = obs.gyro, obs.imu_quat, obs.accel
                 if stopped is not None:
                     n = k + 1
